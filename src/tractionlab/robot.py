@@ -60,7 +60,7 @@ class AnthropometryWarning(UserWarning):
 # de Leva (1996) tables (see tractionlab.patient); used to judge a leg model's plausibility.
 _TWO_LEG_MASS_FRACTION = {"male": 2 * (0.1416 + 0.0433 + 0.0137), "female": 2 * (0.1478 + 0.0481 + 0.0129)}
 _LEG_LENGTH_FRACTION = {"male": (422.2 + 434.0) / 1741.0, "female": (368.5 + 432.3) / 1735.0}
-_PLAUSIBLE_BMI = (16.0, 40.0)
+_PLAUSIBLE_BMI = (14.0, 60.0)
 
 
 @dataclass(frozen=True)
@@ -83,7 +83,7 @@ class Leg:
     Notes
     -----
     A leg whose mass is outside what the de Leva tables give for a body with a body-mass
-    index of 16-40 at the stature implied by ``length`` raises an :class:`AnthropometryWarning`
+    index of 14-60 at the stature implied by ``length`` raises an :class:`AnthropometryWarning`
     (the paper's 14 kg for a 0.9 m leg does). It is a warning, not an error.
     """
 
