@@ -1,0 +1,151 @@
+"""The paper's claims about its simulation studies, checked against the data.
+
+Each check reads only the ``results.json`` layout (the dictionary :func:`tractionlab.studies.reproduce`
+writes), so a doctored result changes its verdict. A claim the data do not support is reported as
+FAIL; no check has a tolerance chosen to make it pass. The criteria are stated with the verdict.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+__all__ = ["CLAIMS", "Claim", "check_claims"]
+
+
+@dataclass(frozen=True)
+class Claim:
+    """One claim of the paper and its verdict on the data.
+
+    Attributes
+    ----------
+    key : str
+        Short identifier (``"mse_falls"``).
+    statement : str
+        What the paper says.
+    criterion : str
+        How the data are tested.
+    passed : bool
+        The verdict.
+    evidence : str
+        The numbers behind the verdict.
+    """
+
+    key: str
+    statement: str
+    criterion: str
+    passed: bool
+    evidence: str
+
+    @property
+    def verdict(self) -> str:
+        """``"PASS"`` or ``"FAIL"``."""
+        return "PASS" if self.passed else "FAIL"
+
+
+def _series(results: Mapping[str, Any], study: str, variant: str, output: str = "mse_x1") -> list[float]:
+    try:
+        values = results["studies"][study][variant][output]
+    except (KeyError, TypeError):
+        raise KeyError(f"results.json has no studies.{study}.{variant}.{output}") from None
+    return [float(x) for x in values]
+
+
+def _fmt(values: list[float]) -> str:
+    return "[" + ", ".join(f"{x:.3g}" for x in values) + "]"
+
+
+def _mse_falls(results: Mapping[str, Any]) -> Claim:
+    mse = _series(results, "convergence", "cilc")
+    rises = [i + 2 for i in range(len(mse) - 1) if not mse[i + 1] < mse[i]]
+    ratio = mse[0] / mse[-1] if mse[-1] > 0 else float("inf")
+    passed = len(mse) >= 2 and not rises
+    evidence = f"MSE of x1 per trial {_fmt(mse)} rad^2; first/last = {ratio:.3g}"
+    if rises:
+        evidence += f"; no fall at trial(s) {rises}"
+    return Claim(
+        "mse_falls",
+        "With the full CILC the tracking error and its MSE fall from trial to trial (Figures 6-7).",
+        "MSE of x1 strictly lower in every trial than in the one before it.",
+        passed,
+        evidence,
+    )
+
+
+def _full_cilc_smallest(results: Mapping[str, Any]) -> Claim:
+    full = _series(results, "structures", "cilc")[-1]
+    others = {k: _series(results, "structures", k)[-1] for k in ("feedback_only", "no_lambda", "no_previous_error")}
+    worse = [k for k, x in others.items() if not full < x]
+    evidence = f"last-trial MSE of x1: cilc {full:.3g}; " + ", ".join(f"{k} {x:.3g}" for k, x in others.items())
+    return Claim(
+        "full_cilc_smallest",
+        "The proposed CILC with all its gains has the smallest MSE of the structures (Figure 8).",
+        "Last-trial MSE of x1 of the full CILC below that of feedback only, lambda = 0 and L3 = 0, and L3 = 0.",
+        not worse,
+        evidence + (f"; not below: {worse}" if worse else ""),
+    )
+
+
+def _previous_error_first_trial(results: Mapping[str, Any]) -> Claim:
+    full = _series(results, "structures", "cilc")
+    no_prev = _series(results, "structures", "no_previous_error")
+    better = [i + 1 for i in range(min(len(full), len(no_prev))) if full[i] < no_prev[i]]
+    return Claim(
+        "previous_error_first_trial",
+        "Using the previous time-index error in the feedback (L3) improves tracking, the first trial included.",
+        "MSE of x1 in trial 1 lower with L3 than with L3 = 0 (the trials where it is lower are listed).",
+        full[0] < no_prev[0],
+        f"trial-1 MSE of x1: with L3 {full[0]:.3g}, L3 = 0 {no_prev[0]:.3g}; lower with L3 in trials {better}",
+    )
+
+
+def _pid_no_improvement(results: Mapping[str, Any]) -> Claim:
+    pid = _series(results, "pid", "pid")
+    change = (pid[-1] - pid[0]) / pid[0] if pid[0] > 0 else 0.0
+    return Claim(
+        "pid_no_improvement",
+        "PID performs the same in every trial: it does not improve from trial to trial (Figure 10).",
+        "Last-trial MSE of x1 of PID at least 90 % of its first-trial MSE.",
+        pid[-1] >= 0.9 * pid[0],
+        f"PID MSE of x1 per trial {_fmt(pid)}; change first to last {100 * change:+.1f} %",
+    )
+
+
+def _cilc_beats_pid(results: Mapping[str, Any]) -> Claim:
+    cilc = _series(results, "pid", "cilc")[-1]
+    pid = _series(results, "pid", "pid")[-1]
+    return Claim(
+        "cilc_beats_pid",
+        "The proposed controller is more efficient than PID (Figure 10).",
+        "Last-trial MSE of x1 of the CILC below that of PID.",
+        cilc < pid,
+        f"last-trial MSE of x1: CILC {cilc:.3g}, PID {pid:.3g} (ratio {pid / cilc if cilc > 0 else float('inf'):.3g})",
+    )
+
+
+def _rho_below_one(results: Mapping[str, Any]) -> Claim:
+    rho = float(results["convergence_analysis"]["rho_max"])
+    return Claim(
+        "rho_below_one",
+        "The paper's learning gain meets the convergence condition (19): ||I - L C B|| < 1 (eq. 49).",
+        "rho_max, the largest rho(k) over the horizon and a band of states around the reference, below 1.",
+        rho < 1.0,
+        f"rho_max = {rho:.4f}",
+    )
+
+
+#: The checks, in report order.
+CLAIMS: tuple[Callable[[Mapping[str, Any]], Claim], ...] = (
+    _rho_below_one,
+    _mse_falls,
+    _full_cilc_smallest,
+    _previous_error_first_trial,
+    _pid_no_improvement,
+    _cilc_beats_pid,
+)
+
+
+def check_claims(results: Mapping[str, Any]) -> list[Claim]:
+    """Every claim of :data:`CLAIMS` checked against a ``results.json`` dictionary."""
+    return [check(results) for check in CLAIMS]
