@@ -1,0 +1,95 @@
+"""Scenario files: the paper's defaults, round trips and one clear error per bad field."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+
+import pytest
+
+from tractionlab import ValidationError
+from tractionlab.scenario import Scenario, default_scenario_text
+
+
+def test_paper_scenario_values():
+    s = Scenario.paper()
+    assert s.n_steps == 6000
+    assert s.dt == 0.005 and s.duration == 30.0 and s.trials == 10
+    assert s.alpha == pytest.approx(math.radians(30.0))
+    assert s.amplitude == pytest.approx(math.radians(15.0))
+    assert s.cilc.L == (100.0, 70.0) and s.cilc.lam == 0.4 and s.cilc.rise == 0.5
+    assert s.cilc.L2 == (300.0, 120.0) and s.cilc.L3 == (60.0, 24.0)
+    assert s.learning_gains == ((50.0, 25.0), (100.0, 70.0), (200.0, 140.0))
+    assert s.robot.inertia == pytest.approx(3.78)
+    assert any("leg.mass = 14 kg" in w for w in s.warnings)
+
+
+def test_every_choice_is_documented_in_the_file():
+    text = default_scenario_text()
+    for key in ("anchor_1", "alpha_deg", "period", "viscous", "initial_error_deg", "noise_deg", "kp", "plant"):
+        assert key in text
+    assert text.count("CHOICE") >= 8
+
+
+def test_round_trip(tmp_path):
+    s = Scenario.paper().replace(trials=3, seed=9)
+    assert Scenario.load(s.save(tmp_path / "s.toml")) == s
+
+
+def test_ramp():
+    s = Scenario.paper()
+    ramp = s.cilc.ramp(4, s.dt)
+    assert ramp[0] == 0.0
+    assert ramp[3] == pytest.approx(1 - math.exp(-0.5 * 3 * 0.005))
+
+
+def _edit(text: str, old: str, new: str) -> str:
+    assert old in text, old
+    return text.replace(old, new, 1)
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "field"),
+    [
+        ("dt = 0.005", "dt = -0.005", "simulation.dt"),
+        ("dt = 0.005", 'dt = "fast"', "simulation.dt"),
+        ("duration = 30.0", "duration = 30.0021", "simulation.duration"),
+        ("trials = 10", "trials = 0", "simulation.trials"),
+        ("trials = 10", "trials = 2.5", "simulation.trials"),
+        ("alpha_deg = 30.0", "alpha_deg = 70.0", "simulation.alpha_deg"),
+        ('plant = "rk4"', 'plant = "magic"', "simulation.plant"),
+        ("amplitude_deg = 15.0", "amplitude_deg = 25.0", "reference.amplitude_deg"),
+        ("period = 10.0 ", "period = 0.0 ", "reference.period"),
+        ("viscous = 0.5", "viscous = -0.5", "disturbance.viscous"),
+        ("noise_deg = 0.02", "noise_deg = -1", "uncertainty.noise_deg"),
+        ("L = [100.0, 70.0]", "L = [100.0]", "cilc.L"),
+        ("lam = 0.4", "lam = nan", "cilc.lam"),
+        ("kp = 360.0", "kp = -1.0", "pid.kp"),
+        ("seed = 2024", "seed = -4", "seed"),
+        ("mass = 14.0", "mass = 0.0", "robot.leg.mass"),
+        ("anchor_1 = [-0.6, 1.3, 0.0]", "anchor_1 = [0.0, 0.0, 0.0]", "robot.anchor_1"),
+        ("[pid]", "[pid]\ncolour = 3", "pid.colour"),
+        ("[simulation]", "[simulations]\n[simulation]", "simulations"),
+        ("learning_gains = [[50.0, 25.0], [100.0, 70.0], [200.0, 140.0]]", "learning_gains = []",
+         "studies.learning_gains"),
+    ],
+)  # fmt: skip
+def test_bad_field_is_named(tmp_path, old, new, field):
+    path = tmp_path / "bad.toml"
+    path.write_text(_edit(default_scenario_text(), old, new))
+    with pytest.raises(ValidationError) as info:
+        Scenario.load(path)
+    assert info.value.field == field, str(info.value)
+
+
+def test_missing_tables_and_files(tmp_path):
+    data = tomllib.loads(default_scenario_text())
+    del data["simulation"]
+    with pytest.raises(ValidationError, match="simulation"):
+        Scenario.from_dict(data)
+    with pytest.raises(ValidationError, match="an existing TOML file"):
+        Scenario.load(tmp_path / "missing.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_bytes(b"\xff\xfe not toml")
+    with pytest.raises(ValidationError, match="file"):
+        Scenario.load(bad)
