@@ -1,0 +1,677 @@
+"""The safety supervisor: the last stage of the force path, between the controllers and the actuators.
+
+Every cable tension that reaches the actuators passes through :meth:`Supervisor.step`, a pure
+function of an explicit :class:`SupervisorState`::
+
+    state = supervisor.init_state()
+    for k in range(n_steps):
+        out = supervisor.step(state, t_k, measurement_k, command_k)   # command: tensions + gamma_d
+        state = out.state
+        ...apply out.tensions to the actuators...
+
+At every control period it checks
+
+* the sensors (:data:`SENSOR_KINDS`): non-finite values, stale samples (a time stamp that does
+  not advance, or is older than ``stale``), readings outside the sensors' range, implausible
+  jumps between two samples, and cable lengths that disagree with the measured pose
+  (``|L_i - L_i(gamma)| > length_tolerance``, eq. 3);
+* the limits (:data:`LIMIT_KINDS`): the side bending ``gamma``, its rate and acceleration, the
+  commanded cable tensions, the traction force (commanded and measured) and the rate of the
+  commanded traction, and the tracking error ``gamma_d - gamma``.
+
+Any violation starts a **protective stop** at the same sample: it is latched, the traction is
+ramped linearly from its last applied value down over ``stop_ramp`` seconds, the leg is held
+where it was (a PD hold with gravity compensation, eq. 11 with ``u = G``; open loop at the last
+trusted pose when the sensors are not trusted), and learning is frozen
+(``out.learning_allowed`` is False from then on). Only :meth:`Supervisor.reset`, after the ramp
+has ended, returns to normal operation. A **pause** (an operator request) instead holds the
+force and the leg, keeps checking, and ends with a ``"resume"`` request. Every event is logged
+with its time, kind and values.
+
+Whatever the controllers command, the tensions the supervisor gives the actuators are always
+inside ``[tension_min, tension_max]`` and their traction never exceeds ``traction_max``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING, Any, Literal
+
+import numpy as np
+
+from tractionlab import _validation as v
+from tractionlab._units import deg, to_deg
+from tractionlab._validation import ValidationError
+from tractionlab.robot import Robot
+
+if TYPE_CHECKING:
+    from tractionlab.prescription import Prescription
+
+__all__ = [
+    "EVENT_KINDS",
+    "LIMIT_KINDS",
+    "SENSOR_KINDS",
+    "Command",
+    "Measurement",
+    "SafetyEvent",
+    "SafetyLimits",
+    "Supervisor",
+    "SupervisorOutput",
+    "SupervisorState",
+]
+
+#: Limit violations.
+LIMIT_KINDS = ("side_bending", "velocity", "acceleration", "tension", "traction", "traction_rate", "tracking_error")
+#: Sensor faults.
+SENSOR_KINDS = ("non_finite", "stale", "out_of_range", "jump", "length_mismatch")
+#: Operator actions (logged too).
+OPERATOR_KINDS = ("emergency_stop", "pause", "resume", "reset")
+#: Every kind of event in the log.
+EVENT_KINDS = LIMIT_KINDS + SENSOR_KINDS + OPERATOR_KINDS
+
+Mode = Literal["run", "pause", "stopping", "stopped"]
+Request = Literal["pause", "resume", "stop"]
+
+
+@dataclass(frozen=True)
+class SafetyLimits:
+    """Every limit and threshold of the supervisor (SI units, radians).
+
+    Parameters
+    ----------
+    side_bending : float
+        Largest ``|gamma|``, rad (> 0).
+    velocity : float
+        Largest ``|gamma_dot|``, rad/s (> 0).
+    acceleration : float
+        Largest ``|gamma_ddot|``, rad/s^2 (> 0), estimated as the difference of two successive
+        trusted velocity samples over ``dt`` (so velocity noise ``n`` shows as up to
+        ``2 n / dt``).
+    tracking_error : float
+        Largest ``|gamma_d - gamma|``, rad (> 0).
+    traction_max : float
+        Largest traction force, N (> 0): commanded (from the tensions) and measured (load cell).
+    traction_rate : float
+        Largest rate of change of the commanded traction, N/s (> 0).
+    stop_ramp : float
+        Duration of the protective stop's traction ramp-down, s (> 0), at least
+        ``traction_max / traction_rate`` so that the ramp itself respects the rate limit.
+    stale : float
+        Largest age ``t - measurement.time`` of a sample, s (> 0).
+    jump : float
+        Largest plausible change of the measured ``gamma`` between two samples, rad (> 0).
+    length_jump : float
+        Largest plausible change of a measured cable length between two samples, m (> 0).
+    length_tolerance : float
+        Largest ``|L_i - L_i(gamma)|`` between a measured length and the measured pose, m (> 0).
+    sensor_gamma : float
+        Range of the side-bending sensor, ``|gamma| <=`` this, rad (> side_bending).
+    sensor_velocity : float
+        Range of the velocity signal, rad/s (> velocity).
+    load_cell : tuple of 2 floats
+        Range of the load cell, N (low < 0 < high): a reading outside it is a sensor fault.
+    hold_gains : tuple of 2 floats
+        ``(Kp, Kd)`` of the hold during a pause or a stop, N m/rad and N m s/rad (>= 0).
+    """
+
+    side_bending: float
+    velocity: float
+    acceleration: float
+    tracking_error: float
+    traction_max: float
+    traction_rate: float
+    stop_ramp: float = 2.0
+    stale: float = 0.02
+    jump: float = deg(2.0)
+    length_jump: float = 0.02
+    length_tolerance: float = 0.005
+    sensor_gamma: float = deg(30.0)
+    sensor_velocity: float = 10.0
+    load_cell: tuple[float, float] = (-50.0, 2000.0)
+    hold_gains: tuple[float, float] = (300.0, 120.0)
+
+    def __post_init__(self) -> None:
+        for name in (
+            "side_bending", "velocity", "acceleration", "tracking_error", "traction_max", "traction_rate",
+            "stop_ramp", "stale", "jump", "length_jump", "length_tolerance", "sensor_gamma", "sensor_velocity",
+        ):  # fmt: skip
+            object.__setattr__(self, name, v.positive(f"safety.{name}", getattr(self, name)))
+        if self.sensor_gamma <= self.side_bending:
+            raise ValidationError("safety.sensor_gamma", self.sensor_gamma, f"> side_bending = {self.side_bending} rad")
+        if self.sensor_velocity <= self.velocity:
+            raise ValidationError("safety.sensor_velocity", self.sensor_velocity, f"> velocity = {self.velocity} rad/s")
+        lc = v.vector("safety.load_cell", self.load_cell, 2)
+        if not (lc[0] < 0.0 < lc[1] and lc[1] > self.traction_max):
+            raise ValidationError("safety.load_cell", lc, "a range (low < 0 < high, high > traction_max)")
+        object.__setattr__(self, "load_cell", lc)
+        hg = v.vector("safety.hold_gains", self.hold_gains, 2)
+        if min(hg) < 0.0:
+            raise ValidationError("safety.hold_gains", hg, "gains (Kp, Kd) >= 0")
+        object.__setattr__(self, "hold_gains", hg)
+        needed = self.traction_max / self.traction_rate
+        if self.stop_ramp < needed * (1 - 1e-12):
+            raise ValidationError(
+                "safety.stop_ramp_s",
+                self.stop_ramp,
+                f">= traction_max / traction_rate = {needed:.4g} s (the ramp-down must respect the rate limit)",
+            )
+
+    @classmethod
+    def from_prescription(cls, prescription: Prescription) -> SafetyLimits:
+        """The limits a prescription sets (patient limits, traction maximum and rate, safety table)."""
+        p = prescription
+        lim, s = p.limits, p.safety
+        return cls(
+            side_bending=lim.side_bending,
+            velocity=lim.velocity,
+            acceleration=lim.acceleration,
+            tracking_error=lim.tracking_error,
+            traction_max=p.traction.maximum,
+            traction_rate=p.traction.rate_max,
+            stop_ramp=s.stop_ramp,
+            stale=s.stale,
+            jump=s.jump,
+            length_tolerance=s.length_tolerance,
+            hold_gains=p.gains.L2,
+        )
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """One sensor sample as it arrives: not validated, since faulty values must reach the checks.
+
+    Attributes
+    ----------
+    time : float
+        The sample's time stamp, s.
+    gamma, gamma_dot : float
+        Measured side bending (rad) and its rate (rad/s).
+    lengths : tuple of 2 floats
+        Measured cable lengths ``L_1, L_2``, m (winch encoders).
+    traction : float
+        Load-cell traction force, N.
+    """
+
+    time: float
+    gamma: float
+    gamma_dot: float
+    lengths: tuple[float, float]
+    traction: float
+
+
+@dataclass(frozen=True)
+class Command:
+    """What the controllers and the tension distribution ask for at one sample.
+
+    Attributes
+    ----------
+    tensions : tuple of 2 floats
+        Commanded cable tensions, N.
+    gamma_d : float
+        The prescribed side bending at this sample, rad (for the tracking-error check).
+    """
+
+    tensions: tuple[float, float]
+    gamma_d: float
+
+
+@dataclass(frozen=True)
+class SafetyEvent:
+    """One entry of the event log.
+
+    Attributes
+    ----------
+    time : float
+        Control time of the sample, s.
+    kind : str
+        One of :data:`EVENT_KINDS`.
+    values : dict
+        The values that triggered it (name -> float), SI units.
+    message : str
+        One line for a person.
+    """
+
+    time: float
+    kind: str
+    values: dict[str, float] = field(default_factory=dict)
+    message: str = ""
+
+
+@dataclass(frozen=True)
+class SupervisorState:
+    """The supervisor's explicit state (what it remembers between samples).
+
+    Attributes
+    ----------
+    mode : {"run", "pause", "stopping", "stopped"}
+    stopped_at : float
+        Time the protective stop started, s (NaN if none).
+    ramp_from : float
+        Traction the stop ramps down from, N.
+    hold_gamma : float
+        Side bending held during a pause or stop, rad.
+    hold_traction : float
+        Traction held during a pause, N.
+    last_sample_time : float
+        Time stamp of the last sample, s (-inf before the first).
+    last_gamma : float
+        Last trusted side bending, rad (NaN before the first).
+    last_gamma_dot : float
+        Last trusted side-bending rate, rad/s (NaN before the first).
+    last_lengths : tuple of 2 floats
+        Last trusted cable lengths, m.
+    last_traction : float
+        Traction of the tensions applied at the last sample, N (see :meth:`Supervisor.init_state`).
+    trusted : bool
+        False once a sensor fault was seen (the hold then runs open loop).
+    events : tuple of SafetyEvent
+        The log, oldest first.
+    """
+
+    mode: Mode = "run"
+    stopped_at: float = math.nan
+    ramp_from: float = 0.0
+    hold_gamma: float = math.nan
+    hold_traction: float = 0.0
+    last_sample_time: float = -math.inf
+    last_gamma: float = math.nan
+    last_gamma_dot: float = math.nan
+    last_lengths: tuple[float, float] = (math.nan, math.nan)
+    last_traction: float = 0.0
+    trusted: bool = True
+    events: tuple[SafetyEvent, ...] = ()
+
+    @property
+    def stopped(self) -> bool:
+        """True during and after a protective stop (until :meth:`Supervisor.reset`)."""
+        return self.mode in ("stopping", "stopped")
+
+
+@dataclass(frozen=True)
+class SupervisorOutput:
+    """The result of one :meth:`Supervisor.step`.
+
+    Attributes
+    ----------
+    tensions : numpy.ndarray
+        The tensions given to the actuators, N, ``(2,)``, inside the tension limits.
+    traction : float
+        Their traction force at the pose used, N (never above ``traction_max``).
+    torque : float
+        Their generalised torque ``u = -J^T tau``, N m.
+    mode : str
+        The mode after this sample.
+    events : tuple of SafetyEvent
+        Events logged at this sample.
+    learning_allowed : bool
+        False during and after a protective stop: the trial must not update the feedforward.
+    state : SupervisorState
+        The state to pass to the next step.
+    """
+
+    tensions: np.ndarray
+    traction: float
+    torque: float
+    mode: str
+    events: tuple[SafetyEvent, ...]
+    learning_allowed: bool
+    state: SupervisorState
+
+
+def _finite(x: Any) -> bool:
+    try:
+        return bool(np.all(np.isfinite(np.asarray(x, dtype=float))))
+    except (TypeError, ValueError):
+        return False
+
+
+@dataclass(frozen=True)
+class Supervisor:
+    """The safety supervisor of one session (parameters only; the state is explicit).
+
+    Parameters
+    ----------
+    robot : Robot
+        Device and leg: tension limits, kinematics (eq. 3, 10), gravity (eq. 14), inertia (eq. 12).
+    limits : SafetyLimits
+    alpha : float
+        The session's extension, rad.
+    dt : float
+        Control period, s (> 0); rates are differences over one period.
+    """
+
+    robot: Robot
+    limits: SafetyLimits
+    alpha: float
+    dt: float
+    _length_range: tuple[float, float] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.robot, Robot):
+            raise ValidationError("supervisor.robot", self.robot, "a tractionlab.Robot")
+        if not isinstance(self.limits, SafetyLimits):
+            raise ValidationError("supervisor.limits", self.limits, "a tractionlab.SafetyLimits")
+        object.__setattr__(self, "alpha", v.real("supervisor.alpha", self.alpha))
+        object.__setattr__(self, "dt", v.positive("supervisor.dt", self.dt))
+        grid = np.linspace(-self.limits.sensor_gamma, self.limits.sensor_gamma, 401)
+        lengths = self.robot.cable_lengths(grid)
+        tol = self.limits.length_tolerance
+        object.__setattr__(self, "_length_range", (float(lengths.min()) - tol, float(lengths.max()) + tol))
+        floor = float(np.max(self.robot.traction_force(np.full((grid.size, 2), self.robot.tension_min), grid)))
+        if floor >= self.limits.traction_max:
+            raise ValidationError(
+                "safety.traction_max",
+                self.limits.traction_max,
+                f"> {floor:.4g} N, the traction of both cables at tension_min (the stop's floor)",
+            )
+
+    @classmethod
+    def from_prescription(cls, prescription: Prescription) -> Supervisor:
+        """The supervisor a prescription sets up."""
+        return cls(
+            robot=prescription.robot,
+            limits=SafetyLimits.from_prescription(prescription),
+            alpha=prescription.alpha,
+            dt=prescription.session.dt,
+        )
+
+    # ------------------------------------------------------------------ the interface
+    @property
+    def rest_traction(self) -> float:
+        """Traction of both cables at ``tension_min`` with the leg at gamma = 0, N (the device at rest)."""
+        return float(self.robot.traction_force(np.full(2, self.robot.tension_min), 0.0))
+
+    def init_state(self) -> SupervisorState:
+        """The state at power-up: running, the device at rest (both cables at ``tension_min``)."""
+        return SupervisorState(last_traction=self.rest_traction)
+
+    def reset(self, state: SupervisorState, t: float) -> SupervisorState:
+        """Clear a protective stop after its ramp has ended (an explicit operator action).
+
+        The event log is kept and the reset logged. Raises :class:`ValidationError` while the
+        ramp-down is still running (mode ``"stopping"``).
+        """
+        if state.mode == "stopping":
+            raise ValidationError(
+                "supervisor.reset",
+                state.mode,
+                f"a completed stop (the ramp-down ends at t = {state.stopped_at + self.limits.stop_ramp:.4g} s)",
+            )
+        event = SafetyEvent(float(t), "reset", {}, "operator reset; normal operation may restart")
+        return SupervisorState(events=(*state.events, event), last_traction=self.rest_traction)
+
+    def step(
+        self,
+        state: SupervisorState,
+        t: float,
+        measurement: Measurement,
+        command: Command,
+        request: Request | None = None,
+    ) -> SupervisorOutput:
+        """Check one sample and give the actuators their tensions (see the module docstring).
+
+        Parameters
+        ----------
+        state : SupervisorState
+        t : float
+            Control time, s.
+        measurement : Measurement
+            The sensor sample that arrived for this period.
+        command : Command
+            The controllers' tensions and the prescribed ``gamma_d``.
+        request : {None, "pause", "resume", "stop"}
+            Operator or patient request (``"stop"``: the emergency switch).
+        """
+        if request not in (None, "pause", "resume", "stop"):
+            raise ValidationError("request", request, 'None, "pause", "resume" or "stop"')
+        t = float(t)
+        if state.stopped:
+            return self._hold(state, t, measurement, (), stopping=True)
+
+        problems, trusted = self._check_sensors(state, t, measurement)
+        if trusted:
+            problems += self._check_pose(state, measurement, command)
+        paused = (state.mode == "pause" and request != "resume") or request == "pause"
+        if not paused:
+            problems += self._check_command(state, measurement, command, trusted)
+        if request == "stop":
+            problems.append(("emergency_stop", {}, "stop requested (emergency switch)"))
+        new_last = self._remember(state, measurement, trusted)
+
+        if problems:
+            events = tuple(SafetyEvent(t, kind, values, msg) for kind, values, msg in problems)
+            hold = measurement.gamma if trusted else (state.last_gamma if state.trusted else state.hold_gamma)
+            if not math.isfinite(hold):
+                hold = 0.0 if not math.isfinite(state.hold_gamma) else state.hold_gamma
+            stop = replace(
+                new_last,
+                mode="stopping",
+                stopped_at=t,
+                ramp_from=min(state.last_traction, self.limits.traction_max),
+                hold_gamma=float(hold),
+                trusted=trusted and state.trusted,
+                events=(*state.events, *events),
+            )
+            return self._hold(stop, t, measurement, events, stopping=True)
+
+        if paused:
+            events: tuple[SafetyEvent, ...] = ()
+            if state.mode != "pause":
+                events = (SafetyEvent(t, "pause", {"traction": state.last_traction}, "pause: force and leg held"),)
+                new_last = replace(
+                    new_last,
+                    mode="pause",
+                    hold_gamma=float(measurement.gamma),
+                    hold_traction=min(state.last_traction, self.limits.traction_max),
+                )
+            new_last = replace(new_last, events=(*state.events, *events))
+            return self._hold(new_last, t, measurement, events, stopping=False)
+
+        events = ()
+        if state.mode == "pause":  # resumed
+            events = (SafetyEvent(t, "resume", {}, "resume after a pause"),)
+        tau = np.asarray(command.tensions, dtype=float)
+        traction = float(self.robot.traction_force(tau, measurement.gamma))
+        torque = float(self.robot.generalized_torque(tau, measurement.gamma))
+        out_state = replace(new_last, mode="run", last_traction=traction, events=(*state.events, *events))
+        return SupervisorOutput(tau.copy(), traction, torque, "run", events, True, out_state)
+
+    # ------------------------------------------------------------------ checks
+    def _check_sensors(
+        self, state: SupervisorState, t: float, m: Measurement
+    ) -> tuple[list[tuple[str, dict[str, float], str]], bool]:
+        lim = self.limits
+        out: list[tuple[str, dict[str, float], str]] = []
+        fields_ = {"time": m.time, "gamma": m.gamma, "gamma_dot": m.gamma_dot, "traction": m.traction}
+        bad = [name for name, x in fields_.items() if not _finite(x)]
+        try:
+            lengths = np.asarray(m.lengths, dtype=float).reshape(2)
+        except (TypeError, ValueError):
+            lengths = np.full(2, np.nan)
+        if not _finite(lengths):
+            bad.append("lengths")
+        if bad:
+            out.append(("non_finite", {name: math.nan for name in bad}, "non-finite sensor value: " + ", ".join(bad)))
+            return out, False
+        ts, gamma, gdot, load = float(m.time), float(m.gamma), float(m.gamma_dot), float(m.traction)
+        if ts <= state.last_sample_time or t - ts > lim.stale:
+            out.append(
+                (
+                    "stale",
+                    {"sample_time": ts, "last_sample_time": state.last_sample_time, "age": t - ts},
+                    f"stale sample: time stamp {ts:.4f} s at t = {t:.4f} s",
+                )
+            )
+        lo, hi = self._length_range
+        ranges = []
+        if abs(gamma) > lim.sensor_gamma:
+            ranges.append(("gamma", gamma))
+        if abs(gdot) > lim.sensor_velocity:
+            ranges.append(("gamma_dot", gdot))
+        for i in (0, 1):
+            if not lo <= lengths[i] <= hi:
+                ranges.append((f"length_{i + 1}", float(lengths[i])))
+        if not lim.load_cell[0] <= load <= lim.load_cell[1]:
+            ranges.append(("traction", load))
+        if ranges:
+            out.append(
+                ("out_of_range", dict(ranges), "sensor reading out of range: " + ", ".join(n for n, _ in ranges))
+            )
+        if state.trusted and math.isfinite(state.last_gamma):
+            jumps = {}
+            if abs(gamma - state.last_gamma) > lim.jump:
+                jumps["gamma_change"] = gamma - state.last_gamma
+            dl = lengths - np.asarray(state.last_lengths)
+            for i in (0, 1):
+                if abs(dl[i]) > lim.length_jump:
+                    jumps[f"length_{i + 1}_change"] = float(dl[i])
+            if jumps:
+                out.append(("jump", jumps, "implausible jump: " + ", ".join(jumps)))
+        if not ranges:
+            residual = lengths - self.robot.cable_lengths(gamma)
+            worst = float(np.max(np.abs(residual)))
+            if worst > lim.length_tolerance:
+                out.append(
+                    (
+                        "length_mismatch",
+                        {"residual_1": float(residual[0]), "residual_2": float(residual[1])},
+                        f"cable lengths disagree with the pose by {worst * 1e3:.3g} mm",
+                    )
+                )
+        return out, not out
+
+    def _check_pose(
+        self, state: SupervisorState, m: Measurement, c: Command
+    ) -> list[tuple[str, dict[str, float], str]]:
+        lim = self.limits
+        out: list[tuple[str, dict[str, float], str]] = []
+        gamma, gdot = float(m.gamma), float(m.gamma_dot)
+        if state.trusted and math.isfinite(state.last_gamma_dot):
+            accel = (gdot - state.last_gamma_dot) / self.dt
+            if abs(accel) > lim.acceleration:
+                out.append(
+                    (
+                        "acceleration",
+                        {"acceleration": accel, "limit": lim.acceleration},
+                        f"side-bending acceleration {to_deg(accel):.4g} deg/s^2 "
+                        f"beyond {to_deg(lim.acceleration):.4g} deg/s^2",
+                    )
+                )
+        if abs(gamma) > lim.side_bending:
+            out.append(
+                (
+                    "side_bending",
+                    {"gamma": gamma, "limit": lim.side_bending},
+                    f"side bending {to_deg(gamma):.3g} deg beyond +-{to_deg(lim.side_bending):.3g} deg",
+                )
+            )
+        if abs(gdot) > lim.velocity:
+            out.append(
+                (
+                    "velocity",
+                    {"gamma_dot": gdot, "limit": lim.velocity},
+                    f"side-bending rate {to_deg(gdot):.3g} deg/s beyond {to_deg(lim.velocity):.3g} deg/s",
+                )
+            )
+        if float(m.traction) > lim.traction_max:
+            out.append(
+                (
+                    "traction",
+                    {"measured": float(m.traction), "limit": lim.traction_max},
+                    f"measured traction {float(m.traction):.4g} N above {lim.traction_max:.4g} N",
+                )
+            )
+        e = float(c.gamma_d) - gamma if _finite(c.gamma_d) else math.inf
+        if not abs(e) <= lim.tracking_error:
+            out.append(
+                (
+                    "tracking_error",
+                    {"error": e, "limit": lim.tracking_error},
+                    f"tracking error {to_deg(e):.3g} deg beyond {to_deg(lim.tracking_error):.3g} deg",
+                )
+            )
+        return out
+
+    def _check_command(
+        self, state: SupervisorState, m: Measurement, c: Command, trusted: bool
+    ) -> list[tuple[str, dict[str, float], str]]:
+        lim, robot = self.limits, self.robot
+        out: list[tuple[str, dict[str, float], str]] = []
+        try:
+            tau = np.asarray(c.tensions, dtype=float).reshape(2)
+        except (TypeError, ValueError):
+            tau = np.full(2, np.nan)
+        eps = 1e-9 * robot.tension_max
+        if not _finite(tau) or np.any(tau < robot.tension_min - eps) or np.any(tau > robot.tension_max + eps):
+            out.append((
+                "tension",
+                {"tension_1": float(tau[0]), "tension_2": float(tau[1]), "min": robot.tension_min,
+                 "max": robot.tension_max},
+                f"commanded tensions {tau[0]:.4g}, {tau[1]:.4g} N outside "
+                f"[{robot.tension_min:g}, {robot.tension_max:g}] N",
+            ))  # fmt: skip
+            return out
+        gamma = float(m.gamma) if trusted else (state.last_gamma if math.isfinite(state.last_gamma) else 0.0)
+        traction = float(robot.traction_force(tau, gamma))
+        if traction > lim.traction_max * (1 + 1e-9):
+            out.append(
+                (
+                    "traction",
+                    {"commanded": traction, "limit": lim.traction_max},
+                    f"commanded traction {traction:.4g} N above {lim.traction_max:.4g} N",
+                )
+            )
+        rate = (traction - state.last_traction) / self.dt
+        if abs(rate) > lim.traction_rate * (1 + 1e-9):
+            out.append(
+                (
+                    "traction_rate",
+                    {"rate": rate, "limit": lim.traction_rate},
+                    f"traction rate {rate:.4g} N/s beyond {lim.traction_rate:.4g} N/s",
+                )
+            )
+        return out
+
+    def _remember(self, state: SupervisorState, m: Measurement, trusted: bool) -> SupervisorState:
+        ts = float(m.time) if _finite(m.time) else state.last_sample_time
+        if not trusted:
+            return replace(state, last_sample_time=max(ts, state.last_sample_time), trusted=False)
+        lengths = tuple(float(x) for x in np.asarray(m.lengths, dtype=float).reshape(2))
+        return replace(
+            state,
+            last_sample_time=ts,
+            last_gamma=float(m.gamma),
+            last_gamma_dot=float(m.gamma_dot),
+            last_lengths=lengths,  # type: ignore[arg-type]
+        )
+
+    # ------------------------------------------------------------------ holding
+    def _hold(
+        self, state: SupervisorState, t: float, m: Measurement, events: tuple[SafetyEvent, ...], *, stopping: bool
+    ) -> SupervisorOutput:
+        """Tensions that hold the leg at ``state.hold_gamma`` with the traction of the stop or pause."""
+        lim, robot = self.limits, self.robot
+        if stopping:
+            frac = max(0.0, 1.0 - (t - state.stopped_at) / lim.stop_ramp)
+            target = state.ramp_from * frac
+            if frac == 0.0 and state.mode == "stopping":
+                state = replace(state, mode="stopped")
+        else:
+            target = state.hold_traction
+        sensor_ok = state.trusted and _finite([m.gamma, m.gamma_dot]) and abs(float(m.gamma)) <= lim.sensor_gamma
+        if sensor_ok:
+            gamma, gdot = float(m.gamma), float(m.gamma_dot)
+        else:
+            gamma, gdot = state.hold_gamma, 0.0
+        kp, kd = lim.hold_gains
+        u = float(robot.gravity_torque(gamma, self.alpha)) + kp * (state.hold_gamma - gamma) - kd * gdot
+        dist = robot.tensions(u, target, gamma)
+        tau = np.clip(dist.tensions, robot.tension_min, robot.tension_max)
+        traction = float(robot.traction_force(tau, gamma))
+        if traction > lim.traction_max or not _finite(tau):
+            tau = np.full(2, robot.tension_min)  # the floor: validated to be below traction_max
+            traction = float(robot.traction_force(tau, gamma))
+        torque = float(robot.generalized_torque(tau, gamma))
+        state = replace(state, last_traction=traction)
+        return SupervisorOutput(tau, traction, torque, state.mode, events, not state.stopped, state)
