@@ -202,3 +202,13 @@ def test_profile_longer_than_a_trial_is_refused():
     p = ConstantTraction(hold=20.0, set_force=100.0)
     with pytest.raises(ValidationError, match=r"traction\.hold"):
         simulate_traction(ROBOT, ALPHA, p, CILC.paper(DT), REF, 1)
+
+
+def test_plot_traction_run_writes_files(tmp_path):
+    from tractionlab.plotting import plot_traction_run
+
+    short = sine_reference(deg(15.0), 10.0, DT, 400)
+    p = ConstantTraction(ramp_up=0.5, hold=1.0, ramp_down=0.5, set_force=100.0)
+    run = simulate_traction(ROBOT, ALPHA, p, CILC.paper(DT), short, 2, seed=1)
+    paths = plot_traction_run(run, tmp_path / "run")
+    assert all(q.exists() and q.stat().st_size > 1000 for q in paths)

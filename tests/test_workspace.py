@@ -117,3 +117,14 @@ def test_demand_validation(kwargs, field):
     with pytest.raises(ValidationError) as info:
         WrenchDemand(**kwargs)
     assert info.value.field == field
+
+
+def test_plots_write_files(tmp_path):
+    from tractionlab.plotting import plot_anchor_ranking, plot_wrench_workspace
+
+    ws = wrench_workspace(ROBOT, n_gamma=5, n_alpha=2, n_torque=11, n_traction=11)
+    rk = rank_anchor_placements(
+        ROBOT, symmetric_anchor_grid([0.4, 0.6], [1.2, 1.4]), WrenchDemand(), n_gamma=5, n_alpha=2
+    )
+    for paths in (plot_wrench_workspace(ws, tmp_path / "ws"), plot_anchor_ranking(rk, tmp_path / "rk")):
+        assert all(p.exists() and p.stat().st_size > 1000 for p in paths)

@@ -7,6 +7,15 @@ Conventions: SI units and radians inside, arrays time- or batch-leading.
 from tractionlab._units import deg, to_deg
 from tractionlab._validation import InfeasibleError, KinematicsError, ValidationError
 from tractionlab.dynamics import Disturbance, LegPlant, PlantTrajectory
+from tractionlab.force import (
+    Actuators,
+    ForceController,
+    LoadCell,
+    SpineModel,
+    TractionRun,
+    leg_axial_load,
+    simulate_traction,
+)
 from tractionlab.ilc import (
     CILC,
     PID,
@@ -32,38 +41,77 @@ from tractionlab.robot import (
     SingularityReport,
     TensionDistribution,
 )
+from tractionlab.traction import (
+    TRACTION_MODES,
+    ConstantTraction,
+    HarmonicTraction,
+    IntermittentTraction,
+    StepTraction,
+    TractionProfile,
+    traction_profile_from_dict,
+)
+from tractionlab.workspace import (
+    AnchorRanking,
+    WrenchDemand,
+    WrenchWorkspace,
+    demand_margin,
+    rank_anchor_placements,
+    symmetric_anchor_grid,
+    wrench_workspace,
+)
 
 __version__ = "0.1.0"
 
 __all__ = [
     "CILC",
     "PID",
+    "TRACTION_MODES",
+    "Actuators",
+    "AnchorRanking",
     "AnthropometryWarning",
+    "ConstantTraction",
     "ControlStep",
     "Controller",
     "Disturbance",
     "Feedback",
     "FeedbackLinearization",
     "FeedbackStep",
+    "ForceController",
     "ForwardKinematics",
     "GeneralFeedback",
+    "HarmonicTraction",
     "InfeasibleError",
+    "IntermittentTraction",
     "KinematicsError",
     "LearningGuard",
     "LearningMemory",
     "Leg",
     "LegPlant",
     "LinearFeedback",
+    "LoadCell",
     "NoFeedback",
     "Patient",
     "PlantTrajectory",
     "RampGain",
     "Robot",
     "SingularityReport",
+    "SpineModel",
+    "StepTraction",
     "TensionDistribution",
+    "TractionProfile",
+    "TractionRun",
     "TrialState",
     "ValidationError",
+    "WrenchDemand",
+    "WrenchWorkspace",
     "__version__",
     "deg",
+    "demand_margin",
+    "leg_axial_load",
+    "rank_anchor_placements",
+    "simulate_traction",
+    "symmetric_anchor_grid",
     "to_deg",
+    "traction_profile_from_dict",
+    "wrench_workspace",
 ]

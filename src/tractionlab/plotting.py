@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import matplotlib
 
@@ -13,7 +14,11 @@ import numpy as np
 from tractionlab._units import to_deg
 from tractionlab.robot import Robot
 
-__all__ = ["plot_model", "save_figure"]
+if TYPE_CHECKING:
+    from tractionlab.force import TractionRun
+    from tractionlab.workspace import AnchorRanking, WrenchWorkspace
+
+__all__ = ["plot_anchor_ranking", "plot_model", "plot_traction_run", "plot_wrench_workspace", "save_figure"]
 
 
 def save_figure(fig: plt.Figure, stem: Path) -> list[Path]:
@@ -87,4 +92,98 @@ def plot_mse_variants(variants: dict[str, np.ndarray], *, output: str, unit: str
     ax.set_xticks(np.arange(1, max(len(m) for m in variants.values()) + 1))
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
+    return save_figure(fig, stem)
+
+
+def plot_traction_run(run: TractionRun, stem: Path, *, trial: int = -1) -> list[Path]:
+    """A traction run (:func:`tractionlab.simulate_traction`): set vs spine traction, tensions,
+    margins and the motion loop's MSE per trial."""
+    t = run.t
+    j = trial % run.trials
+    fig, axes = plt.subplots(2, 2, figsize=(12, 7), constrained_layout=True)
+    ax = axes[0, 0]
+    ax.plot(t, run.traction_set, color="k", lw=1.5, label="set (profile)")
+    ax.plot(t, run.traction_spine[j], color="C0", lw=1.0, label="spine (true)")
+    ax.plot(t, run.traction_measured[j], color="C1", lw=0.4, alpha=0.5, label="load cell (cable traction)")
+    ax.set(
+        xlabel="t [s]",
+        ylabel="traction [N]",
+        title=f"Traction force, trial {j + 1} ({run.parameters['profile']['mode']})",
+    )
+    ax.legend(fontsize=8)
+    ax = axes[0, 1]
+    ax.plot(t, run.traction_error[j], color="C0", lw=0.8)
+    ax.fill_between(t, 0, 1, where=run.hold, color="0.9", transform=ax.get_xaxis_transform(), label="hold phase")
+    ax.set(xlabel="t [s]", ylabel="spine - set [N]", title="Traction error")
+    ax.legend(fontsize=8)
+    ax = axes[1, 0]
+    for i in (0, 1):
+        ax.plot(t, run.tensions[j, :, i], lw=0.9, label=f"cable {i + 1}")
+    ax.plot(t, run.margin[j], color="k", lw=0.8, ls="--", label="tension margin")
+    ax.set(xlabel="t [s]", ylabel="[N]", title="Tensions and margin to the limits")
+    ax.legend(fontsize=8)
+    ax = axes[1, 1]
+    k = np.arange(1, run.trials + 1)
+    ax.semilogy(k, np.rad2deg(1.0) ** 2 * run.tracking_mse[:, 0], "o-", label="MSE of gamma [deg$^2$]")
+    ax2 = ax.twinx()
+    ax2.plot(k, run.traction_rms(), "s--", color="C3", label="RMS traction error, hold [N]")
+    ax.set(xlabel="trial", ylabel="MSE of gamma [deg$^2$]", title="Both loops over the trials")
+    ax2.set_ylabel("RMS traction error [N]")
+    ax2.set_ylim(bottom=0.0)
+    ax.set_xticks(k)
+    h1, l1 = ax.get_legend_handles_labels()
+    h2, l2 = ax2.get_legend_handles_labels()
+    ax.legend(h1 + h2, l1 + l2, fontsize=8)
+    for a in axes.flat:
+        a.grid(True, alpha=0.3)
+    return save_figure(fig, stem)
+
+
+def plot_wrench_workspace(ws: WrenchWorkspace, stem: Path) -> list[Path]:
+    """The (torque, spine traction) demands allowed at every pose, and per extension alpha."""
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2), constrained_layout=True)
+    u, f = ws.torque, ws.traction
+    ax = axes[0]
+    ax.contourf(u, f, ws.feasible_everywhere.T.astype(float), levels=[0.5, 1.5], colors=["C2"], alpha=0.5)
+    for ia in range(ws.alpha.size):
+        ok = np.all(ws.feasible[ia], axis=0).T.astype(float)
+        ax.contour(u, f, ok, levels=[0.5], colors=[plt.cm.viridis(ia / max(ws.alpha.size - 1, 1))], linewidths=1.0)
+    ax.set(
+        xlabel="generalised torque u [N m]",
+        ylabel="spine traction F [N]",
+        title=f"Allowed at every gamma in [{to_deg(ws.gamma[0]):.0f}, {to_deg(ws.gamma[-1]):.0f}] deg\n"
+        "(filled: every alpha too; lines: one alpha each)",
+    )
+    ax = axes[1]
+    for ia in range(ws.alpha.size):
+        c = plt.cm.viridis(ia / max(ws.alpha.size - 1, 1))
+        i0 = int(np.argmin(np.abs(ws.torque)))
+        ax.fill_between(
+            to_deg(ws.gamma), ws.traction_range[ia, :, i0, 0], ws.traction_range[ia, :, i0, 1], color=c, alpha=0.25
+        )
+        ax.plot(
+            to_deg(ws.gamma), ws.traction_range[ia, :, i0, 1], color=c, label=f"alpha = {to_deg(ws.alpha[ia]):.0f} deg"
+        )
+    ax.set(xlabel="side bending gamma [deg]", ylabel="spine traction F [N]", title="Traction range at u = 0")
+    ax.legend(fontsize=8)
+    for a in axes:
+        a.grid(True, alpha=0.3)
+    return save_figure(fig, stem)
+
+
+def plot_anchor_ranking(ranking: AnchorRanking, stem: Path, *, top: int = 10) -> list[Path]:
+    """Anchor placements coloured by their worst tension margin; the best ``top`` numbered."""
+    fig, ax = plt.subplots(figsize=(7, 5), constrained_layout=True)
+    a2 = ranking.anchors[:, 1, :]
+    m = np.where(np.isfinite(ranking.margin), ranking.margin, np.nan)
+    sc = ax.scatter(a2[:, 0], a2[:, 1], c=m, cmap="RdYlGn", s=60, edgecolors="k", linewidths=0.4)
+    for rank, j in enumerate(ranking.order[:top]):
+        ax.annotate(str(rank + 1), a2[j, :2], textcoords="offset points", xytext=(5, 5), fontsize=8)
+    ax.plot([0.0], [0.0], "k+", ms=12)
+    ax.annotate("hip", (0.0, 0.0), textcoords="offset points", xytext=(5, -10), fontsize=8)
+    fig.colorbar(sc, ax=ax, label="worst tension margin [N] (< 0: infeasible)")
+    ax.set(
+        xlabel="anchor A2 x [m] (A1 mirrored)", ylabel="anchor y [m]", title="Anchor placements ranked for the demand"
+    )
+    ax.grid(True, alpha=0.3)
     return save_figure(fig, stem)
