@@ -1,0 +1,1098 @@
+"""The fast simulation core: :func:`run_trials` compiled with numba, for one run or a batch of runs.
+
+:func:`tractionlab.run_trials` is the reference: plain, readable numpy, one call of the plant and
+the controller per sample. This module runs *the same arithmetic* in a compiled loop (numba,
+``@njit(cache=True)``), so that gain sweeps, Monte-Carlo studies over patients and seeds, and long
+sessions are limited by arithmetic, not by the interpreter. The tests check that it gives the
+reference's numbers (to 1e-12) on the paper's scenario and on random batches.
+
+What it covers (anything else raises :class:`NotCoveredError`, so a caller can fall back to the
+reference):
+
+* plant: :class:`tractionlab.RobotPlant` (the leg of eq. 47 with its :class:`~tractionlab.Disturbance`
+  ``T_d``, integrated by Euler, eq. 48, or RK4 with substeps), plus an additive disturbance
+  ``w(k)`` as in :func:`run_trials`;
+* controller: :class:`tractionlab.CILC` (eq. 17: any gain tables ``L(k)`` ``(1, 2)`` and
+  ``lam(k)``) with the feedback of eq. (50) (:class:`~tractionlab.LinearFeedback`), a
+  :class:`~tractionlab.PID` (with its actuator limit and anti-windup) or none, and with or
+  without a :class:`~tractionlab.LearningGuard`.
+
+Entry points
+------------
+* :func:`run_trials_fast` -- the signature and result (:class:`tractionlab.TrialResults`) of
+  :func:`tractionlab.run_trials`, for one run.
+* :func:`run_batch` -- many independent runs at once (each with its own plant, controller and
+  seed), spread over the CPU cores; ``keep="summary"`` keeps only per-trial summaries (MSE per
+  output and trial) so memory stays small for large batches; the result reports peak memory.
+* :func:`fast_stepper` -- one compiled controller step, for a real-time loop (u(k) from e(k)).
+
+Randomness follows :func:`tractionlab.trial_draws` exactly (the draws of each run come from
+``numpy.random.default_rng(seed)`` in the documented order).
+
+Why numba and not batch vectorisation: a trial is a recursion over 6000 samples with two states;
+numpy on a batch axis pays an interpreter round trip per sample and operation (about 1 us), which
+only amortises over thousands of runs and never reaches a single run's needs. A compiled loop
+runs one sample in tens of nanoseconds (what compiled C does, see ``benchmarks/run.py``) and the
+batch is split over cores with ``prange``; inside a core several runs are interleaved ("lanes") so
+that the CPU overlaps their independent dependency chains (sin and tanh latency dominate).
+
+Compilation: the kernels are compiled on first use and cached on disk (numba's ``cache=True``,
+in ``__pycache__`` next to this file, or in ``NUMBA_CACHE_DIR`` if that is set, e.g. on a
+read-only install or in CI). :func:`warm_up` compiles everything ahead and returns the time taken.
+"""
+
+from __future__ import annotations
+
+import math
+import resource
+import time
+import tracemalloc
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+from numba import njit, prange
+
+from tractionlab import _validation as v
+from tractionlab._validation import ValidationError
+from tractionlab.ilc import CILC, PID, LearningGuard, LearningMemory, LinearFeedback, NoFeedback
+from tractionlab.systems import Reference, RobotPlant
+from tractionlab.trials import TrialResults, trial_draws
+
+__all__ = [
+    "BatchResult",
+    "FastStep",
+    "FastStepper",
+    "NotCoveredError",
+    "fast_stepper",
+    "run_batch",
+    "run_trials_fast",
+    "warm_up",
+]
+
+# Feedback kinds of the kernel.
+_FB_NONE, _FB_LINEAR, _FB_PID = 0, 1, 2
+# Integrators of the kernel.
+_EULER, _RK4 = 0, 1
+# Columns of the per-run plant parameter row.
+_P_INERTIA, _P_MGS, _P_VISC, _P_COUL, _P_CV, _P_BIAS = range(6)
+_N_PLANT = 6
+# Columns of the per-run feedback row: linear (L2[0], L2[1], L3[0], L3[1]),
+# PID (kp0, kp1, ki0, ki1, kd0, kd1, dt, u_max).
+_N_FB = 8
+# Columns of the per-run guard row: (on, patience, weight0, weight1).
+_N_GUARD = 4
+# Runs interleaved per core: the CPU overlaps their dependency chains.
+_LANES = 4
+
+
+class NotCoveredError(ValidationError):
+    """A configuration the fast core does not cover; use :func:`tractionlab.run_trials` for it."""
+
+
+# =============================================================================================
+# The compiled kernel
+# =============================================================================================
+@njit(cache=True, inline="always")
+def _accel(td_t, g, w, u, prm):  # pragma: no cover - compiled
+    """``(u - G(gamma) - T_d) / I`` (LegPlant.acceleration), with the time term of T_d given."""
+    gravity = -prm[_P_MGS] * math.sin(g)
+    td = prm[_P_VISC] * w + prm[_P_COUL] * math.tanh(w / prm[_P_CV]) + prm[_P_BIAS] + td_t
+    return (u - gravity - td) / prm[_P_INERTIA]
+
+
+@njit(cache=True)
+def _run_lanes(
+    lanes,
+    method,
+    substeps,
+    dt,
+    y_d,
+    x_nom,
+    x0e,
+    noise,
+    draw_idx,
+    td_tab,
+    td_idx,
+    w_add,
+    w_idx,
+    plant,
+    L_tab,
+    lam_tab,
+    gain_idx,
+    fb_kind,
+    fb,
+    guard,
+    u_f,
+    best_u_f,
+    best_score,
+    last_score,
+    growth,
+    stopped,
+    keep_full,
+    xs,
+    us,
+    ufs,
+    ubs,
+    stop_out,
+    mse,
+    tmse,
+    maxe,
+    e_last,
+    ub_last,
+):  # pragma: no cover - compiled
+    """All trials of the runs ``lanes`` (interleaved), in place.
+
+    Per run ``b`` (global index): ``x_nom[b]``, draws ``x0e[draw_idx[b]]`` ``(T, 2)`` and
+    ``noise[draw_idx[b]]`` ``(T, N+1, 2)``, time term of ``T_d`` ``td_tab[td_idx[b]]``
+    ``(N, substeps, 3)``, additive ``w_add[w_idx[b]]`` ``(N, 2)`` (``w_idx < 0``: none), plant row,
+    gains ``L_tab[gain_idx[b]]`` ``(N, 2)``, ``lam_tab[gain_idx[b]]`` ``(N,)``, feedback, guard,
+    learning memory (updated in place). Outputs are indexed by ``b``: the trajectories
+    ``xs, us, ufs, ubs`` and the last trial's ``e_last, ub_last`` only if ``keep_full``, the
+    summaries ``mse, tmse, maxe`` only if not (the caller computes them from the trajectories).
+    """
+    nl = lanes.shape[0]
+    T = x0e.shape[1]
+    N = y_d.shape[0] - 1
+    h = dt / substeps
+    g = np.empty(nl)
+    w = np.empty(nl)
+    z = np.zeros((nl, 3))
+    e = np.empty((nl, N + 1, 2))
+    ub = np.empty((nl, N))
+    for i in range(T):
+        for j in range(nl):
+            b = lanes[j]
+            d = draw_idx[b]
+            g[j] = x_nom[b, 0] + x0e[d, i, 0]
+            w[j] = x_nom[b, 1] + x0e[d, i, 1]
+            z[j, 0] = 0.0
+            z[j, 1] = 0.0
+            z[j, 2] = 0.0
+        for k in range(N):
+            for j in range(nl):
+                b = lanes[j]
+                d = draw_idx[b]
+                prm = plant[b]
+                gk = g[j]
+                wk = w[j]
+                if keep_full:
+                    xs[b, i, k, 0] = gk
+                    xs[b, i, k, 1] = wk
+                e0 = y_d[k, 0] - (gk + noise[d, i, k, 0])
+                e1 = y_d[k, 1] - (wk + noise[d, i, k, 1])
+                e[j, k, 0] = e0
+                e[j, k, 1] = e1
+                # feedback u_b (eq. 18 / 50 / PID)
+                kind = fb_kind[b]
+                f = fb[b]
+                if kind == 1:
+                    u_b = z[j, 0] + (e0 * f[0] + e1 * f[1])
+                    z[j, 0] = e0 * f[2] + e1 * f[3]
+                elif kind == 2:
+                    raw = (e0 * f[0] + e1 * f[1]) + z[j, 0] + ((e0 - z[j, 1]) * f[4] + (e1 - z[j, 2]) * f[5]) / f[6]
+                    umax = f[7]
+                    u_b = min(max(raw, -umax), umax)
+                    d_int = f[6] * (e0 * f[2] + e1 * f[3])
+                    windup = (raw > umax and d_int > 0.0) or (raw < -umax and d_int < 0.0)
+                    if not windup:
+                        z[j, 0] = z[j, 0] + d_int
+                    else:
+                        z[j, 0] = z[j, 0] + 0.0
+                    z[j, 1] = e0
+                    z[j, 2] = e1
+                else:
+                    u_b = 0.0
+                uf = u_f[b, k]
+                u = uf + u_b
+                ub[j, k] = u_b
+                if keep_full:
+                    us[b, i, k] = u
+                    ufs[b, i, k] = uf
+                    ubs[b, i, k] = u_b
+                # plant (RobotPlant.step: LegPlant.euler_step / rk4_step)
+                tab = td_tab[td_idx[b], k]
+                if method == 0:
+                    a = _accel(tab[0, 0], gk, wk, u, prm)
+                    gn = gk + dt * wk
+                    wn = wk + dt * a
+                else:
+                    gn = gk
+                    wn = wk
+                    for s in range(substeps):
+                        r = tab[s]
+                        k1g = wn
+                        k1w = _accel(r[0], gn, wn, u, prm)
+                        k2g = wn + 0.5 * h * k1w
+                        k2w = _accel(r[1], gn + 0.5 * h * k1g, k2g, u, prm)
+                        k3g = wn + 0.5 * h * k2w
+                        k3w = _accel(r[1], gn + 0.5 * h * k2g, k3g, u, prm)
+                        k4g = wn + h * k3w
+                        k4w = _accel(r[2], gn + h * k3g, k4g, u, prm)
+                        gn = gn + (h / 6.0) * (k1g + 2.0 * k2g + 2.0 * k3g + k4g)
+                        wn = wn + (h / 6.0) * (k1w + 2.0 * k2w + 2.0 * k3w + k4w)
+                wi = w_idx[b]
+                if wi >= 0:
+                    gn = gn + w_add[wi, k, 0]
+                    wn = wn + w_add[wi, k, 1]
+                g[j] = gn
+                w[j] = wn
+        # end of the trial: last sample, summaries, learning (eq. 17) and the guard
+        for j in range(nl):
+            b = lanes[j]
+            d = draw_idx[b]
+            if keep_full:
+                xs[b, i, N, 0] = g[j]
+                xs[b, i, N, 1] = w[j]
+            e[j, N, 0] = y_d[N, 0] - (g[j] + noise[d, i, N, 0])
+            e[j, N, 1] = y_d[N, 1] - (w[j] + noise[d, i, N, 1])
+            if not keep_full:
+                s0 = 0.0
+                s1 = 0.0
+                t0 = 0.0
+                t1 = 0.0
+                m0 = 0.0
+                m1 = 0.0
+                for k in range(N + 1):
+                    a0 = e[j, k, 0]
+                    a1 = e[j, k, 1]
+                    s0 += a0 * a0
+                    s1 += a1 * a1
+                    c0 = a0 + noise[d, i, k, 0]
+                    c1 = a1 + noise[d, i, k, 1]
+                    t0 += c0 * c0
+                    t1 += c1 * c1
+                    m0 = max(m0, abs(a0))
+                    m1 = max(m1, abs(a1))
+                mse[b, i, 0] = s0 / (N + 1)
+                mse[b, i, 1] = s1 / (N + 1)
+                tmse[b, i, 0] = t0 / (N + 1)
+                tmse[b, i, 1] = t1 / (N + 1)
+                maxe[b, i, 0] = m0
+                maxe[b, i, 1] = m1
+            Lb = L_tab[gain_idx[b]]
+            lb = lam_tab[gain_idx[b]]
+            gd = guard[b]
+            if gd[0] == 0.0:
+                for k in range(N):
+                    u_f[b, k] = u_f[b, k] + (Lb[k, 0] * e[j, k + 1, 0] + Lb[k, 1] * e[j, k + 1, 1]) + lb[k] * ub[j, k]
+            else:
+                acc = 0.0
+                for k in range(1, N + 1):
+                    a0 = e[j, k, 0] * gd[2]
+                    a1 = e[j, k, 1] * gd[3]
+                    acc += a0 * a0 + a1 * a1
+                score = math.sqrt(acc / (2.0 * N))
+                if score < best_score[b]:
+                    best_score[b] = score
+                    for k in range(N):
+                        best_u_f[b, k] = u_f[b, k]
+                if score > last_score[b]:
+                    growth[b] += 1
+                else:
+                    growth[b] = 0
+                last_score[b] = score
+                if growth[b] >= gd[1]:
+                    stopped[b] = True
+                if stopped[b]:
+                    for k in range(N):
+                        u_f[b, k] = best_u_f[b, k]
+                else:
+                    for k in range(N):
+                        u_f[b, k] = (
+                            u_f[b, k] + (Lb[k, 0] * e[j, k + 1, 0] + Lb[k, 1] * e[j, k + 1, 1]) + lb[k] * ub[j, k]
+                        )
+            stop_out[b, i] = stopped[b]
+            if i == T - 1 and keep_full:
+                for k in range(N + 1):
+                    e_last[b, k, 0] = e[j, k, 0]
+                    e_last[b, k, 1] = e[j, k, 1]
+                for k in range(N):
+                    ub_last[b, k] = ub[j, k]
+
+
+@njit(cache=True, parallel=True, nogil=True)
+def _run_groups(
+    groups,
+    method,
+    substeps,
+    dt,
+    y_d,
+    x_nom,
+    x0e,
+    noise,
+    draw_idx,
+    td_tab,
+    td_idx,
+    w_add,
+    w_idx,
+    plant,
+    L_tab,
+    lam_tab,
+    gain_idx,
+    fb_kind,
+    fb,
+    guard,
+    u_f,
+    best_u_f,
+    best_score,
+    last_score,
+    growth,
+    stopped,
+    keep_full,
+    xs,
+    us,
+    ufs,
+    ubs,
+    stop_out,
+    mse,
+    tmse,
+    maxe,
+    e_last,
+    ub_last,
+):  # pragma: no cover - compiled
+    """Many runs: the groups of lanes (rows of ``groups``, -1 padded) spread over the cores."""
+    for q in prange(groups.shape[0]):
+        row = groups[q]
+        nl = 0
+        for j in range(row.shape[0]):
+            if row[j] >= 0:
+                nl += 1
+        _run_lanes(
+            row[:nl], method, substeps, dt, y_d, x_nom, x0e, noise, draw_idx, td_tab, td_idx, w_add, w_idx,
+            plant, L_tab, lam_tab, gain_idx, fb_kind, fb, guard, u_f, best_u_f, best_score, last_score,
+            growth, stopped, keep_full, xs, us, ufs, ubs, stop_out, mse, tmse, maxe, e_last, ub_last,
+        )  # fmt: skip
+
+
+# =============================================================================================
+# Packing the objects into the kernel's arrays
+# =============================================================================================
+def _not_covered(field_name: str, value: Any, what: str) -> NotCoveredError:
+    return NotCoveredError(field_name, value, f"{what} (the fast core covers RobotPlant with CILC; use run_trials)")
+
+
+@dataclass(frozen=True, eq=False)
+class _PlantSpec:
+    method: int
+    substeps: int
+    dt: float
+    row: np.ndarray
+    td_key: tuple[float, float, float]
+
+
+def _plant_spec(system: Any) -> _PlantSpec:
+    if not isinstance(system, RobotPlant):
+        raise _not_covered("system", system, "a tractionlab.RobotPlant")
+    lp = system.plant
+    dist = lp.disturbance
+    row = np.array(
+        [lp.robot.inertia, lp._mgd_sin_alpha, dist.viscous, dist.coulomb, dist.coulomb_velocity, dist.bias],
+        dtype=float,
+    )
+    method = _EULER if system.method == "euler" else _RK4
+    substeps = 1 if method == _EULER else int(system.substeps)
+    return _PlantSpec(method, substeps, float(system.dt), row, (dist.amplitude, dist.frequency, dist.phase))
+
+
+def _time_table(spec: _PlantSpec, n: int) -> np.ndarray:
+    """``amplitude sin(2 pi f t + phase)`` at every time LegPlant evaluates it, ``(N, substeps, 3)``.
+
+    The times are those of :meth:`LegPlant.rk4_step` called at ``t = k dt`` (``tj``,
+    ``tj + h / 2``, ``tj + h`` with ``tj = t + j h``, ``h = dt / substeps``), computed with the
+    same expressions, so the table holds the very numbers the reference computes.
+    """
+    amp, freq, phase = spec.td_key
+    dt = spec.dt
+    t = np.arange(n) * dt
+    if spec.method == _EULER:
+        times = t[:, None, None] * np.ones((1, 1, 3))
+    else:
+        h = dt / spec.substeps
+        # the same float expressions: tj = t + j * h, then tj + 0.5 * h and tj + h
+        tj = np.empty((n, spec.substeps))
+        for j in range(spec.substeps):
+            tj[:, j] = t + j * h
+        times = np.stack([tj, tj + 0.5 * h, tj + h], axis=-1)
+    return amp * np.sin(2.0 * math.pi * freq * times + phase)
+
+
+@dataclass(frozen=True, eq=False)
+class _ControllerSpec:
+    L: np.ndarray  # (N, 2)
+    lam: np.ndarray  # (N,)
+    kind: int
+    fb: np.ndarray  # (_N_FB,)
+    guard: np.ndarray  # (_N_GUARD,)
+
+
+def _controller_spec(controller: Any, n: int, m: int, r: int) -> _ControllerSpec:
+    if type(controller) is not CILC:
+        raise _not_covered("controller", controller, "a tractionlab.CILC")
+    if (m, r) != (2, 1):
+        raise _not_covered("controller", controller, "two outputs and one input (the robot)")
+    L, lam = controller.gains(n, m, r)
+    fb = np.zeros(_N_FB)
+    feedback = controller.feedback
+    if isinstance(feedback, NoFeedback):
+        kind = _FB_NONE
+    elif type(feedback) is LinearFeedback:
+        kind = _FB_LINEAR
+        fb[0:2] = feedback.L2[0]
+        fb[2:4] = feedback.L3[0]
+    elif type(feedback) is PID:
+        kind = _FB_PID
+        fb[0:2] = feedback.kp[0]
+        fb[2:4] = feedback.ki[0]
+        fb[4:6] = feedback.kd[0]
+        fb[6] = feedback.dt
+        fb[7] = feedback.u_max[0]
+    else:
+        raise _not_covered("controller.feedback", feedback, "LinearFeedback, PID or no feedback")
+    gd = np.zeros(_N_GUARD)
+    guard = controller.guard
+    if isinstance(guard, LearningGuard):
+        gd[0] = 1.0
+        gd[1] = guard.patience
+        weights = (1.0, 1.0) if guard.weights is None else guard.weights
+        if len(weights) != 2:
+            raise ValidationError("guard.weights", guard.weights, "2 weights (one per output)")
+        gd[2:4] = weights
+    return _ControllerSpec(L=np.ascontiguousarray(L[:, 0, :]), lam=np.ascontiguousarray(lam[:, 0, 0]), kind=kind,
+                           fb=fb, guard=gd)  # fmt: skip
+
+
+def _additive(disturbance: Any, n: int) -> np.ndarray | None:
+    if disturbance is None:
+        return None
+    if callable(disturbance):
+        arr = np.stack([np.asarray(disturbance(k), dtype=float) for k in range(n)])
+    else:
+        arr = v.finite_array("disturbance", disturbance)
+    if arr.shape != (n, 2):
+        raise ValidationError("disturbance", arr, f"w(0..N-1) of shape ({n}, 2) (or a function of k)")
+    return arr
+
+
+def _check_reference(reference: Any, spec: _PlantSpec) -> None:
+    if not isinstance(reference, Reference):
+        raise ValidationError("reference", reference, "a tractionlab.Reference")
+    if reference.m != 2:
+        raise ValidationError("reference.y_d", reference.y_d, "a reference with m = 2 outputs (gamma, gamma_dot)")
+
+
+def _c(arr: Any, dtype: Any = float) -> np.ndarray:
+    """A C-contiguous, writeable array (one kernel signature for every call: no recompilation)."""
+    out = np.ascontiguousarray(arr, dtype=dtype)
+    return out if out.flags.writeable else out.copy()
+
+
+@dataclass(frozen=True, eq=False)
+class _Runs:
+    """The per-run arrays of the kernel (everything but the random draws and the memory)."""
+
+    method: int
+    substeps: int
+    dt: float
+    x_nom: np.ndarray  # (B, 2)
+    td_tab: np.ndarray  # (n_td, N, substeps, 3)
+    td_idx: np.ndarray  # (B,)
+    w_add: np.ndarray  # (1, N, 2)
+    w_idx: np.ndarray  # (B,)
+    plant: np.ndarray  # (B, _N_PLANT)
+    L_tab: np.ndarray  # (n_ctrl, N, 2)
+    lam_tab: np.ndarray  # (n_ctrl, N)
+    gain_idx: np.ndarray  # (B,)
+    fb_kind: np.ndarray  # (B,)
+    fb: np.ndarray  # (B, _N_FB)
+    guard: np.ndarray  # (B, _N_GUARD)
+
+    @property
+    def size(self) -> int:
+        return self.x_nom.shape[0]
+
+    @classmethod
+    def build(
+        cls,
+        *,
+        spec: _PlantSpec,
+        controllers: Sequence[_ControllerSpec],
+        gain_idx: np.ndarray,
+        plants: Sequence[_PlantSpec],
+        plant_idx: np.ndarray,
+        x_nom: np.ndarray,
+        n: int,
+        w: np.ndarray | None,
+    ) -> _Runs:
+        for i, ps in enumerate(plants):
+            if (ps.method, ps.substeps, ps.dt) != (spec.method, spec.substeps, spec.dt):
+                raise _not_covered(f"systems[{i}]", ps, "plants of one integrator, substeps and dt in a batch")
+        td_keys: dict[tuple[float, float, float], int] = {}
+        tables = []
+        td_of_plant = np.empty(len(plants), dtype=np.int64)
+        for i, ps in enumerate(plants):
+            if ps.td_key not in td_keys:
+                td_keys[ps.td_key] = len(tables)
+                tables.append(_time_table(ps, n))
+            td_of_plant[i] = td_keys[ps.td_key]
+        B = x_nom.shape[0]
+        return cls(
+            method=spec.method,
+            substeps=spec.substeps,
+            dt=spec.dt,
+            x_nom=_c(x_nom),
+            td_tab=_c(np.stack(tables)),
+            td_idx=_c(td_of_plant[plant_idx], np.int64),
+            w_add=_c(np.zeros((1, n, 2)) if w is None else w[None]),
+            w_idx=np.full(B, -1 if w is None else 0, dtype=np.int64),
+            plant=_c(np.stack([ps.row for ps in plants])[plant_idx]),
+            L_tab=_c(np.stack([c.L for c in controllers])),
+            lam_tab=_c(np.stack([c.lam for c in controllers])),
+            gain_idx=_c(gain_idx, np.int64),
+            fb_kind=_c(np.array([c.kind for c in controllers], dtype=np.int64)[gain_idx], np.int64),
+            fb=_c(np.stack([c.fb for c in controllers])[gain_idx]),
+            guard=_c(np.stack([c.guard for c in controllers])[gain_idx]),
+        )
+
+    def take(self, idx: np.ndarray) -> _Runs:
+        """The runs ``idx`` (a chunk of a batch)."""
+        return _Runs(
+            method=self.method, substeps=self.substeps, dt=self.dt, x_nom=_c(self.x_nom[idx]),
+            td_tab=self.td_tab, td_idx=_c(self.td_idx[idx], np.int64), w_add=self.w_add,
+            w_idx=_c(self.w_idx[idx], np.int64), plant=_c(self.plant[idx]), L_tab=self.L_tab,
+            lam_tab=self.lam_tab, gain_idx=_c(self.gain_idx[idx], np.int64), fb_kind=_c(self.fb_kind[idx], np.int64),
+            fb=_c(self.fb[idx]), guard=_c(self.guard[idx]),
+        )  # fmt: skip
+
+
+@dataclass(frozen=True, eq=False)
+class _Outputs:
+    u_f: np.ndarray
+    best_u_f: np.ndarray
+    best_score: np.ndarray
+    last_score: np.ndarray
+    growth: np.ndarray
+    stopped: np.ndarray
+    stop_out: np.ndarray
+    xs: np.ndarray
+    us: np.ndarray
+    ufs: np.ndarray
+    ubs: np.ndarray
+    mse: np.ndarray
+    tmse: np.ndarray
+    maxe: np.ndarray
+    e_last: np.ndarray
+    ub_last: np.ndarray
+
+
+def _groups(size: int, lanes: int) -> np.ndarray:
+    n_groups = -(-size // lanes)
+    out = np.full((n_groups, lanes), -1, dtype=np.int64)
+    out.reshape(-1)[:size] = np.arange(size)
+    return out
+
+
+def _simulate(
+    runs: _Runs,
+    y_d: np.ndarray,
+    x0e: np.ndarray,
+    noise: np.ndarray,
+    draw_idx: np.ndarray,
+    trials: int,
+    *,
+    keep_full: bool,
+    memory: LearningMemory | None = None,
+    lanes: int = _LANES,
+) -> _Outputs:
+    """Run the kernel on ``runs`` (fresh memories, or ``memory`` for a single run)."""
+    B, n = runs.size, y_d.shape[0] - 1
+    if memory is None:
+        u_f = np.zeros((B, n))
+        best_u_f = np.zeros((B, n))
+        best_score = np.full(B, np.inf)
+        last_score = np.full(B, np.inf)
+        growth = np.zeros(B, dtype=np.int64)
+        stopped = np.zeros(B, dtype=np.bool_)
+    else:
+        u_f = _c(memory.u_f[:, 0][None])
+        best_u_f = _c(memory.best_u_f[:, 0][None])
+        best_score = _c(np.reshape(memory.best_score, (1,)))
+        last_score = _c(np.reshape(memory.last_score, (1,)))
+        growth = _c(np.reshape(memory.growth, (1,)), np.int64)
+        stopped = _c(np.reshape(memory.stopped, (1,)), np.bool_)
+    if keep_full:
+        xs = np.empty((B, trials, n + 1, 2))
+        us, ufs, ubs = (np.empty((B, trials, n)) for _ in range(3))
+        mse = tmse = maxe = np.empty((0, 0, 0))
+        e_last, ub_last = np.empty((B, n + 1, 2)), np.empty((B, n))
+    else:
+        xs = np.empty((0, 0, 0, 0))
+        us = ufs = ubs = np.empty((0, 0, 0))
+        mse, tmse, maxe = (np.empty((B, trials, 2)) for _ in range(3))
+        e_last, ub_last = np.empty((0, 0, 2)), np.empty((0, 0))
+    stop_out = np.zeros((B, trials), dtype=np.bool_)
+    _run_groups(
+        _groups(B, lanes), runs.method, runs.substeps, runs.dt, _c(y_d), runs.x_nom, _c(x0e), _c(noise),
+        _c(draw_idx, np.int64), runs.td_tab, runs.td_idx, runs.w_add, runs.w_idx, runs.plant, runs.L_tab,
+        runs.lam_tab, runs.gain_idx, runs.fb_kind, runs.fb, runs.guard, u_f, best_u_f, best_score, last_score,
+        growth, stopped, keep_full, xs, us, ufs, ubs, stop_out, mse, tmse, maxe, e_last, ub_last,
+    )  # fmt: skip
+    return _Outputs(u_f, best_u_f, best_score, last_score, growth, stopped, stop_out, xs, us, ufs, ubs, mse, tmse,
+                    maxe, e_last, ub_last)  # fmt: skip
+
+
+# =============================================================================================
+# One run: the signature and result of run_trials
+# =============================================================================================
+def run_trials_fast(
+    system: RobotPlant,
+    controller: CILC,
+    reference: Reference,
+    trials: int,
+    *,
+    x0: Any = None,
+    x0_bound: Any = 0.0,
+    noise_bound: Any = 0.0,
+    disturbance: Any = None,
+    seed: int = 0,
+    memory: LearningMemory | None = None,
+    initial_error: bool = True,
+    noise: bool = True,
+    disturb: bool = True,
+) -> TrialResults:
+    """:func:`tractionlab.run_trials`, compiled: the same arguments, draws and result.
+
+    Parameters are those of :func:`tractionlab.run_trials` (see there); ``x0`` must be a single
+    initial state ``(2,)`` (for many runs use :func:`run_batch`).
+
+    Returns
+    -------
+    TrialResults
+        Equal to ``run_trials(...)`` on the same inputs to rounding (the tests check 1e-12).
+
+    Raises
+    ------
+    NotCoveredError
+        For a plant, controller or feedback the fast core does not cover (fall back to
+        :func:`tractionlab.run_trials`).
+    """
+    trials = v.integer("trials", trials, minimum=1)
+    spec = _plant_spec(system)
+    _check_reference(reference, spec)
+    n, p, m, r = reference.n_steps, 2, 2, 1
+    ctrl = _controller_spec(controller, n, m, r)
+    x_nom = reference.states(system.C)[0] if x0 is None else v.last_axis("x0", x0, p)
+    if x_nom.shape != (p,):
+        raise _not_covered("x0", x_nom, "a single initial state (2,); use run_batch for many runs")
+    if memory is None:
+        memory = controller.init_memory(n, m, r)
+    elif not isinstance(memory, LearningMemory):
+        raise ValidationError("memory", memory, "a tractionlab.LearningMemory or None")
+    if memory.batch_shape != () or memory.u_f.shape != (n, r) or memory.e_prev.shape[-1] != m:
+        raise ValidationError("memory", memory.u_f.shape, f"a memory for one run of N = {n}, r = {r}, m = {m}")
+    w = _additive(disturbance, n) if disturb else None
+    start = memory.trial
+    draws = trial_draws(seed, trials, p, m, n, x0_bound, noise_bound, start=start)
+    x0e = draws.x0_error if initial_error else np.zeros_like(draws.x0_error)
+    vnoise = draws.noise if noise else np.zeros_like(draws.noise)
+
+    runs = _Runs.build(
+        spec=spec, controllers=[ctrl], gain_idx=np.zeros(1, dtype=np.int64), plants=[spec],
+        plant_idx=np.zeros(1, dtype=np.int64), x_nom=x_nom[None], n=n, w=w,
+    )  # fmt: skip
+    out = _simulate(
+        runs, reference.y_d, x0e[None], vnoise[None], np.zeros(1, dtype=np.int64), trials, keep_full=True,
+        memory=memory,
+    )  # fmt: skip
+    xs, us, ufs, ubs, stop_out = out.xs, out.us, out.ufs, out.ubs, out.stop_out
+    u_f, best_u_f, best_score, last_score, growth, stopped = (
+        out.u_f, out.best_u_f, out.best_score, out.last_score, out.growth, out.stopped
+    )  # fmt: skip
+    e_last, ub_last = out.e_last, out.ub_last
+    if ctrl.guard[0] == 0.0:
+        new_memory = LearningMemory(u_f=u_f[0][:, None], e_prev=e_last[0], u_b_prev=ub_last[0][:, None],
+                                    trial=memory.trial + trials)  # fmt: skip
+    else:
+        new_memory = LearningMemory(
+            u_f=u_f[0][:, None], e_prev=e_last[0], u_b_prev=ub_last[0][:, None], trial=memory.trial + trials,
+            best_u_f=best_u_f[0][:, None], best_score=np.array(best_score[0]), last_score=np.array(last_score[0]),
+            growth=np.array(growth[0]), stopped=np.array(stopped[0]),
+        )  # fmt: skip
+    x_out = xs[0]
+    y_true = x_out @ np.asarray(system.C).T
+    y = y_true + vnoise
+    errors = reference.y_d - y
+    tracking = reference.y_d - y_true
+    mse = np.mean(errors**2, axis=-2)
+    return TrialResults(
+        t=reference.t.copy(),
+        x=x_out,
+        y=y,
+        errors=errors,
+        tracking_errors=tracking,
+        u=us[0][..., None],
+        u_f=ufs[0][..., None],
+        u_b=ubs[0][..., None],
+        mse=mse,
+        rms=np.sqrt(mse),
+        max_error=np.max(np.abs(errors), axis=-2),
+        tracking_mse=np.mean(tracking**2, axis=-2),
+        learning_stopped=stop_out[0],
+        memory=new_memory,
+        draws=draws,
+        x0=x_nom,
+        parameters={
+            "seed": seed,
+            "trials": trials,
+            "first_trial": start,
+            "x0_bound": np.broadcast_to(np.asarray(x0_bound, dtype=float), (p,)).tolist(),
+            "noise_bound": np.broadcast_to(np.asarray(noise_bound, dtype=float), (m,)).tolist(),
+            "initial_error": initial_error,
+            "noise": noise,
+            "disturb": disturb and w is not None,
+            "dt": reference.dt,
+            "n_steps": n,
+        },
+    )
+
+
+# =============================================================================================
+# Many runs
+# =============================================================================================
+@dataclass(frozen=True, eq=False)
+class BatchResult:
+    """Per-trial summaries (and, with ``keep="full"``, the trajectories) of a batch of runs.
+
+    ``B`` is the number of runs, ``T`` the trials per run, ``N`` the steps per trial.
+
+    Attributes
+    ----------
+    mse : numpy.ndarray
+        Mean square of the errors ``e = y_d - y`` over ``k = 0..N`` per output (what
+        :attr:`TrialResults.mse` holds), ``(B, T, 2)``.
+    tracking_mse : numpy.ndarray
+        Mean square of ``y_d - C X`` (without the noise), ``(B, T, 2)``.
+    max_error : numpy.ndarray
+        ``max_k |e|`` per output, ``(B, T, 2)``.
+    learning_stopped : numpy.ndarray
+        True after a trial where the learning guard had stopped learning, ``(B, T)``.
+    x : numpy.ndarray or None
+        States ``(B, T, N + 1, 2)`` with ``keep="full"``, else None.
+    u, u_f, u_b : numpy.ndarray or None
+        Input, feedforward, feedback ``(B, T, N, 1)`` with ``keep="full"``, else None.
+    seeds : numpy.ndarray
+        The seed of each run, ``(B,)``.
+    wall_time : float
+        Wall time of the simulation, s (packing, draws and kernel).
+    peak_memory : int
+        Peak of the memory traced by :mod:`tracemalloc` during the call, bytes (numpy arrays:
+        draws, tables, outputs), if ``trace_memory``; else -1.
+    max_rss : int
+        The process's peak resident set size after the call (``resource.getrusage``), bytes.
+    parameters : dict
+        Trials, steps, chunk size, ``keep``, bounds.
+    """
+
+    mse: np.ndarray
+    tracking_mse: np.ndarray
+    max_error: np.ndarray
+    learning_stopped: np.ndarray
+    x: np.ndarray | None
+    u: np.ndarray | None
+    u_f: np.ndarray | None
+    u_b: np.ndarray | None
+    seeds: np.ndarray
+    wall_time: float
+    peak_memory: int
+    max_rss: int
+    parameters: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def size(self) -> int:
+        """Number of runs ``B``."""
+        return self.mse.shape[0]
+
+    def mse_reduction(self, output: int = 0) -> np.ndarray:
+        """``mse[first trial] / mse[last trial]`` of one output per run, ``(B,)``."""
+        return self.mse[:, 0, output] / self.mse[:, -1, output]
+
+
+def _as_list(name: str, value: Any, kind: type | tuple[type, ...]) -> list[Any]:
+    if isinstance(value, kind):
+        return [value]
+    if isinstance(value, str | bytes) or not isinstance(value, Sequence):
+        raise ValidationError(name, value, "one object or a sequence of them (one per run)")
+    if len(value) == 0:
+        raise ValidationError(name, value, "at least one")
+    return list(value)
+
+
+def _unique(objs: list[Any], make: Any) -> tuple[list[Any], np.ndarray]:
+    """Pack each distinct object once (by identity); the index of each run's pack."""
+    ids: dict[int, int] = {}
+    packs: list[Any] = []
+    idx = np.empty(len(objs), dtype=np.int64)
+    for i, o in enumerate(objs):
+        if id(o) not in ids:
+            ids[id(o)] = len(packs)
+            packs.append(make(i, o))
+        idx[i] = ids[id(o)]
+    return packs, idx
+
+
+def _max_rss() -> int:
+    return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024
+
+
+def run_batch(
+    systems: RobotPlant | Sequence[RobotPlant],
+    controllers: CILC | Sequence[CILC],
+    reference: Reference,
+    trials: int,
+    *,
+    seeds: int | Sequence[int] = 0,
+    x0: Any = None,
+    x0_bound: Any = 0.0,
+    noise_bound: Any = 0.0,
+    disturbance: Any = None,
+    initial_error: bool = True,
+    noise: bool = True,
+    keep: Literal["summary", "full"] = "summary",
+    chunk: int = 64,
+    trace_memory: bool = False,
+) -> BatchResult:
+    """Many independent runs at once (gains, patients, seeds), over all CPU cores.
+
+    Run ``b`` is ``run_trials(systems[b], controllers[b], reference, trials, seed=seeds[b], ...)``:
+    the same draws, the same numbers (to rounding). A single plant, controller or seed is used
+    for every run; the number of runs ``B`` is the longest sequence given.
+
+    Parameters
+    ----------
+    systems : RobotPlant or sequence of RobotPlant
+        The simulated plants (patients, disturbances); one integrator, ``substeps`` and ``dt``
+        for the whole batch.
+    controllers : CILC or sequence of CILC
+        The controllers (gains); eq. (17) with LinearFeedback (eq. 50), PID or no feedback.
+    reference : Reference
+        ``y_d (N + 1, 2)``.
+    trials : int
+        Trials per run.
+    seeds : int or sequence of int
+        The seed of each run (:func:`tractionlab.trial_draws`).
+    x0 : array_like, optional
+        Nominal initial states ``(2,)`` or ``(B, 2)``; default ``y_d(0)``.
+    x0_bound, noise_bound : float or array_like
+        ``b_x0``, ``b_v`` as in :func:`tractionlab.run_trials` (the same for every run).
+    disturbance : array_like or callable, optional
+        Additive ``w(k)`` ``(N, 2)``, the same in every run and trial.
+    initial_error, noise : bool
+        Switch the initial-state error or the output noise off (as in ``run_trials``).
+    keep : {"summary", "full"}
+        ``"summary"``: only the per-trial summaries, memory ``O(chunk)`` whatever ``B``;
+        ``"full"``: also the trajectories, ``B * T * (N + 1) * 5 * 8`` bytes.
+    chunk : int
+        Runs simulated per kernel call; the random draws of one chunk are held at a time
+        (``chunk * T * (N + 1) * 16`` bytes).
+    trace_memory : bool
+        Measure the peak of numpy's allocations with :mod:`tracemalloc` (slightly slower).
+
+    Returns
+    -------
+    BatchResult
+
+    Raises
+    ------
+    NotCoveredError
+        For a plant or controller the fast core does not cover.
+    """
+    t_start = time.perf_counter()
+    trials = v.integer("trials", trials, minimum=1)
+    chunk = v.integer("chunk", chunk, minimum=1)
+    if keep not in ("summary", "full"):
+        raise ValidationError("keep", keep, '"summary" or "full"')
+    sys_list = _as_list("systems", systems, RobotPlant)
+    ctrl_list = _as_list("controllers", controllers, CILC)
+    seed_list = [seeds] if isinstance(seeds, int | np.integer) else _as_list("seeds", seeds, (int, np.integer))
+    seed_arr = np.array([v.integer(f"seeds[{i}]", s, minimum=0) for i, s in enumerate(seed_list)], dtype=np.int64)
+    B = max(len(sys_list), len(ctrl_list), len(seed_arr))
+    for name, seq in (("systems", sys_list), ("controllers", ctrl_list), ("seeds", seed_arr)):
+        if len(seq) not in (1, B):
+            raise ValidationError(name, f"{len(seq)} items", f"1 or {B} items (one per run)")
+    sys_list = sys_list * B if len(sys_list) == 1 else sys_list
+    ctrl_list = ctrl_list * B if len(ctrl_list) == 1 else ctrl_list
+    seed_arr = np.broadcast_to(seed_arr, (B,)).copy()
+
+    if trace_memory:
+        was_tracing = tracemalloc.is_tracing()
+        if not was_tracing:
+            tracemalloc.start()
+        tracemalloc.reset_peak()
+        base = tracemalloc.get_traced_memory()[0]
+    try:
+        first = _plant_spec(sys_list[0])
+        _check_reference(reference, first)
+        n = reference.n_steps
+        plants, plant_idx = _unique(sys_list, lambda i, s: _plant_spec(s))
+        ctrls, gain_idx = _unique(ctrl_list, lambda i, c: _controller_spec(c, n, 2, 1))
+        if x0 is None:
+            x_nom = np.broadcast_to(reference.states(np.eye(2))[0], (B, 2))
+        else:
+            x_nom = v.last_axis("x0", x0, 2)
+            if x_nom.shape not in ((2,), (B, 2)):
+                raise ValidationError("x0", x_nom, f"an initial state (2,) or one per run ({B}, 2)")
+            x_nom = np.broadcast_to(x_nom, (B, 2))
+        w = _additive(disturbance, n)
+        runs = _Runs.build(spec=first, controllers=ctrls, gain_idx=gain_idx, plants=plants, plant_idx=plant_idx,
+                           x_nom=x_nom, n=n, w=w)  # fmt: skip
+        full = keep == "full"
+        shape3 = (B, trials, 2)
+        mse, tmse, maxe = (np.empty(shape3) for _ in range(3))
+        stop_all = np.zeros((B, trials), dtype=bool)
+        xs = np.empty((B, trials, n + 1, 2)) if full else None
+        us = ufs = ubs = None
+        if full:
+            us, ufs, ubs = (np.empty((B, trials, n, 1)) for _ in range(3))
+        for lo in range(0, B, chunk):
+            idx = np.arange(lo, min(B, lo + chunk))
+            uniq, inverse = np.unique(seed_arr[idx], return_inverse=True)
+            x0e = np.empty((len(uniq), trials, 2))
+            vn = np.empty((len(uniq), trials, n + 1, 2))
+            for q, s in enumerate(uniq):
+                d = trial_draws(int(s), trials, 2, 2, n, x0_bound, noise_bound)
+                x0e[q] = d.x0_error if initial_error else 0.0
+                vn[q] = d.noise if noise else 0.0
+                del d
+            out = _simulate(runs.take(idx), reference.y_d, x0e, vn, inverse.astype(np.int64), trials, keep_full=full)
+            stop_all[idx] = out.stop_out
+            if full:
+                y = out.xs + vn[inverse]
+                errors = reference.y_d - y
+                tracking = reference.y_d - out.xs
+                mse[idx] = np.mean(errors**2, axis=-2)
+                tmse[idx] = np.mean(tracking**2, axis=-2)
+                maxe[idx] = np.max(np.abs(errors), axis=-2)
+                xs[idx] = out.xs
+                us[idx] = out.us[..., None]
+                ufs[idx] = out.ufs[..., None]
+                ubs[idx] = out.ubs[..., None]
+            else:
+                mse[idx], tmse[idx], maxe[idx] = out.mse, out.tmse, out.maxe
+            del out, x0e, vn
+        peak = -1
+        if trace_memory:
+            peak = tracemalloc.get_traced_memory()[1] - base
+    finally:
+        if trace_memory and not was_tracing:
+            tracemalloc.stop()
+    return BatchResult(
+        mse=mse, tracking_mse=tmse, max_error=maxe, learning_stopped=stop_all, x=xs, u=us, u_f=ufs, u_b=ubs,
+        seeds=seed_arr, wall_time=time.perf_counter() - t_start, peak_memory=int(peak), max_rss=_max_rss(),
+        parameters={"trials": trials, "n_steps": n, "runs": B, "chunk": chunk, "keep": keep,
+                    "x0_bound": np.broadcast_to(np.asarray(x0_bound, dtype=float), (2,)).tolist(),
+                    "noise_bound": np.broadcast_to(np.asarray(noise_bound, dtype=float), (2,)).tolist(),
+                    "initial_error": initial_error, "noise": noise, "threads": _threads()},
+    )  # fmt: skip
+
+
+def _threads() -> int:
+    import numba
+
+    return int(numba.get_num_threads())
+
+
+# =============================================================================================
+# One controller step (a real-time loop)
+# =============================================================================================
+@njit(cache=True)
+def _control_step(kind, fb, u_f_k, e0, e1, z):  # pragma: no cover - compiled
+    """``u(k) = u_f(k) + u_b(k)`` and ``Z(k+1)`` (the kernel's feedback, one sample)."""
+    z_next = z.copy()
+    if kind == 1:
+        u_b = z[0] + (e0 * fb[0] + e1 * fb[1])
+        z_next[0] = e0 * fb[2] + e1 * fb[3]
+    elif kind == 2:
+        raw = (e0 * fb[0] + e1 * fb[1]) + z[0] + ((e0 - z[1]) * fb[4] + (e1 - z[2]) * fb[5]) / fb[6]
+        umax = fb[7]
+        u_b = min(max(raw, -umax), umax)
+        d_int = fb[6] * (e0 * fb[2] + e1 * fb[3])
+        if not ((raw > umax and d_int > 0.0) or (raw < -umax and d_int < 0.0)):
+            z_next[0] = z[0] + d_int
+        z_next[1] = e0
+        z_next[2] = e1
+    else:
+        u_b = 0.0
+    return u_f_k + u_b, u_b, z_next
+
+
+@dataclass(frozen=True)
+class FastStep:
+    """One compiled controller step: ``u(k)``, its parts and the next feedback state.
+
+    Attributes
+    ----------
+    u, u_f, u_b : float
+        Input ``u(k) = u_f(k) + u_b(k)`` (eq. 17), N m.
+    z : numpy.ndarray
+        The feedback state ``Z(k+1)`` (eq. 18), ``(3,)``.
+    """
+
+    u: float
+    u_f: float
+    u_b: float
+    z: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class FastStepper:
+    """The compiled step of a :class:`tractionlab.CILC` for the robot (r = 1, m = 2).
+
+    Explicit state: :meth:`start` gives ``Z(0) = 0``; :meth:`step` takes the feedforward of the
+    coming sample ``u_f(k)`` (from a :class:`LearningMemory`), the current error ``e(k)`` and
+    ``Z(k)`` and returns a :class:`FastStep`. Learning between trials is
+    :meth:`tractionlab.CILC.learn`, unchanged. Build it with :func:`fast_stepper`.
+    """
+
+    kind: int
+    fb: np.ndarray
+
+    def start(self) -> np.ndarray:
+        """``Z(0) = 0``, ``(3,)``."""
+        return np.zeros(3)
+
+    def step(self, u_f_k: float, e_k: Any, z: np.ndarray) -> FastStep:
+        """``u(k)`` from ``u_f(k)``, ``e(k) = (e1, e2)`` and ``Z(k)``."""
+        u, u_b, z_next = _control_step(self.kind, self.fb, float(u_f_k), float(e_k[0]), float(e_k[1]), z)
+        return FastStep(u=u, u_f=float(u_f_k), u_b=u_b, z=z_next)
+
+
+def fast_stepper(controller: CILC) -> FastStepper:
+    """A :class:`FastStepper` for ``controller`` (raises :class:`NotCoveredError` if not covered)."""
+    spec = _controller_spec(controller, 1, 2, 1)
+    stepper = FastStepper(kind=spec.kind, fb=spec.fb.copy())
+    stepper.step(0.0, (0.0, 0.0), stepper.start())  # compile (or load from the cache) now, not in the loop
+    return stepper
+
+
+def warm_up() -> float:
+    """Compile (or load from numba's cache) every kernel; returns the seconds it took.
+
+    The first call in a fresh environment compiles (tens of seconds on a small machine) and
+    writes the cache; later processes load it in well under a second.
+    """
+    import warnings
+
+    from tractionlab.dynamics import Disturbance, LegPlant
+    from tractionlab.robot import AnthropometryWarning, Robot
+    from tractionlab.systems import sine_reference
+
+    t0 = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", AnthropometryWarning)
+        robot = Robot.paper()
+    plant = RobotPlant(LegPlant(robot, alpha=0.5, disturbance=Disturbance(viscous=0.1)), method="euler")
+    ref = sine_reference(n_steps=4)
+    run_trials_fast(plant, CILC.paper(), ref, 1)
+    fast_stepper(CILC.paper())
+    return time.perf_counter() - t0
