@@ -203,3 +203,25 @@ def test_narrow_interval_when_the_limits_are_tight():
     assert hi == pytest.approx(robot.traction_force([120.0, 120.0], 0.0))
     want = np.linspace(0.0, 300.0, 31)
     assert np.array_equal(d.feasible, (want >= lo - 1e-9) & (want <= hi + 1e-9))
+
+
+@pytest.mark.parametrize("u", [0.0, 5.0, -5.0, -3000.0])
+def test_out_of_reach_torque_goes_to_the_nearest_reachable_torque(u):
+    """Cables on one side of the hip: the saturated torque is the nearest end of the torque interval.
+
+    (Regression: a small out-of-reach demand of one sign used to give the largest torque of that sign.)
+    """
+    robot = ROBOT.replace(anchor_1=(0.3, 1.3, 0.0), anchor_2=(0.6, 1.3, 0.0))
+    assert np.all(robot.jacobian(0.0) > 0.0)  # both cables on one side
+    vertices = np.array(
+        [[a, b] for a in (robot.tension_min, robot.tension_max) for b in (robot.tension_min, robot.tension_max)]
+    )
+    reach = robot.generalized_torque(vertices, 0.0)
+    lo, hi = reach.min(), reach.max()
+    assert not lo <= u <= hi
+    d = robot.tensions(u, 100.0, 0.0)
+    assert not bool(d.torque_feasible)
+    assert float(d.torque) == pytest.approx(np.clip(u, lo, hi))
+    who = str(d.binding)
+    cable = int(who.split()[1]) - 1
+    assert d.tensions[cable] == pytest.approx(robot.tension_max if who.endswith("max") else robot.tension_min)

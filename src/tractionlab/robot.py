@@ -704,11 +704,19 @@ class Robot:
         binding = np.where(feasible, "", np.where(t_want < lo, lo_who, hi_who))
         tau = tau_p + t[..., None] * n
         if np.any(~torque_ok):
-            # Largest torque of the demanded sign: the cable whose J_i has the opposite sign of
-            # u goes to its maximum, the other to its minimum.
-            pull = np.where((-jac * np.sign(u)[..., None]) > 0.0, self.tension_max, self.tension_min)
+            # The nearest torque the limits allow: the box of tensions maps onto an interval of
+            # torques; above its top, each cable goes to the limit that raises the torque, below
+            # its bottom to the one that lowers it. (For cables on opposite sides this is the
+            # largest torque of the demanded sign; for cables on one side it is not.)
+            per = -jac[..., None] * np.array([self.tension_min, self.tension_max])
+            direction = np.where(u > per.max(axis=-1).sum(axis=-1), 1.0, -1.0)
+            pull = np.where((-jac * direction[..., None]) > 0.0, self.tension_max, self.tension_min)
             tau = np.where(torque_ok[..., None], tau, pull)
-            sat_name = np.where(pull[..., 0] == self.tension_max, "cable 1 max", "cable 2 max")
+            sat_name = np.where(
+                pull[..., 0] == self.tension_max,
+                "cable 1 max",
+                np.where(pull[..., 1] == self.tension_max, "cable 2 max", "cable 1 min"),
+            )
             binding = np.where(torque_ok, binding, sat_name)
         tau = np.clip(tau, self.tension_min, self.tension_max)  # rounding only: tau is inside by construction
         if priority == "refuse" and not np.all(feasible):
