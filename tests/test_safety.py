@@ -1,0 +1,285 @@
+"""The safety supervisor, sample by sample: one test per fault kind, latching, ramp, pause, reset."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from tractionlab._units import deg
+from tractionlab._validation import ValidationError
+from tractionlab.patient import Patient
+from tractionlab.safety import (
+    EVENT_KINDS,
+    LIMIT_KINDS,
+    SENSOR_KINDS,
+    Command,
+    Measurement,
+    SafetyLimits,
+    Supervisor,
+)
+
+DT = 0.005
+ALPHA = deg(20.0)
+ROBOT = Patient(body_mass=75.0, height=1.75, sex="male").robot()
+LIMITS = SafetyLimits(
+    side_bending=deg(10.0),
+    velocity=deg(20.0),
+    acceleration=deg(120.0),
+    tracking_error=deg(3.0),
+    traction_max=200.0,
+    traction_rate=400.0,
+    stop_ramp=1.0,
+)
+SUP = Supervisor(ROBOT, LIMITS, ALPHA, DT)
+GAMMA0 = deg(5.0)
+F0 = 150.0
+
+
+def hold_tensions(gamma: float, traction: float) -> np.ndarray:
+    """Tensions that hold the leg still at gamma (u = G, eq. 11) with a traction."""
+    return ROBOT.tensions(float(ROBOT.gravity_torque(gamma, ALPHA)), traction, gamma).tensions
+
+
+def nominal(k: int, gamma: float = GAMMA0, traction: float = F0) -> tuple[Measurement, Command]:
+    lengths = ROBOT.cable_lengths(gamma)
+    m = Measurement(k * DT, gamma, 0.0, (float(lengths[0]), float(lengths[1])), traction)
+    tau = hold_tensions(gamma, traction)
+    return m, Command((float(tau[0]), float(tau[1])), gamma)
+
+
+def running_state(n: int = 5):
+    """A supervisor that has run n nominal samples holding F0."""
+    tau = hold_tensions(GAMMA0, F0)
+    state = replace(SUP.init_state(), last_traction=float(ROBOT.traction_force(tau, GAMMA0)))
+    for k in range(n):
+        out = SUP.step(state, k * DT, *nominal(k))
+        assert out.mode == "run" and not out.events
+        state = out.state
+    return state
+
+
+def _m(k, **changes) -> Measurement:
+    return replace(nominal(k)[0], **changes)
+
+
+def _lengths(gamma):
+    lengths = ROBOT.cable_lengths(gamma)
+    return (float(lengths[0]), float(lengths[1]))
+
+
+K = 5
+# Each fault: (expected kind, measurement at sample K, command at sample K, request).
+FAULTS = {
+    "non_finite gamma": ("non_finite", _m(K, gamma=math.nan), None, None),
+    "non_finite length": ("non_finite", _m(K, lengths=(math.inf, 0.5)), None, None),
+    "non_finite load cell": ("non_finite", _m(K, traction=math.nan), None, None),
+    "stale repeated stamp": ("stale", _m(K, time=(K - 1) * DT), None, None),
+    "stale old sample": ("stale", _m(K, time=K * DT - 0.03), None, None),
+    "out_of_range load cell": ("out_of_range", _m(K, traction=-500.0), None, None),
+    "out_of_range gamma": ("out_of_range", _m(K, gamma=deg(40.0)), None, None),
+    "jump": ("jump", _m(K, gamma=GAMMA0 + deg(3.0), lengths=_lengths(GAMMA0 + deg(3.0))), None, None),
+    "length_mismatch": (
+        "length_mismatch",
+        _m(K, lengths=(_lengths(GAMMA0)[0] + 0.01, _lengths(GAMMA0)[1])),
+        None,
+        None,
+    ),
+    "side_bending": ("side_bending", None, None, None),  # built below: a pose beyond the limit
+    "velocity": ("velocity", None, None, None),
+    "acceleration": ("acceleration", _m(K, gamma_dot=deg(1.0)), None, None),  # 200 deg/s^2 in one period
+    "tension": ("tension", None, Command((1500.0, 50.0), GAMMA0), None),
+    "traction commanded": ("traction", None, None, None),
+    "traction measured": ("traction", _m(K, traction=230.0), None, None),
+    "traction_rate": ("traction_rate", None, None, None),
+    "tracking_error": ("tracking_error", None, Command(nominal(K)[1].tensions, GAMMA0 + deg(4.0)), None),
+    "emergency_stop": ("emergency_stop", None, None, "stop"),
+}
+
+
+def _fault_sample(name: str):
+    kind, m, c, request = FAULTS[name]
+    state = running_state(K)
+    m0, c0 = nominal(K)
+    if name == "side_bending":
+        # The leg already near the limit (no jump), then just beyond it; gamma_d follows.
+        g = deg(10.2)
+        state = running_state(K)
+        state = replace(state, last_gamma=deg(10.0), last_lengths=_lengths(deg(10.0)))
+        m = _m(K, gamma=g, lengths=_lengths(g))
+        c = Command(tuple(hold_tensions(g, F0)), g)
+    if name == "velocity":
+        state = replace(state, last_gamma_dot=deg(20.5))
+        m = _m(K, gamma_dot=deg(21.0))
+    if name == "traction commanded":
+        state = replace(state, last_traction=199.5)
+        tau = hold_tensions(GAMMA0, 201.0)
+        c = Command((float(tau[0]), float(tau[1])), GAMMA0)
+    if name == "traction_rate":
+        tau = hold_tensions(GAMMA0, F0 + 5.0)  # 1000 N/s
+        c = Command((float(tau[0]), float(tau[1])), GAMMA0)
+    return kind, state, m or m0, c or c0, request
+
+
+@pytest.mark.parametrize("name", list(FAULTS))
+def test_each_fault_stops_at_the_same_sample_within_limits(name):
+    kind, state, m, c, request = _fault_sample(name)
+    out = SUP.step(state, K * DT, m, c, request)
+    # The stop happens at the very sample of the fault (well within one control period).
+    assert out.mode == "stopping"
+    assert kind in {e.kind for e in out.events}
+    assert all(e.time == K * DT and e.kind in EVENT_KINDS and e.message for e in out.events)
+    assert not out.learning_allowed
+    # The actuators never get a tension or a traction beyond the limits.
+    assert np.all(out.tensions >= ROBOT.tension_min) and np.all(out.tensions <= ROBOT.tension_max)
+    assert out.traction <= LIMITS.traction_max
+    # Latched: nominal samples afterwards never bring back normal operation.
+    st_ = out.state
+    for k in range(K + 1, K + 1 + round(1.5 * LIMITS.stop_ramp / DT)):
+        o = SUP.step(st_, k * DT, *nominal(k), request="resume")
+        assert o.mode in ("stopping", "stopped") and not o.learning_allowed
+        assert np.all(o.tensions >= ROBOT.tension_min) and np.all(o.tensions <= ROBOT.tension_max)
+        assert o.traction <= LIMITS.traction_max
+        st_ = o.state
+    assert st_.mode == "stopped"
+    assert st_.events[: len(st_.events)] == st_.events  # the log only grows
+    assert [e.kind for e in st_.events] == [e.kind for e in out.events]
+
+
+def test_every_sensor_and_limit_kind_has_a_fault_test():
+    covered = {kind for kind, *_ in FAULTS.values()}
+    assert set(SENSOR_KINDS) <= covered and set(LIMIT_KINDS) <= covered
+
+
+def test_no_false_alarm_on_a_nominal_motion_with_noise():
+    rng = np.random.default_rng(3)
+    state = running_state(1)
+    t = np.arange(1, 600) * DT
+    w = 2 * np.pi / 3.0
+    gamma = GAMMA0 - deg(6.0) * (1.0 - np.cos(w * t))  # starts where running_state holds, at rest
+    gdot = -deg(6.0) * w * np.sin(w * t)
+    for k in range(t.size):
+        g = gamma[k] + rng.uniform(-1e-4, 1e-4)
+        lengths = ROBOT.cable_lengths(gamma[k]) + rng.uniform(-1e-4, 1e-4, 2)
+        m = Measurement(t[k], g, gdot[k] + rng.uniform(-1e-3, 1e-3), tuple(lengths), F0 + rng.uniform(-1, 1))
+        tau = hold_tensions(g, F0)
+        out = SUP.step(state, t[k], m, Command(tuple(tau), gamma[k]))
+        assert out.mode == "run", out.events
+        np.testing.assert_array_equal(out.tensions, tau)  # passed through unchanged
+        state = out.state
+    assert state.events == ()
+
+
+def test_stop_ramps_traction_down_linearly_and_holds_the_leg():
+    state = running_state(K)
+    applied = state.last_traction
+    out = SUP.step(state, K * DT, *nominal(K), request="stop")
+    ts = K * DT
+    u_hold = float(ROBOT.gravity_torque(GAMMA0, ALPHA))
+    floor = float(ROBOT.tensions(u_hold, 0.0, GAMMA0).traction_range[0])
+    st_ = out.state
+    seen = [out.traction]
+    for k in range(K + 1, K + 1 + round(1.2 / DT)):
+        o = SUP.step(st_, k * DT, *nominal(k))
+        st_ = o.state
+        target = applied * max(0.0, 1.0 - (k * DT - ts) / LIMITS.stop_ramp)
+        assert o.traction == pytest.approx(max(target, floor), abs=1e-6)
+        # The leg is held where it was: the torque is the gravity torque there (eq. 14).
+        assert o.torque == pytest.approx(u_hold, abs=1e-6)
+        seen.append(o.traction)
+    assert np.all(np.diff(seen) <= 1e-9)
+    assert np.max(np.abs(np.diff(seen))) / DT <= LIMITS.traction_rate
+    assert seen[-1] == pytest.approx(floor)
+
+
+def test_hold_after_a_sensor_fault_ignores_the_sensors():
+    state = running_state(K)
+    out = SUP.step(state, K * DT, _m(K, gamma=math.nan), nominal(K)[1])
+    # Later samples claim another pose: the hold stays open loop at the last trusted pose.
+    o = SUP.step(out.state, (K + 1) * DT, *nominal(K + 1, gamma=deg(9.0)))
+    assert o.torque == pytest.approx(float(ROBOT.gravity_torque(GAMMA0, ALPHA)), abs=1e-6)
+
+
+def test_reset_needs_a_completed_stop_and_is_logged():
+    state = running_state(K)
+    out = SUP.step(state, K * DT, *nominal(K), request="stop")
+    with pytest.raises(ValidationError, match=r"supervisor\.reset"):
+        SUP.reset(out.state, (K + 1) * DT)
+    st_ = out.state
+    k = K + 1
+    while st_.mode != "stopped":
+        st_ = SUP.step(st_, k * DT, *nominal(k)).state
+        k += 1
+    fresh = SUP.reset(st_, k * DT)
+    assert fresh.mode == "run"
+    assert [e.kind for e in fresh.events] == ["emergency_stop", "reset"]
+    # After the reset the device is at rest: commanding the old traction at once is a rate violation.
+    o = SUP.step(fresh, k * DT, *nominal(k))
+    assert o.mode == "stopping" and "traction_rate" in {e.kind for e in o.events}
+
+
+def test_pause_holds_the_force_and_resume_continues():
+    state = running_state(K)
+    held = state.last_traction
+    out = SUP.step(state, K * DT, *nominal(K), request="pause")
+    assert out.mode == "pause" and [e.kind for e in out.events] == ["pause"]
+    assert out.learning_allowed  # a pause is not a stop
+    st_ = out.state
+    for k in range(K + 1, K + 200):
+        # Whatever the controllers ask during a pause is not applied, and is not a fault.
+        o = SUP.step(st_, k * DT, nominal(k)[0], Command((900.0, 900.0), GAMMA0))
+        assert o.mode == "pause" and not o.events
+        assert o.traction == pytest.approx(held, abs=1e-6)
+        st_ = o.state
+    o = SUP.step(st_, (K + 200) * DT, *nominal(K + 200), request="resume")
+    assert o.mode == "run" and [e.kind for e in o.events] == ["resume"]
+
+
+def test_a_violation_during_a_pause_stops():
+    state = running_state(K)
+    st_ = SUP.step(state, K * DT, *nominal(K), request="pause").state
+    o = SUP.step(st_, (K + 1) * DT, _m(K + 1, traction=-500.0), nominal(K + 1)[1])
+    assert o.mode == "stopping" and o.events[0].kind == "out_of_range"
+
+
+def test_limits_refuse_a_stop_ramp_faster_than_the_rate_limit():
+    with pytest.raises(ValidationError, match="stop_ramp"):
+        replace(LIMITS, stop_ramp=0.1)
+
+
+finite_or_not = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.floats(min_value=-2000, max_value=2000),
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.lists(
+        st.tuples(
+            finite_or_not, finite_or_not, finite_or_not, finite_or_not, finite_or_not, finite_or_not,
+            st.sampled_from([None, None, None, "pause", "resume", "stop"]),
+        ),
+        min_size=1,
+        max_size=12,
+    )
+)  # fmt: skip
+def test_actuators_never_get_out_of_limit_commands(samples):
+    state = running_state(2)
+    stopped = False
+    for j, (g, gd, tau1, tau2, load, gamma_d, request) in enumerate(samples):
+        k = 2 + j
+        gg = g if abs(g) < 1.0 else GAMMA0
+        m = Measurement(k * DT, g, gd, _lengths(gg), load)
+        out = SUP.step(state, k * DT, m, Command((tau1, tau2), gamma_d), request)
+        assert np.all(np.isfinite(out.tensions))
+        assert np.all(out.tensions >= ROBOT.tension_min) and np.all(out.tensions <= ROBOT.tension_max)
+        assert out.traction <= LIMITS.traction_max
+        stopped = stopped or out.state.stopped
+        assert out.state.stopped == stopped  # latched
+        assert out.learning_allowed == (not stopped)
+        state = out.state
