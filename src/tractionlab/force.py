@@ -382,6 +382,9 @@ def simulate_traction(
 ) -> TractionRun:
     """Run the traction-force loop and the CILC motion loop together, trial after trial.
 
+    Before each trial the device holds the leg at ``y_d(0)`` with the profile's first force
+    (steady tensions and spine); the trial then starts from ``y_d(0)`` plus the initial-state error.
+
     Each sample ``k`` of a trial: the motion controller gives ``u(k)`` from the measured error
     (eq. 17-18); the force controller gives the demanded cable traction; the tension
     distribution of ``robot`` (the controller's model, motion first) turns both into tensions
@@ -498,7 +501,12 @@ def simulate_traction(
         noise_j = draws.noise[j]
         meas_noise = cell_rng.uniform(-cell.noise, cell.noise, size=n)
         x = y_d[0] + draws.x0_error[j]
-        tau = np.full(2, true_robot.tension_min)
+        # The device holds the leg at the start pose with the profile's first force before the
+        # trial begins (steady tensions and spine); the initial-state error is the only offset.
+        hold0 = robot.tensions(
+            robot.gravity_torque(y_d[0, 0], alpha), f_set[0] + leg_axial_load(robot, y_d[0, 0], alpha), y_d[0, 0]
+        )
+        tau = np.clip(gain * hold0.tensions, 0.0, None)
         w0 = float(true_robot.traction_force(tau, x[0]) - leg_axial_load(true_robot, x[0], alpha, x[1]))
         z = np.array([w0 / spine.stiffness, 0.0])
         f_filt: float | None = None
