@@ -1,0 +1,295 @@
+"""Sessions: the plan check, the simulated loop, fault injection end to end, the record and the CLI."""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import csv
+import io
+import math
+import tomllib
+
+import numpy as np
+import pytest
+import tomli_w
+
+from tractionlab import cli
+from tractionlab._units import deg
+from tractionlab._validation import ValidationError
+from tractionlab.ilc import LearningMemory
+from tractionlab.prescription import parse_prescription
+from tractionlab.session import FAULT_KINDS, Fault, check_prescription, run_session
+
+BASE = {
+    "patient": {"body_mass": 70.0, "height": 1.70, "sex": "male"},
+    "limits": {
+        "side_bending_deg": 9.0,
+        "extension_deg": 20.0,
+        "velocity_deg_s": 25.0,
+        "acceleration_deg_s2": 180.0,
+        "tracking_error_deg": 3.0,
+    },
+    "motion": {"alpha_deg": 10.0, "type": "pendulum", "amplitude_deg": 8.0, "period_s": 3.0, "fade_in_s": 1.5},
+    "traction": {
+        "mode": "constant",
+        "set_force": 120.0,
+        "max_n": 160.0,
+        "ramp_up": 0.5,
+        "hold": 2.0,
+        "ramp_down": 0.5,
+        "rate_n_s": 300.0,
+    },
+    "session": {"trials": 2, "trial_duration_s": 3.0},
+    "safety": {"stop_ramp_s": 1.0},
+}
+
+
+def prescription(**changes):
+    d = copy.deepcopy(BASE)
+    for path, value in changes.items():
+        table, key = path.split("__")
+        d[table][key] = value
+    return parse_prescription(d)
+
+
+P = prescription()
+DT = P.session.dt
+
+
+@pytest.fixture(scope="module")
+def clean():
+    return run_session(P)
+
+
+@pytest.fixture(scope="module")
+def one_trial():
+    return run_session(P, trials=1)
+
+
+# ---------------------------------------------------------------------------- the check
+def test_check_passes_and_matches_closed_forms():
+    p = prescription(motion__fade_in_s=0.0)  # a pure sine: closed-form peaks
+    report = check_prescription(p)
+    items = {it.name: it for it in report.items}
+    assert report.ok
+    w = 2 * math.pi / 3.0
+    assert items["range of motion"].value == pytest.approx(8.0, rel=1e-3)
+    assert items["velocity"].value == pytest.approx(8.0 * w, rel=1e-6)
+    assert items["acceleration"].value == pytest.approx(8.0 * w * w, rel=1e-3)
+    # rho of eq. (19): |1 - l2 dt / I| with this patient's inertia.
+    assert report.rho == pytest.approx(abs(1.0 - 70.0 * DT / p.robot.inertia))
+    assert report.converges
+
+
+@pytest.mark.parametrize(
+    ("changes", "failing"),
+    [
+        ({"motion__amplitude_deg": 10.0}, "range of motion"),
+        ({"motion__period_s": 1.0, "motion__fade_in_s": 1.0}, "velocity"),
+        ({"safety__tension_max_n": 80.0}, "tensions along the plan"),
+        ({"traction__ramp_up": 0.1}, "traction rate"),
+        ({"gains__L": [100.0, 3000.0]}, "CILC convergence rho"),
+    ],
+)
+def test_check_reports_each_infeasibility_and_run_refuses(changes, failing):
+    d = copy.deepcopy(BASE)
+    for path, value in changes.items():
+        table, key = path.split("__")
+        d.setdefault(table, {})[key] = value
+    p = parse_prescription(d)
+    report = check_prescription(p)
+    bad = [it.name for it in report.items if not it.ok]
+    assert failing in bad and not report.ok
+    assert "NOT feasible" in report.text()
+    with pytest.raises(ValidationError, match=failing):
+        run_session(p)
+
+
+# ---------------------------------------------------------------------------- a clean session
+def test_clean_session_learns_and_stays_inside_limits(clean):
+    assert not clean.stopped and clean.events == ()
+    assert [tr.learned for tr in clean.trials] == [True, True]
+    assert clean.memory.trial == 2
+    assert clean.trials[1].mse < 0.7 * clean.trials[0].mse  # learning reduces the error (eq. 17)
+    for tr in clean.trials:
+        assert np.all(tr.tensions >= P.robot.tension_min) and np.all(tr.tensions <= P.robot.tension_max)
+        assert np.max(tr.traction_supervisor) <= P.traction.maximum
+        assert np.all(tr.mode == "run")
+        # The supervisor passed the distribution's tensions through unchanged.
+        np.testing.assert_array_equal(tr.tensions, tr.tensions_command)
+
+
+def test_trials_are_independent_of_the_ones_before(clean, one_trial):
+    np.testing.assert_array_equal(clean.trials[0].x, one_trial.trials[0].x)
+    np.testing.assert_array_equal(clean.memories[1].u_f, one_trial.memory.u_f)
+
+
+def test_plant_sees_only_the_supervisors_tensions(one_trial):
+    """Re-simulate the leg from the recorded applied tensions alone: the same trajectory."""
+    from tractionlab.dynamics import LegPlant
+
+    tr = one_trial.trials[0]
+    plant = LegPlant(P.robot, P.alpha, P.simulation.disturbance)
+    x = tr.x[0]
+    for k in range(tr.tensions.shape[0]):
+        u = float(P.robot.generalized_torque(tr.tensions[k], x[0]))
+        x = plant.rk4_step(k * DT, x, u, DT, 2)
+        np.testing.assert_allclose(x, tr.x[k + 1], rtol=0, atol=1e-12)
+
+
+# ---------------------------------------------------------------------------- fault injection
+FAULT_CASES = {
+    "non_finite": (1.0, None),
+    "stale": (1.0, None),
+    "out_of_range": (1.0, None),
+    "jump": (1.0, None),
+    "length_mismatch": (1.0, None),
+    "tension": (1.0, None),
+    "traction": (1.0, None),
+    "traction_rate": (1.0, 30.0),
+    "velocity": (1.35, -150.0),
+    "acceleration": (1.0, None),
+    "side_bending": (1.8, -40.0),
+    "tracking_error": (1.2, 40.0),
+}
+
+
+def test_every_fault_kind_is_tested():
+    assert set(FAULT_CASES) == set(FAULT_KINDS)
+
+
+def _first_visible(kind: str, tr, onset: int) -> int:
+    """The first sample at which the fault is visible in what the supervisor received (recomputed here)."""
+    lim, y = P.limits, tr.y
+    if kind == "traction":
+        f = np.array([
+            P.robot.traction_force(t, g) if np.all(np.isfinite(t)) else np.nan
+            for t, g in zip(tr.tensions_command, y[:-1, 0], strict=True)
+        ])  # fmt: skip
+        return int(np.flatnonzero(f > P.traction.maximum)[0])
+    if kind == "velocity":
+        return int(np.flatnonzero(np.abs(y[:, 1]) > lim.velocity)[0])
+    if kind == "acceleration":
+        a = np.abs(np.diff(y[:, 1])) / DT
+        return int(np.flatnonzero(a > lim.acceleration)[0]) + 1
+    if kind == "side_bending":
+        return int(np.flatnonzero(np.abs(y[:, 0]) > lim.side_bending)[0])
+    if kind == "tracking_error":
+        return int(np.flatnonzero(np.abs(tr.gamma_d - y[:, 0]) > lim.tracking_error)[0])
+    return onset
+
+
+@pytest.mark.parametrize("kind", list(FAULT_CASES))
+def test_fault_injection_stops_within_one_period_and_freezes_learning(kind, one_trial):
+    time, magnitude = FAULT_CASES[kind]
+    rec = run_session(P, faults=(Fault(kind, 1, time, magnitude),))
+    assert len(rec.trials) == 2  # the session ends with the faulty trial (a stop is latched)
+    first, faulty = rec.trials
+    assert not first.stopped and first.learned
+    assert faulty.stopped and not faulty.learned
+    onset = round(time / DT)
+    visible = _first_visible(kind, faulty, onset)
+    # The stop starts at the first sample where the fault is visible: within one control period.
+    assert onset <= visible <= faulty.stop_index <= visible + 1
+    if kind not in ("traction", "velocity", "side_bending", "tracking_error"):
+        assert faulty.stop_index - onset <= 1
+    t_stop = rec.trial_starts[1] + faulty.t[faulty.stop_index]
+    kinds_at_stop = {e.kind for e in faulty.events if e.time == pytest.approx(t_stop)}
+    assert kind in kinds_at_stop
+    # No commanded tension or traction beyond its limit at any sample, in any mode.
+    for tr in rec.trials:
+        assert np.all(tr.tensions >= P.robot.tension_min) and np.all(tr.tensions <= P.robot.tension_max)
+        assert np.max(tr.traction_supervisor) <= P.traction.maximum
+        # At the true pose (the supervisor knows the pose only to the sensor noise).
+        assert np.max(tr.traction) <= P.traction.maximum * 1.001
+    # The stop ramps the traction down to the least that holds the leg: one cable at its minimum
+    # (traction grows along the null space of J^T, where both tensions grow).
+    assert faulty.mode[-1] == "stopped"
+    assert np.min(faulty.tensions[-1]) == pytest.approx(P.robot.tension_min)
+    assert faulty.traction_supervisor[-1] < faulty.traction_supervisor[faulty.stop_index]
+    # The learning memory is unchanged by the faulty trial, and equals a run of the first trial alone.
+    assert rec.memory is rec.memories[1]
+    assert rec.memory.trial == 1
+    for name in ("u_f", "e_prev", "u_b_prev"):
+        np.testing.assert_array_equal(getattr(rec.memory, name), getattr(one_trial.memory, name))
+
+
+def test_reset_after_stop_continues_from_the_memory_before_the_fault():
+    rec = run_session(prescription(session__trials=3), faults=(Fault("tension", 1, 1.0),), reset_after_stop=True)
+    assert [tr.learned for tr in rec.trials] == [True, False, True]
+    np.testing.assert_array_equal(rec.memories[2].u_f, rec.memories[1].u_f)
+    assert rec.memory.trial == 2
+    assert [e.kind for e in rec.events] == ["tension", "reset"]
+
+
+# ---------------------------------------------------------------------------- the record and the CLI
+def test_record_folder_round_trip(tmp_path):
+    rec = run_session(P, faults=(Fault("jump", 1, 1.0),))
+    paths = rec.write(tmp_path / "rec")
+    names = sorted(p.name for p in paths)
+    assert names == ["events.csv", "memory.npz", "summary.toml", "trials.npz"]
+    summary = tomllib.loads((tmp_path / "rec" / "summary.toml").read_text())
+    assert summary["trials_run"] == 2 and summary["stopped"] is True
+    assert [t["learned"] for t in summary["trial"]] == [True, False]
+    with open(tmp_path / "rec" / "events.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["kind"] for r in rows] == [e.kind for e in rec.events]
+    mem = LearningMemory.load(tmp_path / "rec" / "memory.npz")
+    np.testing.assert_array_equal(mem.u_f, rec.memory.u_f)
+    data = np.load(tmp_path / "rec" / "trials.npz")
+    np.testing.assert_array_equal(data["trial1_tensions"], rec.trials[1].tensions)
+
+
+def test_record_to_an_unwritable_place_is_a_validation_error(tmp_path):
+    rec = run_session(P, trials=1)
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    with pytest.raises(ValidationError, match="out"):
+        rec.write(blocker / "sub")
+
+
+def _cli(args):
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        status = cli.main(args)
+    return status, out.getvalue(), err.getvalue()
+
+
+def test_cli_check_and_run(tmp_path):
+    d = copy.deepcopy(BASE)
+    d["session"]["trials"] = 1
+    path = tmp_path / "p.toml"
+    path.write_text(tomli_w.dumps(d))
+    status, out, _ = _cli(["check", str(path)])
+    assert status == 0 and "verdict: feasible" in out
+    status, out, err = _cli(["run", str(path), "--out", str(tmp_path / "rec")])
+    assert status == 0, err
+    assert (tmp_path / "rec" / "summary.toml").exists() and "learned" in out
+
+    d["motion"]["amplitude_deg"] = 12.0  # beyond this patient's side bending (9 deg)
+    path.write_text(tomli_w.dumps(d))
+    status, out, err = _cli(["run", str(path), "--out", str(tmp_path / "rec2")])
+    assert status == 1 and "FAIL range of motion" in out and not (tmp_path / "rec2").exists()
+
+    d["motion"]["amplitude_deg"] = "big"
+    path.write_text(tomli_w.dumps(d))
+    status, out, err = _cli(["run", str(path)])
+    assert status == 2
+    assert err.strip().splitlines() == [
+        "tractionlab run: error: motion.amplitude_deg: expected a finite real number, got 'big'"
+    ]
+
+
+def test_cli_run_trials_must_be_positive(tmp_path):
+    path = tmp_path / "p.toml"
+    path.write_text(tomli_w.dumps(BASE))
+    status, _, err = _cli(["run", str(path), "--trials", "0", "--out", str(tmp_path / "r")])
+    assert status == 2 and len(err.strip().splitlines()) == 1
+
+
+def test_fault_objects_are_validated():
+    with pytest.raises(ValidationError, match=r"fault\.kind"):
+        Fault("gremlin", 0, 1.0)
+    with pytest.raises(ValidationError, match=r"fault\.time"):
+        Fault("jump", 0, -1.0)
+    assert Fault("jump", 0, 1.0).value == deg(4.0)
