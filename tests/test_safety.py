@@ -204,6 +204,21 @@ def test_hold_after_a_sensor_fault_ignores_the_sensors():
     assert o.torque == pytest.approx(float(ROBOT.gravity_torque(GAMMA0, ALPHA)), abs=1e-6)
 
 
+def test_hold_after_a_gamma_sensor_jump_uses_the_cable_lengths():
+    state = running_state(K)
+    jumped = _m(K, gamma=GAMMA0 + deg(3.0))  # the lengths still say GAMMA0
+    out = SUP.step(state, K * DT, jumped, nominal(K)[1])
+    assert {"jump", "length_mismatch"} <= {e.kind for e in out.events}
+    # Next sample: the sensor still reads 3 deg too much, the lengths give the true pose 5.5 deg.
+    true = GAMMA0 + deg(0.5)
+    o = SUP.step(out.state, (K + 1) * DT, _m(K + 1, gamma=true + deg(3.0), lengths=_lengths(true)), nominal(K + 1)[1])
+    kp, kd = LIMITS.hold_gains
+    gdot = (true - GAMMA0) / DT  # from successive pose estimates
+    expected = float(ROBOT.gravity_torque(true, ALPHA)) + kp * (GAMMA0 - true) - kd * gdot
+    assert o.state.hold_estimate == pytest.approx(true, abs=1e-9)
+    assert o.torque == pytest.approx(expected, rel=1e-6)
+
+
 def test_reset_needs_a_completed_stop_and_is_logged():
     state = running_state(K)
     out = SUP.step(state, K * DT, *nominal(K), request="stop")

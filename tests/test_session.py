@@ -207,6 +207,10 @@ def test_fault_injection_stops_within_one_period_and_freezes_learning(kind, one_
     assert faulty.mode[-1] == "stopped"
     assert np.min(faulty.tensions[-1]) == pytest.approx(P.robot.tension_min)
     assert faulty.traction_supervisor[-1] < faulty.traction_supervisor[faulty.stop_index]
+    # The leg is held where the stop found it (the spasm faults keep pushing: not those).
+    if kind not in ("velocity", "side_bending", "tracking_error"):
+        k = faulty.stop_index
+        assert np.max(np.abs(faulty.x[k:, 0] - faulty.x[k, 0])) < deg(0.5)
     # The learning memory is unchanged by the faulty trial, and equals a run of the first trial alone.
     assert rec.memory is rec.memories[1]
     assert rec.memory.trial == 1

@@ -21,8 +21,9 @@ At every control period it checks
 
 Any violation starts a **protective stop** at the same sample: it is latched, the traction is
 ramped linearly from its last applied value down over ``stop_ramp`` seconds, the leg is held
-where it was (a PD hold with gravity compensation, eq. 11 with ``u = G``; open loop at the last
-trusted pose when the sensors are not trusted), and learning is frozen
+where it was (a PD hold with gravity compensation, eq. 11 with ``u = G``, fed back on the
+side-bending sensor, or on the pose the cable lengths give when that sensor is implausible, or
+open loop at the last pose when no sensor is fresh), and learning is frozen
 (``out.learning_allowed`` is False from then on). Only :meth:`Supervisor.reset`, after the ramp
 has ended, returns to normal operation. A **pause** (an operator request) instead holds the
 force and the leg, keeps checking, and ends with a ``"resume"`` request. Every event is logged
@@ -42,7 +43,7 @@ import numpy as np
 
 from tractionlab import _validation as v
 from tractionlab._units import deg, to_deg
-from tractionlab._validation import ValidationError
+from tractionlab._validation import KinematicsError, ValidationError
 from tractionlab.robot import Robot
 
 if TYPE_CHECKING:
@@ -253,6 +254,10 @@ class SupervisorState:
         Side bending held during a pause or stop, rad.
     hold_traction : float
         Traction held during a pause, N.
+    hold_estimate : float
+        The pose estimate of the hold, rad (NaN outside a hold).
+    hold_sample_time : float
+        Time stamp of the last sample the hold used, s.
     last_sample_time : float
         Time stamp of the last sample, s (-inf before the first).
     last_gamma : float
@@ -274,6 +279,8 @@ class SupervisorState:
     ramp_from: float = 0.0
     hold_gamma: float = math.nan
     hold_traction: float = 0.0
+    hold_estimate: float = math.nan
+    hold_sample_time: float = -math.inf
     last_sample_time: float = -math.inf
     last_gamma: float = math.nan
     last_gamma_dot: float = math.nan
@@ -647,10 +654,46 @@ class Supervisor:
         )
 
     # ------------------------------------------------------------------ holding
+    def _hold_pose(self, state: SupervisorState, m: Measurement) -> tuple[float, float, SupervisorState]:
+        """The pose a hold feeds back on: ``(gamma, gamma_dot, state)``.
+
+        The side-bending sensor if its sample is fresh, finite, in range and within ``jump`` of
+        the last estimate; else the pose the two cable lengths give (forward kinematics, eq. 5-6)
+        if they agree with each other and with the last estimate; else nothing new: the last
+        estimate with zero velocity (open loop).
+        """
+        lim = self.limits
+        est = state.hold_estimate if math.isfinite(state.hold_estimate) else state.hold_gamma
+        gamma: float | None = None
+        gdot = 0.0
+        if _finite(m.time) and float(m.time) > state.hold_sample_time:
+            if _finite(m.gamma) and abs(float(m.gamma)) <= lim.sensor_gamma and abs(float(m.gamma) - est) <= lim.jump:
+                gamma = float(m.gamma)
+                if _finite(m.gamma_dot) and abs(float(m.gamma_dot)) <= lim.sensor_velocity:
+                    gdot = float(m.gamma_dot)
+            elif _finite(m.lengths):
+                try:
+                    fk = self.robot.forward_kinematics(np.asarray(m.lengths, dtype=float).reshape(2))
+                except (KinematicsError, ValidationError, ValueError):
+                    fk = None
+                if fk is not None and float(fk.max_residual) <= lim.length_tolerance:
+                    if abs(float(fk.gamma) - est) <= lim.jump:
+                        gamma = float(fk.gamma)
+                        gdot = (gamma - est) / self.dt
+        if gamma is None:
+            return est, 0.0, replace(state, hold_estimate=est)
+        return gamma, gdot, replace(state, hold_estimate=gamma, hold_sample_time=float(m.time))
+
     def _hold(
         self, state: SupervisorState, t: float, m: Measurement, events: tuple[SafetyEvent, ...], *, stopping: bool
     ) -> SupervisorOutput:
-        """Tensions that hold the leg at ``state.hold_gamma`` with the traction of the stop or pause."""
+        """Tensions that hold the leg at ``state.hold_gamma`` with the traction of the stop or pause.
+
+        ``u = G(gamma) + Kp (hold_gamma - gamma) - Kd gamma_dot`` at the pose of
+        :meth:`_hold_pose`; the traction is the stop's ramp (or the pause's held force), never
+        below what that torque needs; if the result broke a limit, both cables go to
+        ``tension_min`` (the traction limit has priority over holding).
+        """
         lim, robot = self.limits, self.robot
         if stopping:
             frac = max(0.0, 1.0 - (t - state.stopped_at) / lim.stop_ramp)
@@ -659,11 +702,7 @@ class Supervisor:
                 state = replace(state, mode="stopped")
         else:
             target = state.hold_traction
-        sensor_ok = state.trusted and _finite([m.gamma, m.gamma_dot]) and abs(float(m.gamma)) <= lim.sensor_gamma
-        if sensor_ok:
-            gamma, gdot = float(m.gamma), float(m.gamma_dot)
-        else:
-            gamma, gdot = state.hold_gamma, 0.0
+        gamma, gdot, state = self._hold_pose(state, m)
         kp, kd = lim.hold_gains
         u = float(robot.gravity_torque(gamma, self.alpha)) + kp * (state.hold_gamma - gamma) - kd * gdot
         dist = robot.tensions(u, target, gamma)

@@ -66,10 +66,10 @@ FAULT_KINDS: dict[str, tuple[float, str]] = {
     "tension": (2000.0, "the tension distribution adds this many newtons to cable 1's command"),
     "traction": (60.0, "the traction demand drifts up at this many N/s (a faulty force controller)"),
     "traction_rate": (40.0, "the traction demand steps up by this many newtons"),
-    "velocity": (25.0, "a spasm: a torque of this many N m on the leg, held"),
+    "velocity": (150.0, "a spasm: a torque on the leg rising at this many N m/s (+ pushes gamma up)"),
     "acceleration": (60.0, "the controller's torque command steps by this many N m"),
-    "side_bending": (20.0, "a spasm: a torque on the leg rising at this many N m/s"),
-    "tracking_error": (10.0, "a spasm: a torque on the leg rising at this many N m/s"),
+    "side_bending": (20.0, "a spasm: a torque on the leg rising at this many N m/s (+ pushes gamma up)"),
+    "tracking_error": (20.0, "a spasm: a torque on the leg rising at this many N m/s (+ pushes gamma up)"),
 }
 
 
@@ -268,8 +268,9 @@ def check_prescription(prescription: Prescription) -> CheckReport:
     achieved = float(np.max(dist.traction))
     items.append(
         CheckItem(
-            "traction", achieved <= p.traction.maximum * (1 + 1e-9), achieved, p.traction.maximum, "N",
-            f"floor {float(np.min(dist.traction_range[..., 0])):.3g} N with both cables at tension_min",
+            "traction", achieved + noise.traction <= p.traction.maximum * (1 + 1e-9), achieved, p.traction.maximum,
+            "N", f"plus the load cell's noise ({noise.traction:g} N) must stay below the maximum; floor "
+            f"{float(np.min(dist.traction_range[..., 0])):.3g} N with both cables at tension_min",
         )
     )  # fmt: skip
     rate = float(np.max(np.abs(np.diff(dist.traction)))) / dt
@@ -282,13 +283,24 @@ def check_prescription(prescription: Prescription) -> CheckReport:
         )
     )  # fmt: skip
     rho, converges = _convergence(p)
+    slowest = _slowest_contraction(p)
     items.append(
         CheckItem(
             "CILC convergence rho", converges, rho, 1.0, "",
-            "eq. (19) at the final gain: |1 - l2 dt / I|" + ("" if converges else "; learning will not converge"),
+            "eq. (19) at the final gain, |1 - l2 dt / I|"
+            + (f"; while L(k) ramps in, the slowest sample contracts by {slowest:.5f} per trial"
+               if converges else "; learning will not converge"),
         )
     )  # fmt: skip
     return CheckReport(items=tuple(items), rho=rho, converges=converges, source=p.source)
+
+
+def _slowest_contraction(p: Prescription) -> float:
+    """``max_k |1 - l2(k) dt / I|`` over the samples that learn (k >= 1): the lifted map's
+    spectral radius for this model (NOTES.md; :mod:`tractionlab.convergence` computes it in general)."""
+    k = np.arange(1, p.session.n_steps)
+    l2 = -np.expm1(-p.gains.decay * k * p.session.dt) * p.gains.L[1]
+    return float(np.max(np.abs(1.0 - l2 * p.session.dt / p.robot.inertia)))
 
 
 def _convergence(p: Prescription) -> tuple[float, bool]:
@@ -413,7 +425,8 @@ class SessionRecord:
                 f"{'max traction [N]':>17}  outcome"]  # fmt: skip
         n = self.prescription.session.n_steps
         for tr in self.trials:
-            e = tr.gamma_d[: n + 1] - tr.x[: n + 1, 0]
+            end = n + 1 if tr.stop_index is None else tr.stop_index + 1  # up to the stop: then the leg is held
+            e = tr.gamma_d[:end] - tr.x[:end, 0]
             rms = to_deg(math.sqrt(tr.mse)) if math.isfinite(tr.mse) else math.nan
             outcome = "learned" if tr.learned else "no learning"
             if tr.stopped:
@@ -628,7 +641,9 @@ def run_session(
         errors = np.zeros((n + 1, 2))
         stop_index: int | None = None
         k = 0
-        while k < n or (state.mode == "stopping" and k < n + n_ramp):
+        # Run the horizon; after a stop, run until its ramp-down has ended (then the trial ends:
+        # a real device brakes the winches there), at most n_ramp periods past the horizon.
+        while (k < n or state.mode == "stopping") and state.mode != "stopped" and k < n + n_ramp:
             t = k * dt
             kr = min(k, n)
             m = sensors.read(t0 + t, t, x, tau_prev)
@@ -666,12 +681,10 @@ def run_session(
             # --- actuators (ideal) and plant: only the supervisor's tensions reach the leg
             torque = float(robot.generalized_torque(tau, x[0]))
             spasm = 0.0
-            if (fs := _active(trial_faults, "velocity", t)) is not None:
-                spasm += fs.value
-            for kind in ("side_bending", "tracking_error"):
+            for kind in ("velocity", "side_bending", "tracking_error"):
                 if (fs := _active(trial_faults, kind, t)) is not None:
                     spasm += fs.value * (t - fs.time)
-            x = plant.rk4_step(t, x, torque - spasm, dt, 2)
+            x = plant.rk4_step(t, x, torque + spasm, dt, 2)
             tau_prev = tau
             us.append(u)
             ubs.append(u_b)
