@@ -128,3 +128,27 @@ def test_plots_write_files(tmp_path):
     )
     for paths in (plot_wrench_workspace(ws, tmp_path / "ws"), plot_anchor_ranking(rk, tmp_path / "rk")):
         assert all(p.exists() and p.stat().st_size > 1000 for p in paths)
+
+
+def test_check_traction_profile_against_the_distribution():
+    from tractionlab.traction import ConstantTraction, HarmonicTraction
+    from tractionlab.workspace import check_traction_profile
+
+    alpha = deg(30.0)
+    ok = check_traction_profile(ROBOT, HarmonicTraction(hold=10.0, mean=300.0, amplitude=100.0, frequency=0.2), alpha)
+    assert ok.fits and ok.reason == "" and ok.headroom > 0.0
+    _lo, hi = ok.guaranteed
+    # Independently: the peak can be given at every pose with |u| <= 30 N m; hi + 1 N cannot at some.
+    g = np.linspace(*ROBOT.gamma_limits, 31)
+    for f, expect in ((ok.peak, True), (hi + 1.0, False)):
+        allowed = [
+            bool(np.all(ROBOT.tensions(u, f + leg_axial_load(ROBOT, g, alpha), g).feasible))
+            for u in np.linspace(-30, 30, 21)
+        ]
+        assert all(allowed) == expect
+    weak = ROBOT.replace(tension_max=400.0)
+    hi_weak = check_traction_profile(weak, ConstantTraction(hold=10.0, set_force=100.0), alpha).guaranteed[1]
+    too_much = check_traction_profile(weak, ConstantTraction(hold=10.0, set_force=hi_weak + 5.0), alpha)
+    assert not too_much.fits and "peak" in too_much.reason and too_much.headroom < 0.0
+    floor = check_traction_profile(ROBOT, ConstantTraction(hold=10.0, set_force=5.0), 0.0)
+    assert not floor.fits and "minimum tensions" in floor.reason

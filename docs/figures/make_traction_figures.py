@@ -61,7 +61,7 @@ def main() -> None:
     plot_wrench_workspace(ws, OUT / "wrench_workspace")
     results["guaranteed_traction_at_30Nm"] = ws.guaranteed_traction(30.0)
     demand = WrenchDemand(motion_torque=(-30.0, 30.0), traction=(50.0, 400.0))
-    cands = symmetric_anchor_grid(np.linspace(0.2, 1.2, 11), np.linspace(0.95, 1.8, 10))
+    cands = symmetric_anchor_grid(np.linspace(0.2, 1.2, 11), np.round(np.arange(0.95, 1.86, 0.05), 2))
     rk = rank_anchor_placements(robot, cands, demand, alpha=np.linspace(0.0, deg(50.0), 6))
     plot_anchor_ranking(rk, OUT / "anchor_ranking")
     results["best_anchors"] = rk.best.tolist()
@@ -70,6 +70,8 @@ def main() -> None:
     k = next(i for i, c in enumerate(rk.anchors) if np.allclose(c, paper))
     results["paper_anchors_margin_N"] = float(rk.margin[k])
     results["paper_anchors_rank"] = int(np.flatnonzero(rk.order == k)[0]) + 1
+    for svg in OUT.glob("*.svg"):  # the README shows the PNGs; keep the repository light
+        svg.unlink()
     print(json.dumps(results, indent=1))
 
 

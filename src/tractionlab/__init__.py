@@ -70,8 +70,10 @@ from tractionlab.traction import (
 )
 from tractionlab.workspace import (
     AnchorRanking,
+    ProfileCheck,
     WrenchDemand,
     WrenchWorkspace,
+    check_traction_profile,
     demand_margin,
     rank_anchor_placements,
     symmetric_anchor_grid,
@@ -115,6 +117,7 @@ __all__ = [
     "Patient",
     "PlantTrajectory",
     "Prescription",
+    "ProfileCheck",
     "RampGain",
     "Robot",
     "SafetyEvent",
@@ -136,6 +139,7 @@ __all__ = [
     "WrenchWorkspace",
     "__version__",
     "check_prescription",
+    "check_traction_profile",
     "deg",
     "demand_margin",
     "leg_axial_load",

@@ -176,12 +176,15 @@ def plot_anchor_ranking(ranking: AnchorRanking, stem: Path, *, top: int = 10) ->
     fig, ax = plt.subplots(figsize=(7, 5), constrained_layout=True)
     a2 = ranking.anchors[:, 1, :]
     m = np.where(np.isfinite(ranking.margin), ranking.margin, np.nan)
-    sc = ax.scatter(a2[:, 0], a2[:, 1], c=m, cmap="RdYlGn", s=60, edgecolors="k", linewidths=0.4)
+    top_m = max(float(np.nanmax(m)), 1.0) if np.any(np.isfinite(m)) else 1.0
+    norm = matplotlib.colors.TwoSlopeNorm(vcenter=0.0, vmin=-4.0 * top_m, vmax=top_m)  # clipped below
+    sc = ax.scatter(a2[:, 0], a2[:, 1], c=np.maximum(m, -4.0 * top_m), cmap="RdYlGn", norm=norm, s=60,
+                    edgecolors="k", linewidths=0.4)  # fmt: skip
     for rank, j in enumerate(ranking.order[:top]):
         ax.annotate(str(rank + 1), a2[j, :2], textcoords="offset points", xytext=(5, 5), fontsize=8)
     ax.plot([0.0], [0.0], "k+", ms=12)
     ax.annotate("hip", (0.0, 0.0), textcoords="offset points", xytext=(5, -10), fontsize=8)
-    fig.colorbar(sc, ax=ax, label="worst tension margin [N] (< 0: infeasible)")
+    fig.colorbar(sc, ax=ax, label="worst tension margin [N] (< 0: infeasible; clipped)")
     ax.set(
         xlabel="anchor A2 x [m] (A1 mirrored)", ylabel="anchor y [m]", title="Anchor placements ranked for the demand"
     )

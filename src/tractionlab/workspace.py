@@ -33,8 +33,10 @@ from tractionlab.robot import Robot
 
 __all__ = [
     "AnchorRanking",
+    "ProfileCheck",
     "WrenchDemand",
     "WrenchWorkspace",
+    "check_traction_profile",
     "demand_margin",
     "rank_anchor_placements",
     "symmetric_anchor_grid",
@@ -326,3 +328,73 @@ def symmetric_anchor_grid(x: Any, y: Any) -> list[np.ndarray]:
     xs = np.atleast_1d(v.finite_array("x", x))
     ys = np.atleast_1d(v.finite_array("y", y))
     return [np.array([[-xi, yi, 0.0], [xi, yi, 0.0]]) for yi in ys for xi in xs]
+
+
+@dataclass(frozen=True)
+class ProfileCheck:
+    """Whether the tension limits can give a traction profile at every pose (:func:`check_traction_profile`).
+
+    Attributes
+    ----------
+    fits : bool
+        True when the profile's whole hold phase lies inside ``guaranteed``.
+    guaranteed : tuple of 2 floats
+        The spine traction allowed at every pose with any ``|u| <= torque_bound``, N
+        (:meth:`WrenchWorkspace.guaranteed_traction`); NaN when there is none.
+    peak, floor : float
+        The profile's largest force and the smallest force of its hold phase, N.
+    headroom : float
+        ``guaranteed[1] - peak``, N (negative: the peak cannot be given everywhere).
+    reason : str
+        Why it does not fit (``""`` when it does).
+    """
+
+    fits: bool
+    guaranteed: tuple[float, float]
+    peak: float
+    floor: float
+    headroom: float
+    reason: str
+
+
+def check_traction_profile(
+    robot: Robot, profile: Any, alpha: Any, *, torque_bound: float = 30.0, gamma: Any = None, n_gamma: int = 31
+) -> ProfileCheck:
+    """Check a traction profile against the wrench-feasible workspace before a session.
+
+    Parameters
+    ----------
+    robot : Robot
+        Geometry, leg and tension limits.
+    profile : TractionProfile
+        The prescribed traction.
+    alpha : float or array_like
+        The extension(s) of the session, rad.
+    torque_bound : float
+        The largest ``|u|`` the motion needs, N m (gravity included).
+    gamma : array_like, optional
+        The side-bending poses of the session, rad; default the robot's range.
+    """
+    from tractionlab.traction import TractionProfile
+
+    if not isinstance(profile, TractionProfile):
+        raise ValidationError("profile", profile, "a traction profile (tractionlab.ConstantTraction, ...)")
+    b = v.nonnegative("torque_bound", torque_bound)
+    ws = wrench_workspace(
+        robot, gamma=gamma, alpha=alpha, torque=np.linspace(-b, b, 21), traction=np.zeros(1), n_gamma=n_gamma
+    )
+    lo, hi = ws.guaranteed_traction(b)
+    t = np.linspace(profile.ramp_up, profile.ramp_up + profile.hold, 4001)
+    f = profile.force(t)
+    peak, floor = float(np.max(f)), float(np.min(f))
+    if np.isnan(hi):
+        reason = f"no traction is allowed at every pose with |u| <= {b:g} N m"
+    elif peak > hi:
+        reason = f"peak {peak:.1f} N above the {hi:.1f} N the tension limits allow at every pose"
+    elif floor < lo:
+        reason = f"hold-phase force {floor:.1f} N below the {lo:.1f} N the minimum tensions already pull"
+    else:
+        reason = ""
+    return ProfileCheck(
+        fits=reason == "", guaranteed=(lo, hi), peak=peak, floor=floor, headroom=hi - peak, reason=reason
+    )
