@@ -33,8 +33,9 @@ Why numba and not batch vectorisation: a trial is a recursion over 6000 samples 
 numpy on a batch axis pays an interpreter round trip per sample and operation (about 1 us), which
 only amortises over thousands of runs and never reaches a single run's needs. A compiled loop
 runs one sample in tens of nanoseconds (what compiled C does, see ``benchmarks/run.py``) and the
-batch is split over cores with ``prange``; inside a core several runs are interleaved ("lanes") so
-that the CPU overlaps their independent dependency chains (sin and tanh latency dominate).
+batch is split over cores with ``prange``. Inside the loop every parameter is a scalar in a
+register; what remains is the dependency chain of each sample (sin, tanh and two divisions per
+evaluation of the dynamics), as in the C floor.
 
 Compilation: the kernels are compiled on first use and cached on disk (numba's ``cache=True``,
 in ``__pycache__`` next to this file, or in ``NUMBA_CACHE_DIR`` if that is set, e.g. on a
@@ -43,6 +44,7 @@ read-only install or in CI). :func:`warm_up` compiles everything ahead and retur
 
 from __future__ import annotations
 
+import functools
 import math
 import resource
 import time
@@ -83,8 +85,6 @@ _N_PLANT = 6
 _N_FB = 8
 # Columns of the per-run guard row: (on, patience, weight0, weight1).
 _N_GUARD = 4
-# Runs interleaved per core: the CPU overlaps their dependency chains.
-_LANES = 4
 
 
 class NotCoveredError(ValidationError):
@@ -95,16 +95,125 @@ class NotCoveredError(ValidationError):
 # The compiled kernel
 # =============================================================================================
 @njit(cache=True, inline="always")
-def _accel(td_t, g, w, u, prm):  # pragma: no cover - compiled
+def _accel(td_t, g, w, u, inertia, mgs, visc, coul, cv, bias):  # pragma: no cover - compiled
     """``(u - G(gamma) - T_d) / I`` (LegPlant.acceleration), with the time term of T_d given."""
-    gravity = -prm[_P_MGS] * math.sin(g)
-    td = prm[_P_VISC] * w + prm[_P_COUL] * math.tanh(w / prm[_P_CV]) + prm[_P_BIAS] + td_t
-    return (u - gravity - td) / prm[_P_INERTIA]
+    gravity = -mgs * math.sin(g)
+    td = visc * w + coul * math.tanh(w / cv) + bias + td_t
+    return (u - gravity - td) / inertia
 
 
 @njit(cache=True)
-def _run_lanes(
-    lanes,
+def _trial(
+    method,
+    substeps,
+    dt,
+    y_d,
+    g,
+    w,
+    noise,
+    td,
+    w_add,
+    has_w,
+    prm,
+    kind,
+    fb,
+    u_f,
+    e,
+    ub,
+    keep_full,
+    xs,
+    us,
+    ufs,
+    ubs,
+    track,
+):  # pragma: no cover - compiled
+    """One trial of one run (run_trials' inner loop), in place: ``e (N+1, 2)``, ``ub (N,)``, trajectories.
+
+    ``track (2,)`` receives the sums of squares of the tracking errors ``y_d - X`` (no noise).
+
+    ``noise (N+1, 2)``, ``td (N, substeps, 3)`` the time term of ``T_d``, ``w_add (N, 2)`` the
+    additive disturbance (if ``has_w``), ``prm`` the plant row, ``fb`` the feedback row,
+    ``u_f (N,)`` the feedforward of this trial. Every parameter is read into a scalar once, so
+    that the loop over the samples runs on registers, as compiled C would.
+    """
+    N = y_d.shape[0] - 1
+    h = dt / substeps
+    inertia, mgs, visc, coul, cv, bias = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5]
+    f0, f1, f2, f3, f4, f5, f6, f7 = fb[0], fb[1], fb[2], fb[3], fb[4], fb[5], fb[6], fb[7]
+    z0 = 0.0
+    z1 = 0.0
+    z2 = 0.0
+    tr0 = 0.0
+    tr1 = 0.0
+    for k in range(N):
+        if keep_full:
+            xs[k, 0] = g
+            xs[k, 1] = w
+        c0 = y_d[k, 0] - g
+        c1 = y_d[k, 1] - w
+        tr0 += c0 * c0
+        tr1 += c1 * c1
+        e0 = y_d[k, 0] - (g + noise[k, 0])
+        e1 = y_d[k, 1] - (w + noise[k, 1])
+        e[k, 0] = e0
+        e[k, 1] = e1
+        # feedback u_b: eq. (50) Z(k+1) = L3 e(k), u_b = Z + L2 e; or the PID of tractionlab.PID
+        if kind == 1:
+            u_b = z0 + (e0 * f0 + e1 * f1)
+            z0 = e0 * f2 + e1 * f3
+        elif kind == 2:
+            raw = (e0 * f0 + e1 * f1) + z0 + ((e0 - z1) * f4 + (e1 - z2) * f5) / f6
+            u_b = min(max(raw, -f7), f7)
+            d_int = f6 * (e0 * f2 + e1 * f3)
+            if not ((raw > f7 and d_int > 0.0) or (raw < -f7 and d_int < 0.0)):
+                z0 = z0 + d_int
+            z1 = e0
+            z2 = e1
+        else:
+            u_b = 0.0
+        uf = u_f[k]
+        u = uf + u_b
+        ub[k] = u_b
+        if keep_full:
+            us[k] = u
+            ufs[k] = uf
+            ubs[k] = u_b
+        # plant: RobotPlant.step (LegPlant.euler_step, eq. 48, or LegPlant.rk4_step)
+        if method == 0:
+            a = _accel(td[k, 0, 0], g, w, u, inertia, mgs, visc, coul, cv, bias)
+            g, w = g + dt * w, w + dt * a
+        else:
+            for s in range(substeps):
+                r0 = td[k, s, 0]
+                r1 = td[k, s, 1]
+                r2 = td[k, s, 2]
+                k1g = w
+                k1w = _accel(r0, g, w, u, inertia, mgs, visc, coul, cv, bias)
+                k2g = w + 0.5 * h * k1w
+                k2w = _accel(r1, g + 0.5 * h * k1g, k2g, u, inertia, mgs, visc, coul, cv, bias)
+                k3g = w + 0.5 * h * k2w
+                k3w = _accel(r1, g + 0.5 * h * k2g, k3g, u, inertia, mgs, visc, coul, cv, bias)
+                k4g = w + h * k3w
+                k4w = _accel(r2, g + h * k3g, k4g, u, inertia, mgs, visc, coul, cv, bias)
+                g = g + (h / 6.0) * (k1g + 2.0 * k2g + 2.0 * k3g + k4g)
+                w = w + (h / 6.0) * (k1w + 2.0 * k2w + 2.0 * k3w + k4w)
+        if has_w:
+            g = g + w_add[k, 0]
+            w = w + w_add[k, 1]
+    if keep_full:
+        xs[N, 0] = g
+        xs[N, 1] = w
+    e[N, 0] = y_d[N, 0] - (g + noise[N, 0])
+    e[N, 1] = y_d[N, 1] - (w + noise[N, 1])
+    c0 = y_d[N, 0] - g
+    c1 = y_d[N, 1] - w
+    track[0] = tr0 + c0 * c0
+    track[1] = tr1 + c1 * c1
+
+
+@njit(cache=True)
+def _run_one(
+    b,
     method,
     substeps,
     dt,
@@ -142,179 +251,138 @@ def _run_lanes(
     e_last,
     ub_last,
 ):  # pragma: no cover - compiled
-    """All trials of the runs ``lanes`` (interleaved), in place.
+    """All trials of run ``b``: trial, summaries, learning (eq. 17) and the learning guard, in place.
 
-    Per run ``b`` (global index): ``x_nom[b]``, draws ``x0e[draw_idx[b]]`` ``(T, 2)`` and
-    ``noise[draw_idx[b]]`` ``(T, N+1, 2)``, time term of ``T_d`` ``td_tab[td_idx[b]]``
-    ``(N, substeps, 3)``, additive ``w_add[w_idx[b]]`` ``(N, 2)`` (``w_idx < 0``: none), plant row,
-    gains ``L_tab[gain_idx[b]]`` ``(N, 2)``, ``lam_tab[gain_idx[b]]`` ``(N,)``, feedback, guard,
-    learning memory (updated in place). Outputs are indexed by ``b``: the trajectories
-    ``xs, us, ufs, ubs`` and the last trial's ``e_last, ub_last`` only if ``keep_full``, the
-    summaries ``mse, tmse, maxe`` only if not (the caller computes them from the trajectories).
+    Run ``b`` uses the draws ``x0e[draw_idx[b]]`` ``(T, 2)`` and ``noise[draw_idx[b]]``
+    ``(T, N+1, 2)``, the time term of ``T_d`` ``td_tab[td_idx[b]]`` ``(N, substeps, 3)``, the
+    additive ``w_add[w_idx[b]]`` ``(N, 2)`` (none if ``w_idx[b] < 0``), ``plant[b]``, the gains
+    ``L_tab[gain_idx[b]]`` ``(N, 2)`` and ``lam_tab[gain_idx[b]]`` ``(N,)``, the feedback
+    ``fb_kind[b], fb[b]`` and the guard ``guard[b]``; its learning memory (``u_f[b]``, ...)
+    is updated in place. Outputs are indexed by ``b``: the summaries ``mse, tmse, maxe``
+    ``(B, T, 2)`` always, the trajectories and the last trial's ``e_last, ub_last`` if
+    ``keep_full``.
     """
-    nl = lanes.shape[0]
     T = x0e.shape[1]
     N = y_d.shape[0] - 1
-    h = dt / substeps
-    g = np.empty(nl)
-    w = np.empty(nl)
-    z = np.zeros((nl, 3))
-    e = np.empty((nl, N + 1, 2))
-    ub = np.empty((nl, N))
+    d = draw_idx[b]
+    e = np.empty((N + 1, 2))
+    ub = np.empty(N)
+    Lb = L_tab[gain_idx[b]]
+    lb = lam_tab[gain_idx[b]]
+    gd = guard[b]
+    ufb = u_f[b]
+    wi = w_idx[b]
+    wb = w_add[max(wi, 0)]
+    track = np.empty(2)
     for i in range(T):
-        for j in range(nl):
-            b = lanes[j]
-            d = draw_idx[b]
-            g[j] = x_nom[b, 0] + x0e[d, i, 0]
-            w[j] = x_nom[b, 1] + x0e[d, i, 1]
-            z[j, 0] = 0.0
-            z[j, 1] = 0.0
-            z[j, 2] = 0.0
-        for k in range(N):
-            for j in range(nl):
-                b = lanes[j]
-                d = draw_idx[b]
-                prm = plant[b]
-                gk = g[j]
-                wk = w[j]
-                if keep_full:
-                    xs[b, i, k, 0] = gk
-                    xs[b, i, k, 1] = wk
-                e0 = y_d[k, 0] - (gk + noise[d, i, k, 0])
-                e1 = y_d[k, 1] - (wk + noise[d, i, k, 1])
-                e[j, k, 0] = e0
-                e[j, k, 1] = e1
-                # feedback u_b (eq. 18 / 50 / PID)
-                kind = fb_kind[b]
-                f = fb[b]
-                if kind == 1:
-                    u_b = z[j, 0] + (e0 * f[0] + e1 * f[1])
-                    z[j, 0] = e0 * f[2] + e1 * f[3]
-                elif kind == 2:
-                    raw = (e0 * f[0] + e1 * f[1]) + z[j, 0] + ((e0 - z[j, 1]) * f[4] + (e1 - z[j, 2]) * f[5]) / f[6]
-                    umax = f[7]
-                    u_b = min(max(raw, -umax), umax)
-                    d_int = f[6] * (e0 * f[2] + e1 * f[3])
-                    windup = (raw > umax and d_int > 0.0) or (raw < -umax and d_int < 0.0)
-                    if not windup:
-                        z[j, 0] = z[j, 0] + d_int
-                    else:
-                        z[j, 0] = z[j, 0] + 0.0
-                    z[j, 1] = e0
-                    z[j, 2] = e1
-                else:
-                    u_b = 0.0
-                uf = u_f[b, k]
-                u = uf + u_b
-                ub[j, k] = u_b
-                if keep_full:
-                    us[b, i, k] = u
-                    ufs[b, i, k] = uf
-                    ubs[b, i, k] = u_b
-                # plant (RobotPlant.step: LegPlant.euler_step / rk4_step)
-                tab = td_tab[td_idx[b], k]
-                if method == 0:
-                    a = _accel(tab[0, 0], gk, wk, u, prm)
-                    gn = gk + dt * wk
-                    wn = wk + dt * a
-                else:
-                    gn = gk
-                    wn = wk
-                    for s in range(substeps):
-                        r = tab[s]
-                        k1g = wn
-                        k1w = _accel(r[0], gn, wn, u, prm)
-                        k2g = wn + 0.5 * h * k1w
-                        k2w = _accel(r[1], gn + 0.5 * h * k1g, k2g, u, prm)
-                        k3g = wn + 0.5 * h * k2w
-                        k3w = _accel(r[1], gn + 0.5 * h * k2g, k3g, u, prm)
-                        k4g = wn + h * k3w
-                        k4w = _accel(r[2], gn + h * k3g, k4g, u, prm)
-                        gn = gn + (h / 6.0) * (k1g + 2.0 * k2g + 2.0 * k3g + k4g)
-                        wn = wn + (h / 6.0) * (k1w + 2.0 * k2w + 2.0 * k3w + k4w)
-                wi = w_idx[b]
-                if wi >= 0:
-                    gn = gn + w_add[wi, k, 0]
-                    wn = wn + w_add[wi, k, 1]
-                g[j] = gn
-                w[j] = wn
-        # end of the trial: last sample, summaries, learning (eq. 17) and the guard
-        for j in range(nl):
-            b = lanes[j]
-            d = draw_idx[b]
-            if keep_full:
-                xs[b, i, N, 0] = g[j]
-                xs[b, i, N, 1] = w[j]
-            e[j, N, 0] = y_d[N, 0] - (g[j] + noise[d, i, N, 0])
-            e[j, N, 1] = y_d[N, 1] - (w[j] + noise[d, i, N, 1])
-            if not keep_full:
-                s0 = 0.0
-                s1 = 0.0
-                t0 = 0.0
-                t1 = 0.0
-                m0 = 0.0
-                m1 = 0.0
-                for k in range(N + 1):
-                    a0 = e[j, k, 0]
-                    a1 = e[j, k, 1]
-                    s0 += a0 * a0
-                    s1 += a1 * a1
-                    c0 = a0 + noise[d, i, k, 0]
-                    c1 = a1 + noise[d, i, k, 1]
-                    t0 += c0 * c0
-                    t1 += c1 * c1
-                    m0 = max(m0, abs(a0))
-                    m1 = max(m1, abs(a1))
-                mse[b, i, 0] = s0 / (N + 1)
-                mse[b, i, 1] = s1 / (N + 1)
-                tmse[b, i, 0] = t0 / (N + 1)
-                tmse[b, i, 1] = t1 / (N + 1)
-                maxe[b, i, 0] = m0
-                maxe[b, i, 1] = m1
-            Lb = L_tab[gain_idx[b]]
-            lb = lam_tab[gain_idx[b]]
-            gd = guard[b]
-            if gd[0] == 0.0:
-                for k in range(N):
-                    u_f[b, k] = u_f[b, k] + (Lb[k, 0] * e[j, k + 1, 0] + Lb[k, 1] * e[j, k + 1, 1]) + lb[k] * ub[j, k]
+        if keep_full:
+            _trial(method, substeps, dt, y_d, x_nom[b, 0] + x0e[d, i, 0], x_nom[b, 1] + x0e[d, i, 1], noise[d, i],
+                   td_tab[td_idx[b]], wb, wi >= 0, plant[b], fb_kind[b], fb[b], ufb, e, ub, True, xs[b, i], us[b, i],
+                   ufs[b, i], ubs[b, i], track)  # fmt: skip
+        else:
+            _trial(method, substeps, dt, y_d, x_nom[b, 0] + x0e[d, i, 0], x_nom[b, 1] + x0e[d, i, 1], noise[d, i],
+                   td_tab[td_idx[b]], wb, wi >= 0, plant[b], fb_kind[b], fb[b], ufb, e, ub, False, xs[0, 0],
+                   us[0, 0], ufs[0, 0], ubs[0, 0], track)  # fmt: skip
+        # summaries (numpy's mean over the sample axis adds the samples in order, as here)
+        s0 = 0.0
+        s1 = 0.0
+        m0 = 0.0
+        m1 = 0.0
+        for k in range(N + 1):
+            a0 = e[k, 0]
+            a1 = e[k, 1]
+            s0 += a0 * a0
+            s1 += a1 * a1
+            m0 = max(m0, abs(a0))
+            m1 = max(m1, abs(a1))
+        mse[b, i, 0] = s0 / (N + 1)
+        mse[b, i, 1] = s1 / (N + 1)
+        tmse[b, i, 0] = track[0] / (N + 1)
+        tmse[b, i, 1] = track[1] / (N + 1)
+        maxe[b, i, 0] = m0
+        maxe[b, i, 1] = m1
+        # learning, eq. (17): u_f,i+1(k) = u_f,i(k) + L(k) e_i(k+1) + lam(k) u_b,i(k); the guard (LearningGuard)
+        if gd[0] == 0.0:
+            for k in range(N):
+                ufb[k] = ufb[k] + (Lb[k, 0] * e[k + 1, 0] + Lb[k, 1] * e[k + 1, 1]) + lb[k] * ub[k]
+        else:
+            acc = 0.0
+            for k in range(1, N + 1):
+                a0 = e[k, 0] * gd[2]
+                a1 = e[k, 1] * gd[3]
+                acc += a0 * a0 + a1 * a1
+            score = math.sqrt(acc / (2.0 * N))
+            if score < best_score[b]:
+                best_score[b] = score
+                best_u_f[b, :] = ufb
+            if score > last_score[b]:
+                growth[b] += 1
             else:
-                acc = 0.0
-                for k in range(1, N + 1):
-                    a0 = e[j, k, 0] * gd[2]
-                    a1 = e[j, k, 1] * gd[3]
-                    acc += a0 * a0 + a1 * a1
-                score = math.sqrt(acc / (2.0 * N))
-                if score < best_score[b]:
-                    best_score[b] = score
-                    for k in range(N):
-                        best_u_f[b, k] = u_f[b, k]
-                if score > last_score[b]:
-                    growth[b] += 1
-                else:
-                    growth[b] = 0
-                last_score[b] = score
-                if growth[b] >= gd[1]:
-                    stopped[b] = True
-                if stopped[b]:
-                    for k in range(N):
-                        u_f[b, k] = best_u_f[b, k]
-                else:
-                    for k in range(N):
-                        u_f[b, k] = (
-                            u_f[b, k] + (Lb[k, 0] * e[j, k + 1, 0] + Lb[k, 1] * e[j, k + 1, 1]) + lb[k] * ub[j, k]
-                        )
-            stop_out[b, i] = stopped[b]
-            if i == T - 1 and keep_full:
-                for k in range(N + 1):
-                    e_last[b, k, 0] = e[j, k, 0]
-                    e_last[b, k, 1] = e[j, k, 1]
+                growth[b] = 0
+            last_score[b] = score
+            if growth[b] >= gd[1]:
+                stopped[b] = True
+            if stopped[b]:
+                ufb[:] = best_u_f[b]
+            else:
                 for k in range(N):
-                    ub_last[b, k] = ub[j, k]
+                    ufb[k] = ufb[k] + (Lb[k, 0] * e[k + 1, 0] + Lb[k, 1] * e[k + 1, 1]) + lb[k] * ub[k]
+        stop_out[b, i] = stopped[b]
+    if keep_full:
+        e_last[b, :, :] = e
+        ub_last[b, :] = ub
+
+
+@njit(cache=True, nogil=True)
+def _run_serial(
+    method,
+    substeps,
+    dt,
+    y_d,
+    x_nom,
+    x0e,
+    noise,
+    draw_idx,
+    td_tab,
+    td_idx,
+    w_add,
+    w_idx,
+    plant,
+    L_tab,
+    lam_tab,
+    gain_idx,
+    fb_kind,
+    fb,
+    guard,
+    u_f,
+    best_u_f,
+    best_score,
+    last_score,
+    growth,
+    stopped,
+    keep_full,
+    xs,
+    us,
+    ufs,
+    ubs,
+    stop_out,
+    mse,
+    tmse,
+    maxe,
+    e_last,
+    ub_last,
+):  # pragma: no cover - compiled
+    """Every run, one after the other on the calling thread (one run: no thread pool to wake)."""
+    for b in range(x_nom.shape[0]):
+        _run_one(
+            b, method, substeps, dt, y_d, x_nom, x0e, noise, draw_idx, td_tab, td_idx, w_add, w_idx, plant, L_tab,
+            lam_tab, gain_idx, fb_kind, fb, guard, u_f, best_u_f, best_score, last_score, growth, stopped, keep_full,
+            xs, us, ufs, ubs, stop_out, mse, tmse, maxe, e_last, ub_last,
+        )  # fmt: skip
 
 
 @njit(cache=True, parallel=True, nogil=True)
-def _run_groups(
-    groups,
+def _run_many(
     method,
     substeps,
     dt,
@@ -352,17 +420,12 @@ def _run_groups(
     e_last,
     ub_last,
 ):  # pragma: no cover - compiled
-    """Many runs: the groups of lanes (rows of ``groups``, -1 padded) spread over the cores."""
-    for q in prange(groups.shape[0]):
-        row = groups[q]
-        nl = 0
-        for j in range(row.shape[0]):
-            if row[j] >= 0:
-                nl += 1
-        _run_lanes(
-            row[:nl], method, substeps, dt, y_d, x_nom, x0e, noise, draw_idx, td_tab, td_idx, w_add, w_idx,
-            plant, L_tab, lam_tab, gain_idx, fb_kind, fb, guard, u_f, best_u_f, best_score, last_score,
-            growth, stopped, keep_full, xs, us, ufs, ubs, stop_out, mse, tmse, maxe, e_last, ub_last,
+    """Every run (``x_nom.shape[0]`` of them), spread over the cores (numba ``prange``)."""
+    for b in prange(x_nom.shape[0]):
+        _run_one(
+            b, method, substeps, dt, y_d, x_nom, x0e, noise, draw_idx, td_tab, td_idx, w_add, w_idx, plant, L_tab,
+            lam_tab, gain_idx, fb_kind, fb, guard, u_f, best_u_f, best_score, last_score, growth, stopped, keep_full,
+            xs, us, ufs, ubs, stop_out, mse, tmse, maxe, e_last, ub_last,
         )  # fmt: skip
 
 
@@ -394,6 +457,11 @@ def _plant_spec(system: Any) -> _PlantSpec:
     method = _EULER if system.method == "euler" else _RK4
     substeps = 1 if method == _EULER else int(system.substeps)
     return _PlantSpec(method, substeps, float(system.dt), row, (dist.amplitude, dist.frequency, dist.phase))
+
+
+@functools.lru_cache(maxsize=16)
+def _time_table_cached(method: int, substeps: int, dt: float, td_key: tuple[float, float, float], n: int) -> np.ndarray:
+    return _time_table(_PlantSpec(method, substeps, dt, np.zeros(_N_PLANT), td_key), n)
 
 
 def _time_table(spec: _PlantSpec, n: int) -> np.ndarray:
@@ -534,7 +602,7 @@ class _Runs:
         for i, ps in enumerate(plants):
             if ps.td_key not in td_keys:
                 td_keys[ps.td_key] = len(tables)
-                tables.append(_time_table(ps, n))
+                tables.append(_time_table_cached(ps.method, ps.substeps, ps.dt, ps.td_key, n))
             td_of_plant[i] = td_keys[ps.td_key]
         B = x_nom.shape[0]
         return cls(
@@ -586,13 +654,6 @@ class _Outputs:
     ub_last: np.ndarray
 
 
-def _groups(size: int, lanes: int) -> np.ndarray:
-    n_groups = -(-size // lanes)
-    out = np.full((n_groups, lanes), -1, dtype=np.int64)
-    out.reshape(-1)[:size] = np.arange(size)
-    return out
-
-
 def _simulate(
     runs: _Runs,
     y_d: np.ndarray,
@@ -603,7 +664,7 @@ def _simulate(
     *,
     keep_full: bool,
     memory: LearningMemory | None = None,
-    lanes: int = _LANES,
+    parallel: bool = True,
 ) -> _Outputs:
     """Run the kernel on ``runs`` (fresh memories, or ``memory`` for a single run)."""
     B, n = runs.size, y_d.shape[0] - 1
@@ -624,19 +685,19 @@ def _simulate(
     if keep_full:
         xs = np.empty((B, trials, n + 1, 2))
         us, ufs, ubs = (np.empty((B, trials, n)) for _ in range(3))
-        mse = tmse = maxe = np.empty((0, 0, 0))
         e_last, ub_last = np.empty((B, n + 1, 2)), np.empty((B, n))
     else:
-        xs = np.empty((0, 0, 0, 0))
-        us = ufs = ubs = np.empty((0, 0, 0))
-        mse, tmse, maxe = (np.empty((B, trials, 2)) for _ in range(3))
+        xs = np.empty((1, 1, 1, 2))  # not written (keep_full False)
+        us = ufs = ubs = np.empty((1, 1, 1))
         e_last, ub_last = np.empty((0, 0, 2)), np.empty((0, 0))
+    mse, tmse, maxe = (np.empty((B, trials, 2)) for _ in range(3))
     stop_out = np.zeros((B, trials), dtype=np.bool_)
-    _run_groups(
-        _groups(B, lanes), runs.method, runs.substeps, runs.dt, _c(y_d), runs.x_nom, _c(x0e), _c(noise),
-        _c(draw_idx, np.int64), runs.td_tab, runs.td_idx, runs.w_add, runs.w_idx, runs.plant, runs.L_tab,
-        runs.lam_tab, runs.gain_idx, runs.fb_kind, runs.fb, runs.guard, u_f, best_u_f, best_score, last_score,
-        growth, stopped, keep_full, xs, us, ufs, ubs, stop_out, mse, tmse, maxe, e_last, ub_last,
+    kernel = _run_many if parallel and B > 1 else _run_serial
+    kernel(
+        runs.method, runs.substeps, runs.dt, _c(y_d), runs.x_nom, _c(x0e), _c(noise), _c(draw_idx, np.int64),
+        runs.td_tab, runs.td_idx, runs.w_add, runs.w_idx, runs.plant, runs.L_tab, runs.lam_tab, runs.gain_idx,
+        runs.fb_kind, runs.fb, runs.guard, u_f, best_u_f, best_score, last_score, growth, stopped, keep_full, xs, us,
+        ufs, ubs, stop_out, mse, tmse, maxe, e_last, ub_last,
     )  # fmt: skip
     return _Outputs(u_f, best_u_f, best_score, last_score, growth, stopped, stop_out, xs, us, ufs, ubs, mse, tmse,
                     maxe, e_last, ub_last)  # fmt: skip
@@ -720,11 +781,12 @@ def run_trials_fast(
             growth=np.array(growth[0]), stopped=np.array(stopped[0]),
         )  # fmt: skip
     x_out = xs[0]
-    y_true = x_out @ np.asarray(system.C).T
+    # C = I_2 (RobotPlant): X @ C.T is X itself, exactly (x * 1 + y * 0 == x for finite numbers)
+    y_true = x_out.copy()
     y = y_true + vnoise
     errors = reference.y_d - y
     tracking = reference.y_d - y_true
-    mse = np.mean(errors**2, axis=-2)
+    mse = out.mse[0]  # the kernel's sums, in numpy's order (np.mean over the sample axis)
     return TrialResults(
         t=reference.t.copy(),
         x=x_out,
@@ -736,8 +798,8 @@ def run_trials_fast(
         u_b=ubs[0][..., None],
         mse=mse,
         rms=np.sqrt(mse),
-        max_error=np.max(np.abs(errors), axis=-2),
-        tracking_mse=np.mean(tracking**2, axis=-2),
+        max_error=out.maxe[0],
+        tracking_mse=out.tmse[0],
         learning_stopped=stop_out[0],
         memory=new_memory,
         draws=draws,
@@ -966,19 +1028,12 @@ def run_batch(
                 del d
             out = _simulate(runs.take(idx), reference.y_d, x0e, vn, inverse.astype(np.int64), trials, keep_full=full)
             stop_all[idx] = out.stop_out
+            mse[idx], tmse[idx], maxe[idx] = out.mse, out.tmse, out.maxe
             if full:
-                y = out.xs + vn[inverse]
-                errors = reference.y_d - y
-                tracking = reference.y_d - out.xs
-                mse[idx] = np.mean(errors**2, axis=-2)
-                tmse[idx] = np.mean(tracking**2, axis=-2)
-                maxe[idx] = np.max(np.abs(errors), axis=-2)
                 xs[idx] = out.xs
                 us[idx] = out.us[..., None]
                 ufs[idx] = out.ufs[..., None]
                 ubs[idx] = out.ubs[..., None]
-            else:
-                mse[idx], tmse[idx], maxe[idx] = out.mse, out.tmse, out.maxe
             del out, x0e, vn
         peak = -1
         if trace_memory:
