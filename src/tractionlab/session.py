@@ -420,14 +420,14 @@ class SessionRecord:
         return any(tr.stopped for tr in self.trials)
 
     def summary(self) -> str:
-        """One line per trial, for a terminal."""
+        """One line per trial, for a terminal (errors of a stopped trial: up to the stop)."""
         rows = [f"{'trial':>5} {'RMS error [deg]':>16} {'max |e| [deg]':>14} {'max tension [N]':>16} "
                 f"{'max traction [N]':>17}  outcome"]  # fmt: skip
         n = self.prescription.session.n_steps
         for tr in self.trials:
             end = n + 1 if tr.stop_index is None else tr.stop_index + 1  # up to the stop: then the leg is held
             e = tr.gamma_d[:end] - tr.x[:end, 0]
-            rms = to_deg(math.sqrt(tr.mse)) if math.isfinite(tr.mse) else math.nan
+            rms = to_deg(math.sqrt(float(np.mean(e**2))))
             outcome = "learned" if tr.learned else "no learning"
             if tr.stopped:
                 first = [ev for ev in tr.events if ev.kind not in ("reset",)]
