@@ -7,11 +7,15 @@ import copy
 import csv
 import io
 import math
+import tempfile
 import tomllib
+from pathlib import Path
 
 import numpy as np
 import pytest
 import tomli_w
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from tractionlab import cli
 from tractionlab._units import deg
@@ -297,3 +301,45 @@ def test_fault_objects_are_validated():
     with pytest.raises(ValidationError, match=r"fault\.time"):
         Fault("jump", 0, -1.0)
     assert Fault("jump", 0, 1.0).value == deg(4.0)
+
+
+run_mutation = st.tuples(
+    st.sampled_from([
+        ("limits", "side_bending_deg"), ("limits", "velocity_deg_s"), ("limits", "acceleration_deg_s2"),
+        ("limits", "tracking_error_deg"), ("motion", "amplitude_deg"), ("motion", "alpha_deg"),
+        ("traction", "set_force"), ("traction", "max_n"), ("traction", "rate_n_s"), ("gains", "L2"),
+        ("gains", "lam"), ("gains", "decay"), ("safety", "stop_ramp_s"), ("safety", "jump_deg"),
+        ("simulation", "gamma_noise_deg"), ("simulation", "initial_error_deg"), ("session", "dt_s"),
+    ]),
+    st.one_of(
+        st.floats(allow_nan=True, allow_infinity=True),
+        st.floats(min_value=-1e6, max_value=1e6),
+        st.floats(min_value=0.1, max_value=30.0),
+        st.floats(min_value=0.1, max_value=30.0),
+        st.lists(st.floats(min_value=-1e6, max_value=1e6), min_size=2, max_size=2),
+        st.text(max_size=4),
+    ),
+)  # fmt: skip
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(run_mutation, min_size=1, max_size=2))
+def test_cli_run_on_extreme_prescriptions_never_crashes(mutations):
+    d = copy.deepcopy(BASE)
+    d["session"]["trials"] = 1
+    d["session"]["trial_duration_s"] = 3.0
+    for (table, key), value in mutations:
+        d.setdefault(table, {})[key] = value
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "p.toml"
+        path.write_text(tomli_w.dumps(d))
+        status, out, err = _cli(["run", str(path), "--out", str(Path(tmp) / "rec")])
+        if status == 0:
+            summary = tomllib.loads((Path(tmp) / "rec" / "summary.toml").read_text())
+            assert summary["trials_run"] == 1 and not summary["stopped"]
+    assert status in (0, 1, 2)
+    if status == 2:
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("tractionlab run: error: ")
+    else:
+        assert "verdict:" in out
