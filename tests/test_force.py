@@ -112,7 +112,8 @@ def test_motion_feedforward_is_clipped_to_what_the_tensions_allow():
     run = simulate_traction(robot, deg(50.0), p, CILC.paper(DT), REF, 2, disturbance=DIST, seed=3, **BOUNDS)
     assert np.count_nonzero(~run.torque_feasible) > 0
     assert run.u_f_clipped[-1] > 0
-    per = -robot.jacobian(run.x[-1, :N, 0])[..., None] * np.array([robot.tension_min, robot.tension_max])
+    measured = run.reference[:N, 0] - run.errors[-1, :N, 0]
+    per = -robot.jacobian(measured)[..., None] * np.array([robot.tension_min, robot.tension_max])
     lo, hi = per.min(axis=-1).sum(axis=-1), per.max(axis=-1).sum(axis=-1)
     u_f = run.memory.u_f[:, 0]
     assert np.all(u_f >= lo - 1e-9) and np.all(u_f <= hi + 1e-9)

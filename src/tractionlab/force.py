@@ -554,8 +554,8 @@ def simulate_traction(
         e_all[j, n] = y_d[n] - (x + noise_j[n])
         memory = controller.learn(memory, e_all[j], rec["u_b"][j][:, None])
         # Anti-windup across trials: the learned feedforward never asks for more torque than
-        # the tension limits can give at the poses of this trial.
-        lo, hi = _torque_box(robot, xs[j, :n, 0])
+        # the tension limits can give at the poses measured in this trial.
+        lo, hi = _torque_box(robot, y_d[:n, 0] - e_all[j, :n, 0])
         u_f = memory.u_f[..., 0]
         over = (u_f < lo) | (u_f > hi)
         clipped[j] = int(np.count_nonzero(over))
