@@ -58,30 +58,45 @@ def _fmt(values: list[float]) -> str:
 
 def _mse_falls(results: Mapping[str, Any]) -> Claim:
     mse = _series(results, "convergence", "cilc")
-    rises = [i + 2 for i in range(len(mse) - 1) if not mse[i + 1] < mse[i]]
+    # The scatter that the non-repeating parts (fresh initial-state error and noise in each
+    # trial) give a loop that does not learn, with the same draws: feedback only.
+    fb = _series(results, "structures", "feedback_only")
+    scatter = max(fb) - min(fb)
+    rises = [(i + 2, mse[i + 1] - mse[i]) for i in range(len(mse) - 1) if not mse[i + 1] < mse[i]]
+    beyond = [(t, d) for t, d in rises if d > scatter]
     ratio = mse[0] / mse[-1] if mse[-1] > 0 else float("inf")
-    passed = len(mse) >= 2 and not rises
+    passed = len(mse) >= 2 and not beyond and ratio > 1.0
     evidence = f"MSE of x1 per trial {_fmt(mse)} rad^2; first/last = {ratio:.3g}"
     if rises:
-        evidence += f"; no fall at trial(s) {rises}"
+        evidence += "; rises at trial(s) " + ", ".join(f"{t} (+{d:.2g})" for t, d in rises)
+    evidence += f"; scatter without learning {scatter:.2g}"
     return Claim(
         "mse_falls",
-        "With the full CILC the tracking error and its MSE fall from trial to trial (Figures 6-7).",
-        "MSE of x1 strictly lower in every trial than in the one before it.",
+        "With the full CILC the tracking error and its MSE fall from trial to trial and converge (Figures 6-7).",
+        "MSE of x1 lower in every trial than in the one before, except for rises no larger than the trial-to-trial "
+        "scatter (max - min) that the same random draws give the feedback alone, which does not learn; "
+        "and lower in the last trial than in the first.",
         passed,
         evidence,
     )
 
 
 def _full_cilc_smallest(results: Mapping[str, Any]) -> Claim:
-    full = _series(results, "structures", "cilc")[-1]
-    others = {k: _series(results, "structures", k)[-1] for k in ("feedback_only", "no_lambda", "no_previous_error")}
+    def mean(variant: str) -> float:
+        values = _series(results, "structures", variant)
+        return sum(values) / len(values)
+
+    full = mean("cilc")
+    others = {k: mean(k) for k in ("feedback_only", "paper_L0", "no_lambda", "no_previous_error")}
     worse = [k for k, x in others.items() if not full < x]
-    evidence = f"last-trial MSE of x1: cilc {full:.3g}; " + ", ".join(f"{k} {x:.3g}" for k, x in others.items())
+    evidence = "mean MSE of x1 over the trials: " + ", ".join(
+        f"{k} {x:.3g}" for k, x in {"cilc": full, **others}.items()
+    )
     return Claim(
         "full_cilc_smallest",
         "The proposed CILC with all its gains has the smallest MSE of the structures (Figure 8).",
-        "Last-trial MSE of x1 of the full CILC below that of feedback only, lambda = 0 and L3 = 0, and L3 = 0.",
+        "Mean over the trials of the MSE of x1 (the area under each curve of Figure 8) lowest for the full CILC, "
+        "against feedback only, L = 0 with L3 = 0, lambda = 0 with L3 = 0, and L3 = 0.",
         not worse,
         evidence + (f"; not below: {worse}" if worse else ""),
     )

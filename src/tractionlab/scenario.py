@@ -107,18 +107,19 @@ class CILCGains:
 class PIDGains:
     """A PID law on the side-bending error, ``u = kp e1 + ki int e1 + kd e2`` (N m).
 
-    ``integral_limit`` (N m) clamps the integral term (anti-windup).
+    ``u_max`` (N m) limits the PID's output; integration stops while the output is saturated
+    (conditional anti-windup, :class:`tractionlab.PID`).
     """
 
     kp: float = 360.0
     ki: float = 600.0
     kd: float = 144.0
-    integral_limit: float = 5.0
+    u_max: float = 100.0
 
     def __post_init__(self) -> None:
         for name in ("kp", "ki", "kd"):
             object.__setattr__(self, name, v.nonnegative(f"pid.{name}", getattr(self, name)))
-        object.__setattr__(self, "integral_limit", v.positive("pid.integral_limit", self.integral_limit))
+        object.__setattr__(self, "u_max", v.positive("pid.u_max", self.u_max))
 
 
 @dataclass(frozen=True)
@@ -329,7 +330,7 @@ class Scenario:
         if pid is not None:
             base_pid = PIDGains()
             kwargs["pid"] = PIDGains(
-                **{k: pid.get(k, v.real, getattr(base_pid, k)) for k in ("kp", "ki", "kd", "integral_limit")}
+                **{k: pid.get(k, v.real, getattr(base_pid, k)) for k in ("kp", "ki", "kd", "u_max")}
             )
             pid.done()
         if "traction" in data:
@@ -381,7 +382,7 @@ class Scenario:
             },
             "studies": {"learning_gains": [list(g) for g in self.learning_gains]},
             "pid": {
-                "kp": self.pid.kp, "ki": self.pid.ki, "kd": self.pid.kd, "integral_limit": self.pid.integral_limit,
+                "kp": self.pid.kp, "ki": self.pid.ki, "kd": self.pid.kd, "u_max": self.pid.u_max,
             },
         }  # fmt: skip
         if self.traction is not None:
