@@ -6,6 +6,12 @@ Conventions: SI units and radians inside, arrays time- or batch-leading.
 
 from tractionlab._units import deg, to_deg
 from tractionlab._validation import InfeasibleError, KinematicsError, ValidationError
+from tractionlab.convergence import (
+    ConvergenceReport,
+    LiftedMaps,
+    analyze_convergence,
+    lifted_maps,
+)
 from tractionlab.dynamics import Disturbance, LegPlant, PlantTrajectory
 from tractionlab.force import (
     Actuators,
@@ -59,6 +65,16 @@ from tractionlab.session import (
     check_prescription,
     run_session,
 )
+from tractionlab.systems import (
+    DiscreteSystem,
+    LinearizedSystem,
+    Plant,
+    Reference,
+    RobotPlant,
+    linearize,
+    robot_system,
+    sine_reference,
+)
 from tractionlab.traction import (
     TRACTION_MODES,
     ConstantTraction,
@@ -67,6 +83,12 @@ from tractionlab.traction import (
     StepTraction,
     TractionProfile,
     traction_profile_from_dict,
+)
+from tractionlab.trials import (
+    TrialDraws,
+    TrialResults,
+    run_trials,
+    trial_draws,
 )
 from tractionlab.workspace import (
     AnchorRanking,
@@ -94,6 +116,8 @@ __all__ = [
     "ConstantTraction",
     "ControlStep",
     "Controller",
+    "ConvergenceReport",
+    "DiscreteSystem",
     "Disturbance",
     "Fault",
     "Feedback",
@@ -110,16 +134,21 @@ __all__ = [
     "LearningMemory",
     "Leg",
     "LegPlant",
+    "LiftedMaps",
     "LinearFeedback",
+    "LinearizedSystem",
     "LoadCell",
     "Measurement",
     "NoFeedback",
     "Patient",
+    "Plant",
     "PlantTrajectory",
     "Prescription",
     "ProfileCheck",
     "RampGain",
+    "Reference",
     "Robot",
+    "RobotPlant",
     "SafetyEvent",
     "SafetyLimits",
     "SessionRecord",
@@ -132,24 +161,33 @@ __all__ = [
     "TensionDistribution",
     "TractionProfile",
     "TractionRun",
+    "TrialDraws",
     "TrialRecord",
+    "TrialResults",
     "TrialState",
     "ValidationError",
     "WrenchDemand",
     "WrenchWorkspace",
     "__version__",
+    "analyze_convergence",
     "check_prescription",
     "check_traction_profile",
     "deg",
     "demand_margin",
     "leg_axial_load",
+    "lifted_maps",
+    "linearize",
     "load_prescription",
     "parse_prescription",
     "rank_anchor_placements",
+    "robot_system",
     "run_session",
+    "run_trials",
     "simulate_traction",
+    "sine_reference",
     "symmetric_anchor_grid",
     "to_deg",
     "traction_profile_from_dict",
+    "trial_draws",
     "wrench_workspace",
 ]
