@@ -7,6 +7,8 @@ import tomllib
 import numpy as np
 import pytest
 import tomli_w
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from tractionlab import ValidationError
 from tractionlab.traction import (
@@ -176,3 +178,36 @@ def test_from_dict_errors_name_the_field(table, field):
 def test_steps_without_transition_jump():
     p = StepTraction(hold=9.0, start_force=100.0, end_force=400.0, steps=4, transition=0.0)
     assert p.force(2.249) == 100.0 and p.force(2.25) == 200.0 and p.force(8.99) == 400.0
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    hold_force=st.floats(1.0, MAX_TRACTION),
+    rest_frac=st.floats(0.0, 1.0),
+    hold_time=st.floats(0.2, 10.0),
+    rest_time=st.floats(0.2, 10.0),
+    transition=st.floats(0.1, 3.0),
+    ramp=st.floats(0.0, 5.0),
+)
+def test_property_intermittent_stays_between_its_forces(hold_force, rest_frac, hold_time, rest_time, transition, ramp):
+    p = IntermittentTraction(
+        ramp_up=ramp, hold=40.0, ramp_down=ramp, hold_force=hold_force, rest_force=rest_frac * hold_force,
+        hold_time=hold_time, rest_time=rest_time, transition=transition,
+    )  # fmt: skip
+    t = np.linspace(p.ramp_up, p.ramp_up + p.hold, 3001)
+    f = p.force(t)
+    assert np.all(f >= p.rest_force - 1e-9) and np.all(f <= p.hold_force + 1e-9)
+    assert p.force(p.ramp_up) == pytest.approx(hold_force)
+    # The cycle repeats with its period.
+    tau = np.linspace(0.0, p.period, 50)
+    inside = tau + p.period <= p.hold
+    np.testing.assert_allclose(p.force(p.ramp_up + tau[inside]), p.force(p.ramp_up + tau[inside] + p.period), atol=1e-6)
+
+
+@settings(max_examples=60, deadline=None)
+@given(mean=st.floats(0.0, 450.0), frac=st.floats(0.0, 1.0), frequency=st.floats(0.01, 1.0))
+def test_property_harmonic_stays_in_its_band(mean, frac, frequency):
+    p = HarmonicTraction(hold=30.0, mean=mean, amplitude=frac * mean, frequency=frequency)
+    f = p.force(np.linspace(0.0, 30.0, 4001))
+    assert np.all(f >= mean - frac * mean - 1e-9) and np.all(f <= mean + frac * mean + 1e-9)
+    assert np.all(f >= 0.0)

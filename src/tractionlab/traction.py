@@ -119,9 +119,9 @@ class TractionProfile:
         start = self._pattern(np.zeros(()))
         end = self._pattern(np.full((), self.hold))
         t_end = self.ramp_up + self.hold
-        with np.errstate(divide="ignore", invalid="ignore"):
-            up = start * np.where(self.ramp_up > 0.0, t / self.ramp_up, 1.0)
-            down = end * np.where(self.ramp_down > 0.0, 1.0 - (t - t_end) / self.ramp_down, 0.0)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            up = start * np.where(self.ramp_up > 0.0, np.clip(t / self.ramp_up, 0.0, 1.0), 1.0)
+            down = end * np.where(self.ramp_down > 0.0, np.clip(1.0 - (t - t_end) / self.ramp_down, 0.0, 1.0), 0.0)
         out = np.where(t < self.ramp_up, up, np.where(t <= t_end, pattern, down))
         return np.where((t < 0.0) | (t > self.duration), 0.0, out)
 
@@ -214,9 +214,9 @@ class IntermittentTraction(TractionProfile):
         t1 = self.hold_time
         t2 = t1 + tr
         t3 = t2 + self.rest_time
-        with np.errstate(divide="ignore", invalid="ignore"):
-            down = hf + (rf - hf) * np.where(tr > 0.0, (c - t1) / tr, 1.0)
-            up = rf + (hf - rf) * np.where(tr > 0.0, (c - t3) / tr, 1.0)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            down = hf + (rf - hf) * np.where(tr > 0.0, np.clip((c - t1) / tr, 0.0, 1.0), 1.0)
+            up = rf + (hf - rf) * np.where(tr > 0.0, np.clip((c - t3) / tr, 0.0, 1.0), 1.0)
         return np.where(c < t1, hf, np.where(c < t2, down, np.where(c < t3, rf, up)))
 
 
@@ -310,7 +310,7 @@ class StepTraction(TractionProfile):
         delta = (self.end_force - self.start_force) / (self.steps - 1)
         j = np.minimum(np.floor(tau / self.step_time), self.steps - 1)
         into = tau - j * self.step_time
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             blend = np.where(self.transition > 0.0, np.clip(into / self.transition, 0.0, 1.0), 1.0)
         blend = np.where(j > 0, blend, 1.0)
         return self.start_force + delta * (j - 1.0 + blend)
