@@ -211,3 +211,13 @@ def test_property_harmonic_stays_in_its_band(mean, frac, frequency):
     f = p.force(np.linspace(0.0, 30.0, 4001))
     assert np.all(f >= mean - frac * mean - 1e-9) and np.all(f <= mean + frac * mean + 1e-9)
     assert np.all(f >= 0.0)
+
+
+def test_tiny_ramps_and_transitions_stay_finite_and_bounded():
+    p = IntermittentTraction(
+        ramp_up=1e-300, hold=10.0, ramp_down=1e-300, hold_force=200.0, rest_force=50.0, hold_time=1.0, rest_time=1.0,
+        transition=1e-300,
+    )  # fmt: skip
+    f = p.force(np.linspace(-1.0, 11.0, 24001))
+    assert np.all(np.isfinite(f)) and np.all((f >= 0.0) & (f <= 200.0))
+    assert p.force(1.5) == 50.0 and p.force(0.5) == 200.0
