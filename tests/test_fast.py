@@ -197,24 +197,40 @@ def test_random_batch_equals_reference_runs():
 
 
 def test_batched_equals_single_and_summary_equals_full():
-    """A batch equals its runs done one by one; the summary-only mode gives the full mode's summaries."""
+    """A batch equals its runs done one by one, bit for bit, in both modes.
+
+    The summary mode runs four runs interleaved in one loop (``_trial4``); the full mode and a
+    single run use the one-run loop: the same arithmetic, so the same bits. The batch mixes the
+    feedbacks (eq. 50, PID with saturation, the learning guard) and has an additive w(k).
+    """
     rng = np.random.default_rng(99)
     ref = sine_reference(n_steps=200, dt=0.005)
     plant, _ = random_case(rng, method="rk4", substeps=3)
-    ctrls = [random_case(rng)[1] for _ in range(5)]
+    ctrls = [
+        random_case(rng)[1],
+        CILC.feedback_only(PID.robot(360.0, 600.0, 144.0, 0.005, u_max=2.0)),
+        CILC.paper(guard=LearningGuard(patience=1)),
+        random_case(rng)[1],
+        random_case(rng)[1],
+    ]
     seeds = [3, 1, 4, 1, 5]  # a repeated seed: shared draws
-    bounds = dict(x0_bound=0.01, noise_bound=[3e-4, 3e-3])
+    w = rng.uniform(-1e-5, 1e-5, size=(ref.n_steps, 2))
+    bounds = dict(x0_bound=0.01, noise_bound=[3e-4, 3e-3], disturbance=w)
     full = fast.run_batch(plant, ctrls, ref, 3, seeds=seeds, keep="full", chunk=2, **bounds)
-    summ = fast.run_batch(plant, ctrls, ref, 3, seeds=seeds, keep="summary", chunk=3, **bounds)
+    summ = fast.run_batch(plant, ctrls, ref, 3, seeds=seeds, keep="summary", chunk=5, **bounds)
     assert summ.x is None and summ.u is None
     for b in range(5):
         single = fast.run_trials_fast(plant, ctrls[b], ref, 3, seed=seeds[b], **bounds)
-        np.testing.assert_array_equal(full.x[b], single.x)  # the same kernel: bit for bit
+        np.testing.assert_array_equal(full.x[b], single.x)
         np.testing.assert_array_equal(full.u_f[b], single.u_f)
         np.testing.assert_array_equal(full.mse[b], single.mse)
-    assert_same(summ.mse, full.mse, "mse")
-    assert_same(summ.tracking_mse, full.tracking_mse, "tracking_mse")
-    assert_same(summ.max_error, full.max_error, "max_error")
+        np.testing.assert_array_equal(summ.mse[b], single.mse)
+        np.testing.assert_array_equal(summ.tracking_mse[b], single.tracking_mse)
+        np.testing.assert_array_equal(summ.max_error[b], single.max_error)
+        np.testing.assert_array_equal(summ.learning_stopped[b], single.learning_stopped)
+        reference = run_trials(plant, ctrls[b], ref, 3, seed=seeds[b], **bounds)
+        assert_same(summ.mse[b], reference.mse, f"mse[{b}]")
+        assert_same(summ.tracking_mse[b], reference.tracking_mse, f"tracking_mse[{b}]")
     assert summ.peak_memory == -1 and summ.max_rss > 0
 
 

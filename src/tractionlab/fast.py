@@ -212,6 +212,346 @@ def _trial(
 
 
 @njit(cache=True)
+def _trial4(
+    method,
+    substeps,
+    dt,
+    y_d,
+    g0,
+    w0,
+    noise0,
+    td0,
+    wadd0,
+    hasw0,
+    prm0,
+    kind0,
+    fb0,
+    uf0,
+    e0,
+    ub0,
+    track0,
+    g1,
+    w1,
+    noise1,
+    td1,
+    wadd1,
+    hasw1,
+    prm1,
+    kind1,
+    fb1,
+    uf1,
+    e1,
+    ub1,
+    track1,
+    g2,
+    w2,
+    noise2,
+    td2,
+    wadd2,
+    hasw2,
+    prm2,
+    kind2,
+    fb2,
+    uf2,
+    e2,
+    ub2,
+    track2,
+    g3,
+    w3,
+    noise3,
+    td3,
+    wadd3,
+    hasw3,
+    prm3,
+    kind3,
+    fb3,
+    uf3,
+    e3,
+    ub3,
+    track3,
+):  # pragma: no cover - compiled
+    """:func:`_trial` for four independent runs at once (summaries only), interleaved sample by sample.
+
+    Generated code (one block per run, suffixes 0-3), the arithmetic of :func:`_trial` exactly: each
+    run gets the very numbers it gets alone (the tests check batched == single bit for bit). The
+    four dependency chains are independent, so the CPU overlaps their sin/tanh/division latencies.
+    """
+    N = y_d.shape[0] - 1
+    h = dt / substeps
+    I0, m0, v0, c0, q0, s0 = prm0[0], prm0[1], prm0[2], prm0[3], prm0[4], prm0[5]
+    a00, a01, a02, a03, a04, a05, a06, a07 = (fb0[0], fb0[1], fb0[2], fb0[3], fb0[4], fb0[5], fb0[6], fb0[7])
+    z00 = z01 = z02 = 0.0
+    t00 = t01 = 0.0
+    I1, m1, v1, c1, q1, s1 = prm1[0], prm1[1], prm1[2], prm1[3], prm1[4], prm1[5]
+    a10, a11, a12, a13, a14, a15, a16, a17 = (fb1[0], fb1[1], fb1[2], fb1[3], fb1[4], fb1[5], fb1[6], fb1[7])
+    z10 = z11 = z12 = 0.0
+    t10 = t11 = 0.0
+    I2, m2, v2, c2, q2, s2 = prm2[0], prm2[1], prm2[2], prm2[3], prm2[4], prm2[5]
+    a20, a21, a22, a23, a24, a25, a26, a27 = (fb2[0], fb2[1], fb2[2], fb2[3], fb2[4], fb2[5], fb2[6], fb2[7])
+    z20 = z21 = z22 = 0.0
+    t20 = t21 = 0.0
+    I3, m3, v3, c3, q3, s3 = prm3[0], prm3[1], prm3[2], prm3[3], prm3[4], prm3[5]
+    a30, a31, a32, a33, a34, a35, a36, a37 = (fb3[0], fb3[1], fb3[2], fb3[3], fb3[4], fb3[5], fb3[6], fb3[7])
+    z30 = z31 = z32 = 0.0
+    t30 = t31 = 0.0
+    for k in range(N):
+        c0a = y_d[k, 0] - g0
+        c0b = y_d[k, 1] - w0
+        t00 += c0a * c0a
+        t01 += c0b * c0b
+        e00 = y_d[k, 0] - (g0 + noise0[k, 0])
+        e01 = y_d[k, 1] - (w0 + noise0[k, 1])
+        e0[k, 0] = e00
+        e0[k, 1] = e01
+        if kind0 == 1:
+            b0 = z00 + (e00 * a00 + e01 * a01)
+            z00 = e00 * a02 + e01 * a03
+        elif kind0 == 2:
+            raw0 = (e00 * a00 + e01 * a01) + z00 + ((e00 - z01) * a04 + (e01 - z02) * a05) / a06
+            b0 = min(max(raw0, -a07), a07)
+            d0 = a06 * (e00 * a02 + e01 * a03)
+            if not ((raw0 > a07 and d0 > 0.0) or (raw0 < -a07 and d0 < 0.0)):
+                z00 = z00 + d0
+            z01 = e00
+            z02 = e01
+        else:
+            b0 = 0.0
+        u0 = uf0[k] + b0
+        ub0[k] = b0
+        c1a = y_d[k, 0] - g1
+        c1b = y_d[k, 1] - w1
+        t10 += c1a * c1a
+        t11 += c1b * c1b
+        e10 = y_d[k, 0] - (g1 + noise1[k, 0])
+        e11 = y_d[k, 1] - (w1 + noise1[k, 1])
+        e1[k, 0] = e10
+        e1[k, 1] = e11
+        if kind1 == 1:
+            b1 = z10 + (e10 * a10 + e11 * a11)
+            z10 = e10 * a12 + e11 * a13
+        elif kind1 == 2:
+            raw1 = (e10 * a10 + e11 * a11) + z10 + ((e10 - z11) * a14 + (e11 - z12) * a15) / a16
+            b1 = min(max(raw1, -a17), a17)
+            d1 = a16 * (e10 * a12 + e11 * a13)
+            if not ((raw1 > a17 and d1 > 0.0) or (raw1 < -a17 and d1 < 0.0)):
+                z10 = z10 + d1
+            z11 = e10
+            z12 = e11
+        else:
+            b1 = 0.0
+        u1 = uf1[k] + b1
+        ub1[k] = b1
+        c2a = y_d[k, 0] - g2
+        c2b = y_d[k, 1] - w2
+        t20 += c2a * c2a
+        t21 += c2b * c2b
+        e20 = y_d[k, 0] - (g2 + noise2[k, 0])
+        e21 = y_d[k, 1] - (w2 + noise2[k, 1])
+        e2[k, 0] = e20
+        e2[k, 1] = e21
+        if kind2 == 1:
+            b2 = z20 + (e20 * a20 + e21 * a21)
+            z20 = e20 * a22 + e21 * a23
+        elif kind2 == 2:
+            raw2 = (e20 * a20 + e21 * a21) + z20 + ((e20 - z21) * a24 + (e21 - z22) * a25) / a26
+            b2 = min(max(raw2, -a27), a27)
+            d2 = a26 * (e20 * a22 + e21 * a23)
+            if not ((raw2 > a27 and d2 > 0.0) or (raw2 < -a27 and d2 < 0.0)):
+                z20 = z20 + d2
+            z21 = e20
+            z22 = e21
+        else:
+            b2 = 0.0
+        u2 = uf2[k] + b2
+        ub2[k] = b2
+        c3a = y_d[k, 0] - g3
+        c3b = y_d[k, 1] - w3
+        t30 += c3a * c3a
+        t31 += c3b * c3b
+        e30 = y_d[k, 0] - (g3 + noise3[k, 0])
+        e31 = y_d[k, 1] - (w3 + noise3[k, 1])
+        e3[k, 0] = e30
+        e3[k, 1] = e31
+        if kind3 == 1:
+            b3 = z30 + (e30 * a30 + e31 * a31)
+            z30 = e30 * a32 + e31 * a33
+        elif kind3 == 2:
+            raw3 = (e30 * a30 + e31 * a31) + z30 + ((e30 - z31) * a34 + (e31 - z32) * a35) / a36
+            b3 = min(max(raw3, -a37), a37)
+            d3 = a36 * (e30 * a32 + e31 * a33)
+            if not ((raw3 > a37 and d3 > 0.0) or (raw3 < -a37 and d3 < 0.0)):
+                z30 = z30 + d3
+            z31 = e30
+            z32 = e31
+        else:
+            b3 = 0.0
+        u3 = uf3[k] + b3
+        ub3[k] = b3
+        if method == 0:
+            x0 = _accel(td0[k, 0, 0], g0, w0, u0, I0, m0, v0, c0, q0, s0)
+            x1 = _accel(td1[k, 0, 0], g1, w1, u1, I1, m1, v1, c1, q1, s1)
+            x2 = _accel(td2[k, 0, 0], g2, w2, u2, I2, m2, v2, c2, q2, s2)
+            x3 = _accel(td3[k, 0, 0], g3, w3, u3, I3, m3, v3, c3, q3, s3)
+            g0, w0 = g0 + dt * w0, w0 + dt * x0
+            g1, w1 = g1 + dt * w1, w1 + dt * x1
+            g2, w2 = g2 + dt * w2, w2 + dt * x2
+            g3, w3 = g3 + dt * w3, w3 + dt * x3
+        else:
+            for r in range(substeps):
+                k1g0 = w0
+                k1w0 = _accel(td0[k, r, 0], g0, w0, u0, I0, m0, v0, c0, q0, s0)
+                k1g1 = w1
+                k1w1 = _accel(td1[k, r, 0], g1, w1, u1, I1, m1, v1, c1, q1, s1)
+                k1g2 = w2
+                k1w2 = _accel(td2[k, r, 0], g2, w2, u2, I2, m2, v2, c2, q2, s2)
+                k1g3 = w3
+                k1w3 = _accel(td3[k, r, 0], g3, w3, u3, I3, m3, v3, c3, q3, s3)
+                k2g0 = w0 + 0.5 * h * k1w0
+                k2w0 = _accel(td0[k, r, 1], g0 + 0.5 * h * k1g0, k2g0, u0, I0, m0, v0, c0, q0, s0)
+                k2g1 = w1 + 0.5 * h * k1w1
+                k2w1 = _accel(td1[k, r, 1], g1 + 0.5 * h * k1g1, k2g1, u1, I1, m1, v1, c1, q1, s1)
+                k2g2 = w2 + 0.5 * h * k1w2
+                k2w2 = _accel(td2[k, r, 1], g2 + 0.5 * h * k1g2, k2g2, u2, I2, m2, v2, c2, q2, s2)
+                k2g3 = w3 + 0.5 * h * k1w3
+                k2w3 = _accel(td3[k, r, 1], g3 + 0.5 * h * k1g3, k2g3, u3, I3, m3, v3, c3, q3, s3)
+                k3g0 = w0 + 0.5 * h * k2w0
+                k3w0 = _accel(td0[k, r, 1], g0 + 0.5 * h * k2g0, k3g0, u0, I0, m0, v0, c0, q0, s0)
+                k3g1 = w1 + 0.5 * h * k2w1
+                k3w1 = _accel(td1[k, r, 1], g1 + 0.5 * h * k2g1, k3g1, u1, I1, m1, v1, c1, q1, s1)
+                k3g2 = w2 + 0.5 * h * k2w2
+                k3w2 = _accel(td2[k, r, 1], g2 + 0.5 * h * k2g2, k3g2, u2, I2, m2, v2, c2, q2, s2)
+                k3g3 = w3 + 0.5 * h * k2w3
+                k3w3 = _accel(td3[k, r, 1], g3 + 0.5 * h * k2g3, k3g3, u3, I3, m3, v3, c3, q3, s3)
+                k4g0 = w0 + h * k3w0
+                k4w0 = _accel(td0[k, r, 2], g0 + h * k3g0, k4g0, u0, I0, m0, v0, c0, q0, s0)
+                k4g1 = w1 + h * k3w1
+                k4w1 = _accel(td1[k, r, 2], g1 + h * k3g1, k4g1, u1, I1, m1, v1, c1, q1, s1)
+                k4g2 = w2 + h * k3w2
+                k4w2 = _accel(td2[k, r, 2], g2 + h * k3g2, k4g2, u2, I2, m2, v2, c2, q2, s2)
+                k4g3 = w3 + h * k3w3
+                k4w3 = _accel(td3[k, r, 2], g3 + h * k3g3, k4g3, u3, I3, m3, v3, c3, q3, s3)
+                g0 = g0 + (h / 6.0) * (k1g0 + 2.0 * k2g0 + 2.0 * k3g0 + k4g0)
+                w0 = w0 + (h / 6.0) * (k1w0 + 2.0 * k2w0 + 2.0 * k3w0 + k4w0)
+                g1 = g1 + (h / 6.0) * (k1g1 + 2.0 * k2g1 + 2.0 * k3g1 + k4g1)
+                w1 = w1 + (h / 6.0) * (k1w1 + 2.0 * k2w1 + 2.0 * k3w1 + k4w1)
+                g2 = g2 + (h / 6.0) * (k1g2 + 2.0 * k2g2 + 2.0 * k3g2 + k4g2)
+                w2 = w2 + (h / 6.0) * (k1w2 + 2.0 * k2w2 + 2.0 * k3w2 + k4w2)
+                g3 = g3 + (h / 6.0) * (k1g3 + 2.0 * k2g3 + 2.0 * k3g3 + k4g3)
+                w3 = w3 + (h / 6.0) * (k1w3 + 2.0 * k2w3 + 2.0 * k3w3 + k4w3)
+        if hasw0:
+            g0 = g0 + wadd0[k, 0]
+            w0 = w0 + wadd0[k, 1]
+        if hasw1:
+            g1 = g1 + wadd1[k, 0]
+            w1 = w1 + wadd1[k, 1]
+        if hasw2:
+            g2 = g2 + wadd2[k, 0]
+            w2 = w2 + wadd2[k, 1]
+        if hasw3:
+            g3 = g3 + wadd3[k, 0]
+            w3 = w3 + wadd3[k, 1]
+    e0[N, 0] = y_d[N, 0] - (g0 + noise0[N, 0])
+    e0[N, 1] = y_d[N, 1] - (w0 + noise0[N, 1])
+    c0a = y_d[N, 0] - g0
+    c0b = y_d[N, 1] - w0
+    track0[0] = t00 + c0a * c0a
+    track0[1] = t01 + c0b * c0b
+    e1[N, 0] = y_d[N, 0] - (g1 + noise1[N, 0])
+    e1[N, 1] = y_d[N, 1] - (w1 + noise1[N, 1])
+    c1a = y_d[N, 0] - g1
+    c1b = y_d[N, 1] - w1
+    track1[0] = t10 + c1a * c1a
+    track1[1] = t11 + c1b * c1b
+    e2[N, 0] = y_d[N, 0] - (g2 + noise2[N, 0])
+    e2[N, 1] = y_d[N, 1] - (w2 + noise2[N, 1])
+    c2a = y_d[N, 0] - g2
+    c2b = y_d[N, 1] - w2
+    track2[0] = t20 + c2a * c2a
+    track2[1] = t21 + c2b * c2b
+    e3[N, 0] = y_d[N, 0] - (g3 + noise3[N, 0])
+    e3[N, 1] = y_d[N, 1] - (w3 + noise3[N, 1])
+    c3a = y_d[N, 0] - g3
+    c3b = y_d[N, 1] - w3
+    track3[0] = t30 + c3a * c3a
+    track3[1] = t31 + c3b * c3b
+
+
+@njit(cache=True)
+def _finish_trial(
+    b,
+    i,
+    e,
+    ub,
+    track,
+    L_tab,
+    lam_tab,
+    gain_idx,
+    guard,
+    u_f,
+    best_u_f,
+    best_score,
+    last_score,
+    growth,
+    stopped,
+    stop_out,
+    mse,
+    tmse,
+    maxe,
+):  # pragma: no cover - compiled
+    """After trial ``i`` of run ``b``: summaries, the learning update (eq. 17) and the guard, in place."""
+    N = ub.shape[0]
+    # summaries (numpy's mean over the sample axis adds the samples in order, as here)
+    s0 = 0.0
+    s1 = 0.0
+    m0 = 0.0
+    m1 = 0.0
+    for k in range(N + 1):
+        a0 = e[k, 0]
+        a1 = e[k, 1]
+        s0 += a0 * a0
+        s1 += a1 * a1
+        m0 = max(m0, abs(a0))
+        m1 = max(m1, abs(a1))
+    mse[b, i, 0] = s0 / (N + 1)
+    mse[b, i, 1] = s1 / (N + 1)
+    tmse[b, i, 0] = track[0] / (N + 1)
+    tmse[b, i, 1] = track[1] / (N + 1)
+    maxe[b, i, 0] = m0
+    maxe[b, i, 1] = m1
+    # learning, eq. (17): u_f,i+1(k) = u_f,i(k) + L(k) e_i(k+1) + lam(k) u_b,i(k); the guard (LearningGuard)
+    Lb = L_tab[gain_idx[b]]
+    lb = lam_tab[gain_idx[b]]
+    gd = guard[b]
+    ufb = u_f[b]
+    if gd[0] == 0.0:
+        for k in range(N):
+            ufb[k] = ufb[k] + (Lb[k, 0] * e[k + 1, 0] + Lb[k, 1] * e[k + 1, 1]) + lb[k] * ub[k]
+    else:
+        acc = 0.0
+        for k in range(1, N + 1):
+            a0 = e[k, 0] * gd[2]
+            a1 = e[k, 1] * gd[3]
+            acc += a0 * a0 + a1 * a1
+        score = math.sqrt(acc / (2.0 * N))
+        if score < best_score[b]:
+            best_score[b] = score
+            best_u_f[b, :] = ufb
+        if score > last_score[b]:
+            growth[b] += 1
+        else:
+            growth[b] = 0
+        last_score[b] = score
+        if growth[b] >= gd[1]:
+            stopped[b] = True
+        if stopped[b]:
+            ufb[:] = best_u_f[b]
+        else:
+            for k in range(N):
+                ufb[k] = ufb[k] + (Lb[k, 0] * e[k + 1, 0] + Lb[k, 1] * e[k + 1, 1]) + lb[k] * ub[k]
+    stop_out[b, i] = stopped[b]
+
+
+@njit(cache=True)
 def _run_one(
     b,
     method,
@@ -251,7 +591,7 @@ def _run_one(
     e_last,
     ub_last,
 ):  # pragma: no cover - compiled
-    """All trials of run ``b``: trial, summaries, learning (eq. 17) and the learning guard, in place.
+    """All trials of run ``b``: :func:`_trial`, then :func:`_finish_trial`, in place.
 
     Run ``b`` uses the draws ``x0e[draw_idx[b]]`` ``(T, 2)`` and ``noise[draw_idx[b]]``
     ``(T, N+1, 2)``, the time term of ``T_d`` ``td_tab[td_idx[b]]`` ``(N, substeps, 3)``, the
@@ -267,70 +607,85 @@ def _run_one(
     d = draw_idx[b]
     e = np.empty((N + 1, 2))
     ub = np.empty(N)
-    Lb = L_tab[gain_idx[b]]
-    lb = lam_tab[gain_idx[b]]
-    gd = guard[b]
-    ufb = u_f[b]
     wi = w_idx[b]
     wb = w_add[max(wi, 0)]
     track = np.empty(2)
     for i in range(T):
+        g0 = x_nom[b, 0] + x0e[d, i, 0]
+        w0 = x_nom[b, 1] + x0e[d, i, 1]
         if keep_full:
-            _trial(method, substeps, dt, y_d, x_nom[b, 0] + x0e[d, i, 0], x_nom[b, 1] + x0e[d, i, 1], noise[d, i],
-                   td_tab[td_idx[b]], wb, wi >= 0, plant[b], fb_kind[b], fb[b], ufb, e, ub, True, xs[b, i], us[b, i],
-                   ufs[b, i], ubs[b, i], track)  # fmt: skip
+            _trial(method, substeps, dt, y_d, g0, w0, noise[d, i], td_tab[td_idx[b]], wb, wi >= 0, plant[b],
+                   fb_kind[b], fb[b], u_f[b], e, ub, True, xs[b, i], us[b, i], ufs[b, i], ubs[b, i], track)  # fmt: skip
         else:
-            _trial(method, substeps, dt, y_d, x_nom[b, 0] + x0e[d, i, 0], x_nom[b, 1] + x0e[d, i, 1], noise[d, i],
-                   td_tab[td_idx[b]], wb, wi >= 0, plant[b], fb_kind[b], fb[b], ufb, e, ub, False, xs[0, 0],
-                   us[0, 0], ufs[0, 0], ubs[0, 0], track)  # fmt: skip
-        # summaries (numpy's mean over the sample axis adds the samples in order, as here)
-        s0 = 0.0
-        s1 = 0.0
-        m0 = 0.0
-        m1 = 0.0
-        for k in range(N + 1):
-            a0 = e[k, 0]
-            a1 = e[k, 1]
-            s0 += a0 * a0
-            s1 += a1 * a1
-            m0 = max(m0, abs(a0))
-            m1 = max(m1, abs(a1))
-        mse[b, i, 0] = s0 / (N + 1)
-        mse[b, i, 1] = s1 / (N + 1)
-        tmse[b, i, 0] = track[0] / (N + 1)
-        tmse[b, i, 1] = track[1] / (N + 1)
-        maxe[b, i, 0] = m0
-        maxe[b, i, 1] = m1
-        # learning, eq. (17): u_f,i+1(k) = u_f,i(k) + L(k) e_i(k+1) + lam(k) u_b,i(k); the guard (LearningGuard)
-        if gd[0] == 0.0:
-            for k in range(N):
-                ufb[k] = ufb[k] + (Lb[k, 0] * e[k + 1, 0] + Lb[k, 1] * e[k + 1, 1]) + lb[k] * ub[k]
-        else:
-            acc = 0.0
-            for k in range(1, N + 1):
-                a0 = e[k, 0] * gd[2]
-                a1 = e[k, 1] * gd[3]
-                acc += a0 * a0 + a1 * a1
-            score = math.sqrt(acc / (2.0 * N))
-            if score < best_score[b]:
-                best_score[b] = score
-                best_u_f[b, :] = ufb
-            if score > last_score[b]:
-                growth[b] += 1
-            else:
-                growth[b] = 0
-            last_score[b] = score
-            if growth[b] >= gd[1]:
-                stopped[b] = True
-            if stopped[b]:
-                ufb[:] = best_u_f[b]
-            else:
-                for k in range(N):
-                    ufb[k] = ufb[k] + (Lb[k, 0] * e[k + 1, 0] + Lb[k, 1] * e[k + 1, 1]) + lb[k] * ub[k]
-        stop_out[b, i] = stopped[b]
+            _trial(method, substeps, dt, y_d, g0, w0, noise[d, i], td_tab[td_idx[b]], wb, wi >= 0, plant[b],
+                   fb_kind[b], fb[b], u_f[b], e, ub, False, xs[0, 0], us[0, 0], ufs[0, 0], ubs[0, 0],
+                   track)  # fmt: skip
+        _finish_trial(b, i, e, ub, track, L_tab, lam_tab, gain_idx, guard, u_f, best_u_f, best_score, last_score,
+                      growth, stopped, stop_out, mse, tmse, maxe)  # fmt: skip
     if keep_full:
         e_last[b, :, :] = e
         ub_last[b, :] = ub
+
+
+@njit(cache=True)
+def _run_four(
+    b0,
+    method,
+    substeps,
+    dt,
+    y_d,
+    x_nom,
+    x0e,
+    noise,
+    draw_idx,
+    td_tab,
+    td_idx,
+    w_add,
+    w_idx,
+    plant,
+    L_tab,
+    lam_tab,
+    gain_idx,
+    fb_kind,
+    fb,
+    guard,
+    u_f,
+    best_u_f,
+    best_score,
+    last_score,
+    growth,
+    stopped,
+    stop_out,
+    mse,
+    tmse,
+    maxe,
+):  # pragma: no cover - compiled
+    """Runs ``b0 .. b0 + 3`` (summaries only) with :func:`_trial4`: as :func:`_run_one` four times."""
+    T = x0e.shape[1]
+    N = y_d.shape[0] - 1
+    e = np.empty((4, N + 1, 2))
+    ub = np.empty((4, N))
+    track = np.empty((4, 2))
+    wb = np.empty((4, N, 2))
+    for j in range(4):
+        wb[j] = w_add[max(w_idx[b0 + j], 0)]
+    b1, b2, b3 = b0 + 1, b0 + 2, b0 + 3
+    d0, d1, d2, d3 = draw_idx[b0], draw_idx[b1], draw_idx[b2], draw_idx[b3]
+    for i in range(T):
+        _trial4(
+            method, substeps, dt, y_d,
+            x_nom[b0, 0] + x0e[d0, i, 0], x_nom[b0, 1] + x0e[d0, i, 1], noise[d0, i], td_tab[td_idx[b0]], wb[0],
+            w_idx[b0] >= 0, plant[b0], fb_kind[b0], fb[b0], u_f[b0], e[0], ub[0], track[0],
+            x_nom[b1, 0] + x0e[d1, i, 0], x_nom[b1, 1] + x0e[d1, i, 1], noise[d1, i], td_tab[td_idx[b1]], wb[1],
+            w_idx[b1] >= 0, plant[b1], fb_kind[b1], fb[b1], u_f[b1], e[1], ub[1], track[1],
+            x_nom[b2, 0] + x0e[d2, i, 0], x_nom[b2, 1] + x0e[d2, i, 1], noise[d2, i], td_tab[td_idx[b2]], wb[2],
+            w_idx[b2] >= 0, plant[b2], fb_kind[b2], fb[b2], u_f[b2], e[2], ub[2], track[2],
+            x_nom[b3, 0] + x0e[d3, i, 0], x_nom[b3, 1] + x0e[d3, i, 1], noise[d3, i], td_tab[td_idx[b3]], wb[3],
+            w_idx[b3] >= 0, plant[b3], fb_kind[b3], fb[b3], u_f[b3], e[3], ub[3], track[3],
+        )  # fmt: skip
+        for j in range(4):
+            _finish_trial(b0 + j, i, e[j], ub[j], track[j], L_tab, lam_tab, gain_idx, guard, u_f, best_u_f,
+                          best_score, last_score, growth, stopped, stop_out, mse, tmse, maxe)  # fmt: skip
 
 
 @njit(cache=True, nogil=True)
@@ -420,13 +775,22 @@ def _run_many(
     e_last,
     ub_last,
 ):  # pragma: no cover - compiled
-    """Every run (``x_nom.shape[0]`` of them), spread over the cores (numba ``prange``)."""
-    for b in prange(x_nom.shape[0]):
-        _run_one(
-            b, method, substeps, dt, y_d, x_nom, x0e, noise, draw_idx, td_tab, td_idx, w_add, w_idx, plant, L_tab,
-            lam_tab, gain_idx, fb_kind, fb, guard, u_f, best_u_f, best_score, last_score, growth, stopped, keep_full,
-            xs, us, ufs, ubs, stop_out, mse, tmse, maxe, e_last, ub_last,
-        )  # fmt: skip
+    """Every run, spread over the cores (numba ``prange``); four at a time when only summaries are kept."""
+    B = x_nom.shape[0]
+    quads = 0 if keep_full else B // 4
+    for q in prange(quads + B - 4 * quads):
+        if q < quads:
+            _run_four(
+                4 * q, method, substeps, dt, y_d, x_nom, x0e, noise, draw_idx, td_tab, td_idx, w_add, w_idx, plant,
+                L_tab, lam_tab, gain_idx, fb_kind, fb, guard, u_f, best_u_f, best_score, last_score, growth, stopped,
+                stop_out, mse, tmse, maxe,
+            )  # fmt: skip
+        else:
+            _run_one(
+                4 * quads + (q - quads), method, substeps, dt, y_d, x_nom, x0e, noise, draw_idx, td_tab, td_idx,
+                w_add, w_idx, plant, L_tab, lam_tab, gain_idx, fb_kind, fb, guard, u_f, best_u_f, best_score,
+                last_score, growth, stopped, keep_full, xs, us, ufs, ubs, stop_out, mse, tmse, maxe, e_last, ub_last,
+            )  # fmt: skip
 
 
 # =============================================================================================
