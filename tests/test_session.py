@@ -71,15 +71,21 @@ def one_trial():
 
 
 # ---------------------------------------------------------------------------- the check
-def test_check_passes_and_matches_closed_forms():
-    p = prescription(motion__fade_in_s=0.0)  # a pure sine: closed-form peaks
+def test_check_matches_closed_forms_and_flags_a_start_in_motion():
+    p = prescription(motion__fade_in_s=0.0)  # a pure sine: closed-form peaks, but it starts moving
     report = check_prescription(p)
     items = {it.name: it for it in report.items}
-    assert report.ok
     w = 2 * math.pi / 3.0
     assert items["range of motion"].value == pytest.approx(8.0, rel=1e-3)
     assert items["velocity"].value == pytest.approx(8.0 * w, rel=1e-6)
-    assert items["acceleration"].value == pytest.approx(8.0 * w * w, rel=1e-3)
+    # From rest to 8 w deg/s in one period.
+    assert items["acceleration"].value == pytest.approx(8.0 * w / DT, rel=1e-9)
+    assert not items["acceleration"].ok and "starts at rest" in items["acceleration"].detail
+    # With the fade-in the planned acceleration is the analytic peak, well inside the limit.
+    faded = {it.name: it for it in check_prescription(P).items}
+    ref = P.reference()
+    assert faded["acceleration"].ok
+    assert faded["acceleration"].value == pytest.approx(np.rad2deg(np.max(np.abs(ref.gamma_ddot))), rel=0.02)
     # rho of eq. (19): |1 - l2 dt / I| with this patient's inertia.
     assert report.rho == pytest.approx(abs(1.0 - 70.0 * DT / p.robot.inertia))
     assert report.converges

@@ -20,6 +20,7 @@ Tables (``examples/prescription.toml`` shows all of them)::
     [gains]       L, lam, L2, L3, decay                  (CILC eq. 17 and 50; paper defaults)
     [safety]      stop_ramp_s, stale_s, jump_deg, length_tolerance_mm, tension_min_n, tension_max_n
     [simulation]  seed, gamma_noise_deg, initial_error_deg, [simulation.disturbance]
+    [device]      anchor_1, anchor_2                     (default: the anchors of NOTES.md)
 
 The device's outer bounds (paper section II.A) are side bending at most 15 deg and extension
 at most 50 deg; a patient's limits must lie inside them.

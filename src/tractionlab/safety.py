@@ -160,7 +160,11 @@ class SafetyLimits:
 
     @classmethod
     def from_prescription(cls, prescription: Prescription) -> SafetyLimits:
-        """The limits a prescription sets (patient limits, traction maximum and rate, safety table)."""
+        """The limits a prescription sets (patient limits, traction maximum and rate, safety table).
+
+        The hold gains stay the defaults, whatever feedback gains the prescription's CILC uses
+        (a prescription without feedback must not leave a stop without a hold).
+        """
         p = prescription
         lim, s = p.limits, p.safety
         return cls(
@@ -174,7 +178,6 @@ class SafetyLimits:
             stale=s.stale,
             jump=s.jump,
             length_tolerance=s.length_tolerance,
-            hold_gains=p.gains.L2,
         )
 
 

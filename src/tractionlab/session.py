@@ -233,8 +233,19 @@ def check_prescription(prescription: Prescription) -> CheckReport:
     items.append(CheckItem("extension", p.alpha <= lim.extension, to_deg(p.alpha), to_deg(lim.extension), "deg"))
     vmax = float(np.max(np.abs(ref.gamma_dot)))
     items.append(CheckItem("velocity", vmax <= lim.velocity, to_deg(vmax), to_deg(lim.velocity), "deg/s"))
-    amax = float(np.max(np.abs(ref.gamma_ddot)))
-    items.append(CheckItem("acceleration", amax <= lim.acceleration, to_deg(amax), to_deg(lim.acceleration), "deg/s^2"))
+    # The leg is at rest before the trial: a plan that starts moving, or whose velocity jumps
+    # (a CSV trajectory that ends early), asks for that step in one period.
+    steps = np.abs(np.diff(np.concatenate([[0.0], ref.gamma_dot]))) / dt
+    amax = float(max(np.max(np.abs(ref.gamma_ddot)), np.max(steps)))
+    k_a = int(np.argmax(steps))
+    items.append(
+        CheckItem(
+            "acceleration", amax <= lim.acceleration, to_deg(amax), to_deg(lim.acceleration), "deg/s^2",
+            "" if amax <= lim.acceleration or steps[k_a] < amax else
+            f"a velocity step of {to_deg(float(steps[k_a] * dt)):.3g} deg/s at t = {max(ref.t[k_a] - dt, 0.0):.3g} s "
+            "(the leg starts at rest: fade in or start at rest)",
+        )
+    )  # fmt: skip
     noise = _noise(p)
     seen = amax + 2.0 * noise.gamma_dot / dt
     items.append(
@@ -633,7 +644,7 @@ def run_session(
         trial_faults = [f for f in faults if f.trial == i]
         sensors = _Sensors(robot, noise, rng, trial_faults)
         e0 = rng.uniform(-p.simulation.initial_error, p.simulation.initial_error)
-        x = np.array([ref.gamma[0] + e0, ref.gamma_dot[0]])
+        x = np.array([ref.gamma[0] + e0, 0.0])  # the leg starts at rest (the check requires the plan to)
         ctrl = controller.start_trial(mem)
         n_events = len(state.events)
         tau_prev = np.full(2, robot.tension_min)
