@@ -227,14 +227,25 @@ class Scenario:
         if not isinstance(self.pid, PIDGains):
             raise ValidationError("pid", self.pid, "a tractionlab.scenario.PIDGains")
         seed = v.integer("seed", self.seed, minimum=0)
-        if self.traction is not None and not isinstance(self.traction, dict):
-            raise ValidationError("traction", self.traction, "a table describing a traction profile")
+        if self.traction is not None:
+            from tractionlab.traction import traction_profile_from_dict
+
+            traction_profile_from_dict(self.traction, where="traction")  # validates, names the field
         for name, value in (
             ("alpha", a), ("dt", dt), ("duration", duration), ("trials", trials), ("substeps", substeps),
             ("amplitude", amplitude), ("period", period), ("initial_error", ie), ("noise", noise),
             ("learning_gains", gains), ("seed", seed),
         ):  # fmt: skip
             object.__setattr__(self, name, value)
+
+    @property
+    def traction_profile(self) -> Any:
+        """The ``[traction]`` table as a :class:`tractionlab.TractionProfile`, or None."""
+        if self.traction is None:
+            return None
+        from tractionlab.traction import traction_profile_from_dict
+
+        return traction_profile_from_dict(self.traction, where="traction")
 
     @property
     def n_steps(self) -> int:

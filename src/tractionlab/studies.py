@@ -38,11 +38,14 @@ from tractionlab.trials import run_trials
 
 __all__ = [
     "Reproduction",
+    "Simulation",
     "StudySetup",
     "VariantRun",
+    "analyze",
     "reproduce",
     "run_variants",
     "setup",
+    "simulate",
     "tune_pid",
     "variants",
 ]
@@ -408,3 +411,125 @@ def reproduce(
         results=results, claims=claims, analysis=rep, runs=runs, files=files, backend=used,
         wall_time=time.perf_counter() - t0,
     )  # fmt: skip
+
+
+# ---------------------------------------------------------------------------------------------
+# One controller, one run (``tractionlab simulate``) and the analysis alone (``tractionlab analyze``)
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class Simulation:
+    """The outcome of :func:`simulate`.
+
+    Attributes
+    ----------
+    summary : dict
+        Plain numbers written to ``simulation.json``: per-trial MSE (tracking and measured), and
+        with a traction profile the traction tracking and tension margins.
+    run : object
+        The :class:`tractionlab.TrialResults` (motion only) or :class:`tractionlab.TractionRun`.
+    files : list of Path
+        Every file written.
+    """
+
+    summary: dict[str, Any]
+    run: Any
+    files: list[Path]
+
+
+def _controller(scenario: Scenario, name: str) -> CILC:
+    known = variants(scenario)
+    if name not in known:
+        raise ValidationError("controller", name, f"one of {sorted(known)}")
+    return known[name]
+
+
+def simulate(scenario: Scenario, out: str | Path = "results/simulation", *, controller: str = "cilc") -> Simulation:
+    """Run one controller of the studies on the scenario: its plots and data.
+
+    With a ``[traction]`` table in the scenario the traction-force loop runs together with the
+    motion loop (:func:`tractionlab.simulate_traction`), and the tensions, the traction force
+    against its profile and the margins are reported and plotted.
+    """
+    from tractionlab import plotting
+
+    ctrl = _controller(scenario, controller)
+    st = setup(scenario)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    files: list[Path] = []
+    kw = {"x0_bound": np.asarray(scenario.initial_error), "noise_bound": np.asarray(scenario.noise)}
+    summary: dict[str, Any] = {"version": __version__, "controller": controller, "scenario": scenario.to_dict()}
+    profile = scenario.traction_profile
+    if profile is None:
+        run = run_trials(st.plant, ctrl, st.reference, scenario.trials, seed=scenario.seed, **kw)
+        tracking = run.tracking_errors
+        mse = run.tracking_mse
+        summary["mse_x1"] = mse[:, 0].tolist()
+        summary["mse_x2"] = mse[:, 1].tolist()
+        summary["mse_measured_x1"] = run.mse[:, 0].tolist()
+        summary["mse_measured_x2"] = run.mse[:, 1].tolist()
+        arrays = {"t": run.t, "x": run.x, "y": run.y, "u": run.u, "u_f": run.u_f, "u_b": run.u_b}
+    else:
+        from tractionlab.force import simulate_traction
+
+        run = simulate_traction(
+            scenario.robot, scenario.alpha, profile, ctrl, st.reference, scenario.trials,
+            disturbance=scenario.disturbance, method=scenario.plant, substeps=scenario.substeps,
+            seed=scenario.seed, **kw,
+        )  # fmt: skip
+        tracking = run.tracking_errors
+        mse = run.tracking_mse
+        summary["mse_x1"] = mse[:, 0].tolist()
+        summary["mse_x2"] = mse[:, 1].tolist()
+        summary["traction"] = _plain(run.summary())
+        arrays = {
+            "t": run.t, "x": run.x, "u": run.u, "u_f": run.u_f, "u_b": run.u_b, "tensions": run.tensions,
+            "traction_set": run.traction_set, "traction_spine": run.traction_spine,
+            "traction_measured": run.traction_measured, "margin": run.margin,
+        }  # fmt: skip
+        files += plotting.plot_traction_run(run, out / "traction")
+    for key, j, label, unit in (("tracking_x1", 0, "x1 (gamma)", "rad"), ("tracking_x2", 1, "x2 (gamma_dot)", "rad/s")):
+        files += plotting.plot_tracking(
+            st.reference.t, tracking[..., j], mse[:, j], output=label, unit=unit,
+            title=f"{controller}: tracking error of {label}", stem=out / key,
+        )  # fmt: skip
+    files.append(_write_npz(out / "trials.npz", arrays))
+    files.append(write_text_atomic(out / "simulation.json", json.dumps(summary, indent=1) + "\n"))
+    return Simulation(summary=summary, run=run, files=files)
+
+
+def _plain(value: Any) -> Any:
+    """JSON-ready: numpy scalars and arrays to Python numbers and lists."""
+    if isinstance(value, dict):
+        return {str(k): _plain(x) for k, x in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(x) for x in value]
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def _write_npz(path: Path, arrays: dict[str, np.ndarray]) -> Path:
+    import os
+    import tempfile
+
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".npz", dir=path.parent)
+    os.close(fd)
+    try:
+        np.savez_compressed(tmp, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def analyze(scenario: Scenario, *, controller: str = "cilc") -> ConvergenceReport:
+    """The convergence analysis of one of the studies' controllers (default the full CILC).
+
+    A controller that does not learn (feedback only, PID) gets the verdict ``"no_learning"``.
+    """
+    ctrl = _controller(scenario, controller)
+    return analysis(setup(scenario), ctrl)
