@@ -80,6 +80,7 @@ __all__ = [
     "LearningMemory",
     "LinearFeedback",
     "NoFeedback",
+    "NormOptimalILC",
     "RampGain",
     "TrialState",
     "gain_table",
@@ -904,3 +905,184 @@ def _next_memory(
         growth=growth,
         stopped=stopped,
     )
+
+
+@dataclass(frozen=True, eq=False)
+class NormOptimalILC:
+    """Norm-optimal ILC (Amann, Owens & Rogers 1996) on the lifted closed-loop model.
+
+    Between trials, the feedforward change minimises the predicted next-trial error plus an
+    input-change penalty on the *model* linearised along the reference, with the feedback
+    ``u_b`` (eq. 18, linearised) in the loop::
+
+        du = argmin  sum_k ||e_i(k+1) + (R_e du)(k+1)||_Q^2 + ||du(k)||_R^2
+           = -(R_e^T Q R_e + R)^-1 R_e^T Q e_i,        u_f,i+1 = u_f,i + du,
+
+    with ``R_e = -(I + G K)^-1 G`` the lifted closed-loop response of ``e(1..N)`` to ``u_f``.
+    The lifted matrices would be ``N m x N r`` (12000 x 6000 for the robot); instead the
+    minimisation is solved exactly as a finite-horizon LQ tracking problem of the closed-loop
+    state ``xi = (dX, Z)`` (a backward Riccati recursion for the gains, done once at
+    construction, then per trial one backward pass for the error-driven term and one forward
+    pass): ``O(N (p + nz)^3)``. The current-iteration feedback runs as in :class:`CILC`.
+
+    Build it with :meth:`from_model`. Attributes are the recursion's precomputed arrays.
+
+    Attributes
+    ----------
+    feedback : Feedback
+        The current-iteration feedback (``NoFeedback`` for none).
+    A_cl : numpy.ndarray
+        Closed-loop model ``xi(k+1) = A_cl(k) xi(k) + B_cl(k) du(k)``, ``(N, n, n)``.
+    B_cl : numpy.ndarray
+        ``(N, n, r)``.
+    C_cl : numpy.ndarray
+        ``(m, n)``: the change of ``y`` is ``C_cl xi`` (the error changes by ``-C_cl xi``).
+    K_x, K_g, A_s : numpy.ndarray
+        Gains of the solution: ``du(k) = K_g(k) g(k) - K_x(k) xi(k)``, ``s(k) = g(k) A_s(k)``.
+    CtQ : numpy.ndarray
+        ``C_cl^T Q``, ``(n, m)``.
+    guard : LearningGuard or None
+        Optional learning guard.
+    """
+
+    feedback: Any
+    A_cl: np.ndarray
+    B_cl: np.ndarray
+    C_cl: np.ndarray
+    K_x: np.ndarray
+    K_g: np.ndarray
+    A_s: np.ndarray
+    CtQ: np.ndarray
+    guard: LearningGuard | None = None
+
+    @classmethod
+    def from_model(
+        cls,
+        model: Any,
+        reference: Any,
+        feedback: Any = None,
+        *,
+        Q: Any = None,
+        R: Any = 1e-6,
+        guard: LearningGuard | None = None,
+        X_d: Any = None,
+        u_d: Any = None,
+    ) -> NormOptimalILC:
+        """Build the norm-optimal ILC of ``model`` (a DiscreteSystem) along ``reference``.
+
+        Parameters
+        ----------
+        model : DiscreteSystem
+            The controller's model (linearised along the reference; may differ from the plant).
+        reference : Reference
+            ``y_d (N + 1, m)``.
+        feedback : Feedback or None
+            Current-iteration feedback, also part of the model's closed loop.
+        Q : array_like, optional
+            Error weight ``(m, m)`` or ``(m,)`` (diagonal); default ``I_m``.
+        R : array_like
+            Input-change weight ``(r, r)``, ``(r,)`` or a scalar (> 0). Smaller is faster and
+            less robust; for the robot (N m against rad) ``1e-6`` is a fair default.
+        """
+        from tractionlab.systems import linearize
+
+        lin = linearize(model, reference, X_d=X_d, u_d=u_d)
+        fb = _feedback_or_none(feedback)
+        N, p, r = lin.B.shape
+        m = lin.C.shape[0]
+        fl = fb.linearization(m, r)
+        nz = fl.P.shape[0]
+        Qw = np.diag(v.finite_array("Q", np.ones(m) if Q is None else Q)) if np.ndim(Q) <= 1 else np.asarray(Q)
+        if Q is not None and np.ndim(Q) == 1 and len(Q) != m:
+            raise ValidationError("Q", Q, f"{m} weights (one per output) or an (m, m) matrix")
+        Qw = np.asarray(Qw, dtype=float).reshape(m, m)
+        Rw = np.asarray(R, dtype=float)
+        Rw = Rw * np.eye(r) if Rw.ndim == 0 else (np.diag(Rw) if Rw.ndim == 1 else Rw)
+        if Rw.shape != (r, r) or np.any(np.linalg.eigvalsh(0.5 * (Rw + Rw.T)) <= 0):
+            raise ValidationError("R", R, f"a positive definite ({r}, {r}) weight (or a scalar > 0)")
+        if np.any(np.linalg.eigvalsh(0.5 * (Qw + Qw.T)) < 0):
+            raise ValidationError("Q", Q, "a positive semi-definite weight")
+        n = p + nz
+        C = lin.C
+        A_cl = np.zeros((N, n, n))
+        A_cl[:, :p, :p] = lin.A - np.einsum("kpr,rm,mq->kpq", lin.B, fl.S, C)
+        A_cl[:, :p, p:] = np.einsum("kpr,rz->kpz", lin.B, fl.R)
+        A_cl[:, p:, :p] = -fl.Q @ C
+        A_cl[:, p:, p:] = fl.P
+        B_cl = np.zeros((N, n, r))
+        B_cl[:, :p, :] = lin.B
+        C_cl = np.hstack([C, np.zeros((m, nz))])
+        CtQ = C_cl.T @ Qw
+        CtQC = CtQ @ C_cl
+        K_x = np.empty((N, r, n))
+        K_g = np.empty((N, r, n))
+        A_s = np.empty((N, n, n))
+        P = np.zeros((n, n))
+        for k in range(N - 1, -1, -1):
+            M = CtQC + P
+            Ak, Bk = A_cl[k], B_cl[k]
+            G = np.linalg.inv(Rw + Bk.T @ M @ Bk)
+            K_g[k] = G @ Bk.T
+            K_x[k] = K_g[k] @ M @ Ak
+            A_s[k] = Ak - Bk @ K_x[k]
+            P = Ak.T @ M @ A_s[k]
+            P = 0.5 * (P + P.T)
+        out = cls(feedback=fb, A_cl=A_cl, B_cl=B_cl, C_cl=C_cl, K_x=K_x, K_g=K_g, A_s=A_s, CtQ=CtQ, guard=guard)
+        for name in ("A_cl", "B_cl", "C_cl", "K_x", "K_g", "A_s", "CtQ"):
+            getattr(out, name).flags.writeable = False
+        return out
+
+    @property
+    def n_steps(self) -> int:
+        """``N`` the controller was built for."""
+        return self.A_cl.shape[0]
+
+    def _cilc(self) -> CILC:
+        return CILC(L=0.0, lam=0.0, feedback=self.feedback)
+
+    def init_memory(self, n_steps: int, m: int, r: int, batch_shape: tuple[int, ...] = ()) -> LearningMemory:
+        """A fresh memory (``n_steps`` must be the model's ``N``)."""
+        if n_steps != self.n_steps or m != self.C_cl.shape[0] or r != self.B_cl.shape[2]:
+            raise ValidationError(
+                "n_steps", (n_steps, m, r), f"(N, m, r) = {(self.n_steps, self.C_cl.shape[0], self.B_cl.shape[2])}"
+            )
+        return self._cilc().init_memory(n_steps, m, r, batch_shape)
+
+    def start_trial(self, memory: LearningMemory) -> TrialState:
+        """``Z(0) = 0``."""
+        return self._cilc().start_trial(memory)
+
+    def step(self, k: int, e_k: Any, memory: LearningMemory, state: TrialState) -> ControlStep:
+        """``u = u_f + u_b`` as in :class:`CILC`."""
+        return self._cilc().step(k, e_k, memory, state)
+
+    def update(self, errors: Any) -> np.ndarray:
+        """The optimal feedforward change ``du`` for the trial errors ``errors`` (``B + (N + 1, m)``)."""
+        e = v.finite_array("errors", errors)
+        N = self.n_steps
+        if e.ndim < 2 or e.shape[-2] != N + 1:
+            raise ValidationError("errors", e, f"errors of shape (..., {N + 1}, m)")
+        batch = e.shape[:-2]
+        n = self.A_cl.shape[1]
+        g = np.empty((*batch, N, n))
+        s = np.zeros((*batch, n))
+        for k in range(N - 1, -1, -1):
+            gk = e[..., k + 1, :] @ self.CtQ.T + s
+            g[..., k, :] = gk
+            s = gk @ self.A_s[k]
+        xi = np.zeros((*batch, n))
+        du = np.empty((*batch, N, self.B_cl.shape[2]))
+        for k in range(N):
+            d = g[..., k, :] @ self.K_g[k].T - xi @ self.K_x[k].T
+            du[..., k, :] = d
+            xi = xi @ self.A_cl[k].T + d @ self.B_cl[k].T
+        return du
+
+    def learn(self, memory: LearningMemory, errors: Any, u_b: Any) -> LearningMemory:
+        """``u_f,i+1 = u_f,i + du`` (the lifted norm-optimal update), with the guard if set."""
+        errors = v.finite_array("errors", errors)
+        u_b = v.finite_array("u_b", u_b)
+        if u_b.shape != memory.u_f.shape:
+            raise ValidationError("u_b", u_b, f"feedback of shape {memory.u_f.shape}")
+        u_next = memory.u_f + self.update(errors)
+        return _next_memory(self.guard, memory, errors, u_b, u_next)
