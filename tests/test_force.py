@@ -213,3 +213,25 @@ def test_plot_traction_run_writes_files(tmp_path):
     run = simulate_traction(ROBOT, ALPHA, p, CILC.paper(DT), short, 2, seed=1)
     paths = plot_traction_run(run, tmp_path / "run")
     assert all(q.exists() and q.stat().st_size > 1000 for q in paths)
+
+
+def test_scenario_entry_point_equals_the_explicit_call():
+    from tractionlab.force import simulate_scenario_traction
+    from tractionlab.scenario import Scenario
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        sc = Scenario.paper().replace(duration=2.0, trials=2)
+    table = {"mode": "constant", "set_force": 150.0, "ramp_up": 0.5, "hold": 1.0, "ramp_down": 0.5}
+    run = simulate_scenario_traction(sc.replace(traction=table))
+    ref = sine_reference(sc.amplitude, sc.period, sc.dt, sc.n_steps)
+    g = sc.cilc
+    direct = simulate_traction(
+        sc.robot, sc.alpha, ConstantTraction(**{k: v for k, v in table.items() if k != "mode"}),
+        CILC.paper(sc.dt, L=g.L, lam=g.lam, L2=g.L2, L3=g.L3, rate=g.rise), ref, 2, disturbance=sc.disturbance,
+        x0_bound=sc.initial_error, noise_bound=sc.noise, method=sc.plant, substeps=sc.substeps, seed=sc.seed,
+    )  # fmt: skip
+    np.testing.assert_array_equal(run.x, direct.x)
+    np.testing.assert_array_equal(run.traction_spine, direct.traction_spine)
+    with pytest.raises(ValidationError, match="traction"):
+        simulate_scenario_traction(sc)

@@ -29,6 +29,7 @@ from tractionlab.force import (
     SpineModel,
     TractionRun,
     leg_axial_load,
+    simulate_scenario_traction,
     simulate_traction,
 )
 from tractionlab.ilc import (
@@ -199,6 +200,7 @@ __all__ = [
     "run_session",
     "run_trials",
     "run_trials_fast",
+    "simulate_scenario_traction",
     "simulate_traction",
     "sine_reference",
     "symmetric_anchor_grid",

@@ -52,6 +52,7 @@ __all__ = [
     "SpineModel",
     "TractionRun",
     "leg_axial_load",
+    "simulate_scenario_traction",
     "simulate_traction",
 ]
 
@@ -614,3 +615,42 @@ def simulate_traction(
             "model_mismatch": true_robot != robot,
         },
     )
+
+
+def simulate_scenario_traction(scenario: Any, profile: Any = None, **overrides: Any) -> TractionRun:
+    """:func:`simulate_traction` with everything taken from a :class:`tractionlab.Scenario`.
+
+    The robot, extension, disturbance, reference (``amplitude sin(2 pi t / period)``), the
+    paper's CILC with the scenario's gains, trials, bounds, integrator and seed; the profile is
+    ``profile`` or the scenario's ``[traction]`` table. ``overrides`` go to
+    :func:`simulate_traction` (``force_controller=``, ``actuators=``, ``true_robot=``, ...).
+
+    Raises
+    ------
+    ValidationError
+        ``traction`` when neither a profile nor a ``[traction]`` table is given.
+    """
+    from tractionlab.ilc import CILC
+    from tractionlab.systems import sine_reference
+    from tractionlab.traction import TractionProfile
+
+    if profile is None:
+        profile = scenario.traction_profile
+    if profile is None:
+        raise ValidationError("traction", None, "a [traction] table in the scenario (or a profile)")
+    if not isinstance(profile, TractionProfile):
+        raise ValidationError("traction", profile, "a traction profile (tractionlab.ConstantTraction, ...)")
+    sc = scenario
+    g = sc.cilc
+    controller = CILC.paper(sc.dt, L=g.L, lam=g.lam, L2=g.L2, L3=g.L3, rate=g.rise)
+    reference = sine_reference(sc.amplitude, sc.period, sc.dt, sc.n_steps)
+    kwargs: dict[str, Any] = {
+        "disturbance": sc.disturbance,
+        "x0_bound": sc.initial_error,
+        "noise_bound": sc.noise,
+        "method": sc.plant,
+        "substeps": sc.substeps,
+        "seed": sc.seed,
+    }
+    kwargs.update(overrides)
+    return simulate_traction(sc.robot, sc.alpha, profile, controller, reference, sc.trials, **kwargs)
