@@ -235,3 +235,17 @@ def test_scenario_entry_point_equals_the_explicit_call():
     np.testing.assert_array_equal(run.traction_spine, direct.traction_spine)
     with pytest.raises(ValidationError, match="traction"):
         simulate_scenario_traction(sc)
+
+
+def test_anchor_error_is_corrected_but_a_load_cell_bias_is_not():
+    """Feedback removes a 1 cm anchor error of the model; a load-cell bias shifts the spine traction by -bias."""
+    p = ConstantTraction(ramp_up=0.5, hold=8.5, ramp_down=0.5, set_force=250.0)
+    true = ROBOT.replace(anchor_1=(-0.61, 1.29, 0.0), anchor_2=(0.605, 1.31, 0.0))
+    run = _run(p, trials=1, true_robot=true)
+    assert run.parameters["model_mismatch"]
+    assert run.traction_rms()[0] <= RMS_BOUND * p.peak
+    ff = _run(p, trials=1, true_robot=true, force_controller=ForceController(kp=0.0, ki=0.0))
+    assert ff.traction_rms()[0] > 2.0 * run.traction_rms()[0]
+    biased = _run(p, trials=1, load_cell=LoadCell(noise=3.0, bias=10.0))
+    late = biased.hold & (biased.t > 3.0) & (biased.t < 9.0)
+    assert np.mean(biased.traction_error[0, late]) == pytest.approx(-10.0, abs=1.0)
