@@ -32,6 +32,8 @@ def run_feedback(ctrl: CILC, errors: np.ndarray, memory: LearningMemory) -> tupl
     us, ubs = [], []
     for k in range(memory.n_steps):
         u, u_f, u_b, state = ctrl.step(k, errors[..., k, :], memory, state)
+        np.testing.assert_array_equal(u, u_f + u_b)
+        np.testing.assert_array_equal(u_f, memory.u_f[..., k, :])
         us.append(u)
         ubs.append(u_b)
     return np.stack(us, axis=-2), np.stack(ubs, axis=-2)

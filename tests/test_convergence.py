@@ -1,0 +1,164 @@
+"""Convergence analysis: eq. (19) against closed forms, the lifted map against simulation."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+
+import tractionlab as tl
+from tractionlab.convergence import analyze_convergence, lifted_maps
+from tractionlab.ilc import CILC, PID, LinearFeedback, RampGain
+from tractionlab.systems import DiscreteSystem, linearize, robot_system, sine_reference
+from tractionlab.trials import run_trials
+
+DT = 0.005
+
+
+def paper_model(**kw) -> DiscreteSystem:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", tl.AnthropometryWarning)
+        return robot_system(tl.Robot.paper(), **kw)
+
+
+def linear_system() -> DiscreteSystem:
+    """A damped oscillator sampled at 10 ms: p = 2, r = 1, m = 2 (like the robot)."""
+    A = np.array([[1.0, 0.01], [-0.04, 0.995]])
+    B = np.array([[0.0], [0.01]])
+    return DiscreteSystem.linear(A, B, np.eye(2))
+
+
+def test_rho_is_the_closed_form_of_eq_49() -> None:
+    ref = sine_reference()
+    rep = analyze_convergence(paper_model(), CILC.paper(DT), ref, trials=2, window=50, windows=1)
+    inertia = 14.0 * 0.9**2 / 3.0  # 3.78 kg m^2
+    k = np.arange(6000)
+    expected = np.abs(1.0 - (1.0 - np.exp(-0.5 * k * DT)) * 70.0 * DT / inertia)
+    np.testing.assert_allclose(rep.rho, expected, rtol=1e-12)
+    assert abs(1.0 - 70.0 * DT / inertia - 0.907) < 5e-4  # the paper's 0.907 once L(k) has ramped in
+    assert rep.rho[-1] == pytest.approx(1.0 - 70.0 * DT / inertia, abs=1e-6)
+    assert rep.condition_19
+    np.testing.assert_array_equal(rep.unlearned, [0])  # L(0) = lam(0) = 0
+
+
+def test_rho_for_two_inputs_worked_by_hand() -> None:
+    # B = dt diag(1, 2), C = I, L = diag(a, b): I - L C B = diag(1 - a dt, 1 - 2 b dt). With A = 0
+    # the state forgets: X(k+1) = B u(k), so the lifted plant and map are block diagonal.
+    dt = 0.01
+    sysm = DiscreteSystem.linear(np.zeros((2, 2)), dt * np.diag([1.0, 2.0]), np.eye(2))
+    ref = tl.Reference.from_array(np.zeros((21, 2)), dt)
+    a, b = 150.0, 30.0
+    rep = analyze_convergence(sysm, CILC(L=np.diag([a, b]), lam=0.0), ref, trials=3)
+    assert rep.rho_max == pytest.approx(max(abs(1 - a * dt), abs(1 - 2 * b * dt)), rel=1e-12)  # 0.5
+    # Without feedback the lifted map is block diagonal: monotonic, ||T|| = spectral radius = 0.5.
+    assert rep.spectral_radius == pytest.approx(0.5, rel=1e-12)
+    assert rep.norm_2 == pytest.approx(0.5, rel=1e-12)
+    assert rep.code == "monotonic"
+    # With memory in the state (A = I) the same rho no longer makes the map block diagonal.
+    integ = DiscreteSystem.linear(np.eye(2), dt * np.diag([1.0, 2.0]), np.eye(2))
+    rep_i = analyze_convergence(integ, CILC(L=np.diag([a, b]), lam=0.0), ref, trials=3)
+    assert rep_i.rho_max == pytest.approx(rep.rho_max, rel=1e-12) and rep_i.norm_2 > 0.5
+    # A band changes nothing when B is constant.
+    assert analyze_convergence(sysm, CILC(L=np.diag([a, b])), ref, band=0.3, trials=1).rho_band_max == rep.rho_max
+
+
+def test_rho_band_covers_a_state_dependent_input_matrix() -> None:
+    def B(X, k):
+        X = np.asarray(X)
+        out = np.zeros((*X.shape[:-1], 2, 1))
+        out[..., 1, 0] = 0.01 * (1.0 + X[..., 0] ** 2)
+        return out
+
+    sysm = DiscreteSystem(f=lambda X, k: np.asarray(X, dtype=float), B=B, C=np.eye(2))
+    ref = tl.Reference.from_array(np.zeros((11, 2)), 0.01)
+    rep = analyze_convergence(sysm, CILC(L=[[0.0, 150.0]]), ref, band=[0.5, 0.0], band_samples=0, trials=1)
+    # Along X_d = 0: |1 - 1.5| = 0.5; at the band's edge x1 = 0.5: |1 - 1.5 * 1.25| = 0.875.
+    assert rep.rho_max == pytest.approx(0.5, rel=1e-12)
+    assert rep.rho_band_max == pytest.approx(0.875, rel=1e-12)
+
+
+def test_simulated_errors_equal_the_lifted_prediction_on_a_linear_system() -> None:
+    sysm = linear_system()
+    n = 80
+    ref = sine_reference(amplitude=0.2, period=0.5, dt=0.01, n_steps=n)
+    ctrl = CILC(L=RampGain([[20.0, 5.0]], rate=5.0, dt=0.01), lam=0.3, feedback=LinearFeedback([30.0, 6.0], [8.0, 2.0]))
+    w = np.tile([0.0, 0.001], (n, 1))
+    res = run_trials(sysm, ctrl, ref, 5, x0=[0.05, -0.1], disturbance=w)
+    maps = lifted_maps(linearize(sysm, ref), ctrl, error_map=True)
+    e = res.errors[:, 1:, :].reshape(5, -1)
+    de = np.diff(e, axis=0)
+    for i in range(1, 4):
+        np.testing.assert_allclose(de[i], maps.T_e @ de[i - 1], rtol=0, atol=1e-9 * np.max(np.abs(de[i - 1])))
+    du = np.diff(res.u_f[:, :, 0], axis=0)
+    for i in range(1, 4):
+        np.testing.assert_allclose(du[i], maps.T_u @ du[i - 1], rtol=0, atol=1e-9 * np.max(np.abs(du[i - 1])))
+    # The error change is the closed-loop response to the feedforward change.
+    np.testing.assert_allclose(de[0], maps.R_e @ du[0] if maps.R_e is not None else None, atol=1e-12)
+    # T_e and T_u share their nonzero spectrum; T_e adds unit eigenvalues (m - r = 1 per sample).
+    ev_u = np.sort(np.abs(np.linalg.eigvals(maps.T_u)))
+    ev_e = np.sort(np.abs(np.linalg.eigvals(maps.T_e)))
+    np.testing.assert_allclose(ev_e[:n], ev_u, atol=1e-6)
+    np.testing.assert_allclose(ev_e[n:], 1.0, atol=1e-6)
+
+
+def test_analysis_numbers_equal_dense_computations() -> None:
+    sysm = linear_system()
+    n = 120
+    ref = sine_reference(amplitude=0.2, period=0.6, dt=0.01, n_steps=n)
+    ctrl = CILC(L=[[60.0, 10.0]], lam=0.2, feedback=LinearFeedback([30.0, 6.0], [8.0, 2.0]))
+    rep = analyze_convergence(sysm, ctrl, ref, trials=6, window=n, windows=1)
+    T = lifted_maps(linearize(sysm, ref), ctrl).T_u
+    assert rep.spectral_radius == pytest.approx(np.max(np.abs(np.linalg.eigvals(T))), rel=1e-9)
+    assert rep.norm_2 == pytest.approx(np.linalg.norm(T, 2), rel=1e-10)
+    dense = [np.linalg.norm(np.linalg.matrix_power(T, j), 2) for j in range(1, 7)]
+    np.testing.assert_allclose(rep.growth, dense, rtol=1e-9)
+    # A window of consecutive samples is an exact sub-dynamics of the lower-triangular map.
+    block = lifted_maps(linearize(sysm, ref), ctrl, 50, start=40).T_u
+    np.testing.assert_allclose(block, T[40:90, 40:90], atol=1e-13)
+    np.testing.assert_allclose(np.linalg.matrix_power(block, 3), np.linalg.matrix_power(T, 3)[40:90, 40:90],
+                               atol=1e-10)  # fmt: skip
+
+
+def test_verdicts_agree_with_simulation_on_the_robot() -> None:
+    model = paper_model()
+    ref = sine_reference(dt=DT, n_steps=400, period=2.0)
+    good = CILC.paper(DT)
+    bad = CILC.paper(DT, L=(100.0, 3000.0))  # l2 dt / I ~ 4: rho ~ 3
+    rep_good = analyze_convergence(model, good, ref, trials=5, window=200, windows=2)
+    rep_bad = analyze_convergence(model, bad, ref, trials=5, window=200, windows=2)
+    assert rep_good.code in ("monotonic", "transient") and rep_good.verdict.startswith("converges")
+    assert rep_bad.code == "diverges" and rep_bad.verdict.startswith("does not converge")
+    assert not rep_bad.condition_19 and rep_bad.spectral_radius == pytest.approx(
+        abs(1.0 - (1.0 - math.exp(-0.5 * 399 * DT)) * 3000.0 * DT / 3.78), rel=1e-9
+    )
+    sim_good = run_trials(model, good, ref, 6)
+    sim_bad = run_trials(model, bad, ref, 6)
+    assert np.all(np.diff(sim_good.mse[:, 0]) < 0)
+    assert sim_bad.mse[-1, 0] > 100.0 * sim_bad.mse[0, 0]
+
+
+def test_unstable_plant_without_feedback_warns_of_growth_and_lam_only_does_not_converge() -> None:
+    model = paper_model()
+    ref = sine_reference(dt=DT, n_steps=300, period=2.0)
+    ptype = CILC.p_type(RampGain([[100.0, 70.0]], rate=0.5, dt=DT))
+    rep = analyze_convergence(model, ptype, ref, trials=5, window=150, windows=2)
+    assert rep.code == "transient" and rep.transient_growth > 10.0
+    assert "may first grow by a factor" in rep.verdict
+    # L = 0 with lam != 0 (the paper's study 2, first variant): diagonal blocks equal 1.
+    lam_only = CILC.paper(DT, L=(0.0, 0.0), L3=(0.0, 0.0))
+    rep2 = analyze_convergence(model, lam_only, ref, trials=2, window=100, windows=1)
+    assert rep2.spectral_radius == pytest.approx(1.0, abs=1e-15) and rep2.code == "diverges"
+    rep3 = analyze_convergence(model, CILC.feedback_only(PID.robot(360.0, 700.0, 144.0, DT)), ref, trials=1)
+    assert rep3.code == "no_learning"
+
+
+def test_analysis_refuses_wrong_inputs() -> None:
+    ref = sine_reference(n_steps=20)
+    with pytest.raises(tl.ValidationError, match="model"):
+        analyze_convergence("robot", CILC.paper(DT), ref)  # type: ignore[arg-type]
+    with pytest.raises(tl.ValidationError, match="controller"):
+        analyze_convergence(paper_model(), object(), ref)  # type: ignore[arg-type]
+    with pytest.raises(tl.ValidationError, match="horizon"):
+        lifted_maps(linearize(paper_model(), ref), CILC.paper(DT), 30)
