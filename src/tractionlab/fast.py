@@ -50,6 +50,7 @@ import resource
 import time
 import tracemalloc
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -1319,8 +1320,9 @@ def run_batch(
         ``"summary"``: only the per-trial summaries, memory ``O(chunk)`` whatever ``B``;
         ``"full"``: also the trajectories, ``B * T * (N + 1) * 5 * 8`` bytes.
     chunk : int
-        Runs simulated per kernel call; the random draws of one chunk are held at a time
-        (``chunk * T * (N + 1) * 16`` bytes).
+        Runs simulated per kernel call; the random draws of two chunks are held at a time (the
+        next chunk's are drawn on a second thread while the kernel runs), ``2 * chunk * T *
+        (N + 1) * 16`` bytes.
     trace_memory : bool
         Measure the peak of numpy's allocations with :mod:`tracemalloc` (slightly slower).
 
@@ -1380,7 +1382,8 @@ def run_batch(
         us = ufs = ubs = None
         if full:
             us, ufs, ubs = (np.empty((B, trials, n, 1)) for _ in range(3))
-        for lo in range(0, B, chunk):
+
+        def draws(lo: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
             idx = np.arange(lo, min(B, lo + chunk))
             uniq, inverse = np.unique(seed_arr[idx], return_inverse=True)
             x0e = np.empty((len(uniq), trials, 2))
@@ -1389,16 +1392,25 @@ def run_batch(
                 d = trial_draws(int(s), trials, 2, 2, n, x0_bound, noise_bound)
                 x0e[q] = d.x0_error if initial_error else 0.0
                 vn[q] = d.noise if noise else 0.0
-                del d
-            out = _simulate(runs.take(idx), reference.y_d, x0e, vn, inverse.astype(np.int64), trials, keep_full=full)
-            stop_all[idx] = out.stop_out
-            mse[idx], tmse[idx], maxe[idx] = out.mse, out.tmse, out.maxe
-            if full:
-                xs[idx] = out.xs
-                us[idx] = out.us[..., None]
-                ufs[idx] = out.ufs[..., None]
-                ubs[idx] = out.ubs[..., None]
-            del out, x0e, vn
+            return idx, inverse.astype(np.int64), x0e, vn
+
+        # the next chunk's draws are made on a second thread while the kernel (nogil) runs this one
+        starts = list(range(0, B, chunk))
+        with ThreadPoolExecutor(max_workers=1) as pool:
+            pending = pool.submit(draws, starts[0])
+            for c in range(len(starts)):
+                idx, inverse, x0e, vn = pending.result()
+                if c + 1 < len(starts):
+                    pending = pool.submit(draws, starts[c + 1])
+                out = _simulate(runs.take(idx), reference.y_d, x0e, vn, inverse, trials, keep_full=full)
+                stop_all[idx] = out.stop_out
+                mse[idx], tmse[idx], maxe[idx] = out.mse, out.tmse, out.maxe
+                if full:
+                    xs[idx] = out.xs
+                    us[idx] = out.us[..., None]
+                    ufs[idx] = out.ufs[..., None]
+                    ubs[idx] = out.ubs[..., None]
+                del out, x0e, vn
         peak = -1
         if trace_memory:
             peak = tracemalloc.get_traced_memory()[1] - base
