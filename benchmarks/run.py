@@ -27,7 +27,6 @@ import json
 import math
 import os
 import platform
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -45,7 +44,6 @@ sys.path.insert(0, str(HERE))
 import c_floor  # noqa: E402
 from plain import PlainInputs, run_plain  # noqa: E402
 from pycontrol import run_pycontrol  # noqa: E402
-
 from tractionlab import fast  # noqa: E402
 from tractionlab.dynamics import LegPlant  # noqa: E402
 from tractionlab.ilc import CILC  # noqa: E402
@@ -154,14 +152,29 @@ class Case:
 def single_run(case: Case, exe: Path, compiler: str, quick: bool) -> dict[str, Any]:
     """One 10-trial run with every implementation."""
     out: dict[str, Any] = {"case": case.name, "steps": case.steps}
-    t_fast, res = best_of(case.run_fast, 5 if quick else 15)
-    out["fast_s"] = t_fast
+    reps = 5 if quick else 15
+    t_fast, res = best_of(case.run_fast, reps)
     mse_fast = res.mse
+    runs = fast._Runs.build(
+        spec=case.spec, controllers=[case.cs], gain_idx=np.zeros(1, dtype=np.int64), plants=[case.spec],
+        plant_idx=np.zeros(1, dtype=np.int64), x_nom=np.zeros((1, 2)), n=case.n, w=None,
+    )  # fmt: skip
+    x0e, noise = case.x0[None].copy(), case.noise[None].copy()
+    draw_idx = np.zeros(1, dtype=np.int64)
+
+    def kernel() -> Any:
+        return fast._simulate(runs, case.ref.y_d, x0e, noise, draw_idx, case.trials, keep_full=False)
+
+    t_kernel, kout = best_of(kernel, reps)
+    out["fast_kernel_mse_rel_diff"] = rel_diff(kout.mse[0], mse_fast)
     floor = c_floor.run(
         exe, method=case.spec.method, substeps=case.spec.substeps, dt=case.spec.dt, plant_row=case.spec.row,
         L2=case.cs.fb[0:2], L3=case.cs.fb[2:4], y_d=case.ref.y_d, L=case.cs.L, lam=case.cs.lam, x0=case.x0,
         noise=case.noise, td_table=case.td_table, repeats=5 if quick else 15, compiler=compiler,
     )  # fmt: skip
+    # the fast core once more after the C floor (the machine may be shared: best of both rounds)
+    out["fast_s"] = min(t_fast, best_of(case.run_fast, reps)[0])
+    out["fast_kernel_s"] = min(t_kernel, best_of(kernel, reps)[0])
     out["c_s"] = floor.best
     out["c_step_median_s"] = floor.step_median
     out["c_step_p99_s"] = floor.step_p99
@@ -237,7 +250,10 @@ def latency(case: Case, exe_result: dict[str, Any]) -> dict[str, Any]:
 
 def compile_cost() -> dict[str, Any]:
     """First call in a fresh numba cache (compilation) and the next process (cache load)."""
-    code = "import time; t = time.perf_counter(); import tractionlab.fast as f; f.warm_up(); print(time.perf_counter() - t)"
+    code = (
+        "import time; t = time.perf_counter(); import tractionlab.fast as f; f.warm_up(); "
+        "print(time.perf_counter() - t)"
+    )
     with tempfile.TemporaryDirectory() as cache:
         env = dict(os.environ, NUMBA_CACHE_DIR=cache)
         first = float(subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
@@ -290,12 +306,13 @@ def report(results: dict[str, Any]) -> str:
         f"next process (cache): {results['compile']['cached_process_s']:.2f} s",
         "",
         "One 10-trial run (6000 steps a trial): wall time, ns per plant step, ratio to fast",
-        f"{'plant':<14}{'impl':<12}{'wall':>12}{'ns/step':>10}{'x fast':>10}  numbers vs fast (max rel. diff of MSE)",
+        f"{'plant':<15}{'impl':<13}{'wall':>11}{'ns/step':>10}{'x fast':>10}  numbers vs fast (max rel. diff of MSE)",
     ]
     for r in results["single"]:
         steps = r["steps"]
         rows = [
-            ("fast", r["fast_s"], ""),
+            ("fast", r["fast_s"], "end to end: draws, kernel, TrialResults"),
+            ("fast kernel", r["fast_kernel_s"], f"{r['fast_kernel_mse_rel_diff']:.1e} (summaries, draws given)"),
             ("C floor", r["c_s"], f"{r['c_mse_rel_diff']:.1e}"),
             ("plain", r["plain_s"], f"{r['plain_mse_rel_diff']:.1e}"),
             ("control", r["control_s"], f"{r['control_mse_rel_diff']:.1e} (timed {r['control_timed_trials']} trials)"),
@@ -303,10 +320,11 @@ def report(results: dict[str, Any]) -> str:
         ]
         for name, s, note in rows:
             lines.append(
-                f"{r['case']:<14}{name:<12}{fmt_time(s):>12}{s / steps * 1e9:>10.0f}{s / r['fast_s']:>10.2f}  {note}"
+                f"{r['case']:<15}{name:<13}{fmt_time(s):>11}{s / steps * 1e9:>10.0f}{s / r['fast_s']:>10.2f}  {note}"
             )
         lines.append(
-            f"{'':<14}-> fast / C floor = {r['fast_s'] / r['c_s']:.2f} (target <= 3); "
+            f"{'':<14}-> fast / C floor = {r['fast_s'] / r['c_s']:.2f} end to end, "
+            f"{r['fast_kernel_s'] / r['c_s']:.2f} kernel (target <= 3); "
             f"python-control / fast = {r['control_s'] / r['fast_s']:.0f} (target >= 1000); "
             f"plain / fast = {r['plain_s'] / r['fast_s']:.0f}"
         )

@@ -1525,5 +1525,6 @@ def warm_up() -> float:
     plant = RobotPlant(LegPlant(robot, alpha=0.5, disturbance=Disturbance(viscous=0.1)), method="euler")
     ref = sine_reference(n_steps=4)
     run_trials_fast(plant, CILC.paper(), ref, 1)
+    run_batch(plant, CILC.paper(), ref, 1, seeds=list(range(5)))  # the parallel kernel (four and one)
     fast_stepper(CILC.paper())
     return time.perf_counter() - t0
