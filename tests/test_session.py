@@ -349,3 +349,19 @@ def test_cli_run_on_extreme_prescriptions_never_crashes(mutations):
         assert len(lines) == 1 and lines[0].startswith("tractionlab run: error: ")
     else:
         assert "verdict:" in out
+
+
+EXAMPLES = sorted((Path(__file__).resolve().parents[1] / "examples").glob("*.toml"))
+
+
+@pytest.mark.parametrize("path", EXAMPLES, ids=[p.name for p in EXAMPLES])
+def test_every_example_prescription_is_feasible_and_runs(path):
+    from tractionlab.prescription import load_prescription
+
+    p = load_prescription(path)
+    assert check_prescription(p).ok
+    rec = run_session(p, trials=1)
+    tr = rec.trials[0]
+    assert not tr.stopped and tr.learned
+    assert np.max(np.abs(tr.gamma_d - tr.x[:, 0])) < p.limits.tracking_error
+    assert np.max(tr.traction_supervisor) <= p.traction.maximum

@@ -330,6 +330,8 @@ class SupervisorOutput:
 
 
 def _finite(x: Any) -> bool:
+    if isinstance(x, float | int) and not isinstance(x, bool):
+        return math.isfinite(x)
     try:
         return bool(np.all(np.isfinite(np.asarray(x, dtype=float))))
     except (TypeError, ValueError):
