@@ -34,6 +34,8 @@ with warnings.catch_warnings():
 DT = 0.005
 N = 2000  # 10 s trials keep the tests fast; the README's figures use the paper's 30 s
 REF = sine_reference(deg(15.0), 10.0, DT, N)
+N_SHORT = 800  # 4 s trials for the tests that do not need the whole swing
+REF_SHORT = sine_reference(deg(15.0), 10.0, DT, N_SHORT)
 ALPHA = deg(30.0)
 DIST = Disturbance(viscous=0.5, coulomb=0.3, bias=0.2, amplitude=0.5, frequency=0.15)
 BOUNDS = {"x0_bound": (deg(0.5), deg(1.0)), "noise_bound": (deg(0.02), deg(0.2))}
@@ -49,9 +51,9 @@ PROFILES = {
 }  # fmt: skip
 
 
-def _run(profile, trials=3, **kw):
+def _run(profile, trials=3, ref=REF, **kw):
     return simulate_traction(
-        ROBOT, ALPHA, profile, CILC.paper(DT), REF, trials, disturbance=DIST, seed=3, **BOUNDS, **kw
+        ROBOT, ALPHA, profile, CILC.paper(DT), ref, trials, disturbance=DIST, seed=3, **BOUNDS, **kw
     )
 
 
@@ -79,9 +81,9 @@ def test_traction_tracks_the_profile_while_the_motion_loop_converges(name):
 
 
 def test_feedback_beats_feedforward_alone_under_actuator_errors():
-    p = PROFILES["harmonic"]
-    pi = _run(p, trials=1)
-    ff = _run(p, trials=1, force_controller=ForceController(kp=0.0, ki=0.0))
+    p = HarmonicTraction(ramp_up=0.5, hold=3.0, ramp_down=0.5, mean=250.0, amplitude=80.0, frequency=0.5)
+    pi = _run(p, trials=1, ref=REF_SHORT)
+    ff = _run(p, trials=1, ref=REF_SHORT, force_controller=ForceController(kp=0.0, ki=0.0))
     assert ff.traction_rms()[0] > RMS_BOUND * p.peak  # the bound is not met without feedback ...
     assert pi.traction_rms()[0] < ff.traction_rms()[0] / 3.0  # ... and the loop removes most of the error
 
@@ -108,11 +110,11 @@ def test_no_windup_when_the_limits_cap_the_traction():
 def test_motion_feedforward_is_clipped_to_what_the_tensions_allow():
     """Cables too weak for the motion: the learned u_f stays inside the torque box (no trial-domain wind-up)."""
     robot = ROBOT.replace(tension_max=18.0)
-    p = ConstantTraction(ramp_up=1.0, hold=8.0, ramp_down=0.5, set_force=20.0)
-    run = simulate_traction(robot, deg(50.0), p, CILC.paper(DT), REF, 2, disturbance=DIST, seed=3, **BOUNDS)
+    p = ConstantTraction(ramp_up=1.0, hold=2.5, ramp_down=0.5, set_force=20.0)
+    run = simulate_traction(robot, deg(50.0), p, CILC.paper(DT), REF_SHORT, 2, disturbance=DIST, seed=3, **BOUNDS)
     assert np.count_nonzero(~run.torque_feasible) > 0
     assert run.u_f_clipped[-1] > 0
-    measured = run.reference[:N, 0] - run.errors[-1, :N, 0]
+    measured = run.reference[:N_SHORT, 0] - run.errors[-1, :N_SHORT, 0]
     per = -robot.jacobian(measured)[..., None] * np.array([robot.tension_min, robot.tension_max])
     lo, hi = per.min(axis=-1).sum(axis=-1), per.max(axis=-1).sum(axis=-1)
     u_f = run.memory.u_f[:, 0]
@@ -126,15 +128,15 @@ def test_ideal_actuators_reduce_to_the_motion_only_simulation():
     (With output noise they differ: the tensions are computed at the measured pose, the torque
     acts at the true one.)
     """
-    p = PROFILES["step"]
+    p = ConstantTraction(ramp_up=0.5, hold=3.0, ramp_down=0.5, set_force=250.0)
     ideal = {"actuators": Actuators(time_constant=0.0, gain=(1.0, 1.0)), "load_cell": LoadCell(noise=0.0)}
     run = simulate_traction(
-        ROBOT, ALPHA, p, CILC.paper(DT), REF, 2, disturbance=DIST, seed=3, x0_bound=BOUNDS["x0_bound"], **ideal
+        ROBOT, ALPHA, p, CILC.paper(DT), REF_SHORT, 2, disturbance=DIST, seed=3, x0_bound=BOUNDS["x0_bound"], **ideal
     )
     assert np.all(run.torque_feasible)
     np.testing.assert_allclose(run.torque, run.u, atol=1e-9)
     plant = RobotPlant(LegPlant(ROBOT, ALPHA, DIST), DT, "rk4", 2)
-    ref = run_trials(plant, CILC.paper(DT), REF, 2, seed=3, x0_bound=BOUNDS["x0_bound"])
+    ref = run_trials(plant, CILC.paper(DT), REF_SHORT, 2, seed=3, x0_bound=BOUNDS["x0_bound"])
     np.testing.assert_allclose(run.x, ref.x, atol=1e-9)
     np.testing.assert_allclose(run.tracking_mse, ref.tracking_mse, rtol=1e-7)
     # Without noise or actuator errors the loop holds the set force to the spine dynamics' small transient.
@@ -168,12 +170,12 @@ def test_spine_discretisation_is_exact_against_fine_integration():
 
 
 def test_steady_spine_traction_is_cable_traction_less_the_leg_load():
-    p = ConstantTraction(ramp_up=1.0, hold=8.5, ramp_down=0.0, set_force=200.0)
-    run = _run(p, trials=1, load_cell=LoadCell(noise=0.0))
-    g = run.x[0, :N, 0]
-    w = run.x[0, :N, 1]
+    p = ConstantTraction(ramp_up=1.0, hold=3.0, ramp_down=0.0, set_force=200.0)
+    run = _run(p, trials=1, ref=REF_SHORT, load_cell=LoadCell(noise=0.0))
+    g = run.x[0, :N_SHORT, 0]
+    w = run.x[0, :N_SHORT, 1]
     static = run.traction_cable - leg_axial_load(ROBOT, g, ALPHA, w)
-    late = run.hold & (run.t > 3.0) & (run.t < 9.3)
+    late = run.hold & (run.t > 2.0) & (run.t < 3.8)
     np.testing.assert_allclose(run.traction_spine[0, late], static[0, late], atol=3.0)
     assert np.mean(run.traction_cable[0, late] - run.traction_spine[0, late]) == pytest.approx(
         ROBOT.leg.mass * ROBOT.gravity * np.sin(ALPHA) * np.mean(np.cos(g[late])), rel=0.05
@@ -208,8 +210,8 @@ def test_profile_longer_than_a_trial_is_refused():
 def test_plot_traction_run_writes_files(tmp_path):
     from tractionlab.plotting import plot_traction_run
 
-    short = sine_reference(deg(15.0), 10.0, DT, 400)
-    p = ConstantTraction(ramp_up=0.5, hold=1.0, ramp_down=0.5, set_force=100.0)
+    short = sine_reference(deg(15.0), 10.0, DT, 200)
+    p = ConstantTraction(ramp_up=0.2, hold=0.6, ramp_down=0.2, set_force=100.0)
     run = simulate_traction(ROBOT, ALPHA, p, CILC.paper(DT), short, 2, seed=1)
     paths = plot_traction_run(run, tmp_path / "run")
     assert all(q.exists() and q.stat().st_size > 1000 for q in paths)
@@ -239,13 +241,13 @@ def test_scenario_entry_point_equals_the_explicit_call():
 
 def test_anchor_error_is_corrected_but_a_load_cell_bias_is_not():
     """Feedback removes a 1 cm anchor error of the model; a load-cell bias shifts the spine traction by -bias."""
-    p = ConstantTraction(ramp_up=0.5, hold=8.5, ramp_down=0.5, set_force=250.0)
+    p = ConstantTraction(ramp_up=0.5, hold=3.0, ramp_down=0.5, set_force=250.0)
     true = ROBOT.replace(anchor_1=(-0.61, 1.29, 0.0), anchor_2=(0.605, 1.31, 0.0))
-    run = _run(p, trials=1, true_robot=true)
+    run = _run(p, trials=1, ref=REF_SHORT, true_robot=true)
     assert run.parameters["model_mismatch"]
     assert run.traction_rms()[0] <= RMS_BOUND * p.peak
-    ff = _run(p, trials=1, true_robot=true, force_controller=ForceController(kp=0.0, ki=0.0))
+    ff = _run(p, trials=1, ref=REF_SHORT, true_robot=true, force_controller=ForceController(kp=0.0, ki=0.0))
     assert ff.traction_rms()[0] > 2.0 * run.traction_rms()[0]
-    biased = _run(p, trials=1, load_cell=LoadCell(noise=3.0, bias=10.0))
-    late = biased.hold & (biased.t > 3.0) & (biased.t < 9.0)
+    biased = _run(p, trials=1, ref=REF_SHORT, load_cell=LoadCell(noise=3.0, bias=10.0))
+    late = biased.hold & (biased.t > 1.5) & (biased.t < 3.4)
     assert np.mean(biased.traction_error[0, late]) == pytest.approx(-10.0, abs=1.0)
