@@ -305,3 +305,15 @@ def test_actuators_never_get_out_of_limit_commands(samples):
         assert out.state.stopped == stopped  # latched
         assert out.learning_allowed == (not stopped)
         state = out.state
+
+
+@pytest.mark.parametrize(("change", "stops"), [(3.5, False), (4.5, True)])
+def test_traction_rate_tolerates_a_small_step(change, stops):
+    # Limit: traction_rate * dt + traction_step = 400 * 0.005 + 2 = 4 N per period.
+    state = running_state(K)
+    tau = hold_tensions(GAMMA0, F0)
+    base = float(ROBOT.traction_force(tau, GAMMA0))
+    state = replace(state, last_traction=base - change)
+    out = SUP.step(state, K * DT, *nominal(K))
+    assert (out.mode == "stopping") is stops
+    assert ("traction_rate" in {e.kind for e in out.events}) is stops

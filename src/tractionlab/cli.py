@@ -126,6 +126,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         return 1
     record = run_session(prescription, trials=args.trials)
     paths = record.write(Path(args.out))
+    from tractionlab.plotting import plot_session
+
+    paths += plot_session(record, Path(args.out) / "session")
     print(record.summary())
     print("wrote " + ", ".join(str(p) for p in paths))
     return 1 if record.stopped else 0

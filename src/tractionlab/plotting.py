@@ -16,9 +16,17 @@ from tractionlab.robot import Robot
 
 if TYPE_CHECKING:
     from tractionlab.force import TractionRun
+    from tractionlab.session import SessionRecord
     from tractionlab.workspace import AnchorRanking, WrenchWorkspace
 
-__all__ = ["plot_anchor_ranking", "plot_model", "plot_traction_run", "plot_wrench_workspace", "save_figure"]
+__all__ = [
+    "plot_anchor_ranking",
+    "plot_model",
+    "plot_session",
+    "plot_traction_run",
+    "plot_wrench_workspace",
+    "save_figure",
+]
 
 
 def save_figure(fig: plt.Figure, stem: Path) -> list[Path]:
@@ -189,4 +197,32 @@ def plot_anchor_ranking(ranking: AnchorRanking, stem: Path, *, top: int = 10) ->
         xlabel="anchor A2 x [m] (A1 mirrored)", ylabel="anchor y [m]", title="Anchor placements ranked for the demand"
     )
     ax.grid(True, alpha=0.3)
+    return save_figure(fig, stem)
+
+
+def plot_session(record: SessionRecord, stem: Path) -> list[Path]:
+    """A simulated session: side bending against the plan, traction and cable tensions per trial.
+
+    Time runs over the whole session; a protective stop is marked with a red line.
+    """
+    fig, axes = plt.subplots(3, 1, figsize=(11, 8), sharex=True, constrained_layout=True)
+    for tr, start in zip(record.trials, record.trial_starts, strict=True):
+        t = start + tr.t
+        axes[0].plot(t, to_deg(tr.gamma_d), color="0.6", lw=1.0)
+        axes[0].plot(t, to_deg(tr.x[:, 0]), color="C0", lw=1.0)
+        axes[1].plot(t[:-1], tr.traction, color="C1", lw=1.0)
+        axes[2].plot(t[:-1], tr.tensions[:, 0], color="C2", lw=1.0)
+        axes[2].plot(t[:-1], tr.tensions[:, 1], color="C3", lw=1.0)
+        if tr.stopped:
+            for ax in axes:
+                ax.axvline(t[tr.stop_index], color="red", lw=1.2)
+    p = record.prescription
+    axes[0].axhline(to_deg(p.limits.side_bending), color="k", ls=":", lw=0.8)
+    axes[0].axhline(-to_deg(p.limits.side_bending), color="k", ls=":", lw=0.8)
+    axes[1].axhline(p.traction.maximum, color="k", ls=":", lw=0.8)
+    axes[0].set(ylabel="gamma [deg]", title="Side bending (blue) and the plan (grey); dotted: the patient's limits")
+    axes[1].set(ylabel="traction [N]", title="Traction on the spine; dotted: the prescribed maximum")
+    axes[2].set(xlabel="session time [s]", ylabel="tension [N]", title="Cable tensions (cable 1, cable 2)")
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
     return save_figure(fig, stem)

@@ -94,7 +94,13 @@ class SafetyLimits:
     traction_max : float
         Largest traction force, N (> 0): commanded (from the tensions) and measured (load cell).
     traction_rate : float
-        Largest rate of change of the commanded traction, N/s (> 0).
+        Largest rate of change of the commanded traction, N/s (> 0): a change between two
+        samples beyond ``traction_rate * dt + traction_step`` is a violation.
+    traction_step : float
+        A change of the commanded traction between two samples tolerated on top of the rate,
+        N (>= 0, default 2 N). The least traction that gives a torque changes with the torque,
+        so near the traction floor the traction moves by fractions of a newton from one sample
+        to the next; such steps do not load the spine and must not stop a session.
     stop_ramp : float
         Duration of the protective stop's traction ramp-down, s (> 0), at least
         ``traction_max / traction_rate`` so that the ramp itself respects the rate limit.
@@ -122,6 +128,7 @@ class SafetyLimits:
     tracking_error: float
     traction_max: float
     traction_rate: float
+    traction_step: float = 2.0
     stop_ramp: float = 2.0
     stale: float = 0.02
     jump: float = deg(2.0)
@@ -142,6 +149,7 @@ class SafetyLimits:
             raise ValidationError("safety.sensor_gamma", self.sensor_gamma, f"> side_bending = {self.side_bending} rad")
         if self.sensor_velocity <= self.velocity:
             raise ValidationError("safety.sensor_velocity", self.sensor_velocity, f"> velocity = {self.velocity} rad/s")
+        object.__setattr__(self, "traction_step", v.nonnegative("safety.traction_step", self.traction_step))
         lc = v.vector("safety.load_cell", self.load_cell, 2)
         if not (lc[0] < 0.0 < lc[1] and lc[1] > self.traction_max):
             raise ValidationError("safety.load_cell", lc, "a range (low < 0 < high, high > traction_max)")
@@ -634,13 +642,15 @@ class Supervisor:
                     f"commanded traction {traction:.4g} N above {lim.traction_max:.4g} N",
                 )
             )
-        rate = (traction - state.last_traction) / self.dt
-        if abs(rate) > lim.traction_rate * (1 + 1e-9):
+        change = traction - state.last_traction
+        if abs(change) > (lim.traction_rate * self.dt + lim.traction_step) * (1 + 1e-9):
+            rate = change / self.dt
             out.append(
                 (
                     "traction_rate",
-                    {"rate": rate, "limit": lim.traction_rate},
-                    f"traction rate {rate:.4g} N/s beyond {lim.traction_rate:.4g} N/s",
+                    {"rate": rate, "change": change, "limit": lim.traction_rate, "step": lim.traction_step},
+                    f"traction changed by {change:.4g} N in one period ({rate:.4g} N/s; limit "
+                    f"{lim.traction_rate:.4g} N/s + {lim.traction_step:g} N)",
                 )
             )
         return out

@@ -626,6 +626,8 @@ def run_session(
     plant = LegPlant(robot, p.alpha, p.simulation.disturbance)
     supervisor = Supervisor.from_prescription(p)
     controller = _controller(p)
+    if memory is not None and not isinstance(memory, LearningMemory):
+        raise ValidationError("memory", memory, "a tractionlab LearningMemory or None")
     mem = controller.init_memory(n, 2, 1) if memory is None else memory
     if mem.n_steps != n or mem.u_f.shape[-1] != 1 or mem.batch_shape != ():
         raise ValidationError("memory", mem.u_f.shape, f"a learning memory of shape ({n}, 1)")
