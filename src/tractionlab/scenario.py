@@ -160,6 +160,9 @@ class Scenario:
         Seed of every random draw.
     traction : dict or None
         A ``[traction]`` table (a traction profile), kept as given for the traction loop.
+    warnings : tuple of str
+        Warnings raised while the scenario was read (e.g. an implausibly light leg); they are
+        repeated in the report.
     """
 
     robot: Robot
@@ -179,6 +182,7 @@ class Scenario:
     pid: PIDGains = field(default_factory=PIDGains)
     seed: int = 2024
     traction: dict[str, Any] | None = None
+    warnings: tuple[str, ...] = field(default=(), compare=False)
 
     def __post_init__(self) -> None:
         if not isinstance(self.robot, Robot):
@@ -350,14 +354,7 @@ class Scenario:
                 raise ValidationError("traction", data["traction"], "a table describing a traction profile")
             kwargs["traction"] = dict(data["traction"])
         top.done()
-        scenario = cls(**kwargs)
-        object.__setattr__(scenario, "_warnings", tuple(str(w.message) for w in caught))
-        return scenario
-
-    @property
-    def warnings(self) -> tuple[str, ...]:
-        """Warnings raised while reading the scenario (e.g. an implausibly light leg)."""
-        return getattr(self, "_warnings", ())
+        return cls(**kwargs, warnings=tuple(str(w.message) for w in caught))
 
     def to_dict(self) -> dict[str, Any]:
         """The scenario in the TOML layout (degrees where the file has degrees)."""

@@ -315,7 +315,6 @@ def _results(s: Scenario, runs: dict[str, VariantRun], rep: ConvergenceReport, w
             "spectral_radius": rep.spectral_radius,
             "norm_2": rep.norm_2,
             "max_transient_growth": rep.transient_growth,
-            "growth_horizon": rep.growth_horizon,
             "verdict": rep.verdict,
             "code": rep.code,
         },
