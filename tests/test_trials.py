@@ -159,3 +159,20 @@ def test_run_trials_on_a_user_system_validates_inputs() -> None:
         run_trials(sysm, CILC.paper(DT), ref, 2, noise_bound=-1.0)
     with pytest.raises(tl.ValidationError, match="trials"):
         run_trials(sysm, CILC.paper(DT), ref, 0)
+
+
+def test_readme_cilc_example_runs_and_says_what_the_readme_says() -> None:
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    section = text.split("<!-- section: cilc -->")[1].split("<!-- section:")[0]
+    code = section.split("```python\n")[1].split("```")[0]
+    printed: list[str] = []
+    namespace = {"print": lambda *a: printed.append(" ".join(str(x) for x in a))}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", tl.AnthropometryWarning)
+        exec(compile(code, "README.md", "exec"), namespace)
+    assert printed[0].startswith("converges but may first grow by a factor 1.001")
+    assert "rho(k) from 0.9074 to 0.9998" in printed[0]
+    assert 5000 < namespace["result"].mse_reduction(0) < 20000  # "falls about 9000 times"
+    assert printed[2].startswith("does not converge: the lifted trial-to-trial map has spectral radius 2.968")

@@ -45,6 +45,7 @@ from tractionlab.ilc import (
     LearningMemory,
     LinearFeedback,
     NoFeedback,
+    NormOptimalILC,
     RampGain,
     TrialState,
 )
@@ -153,6 +154,7 @@ __all__ = [
     "LoadCell",
     "Measurement",
     "NoFeedback",
+    "NormOptimalILC",
     "NotCoveredError",
     "Patient",
     "Plant",

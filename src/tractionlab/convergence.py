@@ -372,29 +372,27 @@ def analyze_convergence(
     transient = float(max(1.0, np.max(growth)))
     unlearned = np.flatnonzero(~learned)
     secs = nw * reference.dt
+    eq19 = f"eq. 19: rho(k) from {np.min(rho[learned]):.4g} to {rho_max:.4g}" if np.any(learned) else ""
     if not np.any(learned):
         code = "no_learning"
         verdict = "does not learn: L(k) and lam(k) are zero at every sample, every trial repeats the first"
     elif spectral >= 1.0 - 1e-12:
         code = "diverges"
         verdict = (
-            f"does not converge: the lifted trial-to-trial map has spectral radius {spectral:.4g} >= 1 "
-            f"(eq. 19: max rho = {rho_max:.4g})"
+            f"does not converge: the lifted trial-to-trial map has spectral radius {spectral:.4g} >= 1 ({eq19})"
         )
         if rho_max < 1.0:
             verdict += "; rho < 1 but the map is not contracting"
     elif norm2 <= 1.0 + 1e-12:
         code = "monotonic"
         verdict = (
-            f"converges monotonically: spectral radius {spectral:.4g}, ||T||_2 = {norm2:.4g} <= 1 "
-            f"(eq. 19: max rho = {rho_max:.4g})"
+            f"converges monotonically: spectral radius {spectral:.4g}, ||T||_2 = {norm2:.6g} <= 1 ({eq19})"
         )
     else:
         code = "transient"
         verdict = (
             f"converges but may first grow by a factor {transient:.4g} (over {trials} trials, in windows of "
-            f"{secs:g} s): spectral radius {spectral:.4g} < 1 but ||T||_2 = {norm2:.4g} > 1 "
-            f"(eq. 19: max rho = {rho_max:.4g})"
+            f"{secs:g} s): spectral radius {spectral:.4g} < 1 but ||T||_2 = {norm2:.6g} > 1 ({eq19})"
         )
     if code != "diverges" and spectral > 0.999:
         verdict += f"; slowly where the gain is small (the slowest sample contracts by only {spectral:.5g} per trial)"
