@@ -378,16 +378,12 @@ def analyze_convergence(
         verdict = "does not learn: L(k) and lam(k) are zero at every sample, every trial repeats the first"
     elif spectral >= 1.0 - 1e-12:
         code = "diverges"
-        verdict = (
-            f"does not converge: the lifted trial-to-trial map has spectral radius {spectral:.4g} >= 1 ({eq19})"
-        )
+        verdict = f"does not converge: the lifted trial-to-trial map has spectral radius {spectral:.4g} >= 1 ({eq19})"
         if rho_max < 1.0:
             verdict += "; rho < 1 but the map is not contracting"
     elif norm2 <= 1.0 + 1e-12:
         code = "monotonic"
-        verdict = (
-            f"converges monotonically: spectral radius {spectral:.4g}, ||T||_2 = {norm2:.6g} <= 1 ({eq19})"
-        )
+        verdict = f"converges monotonically: spectral radius {spectral:.4g}, ||T||_2 = {norm2:.6g} <= 1 ({eq19})"
     else:
         code = "transient"
         verdict = (
