@@ -279,6 +279,7 @@ def test_cli_check_and_run(tmp_path):
     status, out, err = _cli(["run", str(path), "--out", str(tmp_path / "rec")])
     assert status == 0, err
     assert (tmp_path / "rec" / "summary.toml").exists() and "learned" in out
+    assert (tmp_path / "rec" / "session.png").exists()
 
     d["motion"]["amplitude_deg"] = 12.0  # beyond this patient's side bending (9 deg)
     path.write_text(tomli_w.dumps(d))

@@ -885,5 +885,8 @@ _DISTURBANCE_KEYS = ["viscous", "coulomb", "coulomb_velocity", "bias", "amplitud
 def load_prescription(path: str | os.PathLike[str]) -> Prescription:
     """Read and validate a prescription TOML file (a relative CSV path is next to it)."""
     p = Path(path)
-    data = read_toml(p)
+    try:
+        data = read_toml(p)
+    except OSError as err:  # e.g. permission denied (read_toml handles missing files and folders)
+        raise ValidationError("file", str(p), f"a readable TOML file ({err.strerror or type(err).__name__})") from None
     return parse_prescription(data, base_dir=p.parent, source=str(p))
