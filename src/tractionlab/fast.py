@@ -1286,7 +1286,7 @@ def run_batch(
     initial_error: bool = True,
     noise: bool = True,
     keep: Literal["summary", "full"] = "summary",
-    chunk: int = 64,
+    chunk: int = 32,
     trace_memory: bool = False,
 ) -> BatchResult:
     """Many independent runs at once (gains, patients, seeds), over all CPU cores.
