@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 OUT ?= results
 STAMP := $(VENV)/.installed
 
-.PHONY: setup reproduce test lint bench clean
+.PHONY: setup reproduce test lint bench figures clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -24,6 +24,13 @@ lint: $(STAMP)
 
 test: $(STAMP) lint
 	MPLBACKEND=Agg $(BIN)/python -m pytest -q
+
+# Regenerate the README's figures (when the model or the defaults change).
+figures: $(STAMP)
+	MPLBACKEND=Agg $(BIN)/tractionlab demo --out docs/figures
+	MPLBACKEND=Agg $(BIN)/tractionlab reproduce --out docs/figures/paper
+	rm -f docs/figures/model.svg docs/figures/paper/*.svg
+	MPLBACKEND=Agg $(BIN)/python docs/figures/make_traction_figures.py
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run.py

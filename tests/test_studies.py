@@ -159,6 +159,7 @@ def test_claims_pass_on_supporting_data():
         ("rho_below_one", lambda d: d["convergence_analysis"].update(rho_max=1.02)),
         ("mse_falls", lambda d: d["studies"]["convergence"]["cilc"]["mse_x1"].__setitem__(3, 5e-4)),
         ("mse_falls", lambda d: d["studies"]["convergence"]["cilc"].update(mse_x1=[1e-4] * 6)),
+        ("mse_falls", lambda d: d["studies"]["convergence"]["cilc"]["mse_x2"].__setitem__(4, 1e-2)),
         ("full_cilc_smallest", lambda d: d["studies"]["structures"]["no_lambda"].update(mse_x1=[1e-6] * 6)),
         ("previous_error_first_trial",
          lambda d: d["studies"]["structures"]["no_previous_error"]["mse_x1"].__setitem__(0, 0.9e-3)),

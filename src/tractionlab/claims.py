@@ -57,27 +57,30 @@ def _fmt(values: list[float]) -> str:
 
 
 def _mse_falls(results: Mapping[str, Any]) -> Claim:
-    mse = _series(results, "convergence", "cilc")
-    # The scatter that the non-repeating parts (fresh initial-state error and noise in each
-    # trial) give a loop that does not learn, with the same draws: feedback only.
-    fb = _series(results, "structures", "feedback_only")
-    scatter = max(fb) - min(fb)
-    rises = [(i + 2, mse[i + 1] - mse[i]) for i in range(len(mse) - 1) if not mse[i + 1] < mse[i]]
-    beyond = [(t, d) for t, d in rises if d > scatter]
-    ratio = mse[0] / mse[-1] if mse[-1] > 0 else float("inf")
-    passed = len(mse) >= 2 and not beyond and ratio > 1.0
-    evidence = f"MSE of x1 per trial {_fmt(mse)} rad^2; first/last = {ratio:.3g}"
-    if rises:
-        evidence += "; rises at trial(s) " + ", ".join(f"{t} (+{d:.2g})" for t, d in rises)
-    evidence += f"; scatter without learning {scatter:.2g}"
+    passed = True
+    parts = []
+    for output in ("mse_x1", "mse_x2"):
+        mse = _series(results, "convergence", "cilc", output)
+        # The scatter that the non-repeating parts (fresh initial-state error and noise in each
+        # trial) give a loop that does not learn, with the same draws: feedback only.
+        fb = _series(results, "structures", "feedback_only", output)
+        scatter = max(fb) - min(fb)
+        rises = [(i + 2, mse[i + 1] - mse[i]) for i in range(len(mse) - 1) if not mse[i + 1] < mse[i]]
+        beyond = [(t, d) for t, d in rises if d > scatter]
+        ratio = mse[0] / mse[-1] if mse[-1] > 0 else float("inf")
+        passed = passed and len(mse) >= 2 and not beyond and ratio > 1.0
+        text = f"{output[-2:]}: MSE per trial {_fmt(mse)}, first/last = {ratio:.3g}"
+        if rises:
+            text += ", rises at trial(s) " + ", ".join(f"{t} (+{d:.2g})" for t, d in rises)
+        parts.append(text + f", scatter without learning {scatter:.2g}")
     return Claim(
         "mse_falls",
         "With the full CILC the tracking error and its MSE fall from trial to trial and converge (Figures 6-7).",
-        "MSE of x1 lower in every trial than in the one before, except for rises no larger than the trial-to-trial "
-        "scatter (max - min) that the same random draws give the feedback alone, which does not learn; "
-        "and lower in the last trial than in the first.",
+        "For x1 and x2: MSE lower in every trial than in the one before, except for rises no larger than the "
+        "trial-to-trial scatter (max - min) that the same random draws give the feedback alone, which does not "
+        "learn; and lower in the last trial than in the first.",
         passed,
-        evidence,
+        "; ".join(parts),
     )
 
 
