@@ -176,3 +176,19 @@ def test_readme_cilc_example_runs_and_says_what_the_readme_says() -> None:
     assert "rho(k) from 0.9074 to 0.9998" in printed[0]
     assert 5000 < namespace["result"].mse_reduction(0) < 20000  # "falls about 9000 times"
     assert printed[2].startswith("does not converge: the lifted trial-to-trial map has spectral radius 2.968")
+
+
+def test_state_bounds_flag_a_leg_that_falls_over() -> None:
+    """P-type ILC without feedback on the tilted leg (an inverted pendulum): it falls in trial 1."""
+    model = robot_system(paper_robot())
+    ref = sine_reference(dt=DT, n_steps=600, period=2.0)
+    limit = math.radians(15.0) * 1.2
+    bounds = [[-limit, limit], [-np.inf, np.inf]]
+    ptype = run_trials(model, CILC.p_type([[100.0, 70.0]]), ref, 1, state_bounds=bounds)
+    assert ptype.bounds_exceeded[0]
+    k = ptype.first_violation[0]
+    assert abs(ptype.x[0, k, 0]) > limit and np.all(np.abs(ptype.x[0, :k, 0]) <= limit)
+    cilc = run_trials(model, CILC.paper(DT), ref, 2, state_bounds=bounds)
+    assert not np.any(cilc.bounds_exceeded) and np.all(cilc.first_violation == -1)
+    with pytest.raises(tl.ValidationError, match="state_bounds"):
+        run_trials(model, CILC.paper(DT), ref, 1, state_bounds=[[1.0, 0.0], [0.0, 1.0]])

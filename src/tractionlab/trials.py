@@ -127,6 +127,11 @@ class TrialResults:
         Mean square of ``tracking_errors``, ``(trials, m)``.
     learning_stopped : numpy.ndarray
         True after a trial where the learning guard had stopped learning, ``(trials,)``.
+    bounds_exceeded : numpy.ndarray
+        True for a trial whose states left ``state_bounds`` (all False without bounds),
+        ``(trials,)``. Optional when building the object (default all False).
+    first_violation : numpy.ndarray
+        First sample ``k`` at which they did, -1 where they did not, ``(trials,)`` (default -1).
     memory : LearningMemory
         The memory after the last trial (pass it to ``run_trials(memory=...)`` to resume).
     draws : TrialDraws
@@ -154,6 +159,15 @@ class TrialResults:
     draws: TrialDraws
     x0: np.ndarray
     parameters: dict[str, Any]
+    bounds_exceeded: np.ndarray | None = None
+    first_violation: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        shape = self.x.shape[:-2]
+        if self.bounds_exceeded is None:
+            object.__setattr__(self, "bounds_exceeded", np.zeros(shape, dtype=bool))
+        if self.first_violation is None:
+            object.__setattr__(self, "first_violation", np.full(shape, -1))
 
     @property
     def trials(self) -> int:
@@ -192,6 +206,7 @@ def run_trials(
     initial_error: bool = True,
     noise: bool = True,
     disturb: bool = True,
+    state_bounds: Any = None,
 ) -> TrialResults:
     """Run ``trials`` trials of ``system`` under ``controller`` tracking ``reference``.
 
@@ -221,6 +236,10 @@ def run_trials(
     initial_error, noise, disturb : bool
         Switch the initial-state error, the output noise, the disturbance ``w`` off (the draws
         are still made, so the other sources keep their numbers).
+    state_bounds : array_like, optional
+        ``(p, 2)`` lower and upper bound per state (inf for none), e.g. the patient's range of
+        motion: trials whose states leave them are flagged in ``bounds_exceeded`` (the
+        simulation itself enforces nothing: a plant model has no end stops).
 
     Returns
     -------
@@ -243,6 +262,12 @@ def run_trials(
     if memory.batch_shape != batch or memory.u_f.shape[-2:] != (n, r) or memory.e_prev.shape[-1] != m:
         raise ValidationError("memory", memory.u_f.shape, f"a memory for {batch} runs of N = {n}, r = {r}, m = {m}")
     w = _disturbance(disturbance, n, p) if disturb else None
+    bounds = None
+    if state_bounds is not None:
+        bounds = v.finite_array("state_bounds", np.nan_to_num(np.asarray(state_bounds, dtype=float), posinf=1e308,
+                                                              neginf=-1e308))  # fmt: skip
+        if bounds.shape != (p, 2) or np.any(bounds[:, 0] > bounds[:, 1]):
+            raise ValidationError("state_bounds", state_bounds, f"({p}, 2) bounds (low <= high) per state")
     start = memory.trial
     draws = trial_draws(seed, trials, p, m, n, x0_bound, noise_bound, start=start)
     x0e = draws.x0_error if initial_error else np.zeros_like(draws.x0_error)
@@ -281,6 +306,12 @@ def run_trials(
     errors = y_d - y
     tracking = y_d - y_true
     mse = np.mean(errors**2, axis=-2)
+    if bounds is None:
+        outside = np.zeros(xs.shape[:-1], dtype=bool)
+    else:
+        outside = np.any((xs < bounds[:, 0]) | (xs > bounds[:, 1]), axis=-1)
+    exceeded = np.any(outside, axis=-1)
+    first = np.where(exceeded, np.argmax(outside, axis=-1), -1)
     return TrialResults(
         t=reference.t.copy(),
         x=xs,
@@ -295,6 +326,8 @@ def run_trials(
         max_error=np.max(np.abs(errors), axis=-2),
         tracking_mse=np.mean(tracking**2, axis=-2),
         learning_stopped=stopped,
+        bounds_exceeded=exceeded,
+        first_violation=first,
         memory=memory,
         draws=draws,
         x0=x_nom,
@@ -309,5 +342,6 @@ def run_trials(
             "disturb": disturb and w is not None,
             "dt": reference.dt,
             "n_steps": n,
+            "state_bounds": None if bounds is None else bounds.tolist(),
         },
     )
