@@ -192,3 +192,19 @@ def test_state_bounds_flag_a_leg_that_falls_over() -> None:
     assert not np.any(cilc.bounds_exceeded) and np.all(cilc.first_violation == -1)
     with pytest.raises(tl.ValidationError, match="state_bounds"):
         run_trials(model, CILC.paper(DT), ref, 1, state_bounds=[[1.0, 0.0], [0.0, 1.0]])
+
+
+def test_model_mismatch_plant_heavier_than_the_model_still_converges() -> None:
+    """CASPR-style mismatch: the plant (RK4, 30 % heavier leg, friction) is not the model."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", tl.AnthropometryWarning)
+        heavy = tl.Robot.paper(leg=tl.Leg.slender_rod(14.0 * 1.3, 0.9))
+    plant = RobotPlant(tl.LegPlant(heavy, alpha=math.radians(30.0), disturbance=DIST), DT, method="rk4", substeps=2)
+    ref = sine_reference(dt=DT, n_steps=1000, period=5.0)
+    res = run_trials(plant, CILC.paper(DT), ref, 10)
+    assert res.mse_reduction(0) > 100.0
+    assert np.all(np.diff(res.mse[:, 0]) < 0)
+    with pytest.raises(tl.ValidationError, match="controller"):
+        run_trials(plant, object(), ref, 1)  # type: ignore[arg-type]
+    with pytest.raises(tl.ValidationError, match="system"):
+        run_trials(object(), CILC.paper(DT), ref, 1)  # type: ignore[arg-type]

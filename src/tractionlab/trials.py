@@ -246,6 +246,10 @@ def run_trials(
     TrialResults
     """
     trials = v.integer("trials", trials, minimum=1)
+    if not all(hasattr(system, name) for name in ("step", "C", "p", "r")):
+        raise ValidationError("system", system, "a plant with step(k, X, u), C, p and r (e.g. a DiscreteSystem)")
+    if not isinstance(controller, Controller):
+        raise ValidationError("controller", controller, "a controller with init_memory, start_trial, step and learn")
     if not isinstance(reference, Reference):
         raise ValidationError("reference", reference, "a tractionlab.Reference")
     C = np.asarray(system.C, dtype=float)
