@@ -220,3 +220,24 @@ def test_norm_optimal_update_equals_the_dense_lifted_solution() -> None:
     e2 = RNG.normal(size=(2, n + 1, 2))
     both = noilc.update(e2)
     np.testing.assert_allclose(both[1], noilc.update(e2[1]), rtol=1e-14)
+
+
+def test_scalar_gains_and_weights() -> None:
+    c = CILC(L=2.0, lam=0.0)  # r = m = 1: a scalar is the 1 x 1 gain
+    mem = c.init_memory(5, 1, 1)
+    e = np.arange(6.0)[:, None]
+    np.testing.assert_allclose(c.learn(mem, e, np.zeros((5, 1))).u_f[:, 0], 2.0 * e[1:, 0])
+    with pytest.raises(tl.ValidationError, match="L"):
+        CILC(L=2.0).gains(5, 2, 1)  # a nonzero scalar cannot be a 1 x 2 gain
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", tl.AnthropometryWarning)
+        model = robot_system()
+    ref = sine_reference(n_steps=20)
+    a = NormOptimalILC.from_model(model, ref, None, Q=1.0, R=1e-6)
+    b = NormOptimalILC.from_model(model, ref, None, Q=[1.0, 1.0], R=[1e-6])
+    e2 = RNG.normal(size=(21, 2))
+    np.testing.assert_allclose(a.update(e2), b.update(e2), rtol=1e-14)
+    with pytest.raises(tl.ValidationError, match="Q"):
+        NormOptimalILC.from_model(model, ref, None, Q=[1.0, 1.0, 1.0])
+    with pytest.raises(tl.ValidationError, match="R"):
+        NormOptimalILC.from_model(model, ref, None, R=0.0)

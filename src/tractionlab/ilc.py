@@ -808,12 +808,10 @@ class CILC:
     # ---------------------------------------------------------------- gains
     def gains(self, n_steps: int, m: int, r: int) -> tuple[np.ndarray, np.ndarray]:
         """The tables ``L (N, r, m)`` and ``lam (N, r, r)``."""
-        if callable(self.L) or isinstance(self.L, RampGain) or np.ndim(self.L) > 0:
-            L = gain_table("L", self.L, n_steps, (r, m))
-        elif float(self.L) == 0.0:
-            L = np.zeros((n_steps, r, m))
+        if not (callable(self.L) or isinstance(self.L, RampGain)) and np.ndim(self.L) == 0 and float(self.L) == 0.0:
+            L = np.zeros((n_steps, r, m))  # a scalar 0 means no learning whatever the shape
         else:
-            raise ValidationError("L", self.L, f"a learning gain of shape ({r}, {m}) (a scalar only if it is 0)")
+            L = gain_table("L", self.L, n_steps, (r, m))
         lam = gain_table("lam", self.lam, n_steps, (r, r))
         return L, lam
 
@@ -992,11 +990,11 @@ class NormOptimalILC:
         m = lin.C.shape[0]
         fl = fb.linearization(m, r)
         nz = fl.P.shape[0]
-        Qw = np.diag(v.finite_array("Q", np.ones(m) if Q is None else Q)) if np.ndim(Q) <= 1 else np.asarray(Q)
-        if Q is not None and np.ndim(Q) == 1 and len(Q) != m:
-            raise ValidationError("Q", Q, f"{m} weights (one per output) or an (m, m) matrix")
-        Qw = np.asarray(Qw, dtype=float).reshape(m, m)
-        Rw = np.asarray(R, dtype=float)
+        Qa = v.finite_array("Q", np.ones(m) if Q is None else Q)
+        Qw = Qa * np.eye(m) if Qa.ndim == 0 else (np.diag(Qa) if Qa.ndim == 1 else Qa)
+        if Qw.shape != (m, m):
+            raise ValidationError("Q", Q, f"{m} weights (one per output), a scalar or an ({m}, {m}) matrix")
+        Rw = v.finite_array("R", R)
         Rw = Rw * np.eye(r) if Rw.ndim == 0 else (np.diag(Rw) if Rw.ndim == 1 else Rw)
         if Rw.shape != (r, r) or np.any(np.linalg.eigvalsh(0.5 * (Rw + Rw.T)) <= 0):
             raise ValidationError("R", R, f"a positive definite ({r}, {r}) weight (or a scalar > 0)")
