@@ -40,6 +40,8 @@ def assert_results_equal(a, b) -> None:
     for name in FIELDS:
         assert_same(getattr(a, name), getattr(b, name), name)
     np.testing.assert_array_equal(a.learning_stopped, b.learning_stopped)
+    np.testing.assert_array_equal(a.bounds_exceeded, b.bounds_exceeded)
+    np.testing.assert_array_equal(a.first_violation, b.first_violation)
     assert_same(a.memory.u_f, b.memory.u_f, "memory.u_f")
     assert_same(a.memory.e_prev, b.memory.e_prev, "memory.e_prev")
     assert_same(a.memory.u_b_prev, b.memory.u_b_prev, "memory.u_b_prev")
@@ -161,6 +163,26 @@ def test_euler_plant_additive_disturbance_and_switches():
     b = run_trials(plant, ctrl, ref, 3, **kw)
     assert_results_equal(a, b)
     assert np.all(a.y == a.x)  # noise off
+
+
+def test_state_bounds_flag_the_same_trials_and_samples():
+    """state_bounds: the trials and first samples outside them, as run_trials finds them (also batched)."""
+    s = paper_setup(n_steps=400)
+    plant, ctrl, ref = s.plant, s.ctrl, s.ref
+    bounds = dict(x0_bound=s.bounds["x0_bound"], noise_bound=s.bounds["noise_bound"])
+    limits = np.array([[-0.2625, 0.2625], [-np.inf, np.inf]])  # just outside +-15 deg: the first trials overshoot
+    a = fast.run_trials_fast(plant, ctrl, ref, 4, seed=11, state_bounds=limits, **bounds)
+    b = run_trials(plant, ctrl, ref, 4, seed=11, state_bounds=limits, **bounds)
+    assert_results_equal(a, b)
+    assert a.bounds_exceeded.any() and not a.bounds_exceeded.all()
+    batch = fast.run_batch(plant, [ctrl] * 5, ref, 4, seeds=[11, 12, 13, 14, 11], state_bounds=limits, **bounds)
+    np.testing.assert_array_equal(batch.first_violation[0], b.first_violation)
+    np.testing.assert_array_equal(batch.first_violation[4], b.first_violation)
+    for i, seed in enumerate((12, 13, 14)):
+        r = run_trials(plant, ctrl, ref, 4, seed=seed, state_bounds=limits, **bounds)
+        np.testing.assert_array_equal(batch.first_violation[i + 1], r.first_violation)
+    with pytest.raises(ValidationError, match="state_bounds"):
+        fast.run_trials_fast(plant, ctrl, ref, 1, state_bounds=[[1.0, -1.0], [0.0, 1.0]])
 
 
 def test_resume_from_memory_equals_reference_and_one_long_run():

@@ -127,10 +127,12 @@ def _trial(
     ufs,
     ubs,
     track,
+    bnd,
 ):  # pragma: no cover - compiled
     """One trial of one run (run_trials' inner loop), in place: ``e (N+1, 2)``, ``ub (N,)``, trajectories.
 
-    ``track (2,)`` receives the sums of squares of the tracking errors ``y_d - X`` (no noise).
+    ``track (3,)`` receives the sums of squares of the tracking errors ``y_d - X`` (no noise) and
+    the first sample whose state is outside ``bnd`` (``(2, 2)``, low and high per state), or -1.
 
     ``noise (N+1, 2)``, ``td (N, substeps, 3)`` the time term of ``T_d``, ``w_add (N, 2)`` the
     additive disturbance (if ``has_w``), ``prm`` the plant row, ``fb`` the feedback row,
@@ -146,10 +148,14 @@ def _trial(
     z2 = 0.0
     tr0 = 0.0
     tr1 = 0.0
+    lo0, hi0, lo1, hi1 = bnd[0, 0], bnd[0, 1], bnd[1, 0], bnd[1, 1]
+    first = -1
     for k in range(N):
         if keep_full:
             xs[k, 0] = g
             xs[k, 1] = w
+        if first < 0 and (g < lo0 or g > hi0 or w < lo1 or w > hi1):
+            first = k
         c0 = y_d[k, 0] - g
         c1 = y_d[k, 1] - w
         tr0 += c0 * c0
@@ -210,6 +216,9 @@ def _trial(
     c1 = y_d[N, 1] - w
     track[0] = tr0 + c0 * c0
     track[1] = tr1 + c1 * c1
+    if first < 0 and (g < lo0 or g > hi0 or w < lo1 or w > hi1):
+        first = N
+    track[2] = first
 
 
 @njit(cache=True)
@@ -270,6 +279,7 @@ def _trial4(
     e3,
     ub3,
     track3,
+    bnd,
 ):  # pragma: no cover - compiled
     """:func:`_trial` for four independent runs at once (summaries only), interleaved sample by sample.
 
@@ -278,24 +288,31 @@ def _trial4(
     four dependency chains are independent, so the CPU overlaps their sin/tanh/division latencies.
     """
     N = y_d.shape[0] - 1
+    lo0, hi0, lo1, hi1 = bnd[0, 0], bnd[0, 1], bnd[1, 0], bnd[1, 1]
     h = dt / substeps
     I0, m0, v0, c0, q0, s0 = prm0[0], prm0[1], prm0[2], prm0[3], prm0[4], prm0[5]
     a00, a01, a02, a03, a04, a05, a06, a07 = (fb0[0], fb0[1], fb0[2], fb0[3], fb0[4], fb0[5], fb0[6], fb0[7])
     z00 = z01 = z02 = 0.0
     t00 = t01 = 0.0
+    first0 = -1
     I1, m1, v1, c1, q1, s1 = prm1[0], prm1[1], prm1[2], prm1[3], prm1[4], prm1[5]
     a10, a11, a12, a13, a14, a15, a16, a17 = (fb1[0], fb1[1], fb1[2], fb1[3], fb1[4], fb1[5], fb1[6], fb1[7])
     z10 = z11 = z12 = 0.0
     t10 = t11 = 0.0
+    first1 = -1
     I2, m2, v2, c2, q2, s2 = prm2[0], prm2[1], prm2[2], prm2[3], prm2[4], prm2[5]
     a20, a21, a22, a23, a24, a25, a26, a27 = (fb2[0], fb2[1], fb2[2], fb2[3], fb2[4], fb2[5], fb2[6], fb2[7])
     z20 = z21 = z22 = 0.0
     t20 = t21 = 0.0
+    first2 = -1
     I3, m3, v3, c3, q3, s3 = prm3[0], prm3[1], prm3[2], prm3[3], prm3[4], prm3[5]
     a30, a31, a32, a33, a34, a35, a36, a37 = (fb3[0], fb3[1], fb3[2], fb3[3], fb3[4], fb3[5], fb3[6], fb3[7])
     z30 = z31 = z32 = 0.0
     t30 = t31 = 0.0
+    first3 = -1
     for k in range(N):
+        if first0 < 0 and (g0 < lo0 or g0 > hi0 or w0 < lo1 or w0 > hi1):
+            first0 = k
         c0a = y_d[k, 0] - g0
         c0b = y_d[k, 1] - w0
         t00 += c0a * c0a
@@ -319,6 +336,8 @@ def _trial4(
             b0 = 0.0
         u0 = uf0[k] + b0
         ub0[k] = b0
+        if first1 < 0 and (g1 < lo0 or g1 > hi0 or w1 < lo1 or w1 > hi1):
+            first1 = k
         c1a = y_d[k, 0] - g1
         c1b = y_d[k, 1] - w1
         t10 += c1a * c1a
@@ -342,6 +361,8 @@ def _trial4(
             b1 = 0.0
         u1 = uf1[k] + b1
         ub1[k] = b1
+        if first2 < 0 and (g2 < lo0 or g2 > hi0 or w2 < lo1 or w2 > hi1):
+            first2 = k
         c2a = y_d[k, 0] - g2
         c2b = y_d[k, 1] - w2
         t20 += c2a * c2a
@@ -365,6 +386,8 @@ def _trial4(
             b2 = 0.0
         u2 = uf2[k] + b2
         ub2[k] = b2
+        if first3 < 0 and (g3 < lo0 or g3 > hi0 or w3 < lo1 or w3 > hi1):
+            first3 = k
         c3a = y_d[k, 0] - g3
         c3b = y_d[k, 1] - w3
         t30 += c3a * c3a
@@ -457,24 +480,36 @@ def _trial4(
     c0b = y_d[N, 1] - w0
     track0[0] = t00 + c0a * c0a
     track0[1] = t01 + c0b * c0b
+    if first0 < 0 and (g0 < lo0 or g0 > hi0 or w0 < lo1 or w0 > hi1):
+        first0 = N
+    track0[2] = first0
     e1[N, 0] = y_d[N, 0] - (g1 + noise1[N, 0])
     e1[N, 1] = y_d[N, 1] - (w1 + noise1[N, 1])
     c1a = y_d[N, 0] - g1
     c1b = y_d[N, 1] - w1
     track1[0] = t10 + c1a * c1a
     track1[1] = t11 + c1b * c1b
+    if first1 < 0 and (g1 < lo0 or g1 > hi0 or w1 < lo1 or w1 > hi1):
+        first1 = N
+    track1[2] = first1
     e2[N, 0] = y_d[N, 0] - (g2 + noise2[N, 0])
     e2[N, 1] = y_d[N, 1] - (w2 + noise2[N, 1])
     c2a = y_d[N, 0] - g2
     c2b = y_d[N, 1] - w2
     track2[0] = t20 + c2a * c2a
     track2[1] = t21 + c2b * c2b
+    if first2 < 0 and (g2 < lo0 or g2 > hi0 or w2 < lo1 or w2 > hi1):
+        first2 = N
+    track2[2] = first2
     e3[N, 0] = y_d[N, 0] - (g3 + noise3[N, 0])
     e3[N, 1] = y_d[N, 1] - (w3 + noise3[N, 1])
     c3a = y_d[N, 0] - g3
     c3b = y_d[N, 1] - w3
     track3[0] = t30 + c3a * c3a
     track3[1] = t31 + c3b * c3b
+    if first3 < 0 and (g3 < lo0 or g3 > hi0 or w3 < lo1 or w3 > hi1):
+        first3 = N
+    track3[2] = first3
 
 
 @njit(cache=True)
@@ -498,6 +533,8 @@ def _finish_trial(
     mse,
     tmse,
     maxe,
+    bnd,
+    first_out,
 ):  # pragma: no cover - compiled
     """After trial ``i`` of run ``b``: summaries, the learning update (eq. 17) and the guard, in place."""
     N = ub.shape[0]
@@ -550,6 +587,7 @@ def _finish_trial(
             for k in range(N):
                 ufb[k] = ufb[k] + (Lb[k, 0] * e[k + 1, 0] + Lb[k, 1] * e[k + 1, 1]) + lb[k] * ub[k]
     stop_out[b, i] = stopped[b]
+    first_out[b, i] = int(track[2])
 
 
 @njit(cache=True)
@@ -589,6 +627,8 @@ def _run_one(
     mse,
     tmse,
     maxe,
+    bnd,
+    first_out,
     e_last,
     ub_last,
 ):  # pragma: no cover - compiled
@@ -610,19 +650,20 @@ def _run_one(
     ub = np.empty(N)
     wi = w_idx[b]
     wb = w_add[max(wi, 0)]
-    track = np.empty(2)
+    track = np.empty(3)
     for i in range(T):
         g0 = x_nom[b, 0] + x0e[d, i, 0]
         w0 = x_nom[b, 1] + x0e[d, i, 1]
         if keep_full:
             _trial(method, substeps, dt, y_d, g0, w0, noise[d, i], td_tab[td_idx[b]], wb, wi >= 0, plant[b],
-                   fb_kind[b], fb[b], u_f[b], e, ub, True, xs[b, i], us[b, i], ufs[b, i], ubs[b, i], track)  # fmt: skip
+                   fb_kind[b], fb[b], u_f[b], e, ub, True, xs[b, i], us[b, i], ufs[b, i], ubs[b, i], track,
+                   bnd)  # fmt: skip
         else:
             _trial(method, substeps, dt, y_d, g0, w0, noise[d, i], td_tab[td_idx[b]], wb, wi >= 0, plant[b],
                    fb_kind[b], fb[b], u_f[b], e, ub, False, xs[0, 0], us[0, 0], ufs[0, 0], ubs[0, 0],
-                   track)  # fmt: skip
+                   track, bnd)  # fmt: skip
         _finish_trial(b, i, e, ub, track, L_tab, lam_tab, gain_idx, guard, u_f, best_u_f, best_score, last_score,
-                      growth, stopped, stop_out, mse, tmse, maxe)  # fmt: skip
+                      growth, stopped, stop_out, mse, tmse, maxe, bnd, first_out)  # fmt: skip
     if keep_full:
         e_last[b, :, :] = e
         ub_last[b, :] = ub
@@ -660,13 +701,15 @@ def _run_four(
     mse,
     tmse,
     maxe,
+    bnd,
+    first_out,
 ):  # pragma: no cover - compiled
     """Runs ``b0 .. b0 + 3`` (summaries only) with :func:`_trial4`: as :func:`_run_one` four times."""
     T = x0e.shape[1]
     N = y_d.shape[0] - 1
     e = np.empty((4, N + 1, 2))
     ub = np.empty((4, N))
-    track = np.empty((4, 2))
+    track = np.empty((4, 3))
     wb = np.empty((4, N, 2))
     for j in range(4):
         wb[j] = w_add[max(w_idx[b0 + j], 0)]
@@ -682,11 +725,12 @@ def _run_four(
             x_nom[b2, 0] + x0e[d2, i, 0], x_nom[b2, 1] + x0e[d2, i, 1], noise[d2, i], td_tab[td_idx[b2]], wb[2],
             w_idx[b2] >= 0, plant[b2], fb_kind[b2], fb[b2], u_f[b2], e[2], ub[2], track[2],
             x_nom[b3, 0] + x0e[d3, i, 0], x_nom[b3, 1] + x0e[d3, i, 1], noise[d3, i], td_tab[td_idx[b3]], wb[3],
-            w_idx[b3] >= 0, plant[b3], fb_kind[b3], fb[b3], u_f[b3], e[3], ub[3], track[3],
+            w_idx[b3] >= 0, plant[b3], fb_kind[b3], fb[b3], u_f[b3], e[3], ub[3], track[3], bnd,
         )  # fmt: skip
         for j in range(4):
             _finish_trial(b0 + j, i, e[j], ub[j], track[j], L_tab, lam_tab, gain_idx, guard, u_f, best_u_f,
-                          best_score, last_score, growth, stopped, stop_out, mse, tmse, maxe)  # fmt: skip
+                          best_score, last_score, growth, stopped, stop_out, mse, tmse, maxe, bnd,
+                          first_out)  # fmt: skip
 
 
 @njit(cache=True, nogil=True)
@@ -725,6 +769,8 @@ def _run_serial(
     mse,
     tmse,
     maxe,
+    bnd,
+    first_out,
     e_last,
     ub_last,
 ):  # pragma: no cover - compiled
@@ -733,7 +779,7 @@ def _run_serial(
         _run_one(
             b, method, substeps, dt, y_d, x_nom, x0e, noise, draw_idx, td_tab, td_idx, w_add, w_idx, plant, L_tab,
             lam_tab, gain_idx, fb_kind, fb, guard, u_f, best_u_f, best_score, last_score, growth, stopped, keep_full,
-            xs, us, ufs, ubs, stop_out, mse, tmse, maxe, e_last, ub_last,
+            xs, us, ufs, ubs, stop_out, mse, tmse, maxe, bnd, first_out, e_last, ub_last,
         )  # fmt: skip
 
 
@@ -773,6 +819,8 @@ def _run_many(
     mse,
     tmse,
     maxe,
+    bnd,
+    first_out,
     e_last,
     ub_last,
 ):  # pragma: no cover - compiled
@@ -784,13 +832,14 @@ def _run_many(
             _run_four(
                 4 * q, method, substeps, dt, y_d, x_nom, x0e, noise, draw_idx, td_tab, td_idx, w_add, w_idx, plant,
                 L_tab, lam_tab, gain_idx, fb_kind, fb, guard, u_f, best_u_f, best_score, last_score, growth, stopped,
-                stop_out, mse, tmse, maxe,
+                stop_out, mse, tmse, maxe, bnd, first_out,
             )  # fmt: skip
         else:
             _run_one(
                 4 * quads + (q - quads), method, substeps, dt, y_d, x_nom, x0e, noise, draw_idx, td_tab, td_idx,
                 w_add, w_idx, plant, L_tab, lam_tab, gain_idx, fb_kind, fb, guard, u_f, best_u_f, best_score,
-                last_score, growth, stopped, keep_full, xs, us, ufs, ubs, stop_out, mse, tmse, maxe, e_last, ub_last,
+                last_score, growth, stopped, keep_full, xs, us, ufs, ubs, stop_out, mse, tmse, maxe, bnd, first_out,
+                e_last, ub_last,
             )  # fmt: skip
 
 
@@ -908,6 +957,17 @@ def _additive(disturbance: Any, n: int) -> np.ndarray | None:
     return arr
 
 
+def _state_bounds(state_bounds: Any) -> np.ndarray | None:
+    """``(2, 2)`` low and high per state, as :func:`tractionlab.run_trials` reads them (inf allowed)."""
+    if state_bounds is None:
+        return None
+    arr = np.nan_to_num(np.asarray(state_bounds, dtype=float), posinf=1e308, neginf=-1e308)
+    bounds = v.finite_array("state_bounds", arr)
+    if bounds.shape != (2, 2) or np.any(bounds[:, 0] > bounds[:, 1]):
+        raise ValidationError("state_bounds", state_bounds, "(2, 2) bounds (low <= high) per state")
+    return bounds
+
+
 def _check_reference(reference: Any, spec: _PlantSpec) -> None:
     if not isinstance(reference, Reference):
         raise ValidationError("reference", reference, "a tractionlab.Reference")
@@ -1017,6 +1077,7 @@ class _Outputs:
     maxe: np.ndarray
     e_last: np.ndarray
     ub_last: np.ndarray
+    first_out: np.ndarray
 
 
 def _simulate(
@@ -1030,6 +1091,7 @@ def _simulate(
     keep_full: bool,
     memory: LearningMemory | None = None,
     parallel: bool = True,
+    state_bounds: np.ndarray | None = None,
 ) -> _Outputs:
     """Run the kernel on ``runs`` (fresh memories, or ``memory`` for a single run)."""
     B, n = runs.size, y_d.shape[0] - 1
@@ -1057,15 +1119,17 @@ def _simulate(
         e_last, ub_last = np.empty((0, 0, 2)), np.empty((0, 0))
     mse, tmse, maxe = (np.empty((B, trials, 2)) for _ in range(3))
     stop_out = np.zeros((B, trials), dtype=np.bool_)
+    first_out = np.full((B, trials), -1, dtype=np.int64)
+    bnd = _c(np.array([[-np.inf, np.inf], [-np.inf, np.inf]]) if state_bounds is None else state_bounds)
     kernel = _run_many if parallel and B > 1 else _run_serial
     kernel(
         runs.method, runs.substeps, runs.dt, _c(y_d), runs.x_nom, _c(x0e), _c(noise), _c(draw_idx, np.int64),
         runs.td_tab, runs.td_idx, runs.w_add, runs.w_idx, runs.plant, runs.L_tab, runs.lam_tab, runs.gain_idx,
         runs.fb_kind, runs.fb, runs.guard, u_f, best_u_f, best_score, last_score, growth, stopped, keep_full, xs, us,
-        ufs, ubs, stop_out, mse, tmse, maxe, e_last, ub_last,
+        ufs, ubs, stop_out, mse, tmse, maxe, bnd, first_out, e_last, ub_last,
     )  # fmt: skip
     return _Outputs(u_f, best_u_f, best_score, last_score, growth, stopped, stop_out, xs, us, ufs, ubs, mse, tmse,
-                    maxe, e_last, ub_last)  # fmt: skip
+                    maxe, e_last, ub_last, first_out)  # fmt: skip
 
 
 # =============================================================================================
@@ -1086,6 +1150,7 @@ def run_trials_fast(
     initial_error: bool = True,
     noise: bool = True,
     disturb: bool = True,
+    state_bounds: Any = None,
 ) -> TrialResults:
     """:func:`tractionlab.run_trials`, compiled: the same arguments, draws and result.
 
@@ -1118,6 +1183,7 @@ def run_trials_fast(
     if memory.batch_shape != () or memory.u_f.shape != (n, r) or memory.e_prev.shape[-1] != m:
         raise ValidationError("memory", memory.u_f.shape, f"a memory for one run of N = {n}, r = {r}, m = {m}")
     w = _additive(disturbance, n) if disturb else None
+    bounds = _state_bounds(state_bounds)
     start = memory.trial
     draws = trial_draws(seed, trials, p, m, n, x0_bound, noise_bound, start=start)
     x0e = draws.x0_error if initial_error else np.zeros_like(draws.x0_error)
@@ -1129,7 +1195,7 @@ def run_trials_fast(
     )  # fmt: skip
     out = _simulate(
         runs, reference.y_d, x0e[None], vnoise[None], np.zeros(1, dtype=np.int64), trials, keep_full=True,
-        memory=memory,
+        memory=memory, state_bounds=bounds,
     )  # fmt: skip
     xs, us, ufs, ubs, stop_out = out.xs, out.us, out.ufs, out.ubs, out.stop_out
     u_f, best_u_f, best_score, last_score, growth, stopped = (
@@ -1166,6 +1232,8 @@ def run_trials_fast(
         max_error=out.maxe[0],
         tracking_mse=out.tmse[0],
         learning_stopped=stop_out[0],
+        bounds_exceeded=out.first_out[0] >= 0,
+        first_violation=out.first_out[0],
         memory=new_memory,
         draws=draws,
         x0=x_nom,
@@ -1180,6 +1248,7 @@ def run_trials_fast(
             "disturb": disturb and w is not None,
             "dt": reference.dt,
             "n_steps": n,
+            "state_bounds": None if bounds is None else bounds.tolist(),
         },
     )
 
@@ -1204,6 +1273,10 @@ class BatchResult:
         ``max_k |e|`` per output, ``(B, T, 2)``.
     learning_stopped : numpy.ndarray
         True after a trial where the learning guard had stopped learning, ``(B, T)``.
+    bounds_exceeded : numpy.ndarray
+        True for a trial whose states left ``state_bounds`` (all False without), ``(B, T)``.
+    first_violation : numpy.ndarray
+        First sample ``k`` at which they did, -1 where they did not, ``(B, T)``.
     x : numpy.ndarray or None
         States ``(B, T, N + 1, 2)`` with ``keep="full"``, else None.
     u, u_f, u_b : numpy.ndarray or None
@@ -1225,6 +1298,8 @@ class BatchResult:
     tracking_mse: np.ndarray
     max_error: np.ndarray
     learning_stopped: np.ndarray
+    bounds_exceeded: np.ndarray
+    first_violation: np.ndarray
     x: np.ndarray | None
     u: np.ndarray | None
     u_f: np.ndarray | None
@@ -1288,6 +1363,7 @@ def run_batch(
     keep: Literal["summary", "full"] = "summary",
     chunk: int = 32,
     trace_memory: bool = False,
+    state_bounds: Any = None,
 ) -> BatchResult:
     """Many independent runs at once (gains, patients, seeds), over all CPU cores.
 
@@ -1325,6 +1401,9 @@ def run_batch(
         (N + 1) * 16`` bytes.
     trace_memory : bool
         Measure the peak of numpy's allocations with :mod:`tracemalloc` (slightly slower).
+    state_bounds : array_like, optional
+        ``(2, 2)`` low and high per state (inf for none), as in :func:`tractionlab.run_trials`:
+        trials whose states leave them are flagged (nothing is enforced).
 
     Returns
     -------
@@ -1372,12 +1451,14 @@ def run_batch(
                 raise ValidationError("x0", x_nom, f"an initial state (2,) or one per run ({B}, 2)")
             x_nom = np.broadcast_to(x_nom, (B, 2))
         w = _additive(disturbance, n)
+        bounds = _state_bounds(state_bounds)
         runs = _Runs.build(spec=first, controllers=ctrls, gain_idx=gain_idx, plants=plants, plant_idx=plant_idx,
                            x_nom=x_nom, n=n, w=w)  # fmt: skip
         full = keep == "full"
         shape3 = (B, trials, 2)
         mse, tmse, maxe = (np.empty(shape3) for _ in range(3))
         stop_all = np.zeros((B, trials), dtype=bool)
+        first_all = np.full((B, trials), -1, dtype=np.int64)
         xs = np.empty((B, trials, n + 1, 2)) if full else None
         us = ufs = ubs = None
         if full:
@@ -1402,8 +1483,10 @@ def run_batch(
                 idx, inverse, x0e, vn = pending.result()
                 if c + 1 < len(starts):
                     pending = pool.submit(draws, starts[c + 1])
-                out = _simulate(runs.take(idx), reference.y_d, x0e, vn, inverse, trials, keep_full=full)
+                out = _simulate(runs.take(idx), reference.y_d, x0e, vn, inverse, trials, keep_full=full,
+                                state_bounds=bounds)  # fmt: skip
                 stop_all[idx] = out.stop_out
+                first_all[idx] = out.first_out
                 mse[idx], tmse[idx], maxe[idx] = out.mse, out.tmse, out.maxe
                 if full:
                     xs[idx] = out.xs
@@ -1418,12 +1501,14 @@ def run_batch(
         if trace_memory and not was_tracing:
             tracemalloc.stop()
     return BatchResult(
-        mse=mse, tracking_mse=tmse, max_error=maxe, learning_stopped=stop_all, x=xs, u=us, u_f=ufs, u_b=ubs,
+        mse=mse, tracking_mse=tmse, max_error=maxe, learning_stopped=stop_all, bounds_exceeded=first_all >= 0,
+        first_violation=first_all, x=xs, u=us, u_f=ufs, u_b=ubs,
         seeds=seed_arr, wall_time=time.perf_counter() - t_start, peak_memory=int(peak), max_rss=_max_rss(),
         parameters={"trials": trials, "n_steps": n, "runs": B, "chunk": chunk, "keep": keep,
                     "x0_bound": np.broadcast_to(np.asarray(x0_bound, dtype=float), (2,)).tolist(),
                     "noise_bound": np.broadcast_to(np.asarray(noise_bound, dtype=float), (2,)).tolist(),
-                    "initial_error": initial_error, "noise": noise, "threads": _threads()},
+                    "initial_error": initial_error, "noise": noise, "threads": _threads(),
+                    "state_bounds": None if bounds is None else bounds.tolist()},
     )  # fmt: skip
 
 
