@@ -25,8 +25,8 @@ Two analyses, both of the *model* (a :class:`tractionlab.DiscreteSystem`), not o
      (the diagonal blocks; neither the feedback nor ``lam`` changes it);
    * the 2-norm and the transient growth ``max_{j <= J} ||T_u^j||_2`` are computed exactly for
      the principal blocks of ``T_u`` on ``windows`` windows of ``window`` samples each (default
-     three windows of 500 samples = 2.5 s: at the start, in the middle and at the end of the
-     trial), by dense powers and a symmetric eigenvalue solver. Because ``T_u`` is lower
+     two windows of 400 samples = 2 s: at the start and at the end of the trial), by dense
+     powers and a symmetric eigenvalue solver. Because ``T_u`` is lower
      triangular, the block of ``T_u^j`` on a window of consecutive samples *is* the j-th power
      of the block of ``T_u`` (every path from a sample to a later one stays between them): each
      window is an exact sub-dynamics, and the values over the whole trial can only be larger
@@ -281,8 +281,8 @@ def analyze_convergence(
     band: Any = None,
     band_samples: int = 32,
     trials: int = 10,
-    window: int = 500,
-    windows: int = 3,
+    window: int = 400,
+    windows: int = 2,
     seed: int = 0,
     X_d: Any = None,
     u_d: Any = None,
@@ -305,9 +305,10 @@ def analyze_convergence(
     trials : int
         Trials ``J`` over which the transient growth ``max_j ||T_u^j||`` is computed.
     window : int
-        Samples per analysis window for the 2-norm and the growth (default 500; capped at ``N``).
+        Samples per analysis window for the 2-norm and the growth (default 400; capped at ``N``).
     windows : int
-        Number of windows, evenly spread from the start to the end of the trial (default 3).
+        Number of windows, evenly spread from the start to the end of the trial (default 2: the
+        first and the last ``window`` samples, where the ramped gains are smallest and largest).
     seed : int
         Seed of the band's random points.
     X_d, u_d : array_like, optional
