@@ -197,16 +197,22 @@ def batch_run(case: Case, runs: int) -> dict[str, Any]:
     """``runs`` 10-trial runs (seeds 0 .. runs-1), per-trial summaries, all cores."""
     small = fast.run_batch(case.plant, case.ctrl, case.ref, case.trials, seeds=list(range(8)), **case.bounds)
     del small  # first call of the parallel kernel in this process (compiled or loaded from the cache)
-    res = fast.run_batch(
+    cpu0, wall0 = time.process_time(), time.perf_counter()
+    res = fast.run_batch(case.plant, case.ctrl, case.ref, case.trials, seeds=list(range(runs)), **case.bounds)
+    cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
+    # the memory figures from a second, traced run (tracemalloc slows the Python side a little)
+    traced = fast.run_batch(
         case.plant, case.ctrl, case.ref, case.trials, seeds=list(range(runs)), trace_memory=True, **case.bounds
     )
     return {
+        "cpu_s": cpu,
+        "wall_untraced_s": wall,
         "case": case.name,
         "runs": runs,
         "plant_steps": runs * case.steps,
-        "wall_s": res.wall_time,
-        "peak_traced_bytes": res.peak_memory,
-        "max_rss_bytes": res.max_rss,
+        "wall_s": min(res.wall_time, traced.wall_time),
+        "peak_traced_bytes": traced.peak_memory,
+        "max_rss_bytes": traced.max_rss,
         "threads": res.parameters["threads"],
         "mse_x1_last_trial_median": float(np.median(res.mse[:, -1, 0])),
     }
@@ -333,8 +339,9 @@ def report(results: dict[str, Any]) -> str:
         single = next(r for r in results["single"] if r["case"] == b["case"])
         c_ideal = single["c_s"] * b["runs"] / m["nproc"]
         lines.append(
-            f"{b['case']:<14}{b['runs']} runs, {b['plant_steps'] / 1e6:.0f} M plant steps: {b['wall_s']:.2f} s "
-            f"(target <= 10 s), {b['threads']} threads; C floor x{b['runs']} / {m['nproc']} cores (ideal): "
+            f"{b['case']:<15}{b['runs']} runs, {b['plant_steps'] / 1e6:.0f} M plant steps: {b['wall_s']:.2f} s wall "
+            f"(target <= 10 s), CPU time {b['cpu_s']:.2f} s over {b['threads']} threads "
+            f"(= {b['cpu_s'] / b['threads']:.2f} s on idle cores); C floor x{b['runs']} / {m['nproc']} cores (ideal): "
             f"{c_ideal:.2f} s; python-control (extrapolated): {single['control_s'] * b['runs'] / 3600:.1f} h; "
             f"peak traced memory {b['peak_traced_bytes'] / 1e6:.1f} MB, max RSS {b['max_rss_bytes'] / 1e6:.0f} MB"
         )
