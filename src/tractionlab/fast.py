@@ -34,8 +34,17 @@ numpy on a batch axis pays an interpreter round trip per sample and operation (a
 only amortises over thousands of runs and never reaches a single run's needs. A compiled loop
 runs one sample in tens of nanoseconds (what compiled C does, see ``benchmarks/run.py``) and the
 batch is split over cores with ``prange``. Inside the loop every parameter is a scalar in a
-register; what remains is the dependency chain of each sample (sin, tanh and two divisions per
-evaluation of the dynamics), as in the C floor.
+register and the time term of ``T_d`` (``amplitude sin(2 pi f t + phase)``, the same for every
+trial and run) is read from a table computed once with the reference's expressions; what
+remains is the dependency chain of each sample (sin, tanh and two divisions per evaluation of
+the dynamics), as in the C floor. That chain is latency-bound, so in a batch (summaries only)
+four runs are interleaved in one loop (:func:`_trial4`): the CPU overlaps their independent
+chains and a batch costs about a third of the single-run time per run. The arithmetic of each
+run is the same in both loops, so a run gives the same bits alone or in a batch.
+
+Also covered: ``state_bounds`` (trials whose states leave them are flagged, as in
+:func:`tractionlab.run_trials`), resuming from a :class:`~tractionlab.LearningMemory`, the
+switches ``initial_error``, ``noise``, ``disturb``.
 
 Compilation: the kernels are compiled on first use and cached on disk (numba's ``cache=True``,
 in ``__pycache__`` next to this file, or in ``NUMBA_CACHE_DIR`` if that is set, e.g. on a
@@ -78,8 +87,8 @@ __all__ = [
 _FB_NONE, _FB_LINEAR, _FB_PID = 0, 1, 2
 # Integrators of the kernel.
 _EULER, _RK4 = 0, 1
-# Columns of the per-run plant parameter row.
-_P_INERTIA, _P_MGS, _P_VISC, _P_COUL, _P_CV, _P_BIAS = range(6)
+# Columns of the per-run plant parameter row: inertia I, m g d sin(alpha), viscous, coulomb,
+# coulomb_velocity, bias (the time term of T_d is a table shared by the runs).
 _N_PLANT = 6
 # Columns of the per-run feedback row: linear (L2[0], L2[1], L3[0], L3[1]),
 # PID (kp0, kp1, ki0, ki1, kd0, kd1, dt, u_max).
