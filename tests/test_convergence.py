@@ -7,6 +7,8 @@ import warnings
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import tractionlab as tl
 from tractionlab.convergence import analyze_convergence, lifted_maps
@@ -162,3 +164,32 @@ def test_analysis_refuses_wrong_inputs() -> None:
         analyze_convergence(paper_model(), object(), ref)  # type: ignore[arg-type]
     with pytest.raises(tl.ValidationError, match="horizon"):
         lifted_maps(linearize(paper_model(), ref), CILC.paper(DT), 30)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    p=st.integers(1, 3),
+    m=st.integers(1, 2),
+    r=st.integers(1, 2),
+)
+def test_lifted_prediction_holds_for_random_linear_systems(seed: int, p: int, m: int, r: int) -> None:
+    """Any linear system of class (15), any gains: the trial errors follow the lifted map exactly."""
+    rng = np.random.default_rng(seed)
+    r = min(r, m)
+    A = rng.normal(size=(p, p))
+    A *= 0.95 / max(1e-9, np.max(np.abs(np.linalg.eigvals(A))))
+    sysm = DiscreteSystem.linear(A, rng.normal(size=(p, r)), rng.normal(size=(m, p)))
+    n = 25
+    ref = tl.Reference.from_array(rng.normal(size=(n + 1, m)), 0.01)
+    fb = LinearFeedback(0.3 * rng.normal(size=(r, m)), 0.3 * rng.normal(size=(r, m)))
+    ctrl = CILC(L=0.5 * rng.normal(size=(r, m)), lam=0.3 * rng.normal(size=(r, r)), feedback=fb)
+    res = run_trials(sysm, ctrl, ref, 4, x0=rng.normal(size=p), disturbance=0.1 * rng.normal(size=(n, p)))
+    maps = lifted_maps(linearize(sysm, ref, X_d=np.zeros((n + 1, p))), ctrl, error_map=True)
+    de = np.diff(res.errors[:, 1:, :].reshape(4, -1), axis=0)
+    du = np.diff(res.u_f.reshape(4, -1), axis=0)
+    for i in (1, 2):
+        scale = max(1.0, np.max(np.abs(de[i - 1])), np.max(np.abs(de[i])))
+        np.testing.assert_allclose(de[i], maps.T_e @ de[i - 1], rtol=0, atol=1e-9 * scale)
+        scale_u = max(1.0, np.max(np.abs(du[i - 1])), np.max(np.abs(du[i])))
+        np.testing.assert_allclose(du[i], maps.T_u @ du[i - 1], rtol=0, atol=1e-9 * scale_u)
