@@ -342,3 +342,13 @@ def test_bad_files_name_the_field(tmp_path, text, field):
 def test_missing_file(tmp_path):
     with pytest.raises(ValidationError, match="an existing TOML file"):
         Robot.load(tmp_path / "nope.toml")
+
+
+def test_saved_files_get_ordinary_permissions(tmp_path, robot):
+    import os
+    import stat
+
+    mask = os.umask(0)
+    os.umask(mask)
+    path = robot.save(tmp_path / "robot.toml")
+    assert stat.S_IMODE(path.stat().st_mode) == 0o666 & ~mask

@@ -79,7 +79,7 @@ def nonnegative(field: str, value: Any) -> float:
     out = real(field, value)
     if out < 0.0:
         raise ValidationError(field, value, "a number >= 0")
-    return out
+    return out + 0.0  # -0.0 becomes 0.0 (numpy's uniform(-b, b) refuses b = -0.0)
 
 
 def integer(field: str, value: Any, minimum: int | None = None) -> int:

@@ -90,7 +90,7 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
 
 
 def _cmd_scenario(args: argparse.Namespace) -> int:
-    from tractionlab.report import write_text_atomic
+    from tractionlab._files import write_text_atomic
     from tractionlab.scenario import default_scenario_text
 
     text = default_scenario_text()

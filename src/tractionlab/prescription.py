@@ -39,11 +39,12 @@ from typing import Any
 import numpy as np
 
 from tractionlab import _validation as v
+from tractionlab._files import read_toml
 from tractionlab._units import deg, to_deg
 from tractionlab._validation import ValidationError
 from tractionlab.dynamics import Disturbance
 from tractionlab.patient import Patient
-from tractionlab.robot import PAPER_ANCHOR_1, PAPER_ANCHOR_2, STANDARD_GRAVITY, Leg, Robot, read_toml
+from tractionlab.robot import PAPER_ANCHOR_1, PAPER_ANCHOR_2, STANDARD_GRAVITY, Leg, Robot
 from tractionlab.traction import MAX_TRACTION, TRACTION_MODES, TractionProfile, traction_profile_from_dict
 
 __all__ = [
@@ -839,8 +840,8 @@ def parse_prescription(data: Any, *, base_dir: str | os.PathLike[str] = ".", sou
             dist = _with_prefix("simulation.disturbance", lambda: Disturbance(**kw))
         sim = SimulationSettings(
             seed=sm.get("seed", v.integer, sim.seed),
-            gamma_noise=deg(sm.get("gamma_noise_deg", v.real, to_deg(sim.gamma_noise))),
-            initial_error=deg(sm.get("initial_error_deg", v.real, to_deg(sim.initial_error))),
+            gamma_noise=deg(sm.get("gamma_noise_deg", v.nonnegative, to_deg(sim.gamma_noise))),
+            initial_error=deg(sm.get("initial_error_deg", v.nonnegative, to_deg(sim.initial_error))),
             disturbance=dist,
         )
         sm.done()

@@ -2,15 +2,12 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
 from collections.abc import Mapping, Sequence
-from pathlib import Path
 from typing import Any
 
 from tractionlab.claims import Claim
 
-__all__ = ["render_report", "write_text_atomic"]
+__all__ = ["render_report"]
 
 #: Human-readable names of the variants of results.json.
 VARIANT_LABELS = {
@@ -28,21 +25,6 @@ STUDY_TITLES = {
     "learning_gains": "Study 3 (Figure 9): learning gains L(k)",
     "pid": "Figure 10: CILC against PID",
 }
-
-
-def write_text_atomic(path: str | os.PathLike[str], text: str) -> Path:
-    """Write a text file through a temporary file and a rename."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return p
 
 
 def _label(variant: str) -> str:

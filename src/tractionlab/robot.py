@@ -22,17 +22,15 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
-import tomllib
 import warnings
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-import tomli_w
 
 from tractionlab import _validation as v
+from tractionlab._files import read_toml, write_toml_atomic
 from tractionlab._units import deg, to_deg
 from tractionlab._validation import InfeasibleError, KinematicsError, ValidationError
 
@@ -814,36 +812,3 @@ class Robot:
         if "robot" not in data:
             raise ValidationError("robot", None, f"a [robot] table in {path}")
         return cls.from_dict(data["robot"])
-
-
-def read_toml(path: str | os.PathLike[str]) -> dict[str, Any]:
-    """Read a TOML file; a missing or malformed file raises :class:`ValidationError`."""
-    p = Path(path)
-    try:
-        with p.open("rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError:
-        raise ValidationError("file", str(p), "an existing TOML file") from None
-    except IsADirectoryError:
-        raise ValidationError("file", str(p), "a TOML file, not a folder") from None
-    except tomllib.TOMLDecodeError as err:
-        raise ValidationError("file", str(p), f"valid TOML ({err})") from None
-    except UnicodeDecodeError:
-        raise ValidationError("file", str(p), "a UTF-8 text TOML file") from None
-
-
-def write_toml_atomic(path: str | os.PathLike[str], data: dict[str, Any]) -> Path:
-    """Write TOML through a temporary file and a rename, so an old file survives a crash."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            tomli_w.dump(data, fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return p

@@ -19,10 +19,11 @@ from typing import Any, Literal
 import numpy as np
 
 from tractionlab import _validation as v
+from tractionlab._files import read_toml, write_toml_atomic
 from tractionlab._units import deg, to_deg
 from tractionlab._validation import ValidationError
 from tractionlab.dynamics import Disturbance
-from tractionlab.robot import Robot, read_toml, write_toml_atomic
+from tractionlab.robot import Robot
 
 __all__ = ["CILCGains", "PIDGains", "Scenario", "default_scenario_text"]
 

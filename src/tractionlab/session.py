@@ -27,7 +27,6 @@ import csv
 import json
 import math
 import os
-import tempfile
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -35,12 +34,12 @@ from typing import Any
 import numpy as np
 
 from tractionlab import _validation as v
+from tractionlab._files import atomic_open, write_npz_atomic, write_toml_atomic
 from tractionlab._units import deg, to_deg
 from tractionlab._validation import ValidationError
 from tractionlab.dynamics import LegPlant
 from tractionlab.ilc import CILC, LearningMemory
 from tractionlab.prescription import Prescription
-from tractionlab.robot import write_toml_atomic
 from tractionlab.safety import Command, Measurement, SafetyEvent, Supervisor
 
 __all__ = [
@@ -499,18 +498,12 @@ class SessionRecord:
         }
 
     def _write_events(self, path: Path) -> Path:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "w", newline="", encoding="utf-8") as fh:
-                w = csv.writer(fh)
-                w.writerow(["time_s", "kind", "message", "values"])
-                for ev in self.events:
-                    values = {k: (x if math.isfinite(x) else str(x)) for k, x in ev.values.items()}
-                    w.writerow([f"{ev.time:.6f}", ev.kind, ev.message, json.dumps(values)])
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        with atomic_open(path, "w", newline="", encoding="utf-8") as fh:
+            w = csv.writer(fh)
+            w.writerow(["time_s", "kind", "message", "values"])
+            for ev in self.events:
+                values = {k: (x if math.isfinite(x) else str(x)) for k, x in ev.values.items()}
+                w.writerow([f"{ev.time:.6f}", ev.kind, ev.message, json.dumps(values)])
         return path
 
     def _write_trials(self, path: Path) -> Path:
@@ -519,15 +512,7 @@ class SessionRecord:
             for name in ("t", "x", "y", "gamma_d", "u", "u_b", "tensions_command", "tensions", "traction_demand",
                          "traction", "mode"):  # fmt: skip
                 arrays[f"trial{tr.index}_{name}"] = np.asarray(getattr(tr, name))
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                np.savez_compressed(fh, **arrays)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        return path
+        return write_npz_atomic(path, arrays)
 
 
 def _controller(p: Prescription) -> CILC:

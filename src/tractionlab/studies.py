@@ -24,13 +24,14 @@ from typing import Any, Literal
 import numpy as np
 
 from tractionlab import __version__
+from tractionlab._files import write_npz_atomic, write_text_atomic
 from tractionlab._units import to_deg
 from tractionlab._validation import ValidationError
 from tractionlab.claims import Claim, check_claims
 from tractionlab.convergence import ConvergenceReport, analyze_convergence
 from tractionlab.dynamics import LegPlant
 from tractionlab.ilc import CILC, PID
-from tractionlab.report import render_report, write_text_atomic
+from tractionlab.report import render_report
 from tractionlab.robot import AnthropometryWarning
 from tractionlab.scenario import Scenario
 from tractionlab.systems import DiscreteSystem, Reference, RobotPlant, robot_system, sine_reference
@@ -492,7 +493,7 @@ def simulate(scenario: Scenario, out: str | Path = "results/simulation", *, cont
             st.reference.t, tracking[..., j], mse[:, j], output=label, unit=unit,
             title=f"{controller}: tracking error of {label}", stem=out / key,
         )  # fmt: skip
-    files.append(_write_npz(out / "trials.npz", arrays))
+    files.append(write_npz_atomic(out / "trials.npz", arrays))
     files.append(write_text_atomic(out / "simulation.json", json.dumps(summary, indent=1) + "\n"))
     return Simulation(summary=summary, run=run, files=files)
 
@@ -508,21 +509,6 @@ def _plain(value: Any) -> Any:
     if isinstance(value, np.generic):
         return value.item()
     return value
-
-
-def _write_npz(path: Path, arrays: dict[str, np.ndarray]) -> Path:
-    import os
-    import tempfile
-
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".npz", dir=path.parent)
-    os.close(fd)
-    try:
-        np.savez_compressed(tmp, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
 
 
 def analyze(scenario: Scenario, *, controller: str = "cilc") -> ConvergenceReport:

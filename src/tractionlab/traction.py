@@ -359,7 +359,7 @@ def traction_profile_from_dict(
         raise ValidationError(where, data, "a table with a mode key and the mode's fields")
     data = dict(data)
     mode = data.pop("mode", None)
-    if mode not in TRACTION_MODES:
+    if not isinstance(mode, str) or mode not in TRACTION_MODES:
         raise ValidationError(f"{where}.mode", mode, f"one of {sorted(TRACTION_MODES)}")
     cls = TRACTION_MODES[mode]
     known = {f.name for f in fields(cls)}
