@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import tractionlab as tl
-from tractionlab.convergence import analyze_convergence, lifted_maps
+from tractionlab.convergence import analyze_convergence, lifted_maps, lifted_norm
 from tractionlab.ilc import CILC, PID, LinearFeedback, RampGain
 from tractionlab.systems import DiscreteSystem, linearize, robot_system, sine_reference
 from tractionlab.trials import run_trials
@@ -113,7 +113,7 @@ def test_analysis_numbers_equal_dense_computations() -> None:
     rep = analyze_convergence(sysm, ctrl, ref, trials=6, window=n, windows=1)
     T = lifted_maps(linearize(sysm, ref), ctrl).T_u
     assert rep.spectral_radius == pytest.approx(np.max(np.abs(np.linalg.eigvals(T))), rel=1e-9)
-    assert rep.norm_2 == pytest.approx(np.linalg.norm(T, 2), rel=1e-10)
+    assert rep.norm_2 == pytest.approx(np.linalg.norm(T, 2), rel=2e-9)  # bisection to 1e-9
     dense = [np.linalg.norm(np.linalg.matrix_power(T, j), 2) for j in range(1, 7)]
     np.testing.assert_allclose(rep.growth, dense, rtol=1e-9)
     # A window of consecutive samples is an exact sub-dynamics of the lower-triangular map.
@@ -193,3 +193,22 @@ def test_lifted_prediction_holds_for_random_linear_systems(seed: int, p: int, m:
         np.testing.assert_allclose(de[i], maps.T_e @ de[i - 1], rtol=0, atol=1e-9 * scale)
         scale_u = max(1.0, np.max(np.abs(du[i - 1])), np.max(np.abs(du[i])))
         np.testing.assert_allclose(du[i], maps.T_u @ du[i - 1], rtol=0, atol=1e-9 * scale_u)
+
+
+def test_whole_trial_norm_by_riccati_equals_the_dense_norm() -> None:
+    """The bounded-real recursion gives ||T_u||_2 of the whole trial without forming T_u."""
+    model = paper_model(disturbance=tl.Disturbance(viscous=0.5, coulomb=0.3))
+    ref = sine_reference(dt=DT, n_steps=250, period=2.0)
+    lin = linearize(model, ref)
+    for ctrl in (
+        CILC.paper(DT),  # k = 0 unlearned: left out
+        CILC.paper(DT, L=(100.0, 3000.0)),
+        CILC(L=[[50.0, 20.0]], lam=0.3, feedback=PID.robot(360.0, 700.0, 144.0, DT)),
+    ):
+        maps = lifted_maps(lin, ctrl)
+        idx = np.flatnonzero(maps.learned)
+        dense = np.linalg.norm(maps.T_u[np.ix_(idx, idx)], 2)
+        assert lifted_norm(lin, ctrl) == pytest.approx(dense, rel=2e-9)
+    # An unstable loop over a long trial: the norm exceeds what the recursion can represent.
+    long_ref = sine_reference(dt=DT, n_steps=6000)
+    assert lifted_norm(linearize(model, long_ref), CILC.p_type([[100.0, 70.0]])) == float("inf")

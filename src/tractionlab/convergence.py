@@ -23,14 +23,18 @@ Two analyses, both of the *model* (a :class:`tractionlab.DiscreteSystem`), not o
 
    * the spectral radius is exact and cheap on the whole trial: ``max_k rho_spec(I - L(k) C B_k)``
      (the diagonal blocks; neither the feedback nor ``lam`` changes it);
-   * the 2-norm and the transient growth ``max_{j <= J} ||T_u^j||_2`` are computed exactly for
+   * the 2-norm over the whole trial is exact without forming ``T_u``: ``T_u`` is the map of a
+     linear time-varying system (the closed loop driven by the feedforward change), and
+     ``||T_u|| < gamma`` exactly when the finite-horizon bounded-real Riccati recursion stays
+     positive; bisection on ``gamma`` (a compiled ``O(N n^3)`` kernel per test);
+   * the transient growth ``max_{j <= J} ||T_u^j||_2`` is computed exactly for
      the principal blocks of ``T_u`` on ``windows`` windows of ``window`` samples each (default
      two windows of 400 samples = 2 s: at the start and at the end of the trial), by dense
      powers and a symmetric eigenvalue solver. Because ``T_u`` is lower
      triangular, the block of ``T_u^j`` on a window of consecutive samples *is* the j-th power
      of the block of ``T_u`` (every path from a sample to a later one stays between them): each
      window is an exact sub-dynamics, and the values over the whole trial can only be larger
-     (lower bounds; pass ``window=N`` for the whole trial, at ``O(J (N r)^3)`` cost). Lanczos
+     (a lower bound; pass ``window=N`` for the whole trial, at ``O(J (N r)^3)`` cost). Lanczos
      (``svds``) on the full 6000 x 6000 map was tried and is far too slow here: the singular
      values cluster at 1.
 
@@ -57,13 +61,14 @@ from typing import Any
 
 import numpy as np
 import scipy.linalg as sla
+from numba import njit
 
 from tractionlab import _validation as v
 from tractionlab._validation import ValidationError
 from tractionlab.ilc import CILC, FeedbackLinearization, NoFeedback
 from tractionlab.systems import DiscreteSystem, LinearizedSystem, Reference, linearize
 
-__all__ = ["ConvergenceReport", "LiftedMaps", "analyze_convergence", "lifted_maps"]
+__all__ = ["ConvergenceReport", "LiftedMaps", "analyze_convergence", "lifted_maps", "lifted_norm"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -114,7 +119,9 @@ class ConvergenceReport:
     spectral_radius : float
         Of the lifted map ``T_u`` (learned samples), exact.
     norm_2 : float
-        ``||T_u||_2``, the maximum over the analysis windows (a lower bound for the whole trial).
+        ``||T_u||_2`` over the whole trial: the dense value when one window covers the trial,
+        otherwise from the bounded-real Riccati recursion and bisection, at most 1e-9 (relative)
+        above the true value (``inf`` beyond 1e15).
     growth : numpy.ndarray
         ``||T_u^j||_2`` for ``j = 1..trials``, the maximum over the windows.
     transient_growth : float
@@ -259,6 +266,90 @@ def lifted_maps(
     return LiftedMaps(T_u=T_u, R_e=R_e, R_b=R_b, K=K, T_e=T_e, learned=learned)
 
 
+@njit(cache=True)
+def _bounded_real(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, gamma2: float) -> bool:
+    """Finite-horizon bounded-real test: is the 2-norm of the LTV operator below ``sqrt(gamma2)``?
+
+    ``xi(k+1) = A_k xi + B_k w``, ``y = C_k xi + D_k w``, ``xi(0) = 0``, ``k = 0..N-1``. Backward
+    Riccati recursion of ``max sum ||y||^2 - gamma2 ||w||^2`` (dynamic programming): the norm is
+    below ``sqrt(gamma2)`` if and only if ``gamma2 I - D^T D - B^T X B > 0`` at every step.
+    """
+    N, n, r = B.shape
+    X = np.zeros((n, n))
+    eye = np.eye(r)
+    for k in range(N - 1, -1, -1):
+        Ak = A[k]
+        Bk = B[k]
+        Ck = C[k]
+        Dk = D[k]
+        XB = X @ Bk
+        Rm = gamma2 * eye - Dk.T @ Dk - Bk.T @ XB
+        Rm = 0.5 * (Rm + Rm.T)
+        w = np.linalg.eigvalsh(Rm)
+        if not (w[0] > 0.0):
+            return False
+        M = Ak.T @ XB + Ck.T @ Dk
+        X = Ak.T @ X @ Ak + Ck.T @ Ck + M @ np.linalg.solve(Rm, M.T)
+        X = 0.5 * (X + X.T)
+        if not np.all(np.isfinite(X)):
+            return False
+    return True
+
+
+def _realization(lin: LinearizedSystem, controller: CILC) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A state-space realisation of the feedforward map ``T_u`` (see :func:`lifted_norm`)."""
+    N, p, r = lin.B.shape
+    m = lin.C.shape[0]
+    L, lam = controller.gains(N, m, r)
+    fb = _feedback_lin(controller, m, r)
+    nz = fb.P.shape[0]
+    C = lin.C
+    n = p + nz
+    A = np.zeros((N, n, n))
+    A[:, :p, :p] = lin.A - np.einsum("kpr,rm,mq->kpq", lin.B, fb.S, C)
+    A[:, :p, p:] = np.einsum("kpr,rz->kpz", lin.B, fb.R)
+    A[:, p:, :p] = -fb.Q @ C
+    A[:, p:, p:] = fb.P
+    B = np.zeros((N, n, r))
+    B[:, :p, :] = lin.B
+    H = np.hstack([-fb.S @ C, fb.R])  # u_b = H xi
+    LC = np.einsum("krm,mp->krp", L, C)
+    Cy = -np.einsum("krp,kpn->krn", LC, A[:, :p, :]) + np.einsum("krs,sn->krn", lam, H)
+    Dy = np.eye(r) - np.einsum("krp,kps->krs", LC, lin.B)
+    learned = ~((np.abs(L).sum(axis=(1, 2)) == 0.0) & (np.abs(lam).sum(axis=(1, 2)) == 0.0))
+    B[~learned] = 0.0  # the feedforward of an unlearned sample never changes: no input, no output
+    Cy[~learned] = 0.0
+    Dy[~learned] = 0.0
+    return (np.ascontiguousarray(A), np.ascontiguousarray(B), np.ascontiguousarray(Cy), np.ascontiguousarray(Dy))
+
+
+def lifted_norm(lin: LinearizedSystem, controller: CILC, *, lower: float = 0.0, rtol: float = 1e-9) -> float:
+    """``||T_u||_2`` over the whole trial (learned samples), without forming ``T_u``.
+
+    ``T_u`` is the input-output map of a linear time-varying system (the closed loop
+    ``xi = (dX, Z)`` driven by the feedforward change, its output the next change):
+    ``||T_u|| < gamma`` exactly when a backward Riccati recursion (the finite-horizon bounded
+    real lemma) stays positive, so bisection on ``gamma`` gives the norm to relative ``rtol`` in
+    ``O(N n^3)`` per test (a compiled kernel). Returns ``inf`` if the norm exceeds ``1e15``
+    times ``max(lower, 1)`` (an unstable loop over a long trial).
+    """
+    A, B, C, D = _realization(lin, controller)
+    lo = max(float(lower), 0.0)
+    hi = max(lo, 1e-12) * 1.001 + 1e-12
+    while not _bounded_real(A, B, C, D, hi * hi):
+        lo = hi
+        hi *= 2.0
+        if hi > 1e15 * max(lower, 1.0):
+            return float("inf")
+    while hi - lo > rtol * hi:
+        mid = 0.5 * (lo + hi)
+        if _bounded_real(A, B, C, D, mid * mid):
+            hi = mid
+        else:
+            lo = mid
+    return hi
+
+
 def _restrict(T: np.ndarray, learned: np.ndarray, r: int) -> np.ndarray:
     idx = np.flatnonzero(np.repeat(learned, r))
     return T[np.ix_(idx, idx)]
@@ -360,16 +451,21 @@ def analyze_convergence(
     spectral = float(np.max(np.abs(np.linalg.eigvals(diag[learned])))) if np.any(learned) else 0.0
     nw = min(window, N)
     starts = sorted({round(float(s0)) for s0 in np.linspace(0, N - nw, windows)})
-    norm2 = 0.0
+    window_norm = 0.0
     growth = np.zeros(trials)
     for k0 in starts:
         maps = lifted_maps(lin, controller, nw, start=k0)
         T = _restrict(maps.T_u, maps.learned, r)
-        norm2 = max(norm2, _norm2(T))
+        window_norm = max(window_norm, _norm2(T))
         P = np.eye(T.shape[0])
         for j in range(trials):
             P = T @ P
             growth[j] = max(growth[j], _norm2(P))
+    # The whole trial's 2-norm, exactly (it is at least every window's).
+    if nw == N:  # one window is the whole trial: its dense norm is exact
+        norm2 = window_norm
+    else:  # an upper estimate within 1e-9 (on the safe side for the verdict)
+        norm2 = max(window_norm, lifted_norm(lin, controller, lower=window_norm)) if np.any(learned) else 0.0
     transient = float(max(1.0, np.max(growth)))
     unlearned = np.flatnonzero(~learned)
     secs = nw * reference.dt
