@@ -158,11 +158,6 @@ class ConvergenceReport:
     def __str__(self) -> str:
         return self.verdict
 
-    @property
-    def growth_horizon(self) -> int:
-        """Samples per analysis window of the growth (the name of an earlier draft; use :attr:`window`)."""
-        return self.window
-
 
 def _feedback_lin(controller: CILC, m: int, r: int) -> FeedbackLinearization:
     if isinstance(controller.feedback, NoFeedback):
