@@ -39,7 +39,7 @@ trial and run) is read from a table computed once with the reference's expressio
 remains is the dependency chain of each sample (sin, tanh and two divisions per evaluation of
 the dynamics), as in the C floor. That chain is latency-bound, so in a batch (summaries only)
 four runs are interleaved in one loop (:func:`_trial4`): the CPU overlaps their independent
-chains and a batch costs about a third of the single-run time per run. The arithmetic of each
+chains and a run in a batch costs about half the CPU time of a run alone. The arithmetic of each
 run is the same in both loops, so a run gives the same bits alone or in a batch.
 
 Also covered: ``state_bounds`` (trials whose states leave them are flagged, as in
