@@ -123,7 +123,8 @@ class ConvergenceReport:
         otherwise from the bounded-real Riccati recursion and bisection, at most 1e-9 (relative)
         above the true value (``inf`` beyond 1e15).
     growth : numpy.ndarray
-        ``||T_u^j||_2`` for ``j = 1..trials``, the maximum over the windows.
+        ``||T_u^j||_2`` for ``j = 1..trials``: the maximum over the windows (lower bounds), except
+        ``growth[0]``, the whole trial's ``||T_u||_2``.
     transient_growth : float
         ``max(1, max_j growth[j])``: the factor by which the feedforward error may first grow.
     verdict : str
@@ -461,6 +462,7 @@ def analyze_convergence(
         norm2 = window_norm
     else:  # an upper estimate within 1e-9 (on the safe side for the verdict)
         norm2 = max(window_norm, lifted_norm(lin, controller, lower=window_norm)) if np.any(learned) else 0.0
+    growth[0] = max(growth[0], norm2)  # one trial: the whole trial's norm is known exactly
     transient = float(max(1.0, np.max(growth)))
     unlearned = np.flatnonzero(~learned)
     secs = nw * reference.dt
@@ -478,8 +480,9 @@ def analyze_convergence(
         verdict = f"converges monotonically: spectral radius {spectral:.4g}, ||T||_2 = {norm2:.6g} <= 1 ({eq19})"
     else:
         code = "transient"
+        factor = f"{transient:.4g}" if np.isfinite(transient) else "of more than 1e15"
         verdict = (
-            f"converges but may first grow by a factor {transient:.4g} (over {trials} trials, in windows of "
+            f"converges but may first grow by a factor {factor} (over {trials} trials, in windows of "
             f"{secs:g} s): spectral radius {spectral:.4g} < 1 but ||T||_2 = {norm2:.6g} > 1 ({eq19})"
         )
     if code != "diverges" and spectral > 0.999:
