@@ -9,7 +9,9 @@ Compared on the paper's scenario (``tractionlab/data/paper.toml``: RK4 plant wit
 * ``plain``      -- a plain-Python loop, scalar floats (``plain.py``);
 * ``control``    -- python-control: ``NonlinearIOSystem`` plant and controller, ``interconnect``,
   ``input_output_response`` per trial (``pycontrol.py``); timed on 2 trials and scaled to 10;
-* ``reference``  -- ``tractionlab.run_trials`` (plain numpy); timed on 1 trial and scaled to 10.
+* ``reference``  -- ``tractionlab.run_trials`` (plain numpy); timed on 1 trial and scaled to 10;
+  for the batch also with a numpy batch axis (``run_trials`` batches over ``x0``), the
+  vectorised alternative to a compiled loop.
 
 Cases: one 10-trial run; a batch of 1000 such runs (different seeds, per-trial summaries only,
 all cores); the latency of one controller step (median and p99). Every implementation's MSE is
@@ -204,7 +206,13 @@ def batch_run(case: Case, runs: int) -> dict[str, Any]:
     traced = fast.run_batch(
         case.plant, case.ctrl, case.ref, case.trials, seeds=list(range(runs)), trace_memory=True, **case.bounds
     )
+    # the alternative to a compiled loop: numpy with a batch axis (run_trials batches over x0), 1 trial, scaled
+    x0 = np.tile(case.ref.y_d[0], (runs, 1))
+    t0 = time.perf_counter()
+    run_trials(case.plant, case.ctrl, case.ref, 1, x0=x0, seed=case.seed, **case.bounds)
+    numpy_batch = (time.perf_counter() - t0) * case.trials
     return {
+        "numpy_batch_s": numpy_batch,
         "cpu_s": cpu,
         "wall_untraced_s": wall,
         "case": case.name,
@@ -342,7 +350,8 @@ def report(results: dict[str, Any]) -> str:
             f"{b['case']:<15}{b['runs']} runs, {b['plant_steps'] / 1e6:.0f} M plant steps: {b['wall_s']:.2f} s wall "
             f"(target <= 10 s), CPU time {b['cpu_s']:.2f} s over {b['threads']} threads "
             f"(= {b['cpu_s'] / b['threads']:.2f} s on idle cores); C floor x{b['runs']} / {m['nproc']} cores (ideal): "
-            f"{c_ideal:.2f} s; python-control (extrapolated): {single['control_s'] * b['runs'] / 3600:.1f} h; "
+            f"{c_ideal:.2f} s; numpy batch axis (run_trials, 1 trial timed, x10): {b['numpy_batch_s']:.1f} s; "
+            f"python-control (extrapolated): {single['control_s'] * b['runs'] / 3600:.1f} h; "
             f"peak traced memory {b['peak_traced_bytes'] / 1e6:.1f} MB, max RSS {b['max_rss_bytes'] / 1e6:.0f} MB"
         )
     lat = results["latency"]
