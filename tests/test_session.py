@@ -86,8 +86,11 @@ def test_check_matches_closed_forms_and_flags_a_start_in_motion():
     ref = P.reference()
     assert faded["acceleration"].ok
     assert faded["acceleration"].value == pytest.approx(np.rad2deg(np.max(np.abs(ref.gamma_ddot))), rel=0.02)
-    # rho of eq. (19): |1 - l2 dt / I| with this patient's inertia.
-    assert report.rho == pytest.approx(abs(1.0 - 70.0 * DT / p.robot.inertia))
+    # rho of eq. (19): max_k |1 - l2(k) dt / I| over the samples that learn (k >= 1), with this
+    # patient's inertia and the ramped gain l2(k) = (1 - exp(-decay k dt)) 70.
+    k = np.arange(1, p.session.n_steps)
+    l2 = -np.expm1(-p.gains.decay * k * DT) * 70.0
+    assert report.rho == pytest.approx(np.max(np.abs(1.0 - l2 * DT / p.robot.inertia)), rel=1e-9)
     assert report.converges
 
 

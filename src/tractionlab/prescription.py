@@ -59,8 +59,8 @@ __all__ = [
     "PatientLimits",
     "Pendulum",
     "Prescription",
-    "Reference",
     "SafetySettings",
+    "SampledTrajectory",
     "SessionPlan",
     "SimulationSettings",
     "TractionPrescription",
@@ -234,7 +234,7 @@ class PatientLimits:
 
 
 @dataclass(frozen=True)
-class Reference:
+class SampledTrajectory:
     """A desired side-bending trajectory sampled on a time grid.
 
     Attributes
@@ -288,7 +288,7 @@ class Pendulum:
         object.__setattr__(self, "period", v.positive("motion.period", self.period))
         object.__setattr__(self, "fade_in", v.nonnegative("motion.fade_in", self.fade_in))
 
-    def reference(self, t: Any) -> Reference:
+    def reference(self, t: Any) -> SampledTrajectory:
         """Sample the trajectory at times ``t`` (s)."""
         t = np.asarray(t, dtype=float)
         w = 2.0 * math.pi / self.period
@@ -299,7 +299,7 @@ class Pendulum:
         else:
             e, de, dde = np.ones_like(t), np.zeros_like(t), np.zeros_like(t)
         s, c = np.sin(w * t), np.cos(w * t)
-        return Reference(
+        return SampledTrajectory(
             t=t,
             gamma=a * e * s,
             gamma_dot=a * (de * s + e * w * c),
@@ -335,7 +335,7 @@ class MinimumJerk:
         object.__setattr__(self, "times", t)
         object.__setattr__(self, "angles", g)
 
-    def reference(self, t: Any) -> Reference:
+    def reference(self, t: Any) -> SampledTrajectory:
         """Sample the trajectory at times ``t`` (s)."""
         t = np.asarray(t, dtype=float)
         times = np.asarray(self.times)
@@ -345,7 +345,9 @@ class MinimumJerk:
         g0, g1 = angles[j], angles[j + 1]
         d = t1 - t0
         s, ds, dds = _smoothstep((t - t0) / d)
-        return Reference(t=t, gamma=g0 + (g1 - g0) * s, gamma_dot=(g1 - g0) * ds / d, gamma_ddot=(g1 - g0) * dds / d**2)
+        return SampledTrajectory(
+            t=t, gamma=g0 + (g1 - g0) * s, gamma_dot=(g1 - g0) * ds / d, gamma_ddot=(g1 - g0) * dds / d**2
+        )
 
 
 @dataclass(frozen=True)
@@ -415,7 +417,7 @@ class CsvTrajectory:
             raise ValidationError("motion.file", str(p), "angles in [-90, 90] deg")
         return cls(times=arr[:, 0], angles=deg(arr[:, 1]), source=str(p))
 
-    def reference(self, t: Any) -> Reference:
+    def reference(self, t: Any) -> SampledTrajectory:
         """Sample the trajectory at times ``t`` (s)."""
         from scipy.interpolate import CubicSpline
 
@@ -423,7 +425,9 @@ class CsvTrajectory:
         spline = CubicSpline(self.times, self.angles)
         tc = np.clip(t, self.times[0], self.times[-1])
         inside = (t <= self.times[-1]).astype(float)
-        return Reference(t=t, gamma=spline(tc), gamma_dot=spline(tc, 1) * inside, gamma_ddot=spline(tc, 2) * inside)
+        return SampledTrajectory(
+            t=t, gamma=spline(tc), gamma_dot=spline(tc, 1) * inside, gamma_ddot=spline(tc, 2) * inside
+        )
 
 
 Motion = Pendulum | MinimumJerk | CsvTrajectory
@@ -650,7 +654,7 @@ class Prescription:
                 f"an extension in [0, {to_deg(self.limits.extension):g}] deg (limits.extension_deg)",
             )
 
-    def reference(self) -> Reference:
+    def reference(self) -> SampledTrajectory:
         """The desired trajectory on the control grid ``k dt``, ``k = 0..N``."""
         t = self.session.dt * np.arange(self.session.n_steps + 1)
         return self.motion.reference(t)

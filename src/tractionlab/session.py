@@ -37,10 +37,12 @@ from tractionlab import _validation as v
 from tractionlab._files import atomic_open, write_npz_atomic, write_toml_atomic
 from tractionlab._units import deg, to_deg
 from tractionlab._validation import ValidationError
+from tractionlab.convergence import ConvergenceReport, analyze_convergence
 from tractionlab.dynamics import LegPlant
 from tractionlab.ilc import CILC, LearningMemory
 from tractionlab.prescription import Prescription
 from tractionlab.safety import Command, Measurement, SafetyEvent, Supervisor
+from tractionlab.systems import Reference, robot_system
 
 __all__ = [
     "FAULT_KINDS",
@@ -170,10 +172,10 @@ class CheckReport:
     ----------
     items : tuple of CheckItem
     rho : float
-        ``|1 - L(k) C B|`` at the final learning gain (eq. 19; ``C B = (0, dt/I)`` for the
-        Euler model, eq. 48-49).
+        The largest ``||I - L(k) C B||`` of eq. (19) along the trajectory and a band around it
+        (:func:`tractionlab.analyze_convergence` on the Euler model, eq. 48).
     converges : bool
-        ``rho < 1``.
+        The analysis' verdict is "converges" (monotonically or after a transient growth).
     source : str
         The prescription's file.
     """
@@ -292,32 +294,24 @@ def check_prescription(prescription: Prescription) -> CheckReport:
             f"max traction over stop_ramp_s = {supervisor.limits.stop_ramp:g} s",
         )
     )  # fmt: skip
-    rho, converges = _convergence(p)
-    slowest = _slowest_contraction(p)
+    analysis = _convergence(p, ref)
     items.append(
         CheckItem(
-            "CILC convergence rho", converges, rho, 1.0, "",
-            "eq. (19) at the final gain, |1 - l2 dt / I|"
-            + (f"; while L(k) ramps in, the slowest sample contracts by {slowest:.5f} per trial"
-               if converges else "; learning will not converge"),
+            "CILC convergence rho", analysis.condition_19 and analysis.code in ("monotonic", "transient"),
+            analysis.rho_band_max, 1.0, "", f"eq. (19) and the lifted map: {analysis.verdict}",
         )
     )  # fmt: skip
-    return CheckReport(items=tuple(items), rho=rho, converges=converges, source=p.source)
+    converges = analysis.code in ("monotonic", "transient")
+    return CheckReport(items=tuple(items), rho=analysis.rho_band_max, converges=converges, source=p.source)
 
 
-def _slowest_contraction(p: Prescription) -> float:
-    """``max_k |1 - l2(k) dt / I|`` over the samples that learn (k >= 1): the lifted map's
-    spectral radius for this model (NOTES.md; :mod:`tractionlab.convergence` computes it in general)."""
-    k = np.arange(1, p.session.n_steps)
-    l2 = -np.expm1(-p.gains.decay * k * p.session.dt) * p.gains.L[1]
-    return float(np.max(np.abs(1.0 - l2 * p.session.dt / p.robot.inertia)))
-
-
-def _convergence(p: Prescription) -> tuple[float, bool]:
-    """``rho = |1 - L C B|`` with ``C = I_2``, ``B = (0, dt / I)`` (eq. 19, 48-49; r = 1)."""
-    cb = p.session.dt / p.robot.inertia
-    rho = abs(1.0 - p.gains.L[1] * cb)
-    return float(rho), bool(rho < 1.0)
+def _convergence(p: Prescription, ref: Any) -> ConvergenceReport:
+    """:func:`tractionlab.analyze_convergence` of the session's CILC on the Euler model (eq. 48)
+    along the prescribed trajectory."""
+    model = robot_system(p.robot, alpha=p.alpha, dt=p.session.dt, disturbance=p.simulation.disturbance)
+    reference = Reference.from_array(np.stack([ref.gamma, ref.gamma_dot], axis=-1), p.session.dt)
+    band = np.array([max(p.simulation.initial_error, 1e-3), 0.02])
+    return analyze_convergence(model, _controller(p), reference, band=band, seed=p.simulation.seed)
 
 
 # ---------------------------------------------------------------------------- the run
