@@ -241,3 +241,27 @@ def test_scalar_gains_and_weights() -> None:
         NormOptimalILC.from_model(model, ref, None, Q=[1.0, 1.0, 1.0])
     with pytest.raises(tl.ValidationError, match="R"):
         NormOptimalILC.from_model(model, ref, None, R=0.0)
+
+
+def test_a_user_feedback_with_only_the_protocol_methods_works() -> None:
+    class Proportional:
+        def state_size(self, m: int, r: int) -> int:
+            return 0
+
+        def step(self, k, e, z):
+            from tractionlab.ilc import FeedbackStep
+
+            return FeedbackStep(u_b=2.0 * e[..., :1], z=z)
+
+        def linearization(self, m: int, r: int):
+            from tractionlab.ilc import FeedbackLinearization
+
+            return FeedbackLinearization(np.zeros((0, 0)), np.zeros((0, m)), np.zeros((r, 0)), np.array([[2.0, 0.0]]))
+
+    c = CILC(L=[[1.0, 0.0]], lam=0.5, feedback=Proportional())
+    mem = c.init_memory(10, 2, 1)
+    e = RNG.normal(size=(11, 2))
+    _, ub = run_feedback(c, e, mem)
+    np.testing.assert_allclose(ub[:, 0], 2.0 * e[:10, 0])
+    nxt = c.learn(mem, e, ub)
+    np.testing.assert_allclose(nxt.u_f[:, 0], e[1:, 0] + 0.5 * ub[:, 0])

@@ -822,7 +822,7 @@ class CILC:
         return LearningMemory.zeros(n_steps, m, r, batch_shape)
 
     def _check_sizes(self, m: int, r: int) -> None:
-        fb_r = self.feedback.inputs(m)
+        fb_r = self.feedback.inputs(m) if hasattr(self.feedback, "inputs") else None
         if fb_r is not None and fb_r != r:
             raise ValidationError("feedback", self.feedback, f"a feedback with r = {r} inputs (it has {fb_r})")
         if not isinstance(self.feedback, NoFeedback):
