@@ -19,7 +19,7 @@ def test_reference_male_by_hand():
     assert leg.mass == pytest.approx(2 * 75.0 * (0.1416 + 0.0433 + 0.0137), rel=1e-12)  # 29.79 kg
     thigh = 0.1416 * 75 * ((0.4095 * 0.4222) ** 2 + (0.329 * 0.4222) ** 2)
     shank = 0.0433 * 75 * ((0.4222 + 0.4459 * 0.4340) ** 2 + (0.255 * 0.4340) ** 2)
-    foot = 0.0137 * 75 * (0.8562**2 + (0.257 * 0.2581) ** 2)
+    foot = 0.0137 * 75 * (0.8562**2 + (0.124 * 0.2581) ** 2)  # longitudinal radius: the supine foot
     assert leg.inertia == pytest.approx(2 * (thigh + shank + foot), rel=1e-12)
     com = (0.1416 * 0.4095 * 0.4222 + 0.0433 * (0.4222 + 0.4459 * 0.4340) + 0.0137 * 0.8562) / 0.1986
     assert leg.com_distance == pytest.approx(com, rel=1e-12)
@@ -48,7 +48,21 @@ def test_patient_leg_does_not_warn_and_robot_fits_the_patient():
         robot = p.robot()
     assert robot.leg == p.leg
     assert robot.B0[1] == pytest.approx(p.leg_length)
-    assert robot.anchor_1 == (-0.6, 1.3, 0.0) and robot.anchor_2 == (0.6, 1.3, 0.0)
+    # The paper's anchors, as far beyond this patient's feet as they are beyond the paper's 0.9 m leg.
+    assert robot.anchor_1 == pytest.approx((-0.6, p.leg_length + 0.4, 0.0))
+    assert robot.anchor_2 == pytest.approx((0.6, p.leg_length + 0.4, 0.0))
+
+
+@pytest.mark.parametrize(("height", "sex"), [(1.2, "female"), (1.75, "male"), (2.2, "male"), (2.5, "female")])
+def test_patient_robot_pulls_the_leg_away_at_every_height(height, sex):
+    """Both cables keep a traction component and a moment arm over the range, short or tall."""
+    import numpy as np
+
+    robot = Patient(30.0 * height**2, height, sex).robot()
+    gamma = np.linspace(*robot.gamma_limits, 61)
+    per_newton = robot.traction_force(np.eye(2)[:, None, :].repeat(61, axis=1), gamma)  # (2 cables, 61)
+    assert np.all(per_newton > 0.15)  # the paper robot: 0.22 to 0.55 N of traction per N of tension
+    assert robot.singularity_report().min_moment_arm > 0.2
 
 
 @pytest.mark.parametrize(

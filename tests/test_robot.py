@@ -325,7 +325,7 @@ def test_save_is_atomic(tmp_path, robot, monkeypatch):
         ("[robot]\nanchor_1 = 'left'\nanchor_2 = [0.6, 1.3, 0.0]\n[robot.leg]\nmass = 30\nlength = 0.9\n",
          "robot.anchor_1"),
         ("[robot]\nanchor_1 = [-0.6, 1.3, 0.0]\nanchor_2 = [0.6, 1.3, 0.0]\ngamma_limits_deg = [20, -20]\n"
-         "[robot.leg]\nmass = 30\nlength = 0.9\n", "robot.gamma_limits"),
+         "[robot.leg]\nmass = 30\nlength = 0.9\n", "robot.gamma_limits_deg"),
         ("[robot]\nanchor_1 = [-0.6, 1.3, 0.0]\nanchor_2 = [0.6, 1.3, 0.0]\n", "robot.leg"),
         ("[motor]\nx = 1\n", "robot"),
         ("[robot\nbroken", "file"),
@@ -352,3 +352,31 @@ def test_saved_files_get_ordinary_permissions(tmp_path, robot):
     os.umask(mask)
     path = robot.save(tmp_path / "robot.toml")
     assert stat.S_IMODE(path.stat().st_mode) == 0o666 & ~mask
+
+
+def test_default_brace_follows_a_replaced_leg(robot):
+    longer = robot.replace(leg=Leg.slender_rod(30.0, 1.0))
+    np.testing.assert_array_equal(longer.B0, [0.0, 1.0, 0.0])
+    assert longer.brace is None and "brace" not in {k for k, x in longer.to_dict().items() if x is not None}
+    fixed = robot.replace(brace=(0.0, 0.85, 0.0)).replace(leg=Leg.slender_rod(30.0, 1.0))
+    np.testing.assert_array_equal(fixed.B0, [0.0, 0.85, 0.0])  # a brace given explicitly stays
+
+
+def test_brace_off_the_leg_axis_refused(robot):
+    with pytest.raises(ValidationError, match="leg's axis") as info:
+        robot.replace(brace=(0.2, 0.88, 0.0))
+    assert info.value.field == "robot.brace"
+
+
+def test_singularity_report_needs_points(robot):
+    with pytest.raises(ValidationError) as info:
+        robot.singularity_report(n=0)
+    assert info.value.field == "n"
+
+
+def test_anthropometry_check_is_a_pure_function():
+    assert tl.Patient(75.0, 1.75, "male").leg.anthropometry_warning() is None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", tl.AnthropometryWarning)
+        light = Leg.slender_rod(14.0, 0.9)
+    assert "leg.mass = 14 kg" in light.anthropometry_warning()

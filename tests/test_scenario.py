@@ -93,3 +93,31 @@ def test_missing_tables_and_files(tmp_path):
     bad.write_bytes(b"\xff\xfe not toml")
     with pytest.raises(ValidationError, match="file"):
         Scenario.load(bad)
+
+
+def test_class_defaults_are_the_files():
+    import warnings
+
+    from tractionlab import AnthropometryWarning, Robot
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", AnthropometryWarning)
+        assert Scenario(robot=Robot.paper()) == Scenario.paper()
+
+
+def test_a_partial_table_keeps_the_other_defaults(tmp_path):
+    text = default_scenario_text()
+    start = text.index("[uncertainty]")
+    end = text.index("[cilc]")
+    path = tmp_path / "partial.toml"
+    path.write_text(text[:start] + "[uncertainty]\nnoise_deg = 0.1\n\n" + text[end:])
+    s, paper = Scenario.load(path), Scenario.paper()
+    assert s.noise[0] == pytest.approx(math.radians(0.1))
+    assert s.noise[1] == paper.noise[1] and s.initial_error == paper.initial_error
+
+
+def test_warnings_follow_the_robot():
+    from tractionlab import Patient
+
+    assert Scenario.paper().warnings and "leg.mass = 14 kg" in Scenario.paper().warnings[0]
+    assert Scenario.paper().replace(robot=Patient(80.0, 1.8, "male").robot()).warnings == ()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -84,7 +85,14 @@ def test_report_shows_claims_figures_and_tables(reproduction):
     result, out = reproduction
     text = (out / "report.md").read_text()
     for claim in result.claims:
-        assert claim.statement in text and f"**{claim.verdict}**" in text
+        assert claim.statement.replace("|", "\\|") in text and f"**{claim.verdict}**" in text
+    # Every row of the claims table has the header's cells (a "|" inside a cell is escaped).
+    lines = text.splitlines()
+    start = lines.index("| claim | criterion | verdict | evidence |")
+    rows = lines[start : start + 2 + len(result.claims)]
+    cells = [len(re.findall(r"(?<!\\)\|", row)) for row in rows]
+    assert cells == [5] * len(rows), cells
+    assert all(re.search(r"\| \*\*(PASS|FAIL|UNTESTED)\*\* \|", row) for row in rows[2:])
     for fig in FIGURES:
         assert f"({fig}.png)" in text
     assert "rho(k)" in text and "Per-trial MSE" in text and "Choices where the paper is silent" in text
@@ -146,6 +154,7 @@ def _good() -> dict:
             "pid": {"cilc": series(falling), "pid": series(flat)},
         },
         "convergence_analysis": {"rho_max": 0.907},
+        "noise_floor": {"trials": 3, "mse_x1": [2e-6, 3e-6, 2.5e-6], "mse_x2": [2e-5, 3e-5, 2.5e-5]},
     }  # fmt: skip
 
 
@@ -160,6 +169,13 @@ def test_claims_pass_on_supporting_data():
         ("mse_falls", lambda d: d["studies"]["convergence"]["cilc"]["mse_x1"].__setitem__(3, 5e-4)),
         ("mse_falls", lambda d: d["studies"]["convergence"]["cilc"].update(mse_x1=[1e-4] * 6)),
         ("mse_falls", lambda d: d["studies"]["convergence"]["cilc"]["mse_x2"].__setitem__(4, 1e-2)),
+        # A tail that rises trial after trial above the floor band fails, however small each rise.
+        ("mse_falls", lambda d: d["studies"]["convergence"]["cilc"].update(
+            mse_x1=[1e-2, 1e-3, 1.04e-3, 1.08e-3, 1.12e-3, 1.16e-3])),
+        # A rise inside the floor band passes (next test); the same rise above a lower band fails.
+        ("mse_falls", lambda d: (d["studies"]["convergence"]["cilc"].update(mse_x1=RISE_IN_BAND),
+                                 d["noise_floor"].update(mse_x1=[1e-9, 2e-9]))),
+        ("pid_no_improvement", lambda d: d["studies"]["pid"]["pid"].update(mse_x1=[2e-3 * 1.5**i for i in range(6)])),
         ("full_cilc_smallest", lambda d: d["studies"]["structures"]["no_lambda"].update(mse_x1=[1e-6] * 6)),
         ("previous_error_first_trial",
          lambda d: d["studies"]["structures"]["no_previous_error"]["mse_x1"].__setitem__(0, 0.9e-3)),
@@ -176,11 +192,35 @@ def test_a_doctored_result_flips_its_claim(key, doctor):
     assert all(others.values()), others
 
 
-def test_claims_on_the_real_run_are_consistent_with_its_numbers(reproduction):
+RISE_IN_BAND = [1e-3, 3e-4, 9e-5, 2.7e-5, 2.0e-6, 2.9e-6]  # the last rise stays below the band's 3e-6
+
+
+def test_a_rise_inside_the_floor_band_passes():
+    data = copy.deepcopy(_good())
+    data["studies"]["convergence"]["cilc"]["mse_x1"] = list(RISE_IN_BAND)
+    assert {c.key: c.passed for c in check_claims(data)}["mse_falls"]
+
+
+def test_one_trial_cannot_test_a_trend():
+    data = copy.deepcopy(_good())
+    for study in data["studies"].values():
+        for series in study.values():
+            series["mse_x1"], series["mse_x2"] = series["mse_x1"][:1], series["mse_x2"][:1]
+    verdicts = {c.key: c.verdict for c in check_claims(data)}
+    assert verdicts["mse_falls"] == "UNTESTED" and verdicts["pid_no_improvement"] == "UNTESTED"
+    assert verdicts["rho_below_one"] == "PASS"
+
+
+def test_the_floor_band_is_measured_with_learning_frozen(reproduction, short):
     result, _ = reproduction
-    mse = result.results["studies"]["pid"]["pid"]["mse_x1"]
-    claim = next(c for c in result.claims if c.key == "pid_no_improvement")
-    assert claim.passed == (mse[-1] >= 0.9 * mse[0])
+    floor = result.results["noise_floor"]
+    assert floor["trials"] == len(floor["mse_x1"]) == len(floor["mse_x2"]) >= 2
+    # The frozen trials keep the learned feedforward: they sit near the last learning trial, far
+    # below the first (which had no feedforward at all).
+    last = result.results["studies"]["convergence"]["cilc"]["mse_x1"][-1]
+    first = result.results["studies"]["convergence"]["cilc"]["mse_x1"][0]
+    assert max(floor["mse_x1"]) < first / 3
+    assert min(floor["mse_x1"]) < 10 * last
 
 
 # ---------------------------------------------------------------- simulate and the CLI
@@ -230,3 +270,14 @@ def test_cli_bad_scenario_one_clear_line(tmp_path, capsys, old, new, field):
         assert main(argv) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and field in err[0] and "Traceback" not in err[0]
+
+
+def test_tune_pid_still_picks_the_shipped_gain():
+    from tractionlab.studies import tune_pid
+
+    s = Scenario.paper()
+    tuning = tune_pid(s)
+    assert tuning.ki == s.pid.ki
+    # The choice has its margin: twice the gain is stable, four times is not.
+    assert tuning.stable[2 * tuning.ki] and not tuning.stable[4 * tuning.ki]
+    assert tuning.mse[tuning.ki] == min(tuning.mse[k] for k in tuning.mse if tuning.stable.get(2 * k, False))

@@ -27,9 +27,11 @@ class Claim:
     criterion : str
         How the data are tested.
     passed : bool
-        The verdict.
+        The verdict (False when untested).
     evidence : str
         The numbers behind the verdict.
+    tested : bool
+        False when the data cannot test the claim (e.g. one trial to judge a trend).
     """
 
     key: str
@@ -37,10 +39,13 @@ class Claim:
     criterion: str
     passed: bool
     evidence: str
+    tested: bool = True
 
     @property
     def verdict(self) -> str:
-        """``"PASS"`` or ``"FAIL"``."""
+        """``"PASS"``, ``"FAIL"``, or ``"UNTESTED"`` when the data cannot test the claim."""
+        if not self.tested:
+            return "UNTESTED"
         return "PASS" if self.passed else "FAIL"
 
 
@@ -56,32 +61,36 @@ def _fmt(values: list[float]) -> str:
     return "[" + ", ".join(f"{x:.3g}" for x in values) + "]"
 
 
+def _untested(key: str, statement: str, criterion: str, why: str) -> Claim:
+    return Claim(key, statement, criterion, False, why, tested=False)
+
+
 def _mse_falls(results: Mapping[str, Any]) -> Claim:
+    statement = "With the full CILC the tracking error and its MSE fall from trial to trial and converge (Figures 6-7)."
+    criterion = (
+        "For x1 and x2, every trial either sets a new lowest MSE or lies inside the floor band: no higher than "
+        "the largest MSE of the trials run after the last one with the learned feedforward frozen (fresh "
+        "initial-state error and noise, which no learning can remove); and the last trial is below the first."
+    )
     passed = True
     parts = []
     for output in ("mse_x1", "mse_x2"):
         mse = _series(results, "convergence", "cilc", output)
-        # The scatter that the non-repeating parts (fresh initial-state error and noise in each
-        # trial) give a loop that does not learn, with the same draws: feedback only.
-        fb = _series(results, "structures", "feedback_only", output)
-        scatter = max(fb) - min(fb)
-        rises = [(i + 2, mse[i + 1] - mse[i]) for i in range(len(mse) - 1) if not mse[i + 1] < mse[i]]
-        beyond = [(t, d) for t, d in rises if d > scatter]
+        if len(mse) < 2:
+            return _untested("mse_falls", statement, criterion, f"{len(mse)} trial: no trend to judge")
+        try:
+            floor = [float(x) for x in results["noise_floor"][output]]
+        except (KeyError, TypeError):
+            raise KeyError(f"results.json has no noise_floor.{output}") from None
+        top = max(floor)
+        bad = [i + 1 for i in range(1, len(mse)) if not (mse[i] < min(mse[:i]) or mse[i] <= top)]
         ratio = mse[0] / mse[-1] if mse[-1] > 0 else float("inf")
-        passed = passed and len(mse) >= 2 and not beyond and ratio > 1.0
-        text = f"{output[-2:]}: MSE per trial {_fmt(mse)}, first/last = {ratio:.3g}"
-        if rises:
-            text += ", rises at trial(s) " + ", ".join(f"{t} (+{d:.2g})" for t, d in rises)
-        parts.append(text + f", scatter without learning {scatter:.2g}")
-    return Claim(
-        "mse_falls",
-        "With the full CILC the tracking error and its MSE fall from trial to trial and converge (Figures 6-7).",
-        "For x1 and x2: MSE lower in every trial than in the one before, except for rises no larger than the "
-        "trial-to-trial scatter (max - min) that the same random draws give the feedback alone, which does not "
-        "learn; and lower in the last trial than in the first.",
-        passed,
-        "; ".join(parts),
-    )
+        passed = passed and not bad and ratio > 1.0
+        text = f"{output[-2:]}: MSE per trial {_fmt(mse)}, first/last = {ratio:.3g}, floor band up to {top:.3g}"
+        if bad:
+            text += f", above the band without a new low at trial(s) {bad}"
+        parts.append(text)
+    return Claim("mse_falls", statement, criterion, passed, "; ".join(parts))
 
 
 def _full_cilc_smallest(results: Mapping[str, Any]) -> Claim:
@@ -119,14 +128,22 @@ def _previous_error_first_trial(results: Mapping[str, Any]) -> Claim:
 
 
 def _pid_no_improvement(results: Mapping[str, Any]) -> Claim:
+    statement = "PID performs the same in every trial: it does not improve from trial to trial (Figure 10)."
+    criterion = (
+        "Every trial's MSE of x1 of PID within a factor 2 of its first trial's, up or down (a learning "
+        "controller falls by 10x or more in a trial or two; the random draws move PID's MSE by far less)."
+    )
     pid = _series(results, "pid", "pid")
-    change = (pid[-1] - pid[0]) / pid[0] if pid[0] > 0 else 0.0
+    if len(pid) < 2:
+        return _untested("pid_no_improvement", statement, criterion, f"{len(pid)} trial: no trend to judge")
+    ratios = [x / pid[0] for x in pid] if pid[0] > 0 else [float("inf")]
+    passed = all(0.5 <= r <= 2.0 for r in ratios)
     return Claim(
         "pid_no_improvement",
-        "PID performs the same in every trial: it does not improve from trial to trial (Figure 10).",
-        "Last-trial MSE of x1 of PID at least 90 % of its first-trial MSE.",
-        pid[-1] >= 0.9 * pid[0],
-        f"PID MSE of x1 per trial {_fmt(pid)}; change first to last {100 * change:+.1f} %",
+        statement,
+        criterion,
+        passed,
+        f"PID MSE of x1 per trial {_fmt(pid)}; trial / first from {min(ratios):.3g} to {max(ratios):.3g}",
     )
 
 
@@ -143,11 +160,14 @@ def _cilc_beats_pid(results: Mapping[str, Any]) -> Claim:
 
 
 def _rho_below_one(results: Mapping[str, Any]) -> Claim:
-    rho = float(results["convergence_analysis"]["rho_max"])
+    rho = results["convergence_analysis"]["rho_max"]
+    rho = float("inf") if rho is None else float(rho)  # results.json writes infinity as null
     return Claim(
         "rho_below_one",
         "The paper's learning gain meets the convergence condition (19): ||I - L C B|| < 1 (eq. 49).",
-        "rho_max, the largest rho(k) over the horizon and a band of states around the reference, below 1.",
+        "rho_max, the largest rho(k) = ||I - L(k) C B|| over the samples where the gains are not zero (a "
+        "ramped gain (1 - exp(-rise k dt)) L makes L(0) = 0: u(0) never learns) and over a band of states "
+        "around the reference, below 1.",
         rho < 1.0,
         f"rho_max = {rho:.4f}",
     )

@@ -10,8 +10,10 @@ Modelling choices (documented, and parameters of :func:`leg_from_segments`):
 
 * The two legs are combined into one segment on the leg axis, as in the paper (Fig. 3-4);
   their small lateral offset from the axis is neglected.
-* Side bending is abduction of the supine legs, a rotation about the anteroposterior axis,
-  so each segment's radius of gyration is the table's "sagittal" one.
+* Side bending is abduction of the supine legs, a rotation about the anteroposterior axis
+  (perpendicular to the bed), so the thigh's and shank's radii of gyration are the table's
+  "sagittal" ones. The supine foot points up, its heel-to-toe axis parallel to that axis, so the
+  foot's is the table's "longitudinal" radius.
 * The foot hangs from the ankle brace: its centre of mass is taken at the ankle (hip-to-ankle
   distance), with its own inertia about its centre of mass added.
 """
@@ -41,7 +43,8 @@ class Segment:
     com_fraction : float
         Centre of mass from the proximal end, over segment length.
     radius_fraction : float
-        Radius of gyration about the anteroposterior ("sagittal") axis, over segment length.
+        Radius of gyration about the side-bending axis, over segment length: the table's
+        "sagittal" radius for thigh and shank, its "longitudinal" one for the (supine) foot.
     """
 
     length: float
@@ -57,13 +60,13 @@ SEGMENTS: dict[str, dict[str, Segment | float]] = {
         "stature": 1.741,
         "thigh": Segment(0.4222, 0.1416, 0.4095, 0.329),
         "shank": Segment(0.4340, 0.0433, 0.4459, 0.255),
-        "foot": Segment(0.2581, 0.0137, 0.4415, 0.257),
+        "foot": Segment(0.2581, 0.0137, 0.4415, 0.124),
     },
     "female": {
         "stature": 1.735,
         "thigh": Segment(0.3685, 0.1478, 0.3612, 0.369),
         "shank": Segment(0.4323, 0.0481, 0.4416, 0.271),
-        "foot": Segment(0.2283, 0.0129, 0.4014, 0.299),
+        "foot": Segment(0.2283, 0.0129, 0.4014, 0.139),
     },
 }
 
@@ -140,11 +143,17 @@ class Patient:
     def robot(self, base: Robot | None = None, **overrides: Any) -> Robot:
         """A robot for this patient: ``base`` (default the paper's) with this patient's leg.
 
-        The brace goes to this patient's ankle, ``(0, leg_length, 0)``; other fields come from
-        ``base`` unless given in ``overrides``.
+        The brace goes to this patient's ankle, ``(0, leg_length, 0)``. Without a ``base`` the
+        anchors are the paper's placed as far beyond this patient's feet as the paper's are beyond
+        a 0.9 m leg (``(-+0.6, leg_length + 0.4, 0)`` m); other fields come from ``base`` (or the
+        defaults) unless given in ``overrides``.
         """
         leg = self.leg
         fields = {"leg": leg, "brace": (0.0, leg.length, 0.0), **overrides}
         if base is None:
-            return Robot(anchor_1=PAPER_ANCHOR_1, anchor_2=PAPER_ANCHOR_2, **fields)
+            # The paper's anchors (0.4 m beyond a 0.9 m leg), placed beyond this patient's feet.
+            beyond = PAPER_ANCHOR_1[1] - 0.9
+            fields.setdefault("anchor_1", (PAPER_ANCHOR_1[0], leg.length + beyond, 0.0))
+            fields.setdefault("anchor_2", (PAPER_ANCHOR_2[0], leg.length + beyond, 0.0))
+            return Robot(**fields)
         return base.replace(**fields)

@@ -27,8 +27,13 @@ STUDY_TITLES = {
 }
 
 
+def _cell(text: str) -> str:
+    """A Markdown table cell: a ``|`` inside it (as in ``||I - L C B||``) is escaped."""
+    return str(text).replace("|", "\\|")
+
+
 def _label(variant: str) -> str:
-    return VARIANT_LABELS.get(variant, variant)
+    return _cell(VARIANT_LABELS.get(variant, variant))
 
 
 def _mse_table(study: Mapping[str, Any], output: str) -> list[str]:
@@ -75,13 +80,15 @@ def render_report(
         "| --- | --- | --- | --- |",
     ]
     for c in claims:
-        lines.append(f"| {c.statement} | {c.criterion} | **{c.verdict}** | {c.evidence} |")
+        lines.append(f"| {_cell(c.statement)} | {_cell(c.criterion)} | **{c.verdict}** | {_cell(c.evidence)} |")
     lines += [
         "",
         "## Convergence analysis (before any trial runs)",
         "",
         f"- rho(k) = ||I - L(k) C B(X, k)|| of eq. (19) along the reference and over a band around it: "
-        f"max {ca['rho_max']:.4f} (closed form for the robot: |1 - l2 dt / I|).",
+        f"max {float('inf') if ca['rho_max'] is None else ca['rho_max']:.4f} over the samples that learn "
+        "(for the robot rho(k) = |1 - l2(k) dt / I| with the "
+        "ramped gain l2(k); eq. 49's 0.907 for the paper's numbers is its value once the gain has ramped in).",
     ]
     for key, text in (
         ("spectral_radius", "spectral radius of the lifted trial-to-trial error map"),

@@ -115,23 +115,31 @@ class Leg:
         length = v.positive("leg.length", length)
         return cls(mass=mass, length=length, inertia=mass * length**2 / 3.0, com_distance=length / 2.0)
 
-    def _check_anthropometry(self) -> None:
+    def anthropometry_warning(self) -> str | None:
+        """Why this leg is far from the de Leva (1996) tables, or None when it is plausible.
+
+        The two-leg mass must lie in what the tables give for a body-mass index of 14-60 at the
+        stature that ``length`` implies (either sex).
+        """
         lows, highs = [], []
         for sex in ("male", "female"):
             stature = self.length / _LEG_LENGTH_FRACTION[sex]
             lows.append(_PLAUSIBLE_BMI[0] * stature**2 * _TWO_LEG_MASS_FRACTION[sex])
             highs.append(_PLAUSIBLE_BMI[1] * stature**2 * _TWO_LEG_MASS_FRACTION[sex])
         low, high = min(lows), max(highs)
-        if not low <= self.mass <= high:
-            warnings.warn(
-                f"leg.mass = {self.mass:g} kg is outside {low:.1f}-{high:.1f} kg, the two-leg mass "
-                f"that the de Leva (1996) tables give for a body mass index of "
-                f"{_PLAUSIBLE_BMI[0]:g}-{_PLAUSIBLE_BMI[1]:g} at the stature implied by "
-                f"leg.length = {self.length:g} m; consider tractionlab.Patient for a "
-                "patient-specific leg",
-                AnthropometryWarning,
-                stacklevel=4,
-            )
+        if low <= self.mass <= high:
+            return None
+        return (
+            f"leg.mass = {self.mass:g} kg is outside {low:.1f}-{high:.1f} kg, the two-leg mass "
+            f"that the de Leva (1996) tables give for a body mass index of "
+            f"{_PLAUSIBLE_BMI[0]:g}-{_PLAUSIBLE_BMI[1]:g} at the stature implied by "
+            f"leg.length = {self.length:g} m; consider tractionlab.Patient for a patient-specific leg"
+        )
+
+    def _check_anthropometry(self) -> None:
+        message = self.anthropometry_warning()
+        if message is not None:
+            warnings.warn(message, AnthropometryWarning, stacklevel=4)
 
 
 @dataclass(frozen=True)
@@ -247,7 +255,8 @@ class Robot:
     leg : Leg
         The moving legs.
     brace : tuple of 3 floats, optional
-        Brace point ``B0`` in the holder frame at gamma = 0, m; default ``(0, leg.length, 0)``.
+        Brace point ``B0`` in the holder frame at gamma = 0, m, on the leg's axis ``(0, y, 0)``;
+        default None: ``(0, leg.length, 0)``, which follows the leg when it is replaced.
     gravity : float
         Gravitational acceleration, m/s^2 (> 0).
     tension_min, tension_max : float
@@ -277,11 +286,15 @@ class Robot:
         a1 = v.vector("robot.anchor_1", self.anchor_1, 3)
         a2 = v.vector("robot.anchor_2", self.anchor_2, 3)
         b0 = (0.0, self.leg.length, 0.0) if self.brace is None else v.vector("robot.brace", self.brace, 3)
+        if self.brace is not None:
+            object.__setattr__(self, "brace", b0)  # as given (None: follows the leg's length)
         for name, p in (("robot.anchor_1", a1), ("robot.anchor_2", a2), ("robot.brace", b0)):
             if p[2] != 0.0:
                 raise ValidationError(name, p, "a point in the holder's plane (z = 0): the model is planar")
-        if math.hypot(*b0) < 1e-3:
-            raise ValidationError("robot.brace", b0, "a brace point away from the hip (>= 1 mm)")
+        if b0[0] != 0.0 or b0[1] < 1e-3:
+            raise ValidationError(
+                "robot.brace", b0, "a brace on the leg's axis, (0, y, 0) with y >= 1 mm (the leg lies along +y)"
+            )
         gl = v.vector("robot.gamma_limits", self.gamma_limits, 2)
         v.ordered("robot.gamma_limits", *gl)
         if not (-math.pi / 2 < gl[0] and gl[1] < math.pi / 2):
@@ -296,7 +309,7 @@ class Robot:
         if not tmin < tmax:
             raise ValidationError("robot.tension_max", tmax, f"> tension_min = {tmin} N")
         for name, value in (
-            ("anchor_1", a1), ("anchor_2", a2), ("brace", b0), ("gravity", g),
+            ("anchor_1", a1), ("anchor_2", a2), ("gravity", g),
             ("tension_min", tmin), ("tension_max", tmax), ("gamma_limits", gl), ("alpha_limits", al),
         ):  # fmt: skip
             object.__setattr__(self, name, value)
@@ -552,7 +565,12 @@ class Robot:
         tol : float
             A singular value below ``tol`` (m) counts as rank loss.
         """
-        g = np.linspace(*self.gamma_limits, n) if gamma is None else np.atleast_1d(v.finite_array("gamma", gamma))
+        if gamma is None:
+            g = np.linspace(*self.gamma_limits, v.integer("n", n, minimum=1))
+        else:
+            g = np.atleast_1d(v.finite_array("gamma", gamma))
+            if g.ndim != 1 or g.size == 0:
+                raise ValidationError("gamma", g, "a non-empty 1-D array of side-bending angles")
         jac = self.jacobian(g)
         sv = np.linalg.norm(jac, axis=-1)
         arms = np.abs(jac)
@@ -790,9 +808,18 @@ class Robot:
             for key in ("brace", "gravity", "tension_min", "tension_max"):
                 if key in data:
                     kwargs[key] = data[key]
-            for key, target in (("gamma_limits_deg", "gamma_limits"), ("alpha_limits_deg", "alpha_limits")):
+            for key, target, lo, hi in (
+                ("gamma_limits_deg", "gamma_limits", -90.0, 90.0),
+                ("alpha_limits_deg", "alpha_limits", 0.0, 90.0),
+            ):
                 if key in data:
-                    kwargs[target] = tuple(deg(x) for x in v.vector(f"robot.{key}", data[key], 2))
+                    pair = v.vector(f"robot.{key}", data[key], 2)
+                    v.ordered(f"robot.{key}", *pair)
+                    inside = (lo < pair[0] if lo < 0 else lo <= pair[0]) and (pair[1] < hi if lo < 0 else pair[1] <= hi)
+                    if not inside:
+                        bounds = f"({lo:g}, {hi:g})" if lo < 0 else f"[{lo:g}, {hi:g}]"
+                        raise ValidationError(f"robot.{key}", pair, f"limits inside {bounds} deg")
+                    kwargs[target] = tuple(deg(x) for x in pair)
             return cls(**kwargs)
         except ValidationError as err:
             name = err.field.removeprefix("robot.")

@@ -28,6 +28,15 @@ from tractionlab.robot import Robot
 __all__ = ["CILCGains", "PIDGains", "Scenario", "default_scenario_text"]
 
 
+_DEFAULT_INITIAL_ERROR = (deg(0.5), deg(1.0))  # rad, rad/s
+_DEFAULT_NOISE = (deg(0.02), deg(0.2))  # rad, rad/s
+
+#: The paper scenario's disturbance T_d (``paper.toml``): friction and a smooth uncertainty.
+DEFAULT_DISTURBANCE = Disturbance(
+    viscous=0.5, coulomb=0.3, coulomb_velocity=0.05, bias=0.2, amplitude=0.5, frequency=0.15, phase=0.0
+)
+
+
 def default_scenario_text() -> str:
     """The text (with comments) of the paper's scenario file."""
     return resources.files("tractionlab").joinpath("data/paper.toml").read_text(encoding="utf-8")
@@ -113,7 +122,7 @@ class PIDGains:
     """
 
     kp: float = 360.0
-    ki: float = 600.0
+    ki: float = 4000.0
     kd: float = 144.0
     u_max: float = 100.0
 
@@ -161,9 +170,6 @@ class Scenario:
         Seed of every random draw.
     traction : dict or None
         A ``[traction]`` table (a traction profile), kept as given for the traction loop.
-    warnings : tuple of str
-        Warnings raised while the scenario was read (e.g. an implausibly light leg); they are
-        repeated in the report.
     """
 
     robot: Robot
@@ -175,15 +181,14 @@ class Scenario:
     substeps: int = 2
     amplitude: float = deg(15.0)
     period: float = 10.0
-    disturbance: Disturbance = field(default_factory=Disturbance)
-    initial_error: tuple[float, float] = (deg(0.5), deg(1.0))
-    noise: tuple[float, float] = (deg(0.02), deg(0.2))
+    disturbance: Disturbance = DEFAULT_DISTURBANCE
+    initial_error: tuple[float, float] = _DEFAULT_INITIAL_ERROR
+    noise: tuple[float, float] = _DEFAULT_NOISE
     cilc: CILCGains = field(default_factory=CILCGains)
     learning_gains: tuple[tuple[float, float], ...] = ((50.0, 25.0), (100.0, 70.0), (200.0, 140.0))
     pid: PIDGains = field(default_factory=PIDGains)
     seed: int = 2024
     traction: dict[str, Any] | None = None
-    warnings: tuple[str, ...] = field(default=(), compare=False)
 
     def __post_init__(self) -> None:
         if not isinstance(self.robot, Robot):
@@ -244,6 +249,12 @@ class Scenario:
             object.__setattr__(self, name, value)
 
     @property
+    def warnings(self) -> tuple[str, ...]:
+        """What is implausible in the scenario (e.g. a leg far from anthropometric values)."""
+        message = self.robot.leg.anthropometry_warning()
+        return () if message is None else (message,)
+
+    @property
     def traction_profile(self) -> Any:
         """The ``[traction]`` table as a :class:`tractionlab.TractionProfile`, or None."""
         if self.traction is None:
@@ -283,8 +294,8 @@ class Scenario:
 
         top = _Table(data, "")
         seed = top.get("seed", v.integer, 2024)
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always", AnthropometryWarning)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", AnthropometryWarning)  # Scenario.warnings carries it
             robot = Robot.from_dict(data.get("robot"), where="robot") if "robot" in data else None
         top.taken.add("robot")
         if robot is None:
@@ -307,22 +318,20 @@ class Scenario:
         ref.done()
         dist = top.table("disturbance", required=False)
         if dist is not None:
-            d = {k: dist.get(k, v.real, 0.0) for k in ("viscous", "coulomb", "bias", "amplitude", "frequency", "phase")}
-            d["coulomb_velocity"] = dist.get("coulomb_velocity", v.real, 0.05)
+            keys = ("viscous", "coulomb", "coulomb_velocity", "bias", "amplitude", "frequency", "phase")
+            d = {k: dist.get(k, v.real, getattr(DEFAULT_DISTURBANCE, k)) for k in keys}
             dist.done()
-            try:
-                kwargs["disturbance"] = Disturbance(**d)
-            except ValidationError as err:
-                raise ValidationError(err.field, err.value, err.expected) from None
+            kwargs["disturbance"] = Disturbance(**d)
         unc = top.table("uncertainty", required=False)
         if unc is not None:
+            ie, nz = _DEFAULT_INITIAL_ERROR, _DEFAULT_NOISE
             kwargs["initial_error"] = (
-                deg(unc.get("initial_error_deg", v.nonnegative, 0.0)),
-                deg(unc.get("initial_rate_error_deg_s", v.nonnegative, 0.0)),
+                deg(unc.get("initial_error_deg", v.nonnegative, to_deg(ie[0]))),
+                deg(unc.get("initial_rate_error_deg_s", v.nonnegative, to_deg(ie[1]))),
             )
             kwargs["noise"] = (
-                deg(unc.get("noise_deg", v.nonnegative, 0.0)),
-                deg(unc.get("noise_rate_deg_s", v.nonnegative, 0.0)),
+                deg(unc.get("noise_deg", v.nonnegative, to_deg(nz[0]))),
+                deg(unc.get("noise_rate_deg_s", v.nonnegative, to_deg(nz[1]))),
             )
             unc.done()
         cilc = top.table("cilc", required=False)
@@ -355,7 +364,7 @@ class Scenario:
                 raise ValidationError("traction", data["traction"], "a table describing a traction profile")
             kwargs["traction"] = dict(data["traction"])
         top.done()
-        return cls(**kwargs, warnings=tuple(str(w.message) for w in caught))
+        return cls(**kwargs)
 
     def to_dict(self) -> dict[str, Any]:
         """The scenario in the TOML layout (degrees where the file has degrees)."""

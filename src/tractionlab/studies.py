@@ -38,6 +38,7 @@ from tractionlab.systems import DiscreteSystem, Reference, RobotPlant, robot_sys
 from tractionlab.trials import run_trials
 
 __all__ = [
+    "PIDTuning",
     "Reproduction",
     "Simulation",
     "StudySetup",
@@ -205,6 +206,39 @@ def run_variants(
     return {name: runs[distinct[id(controllers[name])]] for name in names}, used
 
 
+#: Trials run with the learned feedforward frozen, to measure the floor (see :func:`learned_floor`).
+FLOOR_TRIALS = 5
+
+
+def learned_floor(setup_: StudySetup, controller: CILC, *, backend: Backend = "auto") -> VariantRun:
+    """The MSE floor the learning reaches: trials with the learned feedforward frozen.
+
+    ``controller`` runs the scenario's trials (learning), then :data:`FLOOR_TRIALS` more trials
+    follow with the same feedback and the feedforward of the last trial kept as it is (L = 0,
+    lam = 0), each with fresh initial-state error and noise (the draws continue the run's). What
+    these trials' MSE still varies by is what does not repeat, on the learned controller's own
+    scale: the band a converged MSE moves in.
+    """
+    s = setup_.scenario
+    kw = {"x0_bound": np.asarray(s.initial_error), "noise_bound": np.asarray(s.noise), "seed": s.seed}
+    frozen = CILC(L=0.0, lam=0.0, feedback=controller.feedback)
+    run = run_trials
+    if backend in ("auto", "fast"):
+        from tractionlab import fast
+
+        try:
+            learned = fast.run_trials_fast(setup_.plant, controller, setup_.reference, s.trials, **kw)
+            run = fast.run_trials_fast
+        except fast.NotCoveredError:
+            if backend == "fast":
+                raise
+            learned = run_trials(setup_.plant, controller, setup_.reference, s.trials, **kw)
+    else:
+        learned = run_trials(setup_.plant, controller, setup_.reference, s.trials, **kw)
+    held = run(setup_.plant, frozen, setup_.reference, FLOOR_TRIALS, memory=learned.memory, **kw)
+    return VariantRun(mse=held.tracking_mse, mse_measured=held.mse, max_error=held.max_error)
+
+
 def analysis(setup_: StudySetup, controller: CILC) -> ConvergenceReport:
     """The convergence analysis of the scenario's CILC on the Euler model, before any trial."""
     s = setup_.scenario
@@ -212,24 +246,51 @@ def analysis(setup_: StudySetup, controller: CILC) -> ConvergenceReport:
     return analyze_convergence(setup_.model, controller, setup_.reference, band=band, trials=s.trials, seed=s.seed)
 
 
-def tune_pid(
-    scenario: Scenario,
-    ki_grid: tuple[float, ...] = (0.0, 100.0, 200.0, 400.0, 600.0, 1000.0, 2000.0),
-    *,
-    backend: Backend = "auto",
-) -> tuple[float, dict[float, float]]:
-    """Pick the PID's integral gain by grid search on one trial's MSE of x1.
+#: The doubling grid of integral gains that :func:`tune_pid` searches, N m/(rad s).
+KI_GRID: tuple[float, ...] = (0.0, 250.0, 500.0, 1000.0, 2000.0, 4000.0, 8000.0, 16000.0, 32000.0)
 
-    kp and kd stay those of the scenario (the CILC feedback's low-frequency gains); returns the
-    best ki and the MSE of each candidate. This is how the default scenario's ki was chosen.
+
+@dataclass(frozen=True)
+class PIDTuning:
+    """The outcome of :func:`tune_pid`.
+
+    Attributes
+    ----------
+    ki : float
+        The chosen integral gain, N m/(rad s).
+    mse : dict
+        One trial's MSE of x1 for each candidate ki, rad^2.
+    stable : dict
+        Whether each candidate kept the tracking error below the reference amplitude.
     """
+
+    ki: float
+    mse: dict[float, float]
+    stable: dict[float, bool]
+
+
+def tune_pid(scenario: Scenario, ki_grid: tuple[float, ...] = KI_GRID, *, backend: Backend = "auto") -> PIDTuning:
+    """Pick the PID baseline's integral gain fairly: the best one-trial MSE of x1 with a margin.
+
+    kp and kd stay those of the scenario (the CILC feedback's low-frequency gains, L2 + L3). Over
+    a doubling grid, a candidate ki counts only if twice it is still stable (a gain margin of 2 in
+    ki: a tuning at the edge of instability is not one a clinic would run), where stable means the
+    trial's largest tracking error stays below the reference amplitude. Of those, the one with the
+    smallest one-trial MSE of x1 is chosen. This is how the default scenario's ki was chosen (a
+    test checks that it still is).
+    """
+    grid = tuple(sorted(float(k) for k in ki_grid))
     one = scenario.replace(trials=1)
     st = setup(one)
     p = scenario.pid
-    ctrls = {str(ki): CILC.feedback_only(PID.robot(p.kp, ki, p.kd, scenario.dt, u_max=p.u_max)) for ki in ki_grid}
+    ctrls = {ki: CILC.feedback_only(PID.robot(p.kp, ki, p.kd, scenario.dt, u_max=p.u_max)) for ki in grid}
     runs, _ = run_variants(st, ctrls, backend=backend, keep_errors=())
-    scores = {float(k): float(r.mse[0, 0]) for k, r in runs.items()}
-    return min(scores, key=scores.__getitem__), scores
+    mse = {ki: float(runs[ki].mse[0, 0]) for ki in grid}
+    stable = {ki: bool(np.isfinite(mse[ki]) and runs[ki].max_error[0, 0] < scenario.amplitude) for ki in grid}
+    valid = [ki for ki in grid if stable[ki] and ((2 * ki in stable and stable[2 * ki]) or ki == 0.0)]
+    if not valid:
+        raise ValidationError("ki_grid", ki_grid, "a grid with at least one stable gain whose double is stable too")
+    return PIDTuning(ki=min(valid, key=mse.__getitem__), mse=mse, stable=stable)
 
 
 @dataclass(frozen=True, eq=False)
@@ -264,11 +325,26 @@ class Reproduction:
 
 
 def _choices(s: Scenario) -> list[str]:
-    r, d = s.robot, s.disturbance
+    """The scenario's values where the paper is silent, each said as what it is."""
+    from tractionlab.robot import PAPER_ANCHOR_1, PAPER_ANCHOR_2
+
+    r, d, leg = s.robot, s.disturbance, s.robot.leg
+    anchors = f"Anchors A1 = {list(r.anchor_1)} m, A2 = {list(r.anchor_2)} m"
+    if (r.anchor_1, r.anchor_2) == (PAPER_ANCHOR_1, PAPER_ANCHOR_2):
+        anchors += " (the paper gives none; the defaults of the reading notes)"
+    rod = abs(leg.inertia - leg.mass * leg.length**2 / 3) < 1e-12 * leg.inertia and leg.com_distance == leg.length / 2
+    inertia = (
+        f"Leg: {leg.mass:g} kg, {leg.length:g} m, inertia I = {leg.inertia:.4g} kg m^2, centre of mass at "
+        f"{leg.com_distance:.4g} m" + (" (a slender rod; the paper gives m and L_L only)" if rod else "")
+    )
+    g, p = s.cilc, s.pid
+    pid = f"PID: kp {p.kp:g} N m/rad, ki {p.ki:g} N m/(rad s), kd {p.kd:g} N m s/rad, output limit {p.u_max:g} N m"
+    if (p.kp, p.kd) == (g.L2[0] + g.L3[0], g.L2[1] + g.L3[1]):
+        pid += " (kp, kd: the CILC feedback's L2 + L3"
+        pid += "; ki as tractionlab.studies.tune_pid picks it for the paper scenario)" if p.ki == 4000.0 else ")"
     return [
-        f"Anchors A1 = {list(r.anchor_1)} m, A2 = {list(r.anchor_2)} m (the paper gives none; NOTES.md defaults).",
-        f"Leg inertia I = {r.inertia:.4g} kg m^2 and centre of mass {r.leg.com_distance:.4g} m "
-        "(slender rod; the paper gives m and L_L only).",
+        anchors + ".",
+        inertia + ".",
         f"Extension during the trials alpha = {to_deg(s.alpha):g} deg.",
         f"Reference gamma_d = {to_deg(s.amplitude):g} deg sin(2 pi t / {s.period:g} s).",
         f"Disturbance T_d: viscous {d.viscous:g} N m s/rad, Coulomb {d.coulomb:g} N m (tanh, {d.coulomb_velocity:g} "
@@ -279,13 +355,18 @@ def _choices(s: Scenario) -> list[str]:
         f"Simulated plant: {s.plant}"
         + (f" with {s.substeps} substeps per sample" if s.plant == "rk4" else "")
         + "; the analysis uses the paper's Euler model (eq. 48).",
-        f"PID: kp {s.pid.kp:g} N m/rad, ki {s.pid.ki:g} N m/(rad s), kd {s.pid.kd:g} N m s/rad "
-        "(kp, kd: the CILC feedback's L2 + L3; ki by tractionlab.studies.tune_pid).",
+        pid + ".",
         "Study 2's first structure: 'feedback only' here is L = 0, lambda = 0, L3 = 0 (no learning); the paper's "
         "text read literally (L = 0, L3 = 0, lambda as before) is reported as its own variant (paper_L0).",
-        "MSE: of the tracking error y_d - x (true state, without the measurement noise).",
+        f"MSE: of the tracking error y_d - x (true state, without the measurement noise). The floor band of the "
+        f"'MSE falls' check: {FLOOR_TRIALS} more trials with the learned feedforward frozen.",
         "Cable torque sign: u = -J^T tau (cables only pull); the studies command the torque u directly.",
     ]
+
+
+def _json_number(x: float) -> float | None:
+    """JSON has no infinity or NaN: such a value is written as null."""
+    return float(x) if np.isfinite(x) else None
 
 
 def _results(s: Scenario, runs: dict[str, VariantRun], rep: ConvergenceReport, wall: float, backend: str) -> dict:
@@ -310,12 +391,12 @@ def _results(s: Scenario, runs: dict[str, VariantRun], rep: ConvergenceReport, w
         "scenario": s.to_dict(),
         "studies": studies,
         "convergence_analysis": {
-            "rho_max": rep.rho_max,
-            "rho_band_max": rep.rho_band_max,
+            "rho_max": _json_number(rep.rho_max),
+            "rho_band_max": _json_number(rep.rho_band_max),
             "condition_19": bool(rep.condition_19),
-            "spectral_radius": rep.spectral_radius,
-            "norm_2": rep.norm_2,
-            "max_transient_growth": rep.transient_growth,
+            "spectral_radius": _json_number(rep.spectral_radius),
+            "norm_2": _json_number(rep.norm_2),
+            "max_transient_growth": _json_number(rep.transient_growth),
             "verdict": rep.verdict,
             "code": rep.code,
         },
@@ -360,6 +441,7 @@ def reproduce(
     st = setup(s)
     ctrls = variants(s)
     runs, used = run_variants(st, ctrls, backend=backend)
+    floor = learned_floor(st, ctrls["cilc"], backend=used)
     bar.update()
     bar.set_postfix_str("convergence analysis")
     rep = analysis(st, ctrls["cilc"])
@@ -396,6 +478,11 @@ def reproduce(
     bar.set_postfix_str("report")
     wall = time.perf_counter() - t0
     results = _results(s, runs, rep, wall, used)
+    results["noise_floor"] = {
+        "trials": FLOOR_TRIALS,
+        "mse_x1": floor.mse[:, 0].tolist(),
+        "mse_x2": floor.mse[:, 1].tolist(),
+    }
     claims = check_claims(results)
     results["claims"] = [
         {"key": c.key, "statement": c.statement, "criterion": c.criterion, "verdict": c.verdict, "evidence": c.evidence}
