@@ -154,7 +154,7 @@ def _good() -> dict:
             "pid": {"cilc": series(falling), "pid": series(flat)},
         },
         "convergence_analysis": {"rho_max": 0.907},
-        "noise_floor": {"trials": 3, "mse_x1": [2e-6, 3e-6, 2.5e-6], "mse_x2": [2e-5, 3e-5, 2.5e-5]},
+        "noise_floor": {"mse_x1": [1e-6] * 6, "mse_x2": [1e-5] * 6},
     }  # fmt: skip
 
 
@@ -172,9 +172,10 @@ def test_claims_pass_on_supporting_data():
         # A tail that rises trial after trial above the floor band fails, however small each rise.
         ("mse_falls", lambda d: d["studies"]["convergence"]["cilc"].update(
             mse_x1=[1e-2, 1e-3, 1.04e-3, 1.08e-3, 1.12e-3, 1.16e-3])),
-        # A rise inside the floor band passes (next test); the same rise above a lower band fails.
-        ("mse_falls", lambda d: (d["studies"]["convergence"]["cilc"].update(mse_x1=RISE_IN_BAND),
-                                 d["noise_floor"].update(mse_x1=[1e-9, 2e-9]))),
+        # Once converged (within 1 % of the first excess), a rise out of that band fails.
+        ("mse_falls", lambda d: d["studies"]["convergence"]["cilc"].update(mse_x1=[*RISE_IN_BAND[:5], 4e-5])),
+        # The floor is what makes a trial converged: with a floor as high as the MSE, nothing is left to learn.
+        ("mse_falls", lambda d: d["noise_floor"].update(mse_x1=[2e-3] * 6)),
         ("pid_no_improvement", lambda d: d["studies"]["pid"]["pid"].update(mse_x1=[2e-3 * 1.5**i for i in range(6)])),
         ("full_cilc_smallest", lambda d: d["studies"]["structures"]["no_lambda"].update(mse_x1=[1e-6] * 6)),
         ("previous_error_first_trial",
@@ -192,7 +193,7 @@ def test_a_doctored_result_flips_its_claim(key, doctor):
     assert all(others.values()), others
 
 
-RISE_IN_BAND = [1e-3, 3e-4, 9e-5, 2.7e-5, 2.0e-6, 2.9e-6]  # the last rise stays below the band's 3e-6
+RISE_IN_BAND = [1e-3, 3e-4, 9e-5, 2.7e-5, 2.0e-6, 2.9e-6]  # the last rise stays within 1 % of the first excess
 
 
 def test_a_rise_inside_the_floor_band_passes():
@@ -211,16 +212,20 @@ def test_one_trial_cannot_test_a_trend():
     assert verdicts["rho_below_one"] == "PASS"
 
 
-def test_the_floor_band_is_measured_with_learning_frozen(reproduction, short):
+def test_the_floor_is_each_trial_rerun_with_learning_frozen(reproduction, short):
     result, _ = reproduction
     floor = result.results["noise_floor"]
-    assert floor["trials"] == len(floor["mse_x1"]) == len(floor["mse_x2"]) >= 2
-    # The frozen trials keep the learned feedforward: they sit near the last learning trial, far
-    # below the first (which had no feedforward at all).
-    last = result.results["studies"]["convergence"]["cilc"]["mse_x1"][-1]
-    first = result.results["studies"]["convergence"]["cilc"]["mse_x1"][0]
-    assert max(floor["mse_x1"]) < first / 3
-    assert min(floor["mse_x1"]) < 10 * last
+    mse = result.results["studies"]["convergence"]["cilc"]
+    assert len(floor["mse_x1"]) == len(floor["mse_x2"]) == short.trials
+    # Trial 1 of the learning run had no feedforward; rerun with the learned one it does far better.
+    assert floor["mse_x1"][0] < mse["mse_x1"][0] / 2
+
+
+def test_a_floor_of_the_wrong_length_is_an_error():
+    data = copy.deepcopy(_good())
+    data["noise_floor"]["mse_x1"] = [1e-6] * 5
+    with pytest.raises(KeyError, match="noise_floor"):
+        check_claims(data)
 
 
 # ---------------------------------------------------------------- simulate and the CLI

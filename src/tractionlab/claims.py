@@ -7,6 +7,7 @@ FAIL; no check has a tolerance chosen to make it pass. The criteria are stated w
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -68,9 +69,9 @@ def _untested(key: str, statement: str, criterion: str, why: str) -> Claim:
 def _mse_falls(results: Mapping[str, Any]) -> Claim:
     statement = "With the full CILC the tracking error and its MSE fall from trial to trial and converge (Figures 6-7)."
     criterion = (
-        "For x1 and x2, every trial either sets a new lowest MSE or lies inside the floor band: no higher than "
-        "the largest MSE of the trials run after the last one with the learned feedforward frozen (fresh "
-        "initial-state error and noise, which no learning can remove); and the last trial is below the first."
+        "For x1 and x2, the MSE above the floor (excess = MSE - noise_floor, the MSE of the same trial, same "
+        "initial-state error and noise, with the final learned feedforward frozen) falls in every trial until it "
+        "is below 1 % of the first trial's excess, and stays below that."
     )
     passed = True
     parts = []
@@ -82,13 +83,20 @@ def _mse_falls(results: Mapping[str, Any]) -> Claim:
             floor = [float(x) for x in results["noise_floor"][output]]
         except (KeyError, TypeError):
             raise KeyError(f"results.json has no noise_floor.{output}") from None
-        top = max(floor)
-        bad = [i + 1 for i in range(1, len(mse)) if not (mse[i] < min(mse[:i]) or mse[i] <= top)]
-        ratio = mse[0] / mse[-1] if mse[-1] > 0 else float("inf")
-        passed = passed and not bad and ratio > 1.0
-        text = f"{output[-2:]}: MSE per trial {_fmt(mse)}, first/last = {ratio:.3g}, floor band up to {top:.3g}"
+        if len(floor) != len(mse):
+            raise KeyError(f"results.json's noise_floor.{output} has {len(floor)} values for {len(mse)} trials")
+        excess = [m - f for m, f in zip(mse, floor, strict=True)]
+        small = 0.01 * excess[0]
+        bad = []
+        for i in range(1, len(excess)):
+            converged = abs(excess[i]) <= small
+            falling = excess[i] < excess[i - 1] and not any(abs(e) <= small for e in excess[:i])
+            if not (converged or falling):
+                bad.append(i + 1)
+        passed = passed and excess[0] > 0 and not bad
+        text = f"{output[-2:]}: MSE above the floor per trial {_fmt(excess)} (1 % of the first: {small:.2g})"
         if bad:
-            text += f", above the band without a new low at trial(s) {bad}"
+            text += f", neither falling nor converged at trial(s) {bad}"
         parts.append(text)
     return Claim("mse_falls", statement, criterion, passed, "; ".join(parts))
 
@@ -130,20 +138,27 @@ def _previous_error_first_trial(results: Mapping[str, Any]) -> Claim:
 def _pid_no_improvement(results: Mapping[str, Any]) -> Claim:
     statement = "PID performs the same in every trial: it does not improve from trial to trial (Figure 10)."
     criterion = (
-        "Every trial's MSE of x1 of PID within a factor 2 of its first trial's, up or down (a learning "
-        "controller falls by 10x or more in a trial or two; the random draws move PID's MSE by far less)."
+        "The least-squares trend of log(MSE of x1) of PID over the trials changes it by less than a factor 2 "
+        "from the first trial to the last, either way (a learning controller changes it by 10x or more; one "
+        "unlucky trial's initial error does not make a trend)."
     )
     pid = _series(results, "pid", "pid")
-    if len(pid) < 2:
-        return _untested("pid_no_improvement", statement, criterion, f"{len(pid)} trial: no trend to judge")
-    ratios = [x / pid[0] for x in pid] if pid[0] > 0 else [float("inf")]
-    passed = all(0.5 <= r <= 2.0 for r in ratios)
+    if len(pid) < 3:
+        return _untested("pid_no_improvement", statement, criterion, f"{len(pid)} trial(s): no trend to judge")
+    if min(pid) <= 0:
+        return Claim("pid_no_improvement", statement, criterion, False, f"PID MSE of x1 {_fmt(pid)}: not positive")
+    n = len(pid)
+    xs = list(range(n))
+    logs = [math.log(x) for x in pid]
+    xm, ym = sum(xs) / n, sum(logs) / n
+    slope = sum((x - xm) * (y - ym) for x, y in zip(xs, logs, strict=True)) / sum((x - xm) ** 2 for x in xs)
+    change = math.exp(slope * (n - 1))
     return Claim(
         "pid_no_improvement",
         statement,
         criterion,
-        passed,
-        f"PID MSE of x1 per trial {_fmt(pid)}; trial / first from {min(ratios):.3g} to {max(ratios):.3g}",
+        0.5 < change < 2.0,
+        f"PID MSE of x1 per trial {_fmt(pid)}; trend first to last x{change:.3g}",
     )
 
 

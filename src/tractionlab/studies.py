@@ -17,7 +17,7 @@ import json
 import time
 import warnings
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -206,18 +206,14 @@ def run_variants(
     return {name: runs[distinct[id(controllers[name])]] for name in names}, used
 
 
-#: Trials run with the learned feedforward frozen, to measure the floor (see :func:`learned_floor`).
-FLOOR_TRIALS = 5
-
-
 def learned_floor(setup_: StudySetup, controller: CILC, *, backend: Backend = "auto") -> VariantRun:
-    """The MSE floor the learning reaches: trials with the learned feedforward frozen.
+    """The MSE floor of each trial: the final learned feedforward, frozen, with that trial's draws.
 
-    ``controller`` runs the scenario's trials (learning), then :data:`FLOOR_TRIALS` more trials
-    follow with the same feedback and the feedforward of the last trial kept as it is (L = 0,
-    lam = 0), each with fresh initial-state error and noise (the draws continue the run's). What
-    these trials' MSE still varies by is what does not repeat, on the learned controller's own
-    scale: the band a converged MSE moves in.
+    ``controller`` runs the scenario's trials (learning); then the same trials are run again, with
+    the same initial-state errors and noise, by the same feedback and the feedforward learned
+    after the last trial kept as it is (L = 0, lam = 0). Trial ``i`` of this second run is what
+    trial ``i`` would have been had learning already converged: the part of its MSE that no
+    learning removes, because it does not repeat.
     """
     s = setup_.scenario
     kw = {"x0_bound": np.asarray(s.initial_error), "noise_bound": np.asarray(s.noise), "seed": s.seed}
@@ -235,7 +231,8 @@ def learned_floor(setup_: StudySetup, controller: CILC, *, backend: Backend = "a
             learned = run_trials(setup_.plant, controller, setup_.reference, s.trials, **kw)
     else:
         learned = run_trials(setup_.plant, controller, setup_.reference, s.trials, **kw)
-    held = run(setup_.plant, frozen, setup_.reference, FLOOR_TRIALS, memory=learned.memory, **kw)
+    memory = replace(learned.memory, trial=0)  # the draws of trials 1, 2, ... again
+    held = run(setup_.plant, frozen, setup_.reference, s.trials, memory=memory, **kw)
     return VariantRun(mse=held.tracking_mse, mse_measured=held.mse, max_error=held.max_error)
 
 
@@ -358,8 +355,8 @@ def _choices(s: Scenario) -> list[str]:
         pid + ".",
         "Study 2's first structure: 'feedback only' here is L = 0, lambda = 0, L3 = 0 (no learning); the paper's "
         "text read literally (L = 0, L3 = 0, lambda as before) is reported as its own variant (paper_L0).",
-        f"MSE: of the tracking error y_d - x (true state, without the measurement noise). The floor band of the "
-        f"'MSE falls' check: {FLOOR_TRIALS} more trials with the learned feedforward frozen.",
+        "MSE: of the tracking error y_d - x (true state, without the measurement noise). The floor of each trial "
+        "(noise_floor): the same trial rerun with the final learned feedforward frozen.",
         "Cable torque sign: u = -J^T tau (cables only pull); the studies command the torque u directly.",
     ]
 
@@ -479,7 +476,6 @@ def reproduce(
     wall = time.perf_counter() - t0
     results = _results(s, runs, rep, wall, used)
     results["noise_floor"] = {
-        "trials": FLOOR_TRIALS,
         "mse_x1": floor.mse[:, 0].tolist(),
         "mse_x2": floor.mse[:, 1].tolist(),
     }
