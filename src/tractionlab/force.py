@@ -617,11 +617,14 @@ def simulate_traction(
     )
 
 
-def simulate_scenario_traction(scenario: Any, profile: Any = None, **overrides: Any) -> TractionRun:
+def simulate_scenario_traction(
+    scenario: Any, profile: Any = None, *, controller: Any = None, **overrides: Any
+) -> TractionRun:
     """:func:`simulate_traction` with everything taken from a :class:`tractionlab.Scenario`.
 
     The robot, extension, disturbance, reference (``amplitude sin(2 pi t / period)``), the
-    paper's CILC with the scenario's gains, trials, bounds, integrator and seed; the profile is
+    paper's CILC with the scenario's gains (or ``controller``, e.g. one of
+    :func:`tractionlab.studies.variants`), trials, bounds, integrator and seed; the profile is
     ``profile`` or the scenario's ``[traction]`` table. ``overrides`` go to
     :func:`simulate_traction` (``force_controller=``, ``actuators=``, ``true_robot=``, ...).
 
@@ -630,8 +633,7 @@ def simulate_scenario_traction(scenario: Any, profile: Any = None, **overrides: 
     ValidationError
         ``traction`` when neither a profile nor a ``[traction]`` table is given.
     """
-    from tractionlab.ilc import CILC
-    from tractionlab.systems import sine_reference
+    from tractionlab.studies import setup, variants
     from tractionlab.traction import TractionProfile
 
     if profile is None:
@@ -641,9 +643,9 @@ def simulate_scenario_traction(scenario: Any, profile: Any = None, **overrides: 
     if not isinstance(profile, TractionProfile):
         raise ValidationError("traction", profile, "a traction profile (tractionlab.ConstantTraction, ...)")
     sc = scenario
-    g = sc.cilc
-    controller = CILC.paper(sc.dt, L=g.L, lam=g.lam, L2=g.L2, L3=g.L3, rate=g.rise)
-    reference = sine_reference(sc.amplitude, sc.period, sc.dt, sc.n_steps)
+    if controller is None:
+        controller = variants(sc)["cilc"]
+    reference = setup(sc).reference
     kwargs: dict[str, Any] = {
         "disturbance": sc.disturbance,
         "x0_bound": sc.initial_error,

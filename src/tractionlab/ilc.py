@@ -56,7 +56,6 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -65,6 +64,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from tractionlab import _validation as v
+from tractionlab._files import write_npz_atomic
 from tractionlab._validation import ValidationError
 
 __all__ = [
@@ -328,29 +328,22 @@ class LearningMemory:
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write the memory to an ``.npz`` file atomically (temporary file and rename)."""
         p = Path(path)
-        p.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                np.savez(
-                    fh,
-                    format=np.array(_MEMORY_FORMAT),
-                    u_f=self.u_f,
-                    e_prev=self.e_prev,
-                    u_b_prev=self.u_b_prev,
-                    trial=np.array(self.trial),
-                    best_u_f=self.best_u_f,
-                    best_score=self.best_score,
-                    last_score=self.last_score,
-                    growth=self.growth,
-                    stopped=self.stopped,
-                )
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, p)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        write_npz_atomic(
+            p,
+            {
+                "format": np.array(_MEMORY_FORMAT),
+                "u_f": self.u_f,
+                "e_prev": self.e_prev,
+                "u_b_prev": self.u_b_prev,
+                "trial": np.array(self.trial),
+                "best_u_f": self.best_u_f,
+                "best_score": self.best_score,
+                "last_score": self.last_score,
+                "growth": self.growth,
+                "stopped": self.stopped,
+            },
+            compressed=False,
+        )
         return p
 
     @classmethod

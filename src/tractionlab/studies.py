@@ -553,13 +553,9 @@ def simulate(scenario: Scenario, out: str | Path = "results/simulation", *, cont
         summary["mse_measured_x2"] = run.mse[:, 1].tolist()
         arrays = {"t": run.t, "x": run.x, "y": run.y, "u": run.u, "u_f": run.u_f, "u_b": run.u_b}
     else:
-        from tractionlab.force import simulate_traction
+        from tractionlab.force import simulate_scenario_traction
 
-        run = simulate_traction(
-            scenario.robot, scenario.alpha, profile, ctrl, st.reference, scenario.trials,
-            disturbance=scenario.disturbance, method=scenario.plant, substeps=scenario.substeps,
-            seed=scenario.seed, **kw,
-        )  # fmt: skip
+        run = simulate_scenario_traction(scenario, profile, controller=ctrl)
         tracking = run.tracking_errors
         mse = run.tracking_mse
         summary["mse_x1"] = mse[:, 0].tolist()

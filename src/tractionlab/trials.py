@@ -94,7 +94,7 @@ def _bound(name: str, value: Any, size: int) -> np.ndarray:
     arr = v.finite_array(name, value)
     if arr.ndim > 1 or (arr.ndim == 1 and arr.shape[0] != size) or np.any(arr < 0):
         raise ValidationError(name, arr, f"a bound >= 0, a scalar or one per component ({size},)")
-    return np.broadcast_to(arr, (size,)).copy()
+    return np.broadcast_to(arr, (size,)) + 0.0  # a copy, with -0.0 made 0.0 (uniform(-0.0, 0.0) is refused)
 
 
 @dataclass(frozen=True, eq=False)
