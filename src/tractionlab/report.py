@@ -96,7 +96,7 @@ def render_report(
         ("max_transient_growth", "largest transient growth over the trials, max_j ||T^j||"),
     ):
         if key in ca and ca[key] is not None:
-            lines.append(f"- {text}: {ca[key]:.4g}")
+            lines.append(f"- {text}: {ca[key]:.6g}")
     if ca.get("verdict"):
         lines.append(f"- verdict: **{ca['verdict']}**")
     if ca.get("notes"):
