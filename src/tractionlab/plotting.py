@@ -34,7 +34,9 @@ def save_figure(fig: plt.Figure, stem: Path) -> list[Path]:
     stem = Path(stem)
     stem.parent.mkdir(parents=True, exist_ok=True)
     paths = [stem.with_suffix(".png"), stem.with_suffix(".svg")]
-    fig.savefig(paths[0], dpi=130, bbox_inches="tight")
+    # Agg renders a long line (6000 samples a trial) several times faster in chunks.
+    with matplotlib.rc_context({"agg.path.chunksize": 1000}):
+        fig.savefig(paths[0], dpi=130, bbox_inches="tight")
     fig.savefig(paths[1], bbox_inches="tight")
     plt.close(fig)
     return paths
@@ -66,6 +68,11 @@ def plot_model(robot: Robot, stem: Path, alpha: float = 0.0) -> list[Path]:
 
 
 # ---------------------------------------------------------------- the paper's figures (studies)
+def _squared(unit: str) -> str:
+    """``rad`` -> ``rad^2``, ``rad/s`` -> ``(rad/s)^2`` (for an axis label)."""
+    return f"({unit})$^2$" if "/" in unit else f"{unit}$^2$"
+
+
 def plot_tracking(
     t: np.ndarray, errors: np.ndarray, mse: np.ndarray, *, output: str, unit: str, title: str, stem: Path
 ) -> list[Path]:
@@ -76,29 +83,30 @@ def plot_tracking(
     t : (n,) array, s.  errors : (trials, n) array, in the output's unit.  mse : (trials,) array.
     """
     trials = errors.shape[0]
-    fig, (ax_e, ax_m) = plt.subplots(1, 2, figsize=(12, 3.8), constrained_layout=True, width_ratios=[2.2, 1])
+    fig, (ax_e, ax_m) = plt.subplots(1, 2, figsize=(12, 3.8), width_ratios=[2.2, 1])
+    fig.subplots_adjust(wspace=0.25)
     colours = plt.cm.viridis(np.linspace(0.0, 0.9, trials))
     for i in range(trials):
         ax_e.plot(t, errors[i], color=colours[i], lw=0.8, label=f"trial {i + 1}" if i in (0, trials - 1) else None)
     ax_e.set(xlabel="time [s]", ylabel=f"tracking error of {output} [{unit}]", title=title)
     ax_e.legend(loc="upper right")
     ax_m.semilogy(np.arange(1, trials + 1), mse, "o-", color="k")
-    ax_m.set(xlabel="trial", ylabel=f"MSE of {output} [{unit}$^2$]", title="MSE per trial")
+    ax_m.set(xlabel="trial", ylabel=f"MSE of {output} [{_squared(unit)}]", title="MSE per trial")
     ax_m.set_xticks(np.arange(1, trials + 1))
     for ax in (ax_e, ax_m):
-        ax.grid(True, which="both", alpha=0.3)
+        ax.grid(True, alpha=0.3)
     return save_figure(fig, stem)
 
 
 def plot_mse_variants(variants: dict[str, np.ndarray], *, output: str, unit: str, title: str, stem: Path) -> list[Path]:
     """Figures 8-10: MSE per trial of several controllers (label -> (trials,) array)."""
-    fig, ax = plt.subplots(figsize=(6.4, 4.2), constrained_layout=True)
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
     markers = "osd^v<>"
     for j, (label, mse) in enumerate(variants.items()):
         ax.semilogy(np.arange(1, len(mse) + 1), mse, marker=markers[j % len(markers)], label=label)
-    ax.set(xlabel="trial", ylabel=f"MSE of {output} [{unit}$^2$]", title=title)
+    ax.set(xlabel="trial", ylabel=f"MSE of {output} [{_squared(unit)}]", title=title)
     ax.set_xticks(np.arange(1, max(len(m) for m in variants.values()) + 1))
-    ax.grid(True, which="both", alpha=0.3)
+    ax.grid(True, alpha=0.3)
     ax.legend()
     return save_figure(fig, stem)
 
