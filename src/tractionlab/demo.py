@@ -13,6 +13,11 @@ from tractionlab.robot import AnthropometryWarning, Robot
 __all__ = ["model_demo"]
 
 
+def _no_negative_zero(x: float, digits: int) -> float:
+    """``x``, or 0.0 where it would print as ``-0.000``."""
+    return 0.0 if abs(x) < 0.5 * 10.0**-digits else float(x)
+
+
 def model_demo(out: Path, robot: Robot | None = None, alpha: float = np.deg2rad(30.0)) -> str:
     """Tabulate and plot cable lengths, moment arms and gravity torque; returns the table."""
     from tractionlab.plotting import plot_model
@@ -32,7 +37,7 @@ def model_demo(out: Path, robot: Robot | None = None, alpha: float = np.deg2rad(
     for k in range(gamma.size):
         rows.append(
             f"{to_deg(gamma[k]):11.1f} {lengths[k, 0]:8.4f} {lengths[k, 1]:8.4f} "
-            f"{arms[k, 0]:9.4f} {arms[k, 1]:9.4f} {grav[k]:24.3f}"
+            f"{arms[k, 0]:9.4f} {arms[k, 1]:9.4f} {_no_negative_zero(grav[k], 3):24.3f}"
         )
     report = robot.singularity_report()
     rows.append(

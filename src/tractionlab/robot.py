@@ -152,7 +152,9 @@ class ForwardKinematics:
         Least-squares side-bending angle from both lengths, rad, shape ``S``.
     gamma_per_cable : numpy.ndarray
         The angle each cable alone gives (root inside the range of motion), ``S + (2,)``;
-        NaN where that cable's length fits no pose.
+        NaN where that cable's length fits no pose. Where both roots of a cable lie in the
+        range (an anchor near the leg's axis), the one nearer mid-range is given: use
+        ``gamma``, which both lengths decide.
     residual : numpy.ndarray
         Measured minus modelled length of each cable at ``gamma``, m, ``S + (2,)``. A residual
         of millimetres means a slack or stretched cable, or a sensor fault.
