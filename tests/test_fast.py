@@ -305,3 +305,24 @@ def test_not_covered_configurations_raise():
         fast.run_batch([plant, euler], ctrl, ref, 1)
     with pytest.raises(ValidationError, match="controllers"):
         fast.run_batch([plant, plant, plant], [ctrl, ctrl], ref, 1)
+
+
+@pytest.mark.filterwarnings("ignore::tractionlab.AnthropometryWarning")
+def test_resume_without_a_guard_ignores_a_stopped_flag():
+    """A memory saved by a guarded run (stopped) resumed by a controller without a guard: the
+    reference keeps learning and flags nothing; so must the fast core."""
+    import dataclasses
+
+    from tractionlab import CILC, LegPlant, Robot, RobotPlant, run_trials, sine_reference
+    from tractionlab.fast import run_trials_fast
+
+    plant = RobotPlant(LegPlant(Robot.paper(), alpha=0.5), method="euler")
+    ref = sine_reference(n_steps=400)
+    ctrl = CILC.paper()
+    first = run_trials(plant, ctrl, ref, 1, seed=3)
+    memory = dataclasses.replace(first.memory, stopped=np.array(True))
+    slow = run_trials(plant, ctrl, ref, 2, seed=3, memory=memory)
+    quick = run_trials_fast(plant, ctrl, ref, 2, seed=3, memory=memory)
+    np.testing.assert_array_equal(quick.learning_stopped, slow.learning_stopped)
+    np.testing.assert_allclose(quick.x, slow.x, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(quick.memory.u_f, slow.memory.u_f, rtol=0, atol=1e-12)

@@ -1118,6 +1118,8 @@ def _simulate(
         last_score = _c(np.reshape(memory.last_score, (1,)))
         growth = _c(np.reshape(memory.growth, (1,)), np.int64)
         stopped = _c(np.reshape(memory.stopped, (1,)), np.bool_)
+        if runs.guard[0, 0] == 0.0:  # no guard: like run_trials, a loaded "stopped" flag means nothing
+            stopped[:] = False
     if keep_full:
         xs = np.empty((B, trials, n + 1, 2))
         us, ufs, ubs = (np.empty((B, trials, n)) for _ in range(3))
