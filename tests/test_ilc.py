@@ -265,3 +265,18 @@ def test_a_user_feedback_with_only_the_protocol_methods_works() -> None:
     np.testing.assert_allclose(ub[:, 0], 2.0 * e[:10, 0])
     nxt = c.learn(mem, e, ub)
     np.testing.assert_allclose(nxt.u_f[:, 0], e[1:, 0] + 0.5 * ub[:, 0])
+
+
+def test_a_damaged_memory_file_is_a_clear_error(tmp_path):
+    from tractionlab.ilc import LearningMemory
+
+    path = LearningMemory.zeros(10, 2, 1).save(tmp_path / "memory.npz")
+    data = path.read_bytes()
+    (tmp_path / "cut.npz").write_bytes(data[: len(data) // 2])  # a copy interrupted half way
+    with pytest.raises(tl.ValidationError, match="readable"):
+        LearningMemory.load(tmp_path / "cut.npz")
+    arrays = dict(np.load(path))
+    arrays["format"] = np.array([1, 2])
+    np.savez(tmp_path / "odd.npz", **arrays)
+    with pytest.raises(tl.ValidationError, match="whole number"):
+        LearningMemory.load(tmp_path / "odd.npz")

@@ -48,9 +48,11 @@ Two analyses, both of the *model* (a :class:`tractionlab.DiscreteSystem`), not o
 Verdicts (plain language, :attr:`ConvergenceReport.verdict`):
 
 * ``"converges monotonically"`` -- spectral radius < 1 and ``||T_u||_2 <= 1``: the feedforward
-  error never grows from one trial to the next (in the 2-norm).
-* ``"converges but may first grow by a factor F"`` -- spectral radius < 1, ``||T_u||_2 > 1``:
-  ``F = max_j ||T_u^j||_2`` over the trials analysed.
+  error never grows from one trial to the next (in the 2-norm). This is a statement about
+  ``u_f``; the tracking error ``T_e`` (error space, NOTES.md) can still rise in some trial.
+* ``"converges but may first grow by a factor F or more"`` -- spectral radius < 1,
+  ``||T_u||_2 > 1``: ``F = max_j ||T_u^j||_2`` over the trials analysed, computed exactly on
+  windows, hence a lower bound of the whole trial's growth (which is at most ``||T_u||_2^J``).
 * ``"does not converge"`` -- spectral radius >= 1.
 """
 
@@ -477,13 +479,18 @@ def analyze_convergence(
             verdict += "; rho < 1 but the map is not contracting"
     elif norm2 <= 1.0 + 1e-12:
         code = "monotonic"
-        verdict = f"converges monotonically: spectral radius {spectral:.4g}, ||T||_2 = {norm2:.6g} <= 1 ({eq19})"
+        verdict = (
+            f"converges monotonically in the feedforward: spectral radius {spectral:.4g}, ||T_u||_2 = {norm2:.6g} "
+            f"<= 1, so the feedforward's distance to its limit never grows from trial to trial (the tracking "
+            f"error is a filtered image of it and need not fall in every trial) ({eq19})"
+        )
     else:
         code = "transient"
         factor = f"{transient:.4g}" if np.isfinite(transient) else "of more than 1e15"
         verdict = (
-            f"converges but may first grow by a factor {factor} (over {trials} trials, in windows of "
-            f"{secs:g} s): spectral radius {spectral:.4g} < 1 but ||T||_2 = {norm2:.6g} > 1 ({eq19})"
+            f"converges but may first grow by a factor {factor} or more (a lower bound, exact on windows of "
+            f"{secs:g} s over {trials} trials; at most ||T||_2^{trials}): spectral radius {spectral:.4g} < 1 but "
+            f"||T||_2 = {norm2:.6g} > 1 ({eq19})"
         )
     if code != "diverges" and spectral > 0.999:
         verdict += f"; slowly where the gain is small (the slowest sample contracts by only {spectral:.5g} per trial)"

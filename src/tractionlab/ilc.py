@@ -56,6 +56,7 @@ from __future__ import annotations
 
 import math
 import os
+import zipfile
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -357,6 +358,9 @@ class LearningMemory:
                         "last_score", "growth", "stopped"}  # fmt: skip
                 if not need <= keys:
                     raise ValidationError("file", str(p), f"a LearningMemory file with keys {sorted(need)}")
+                for key in ("format", "trial"):
+                    if data[key].shape != () or data[key].dtype.kind not in "iu":
+                        raise ValidationError("file", str(p), f"a LearningMemory file whose {key} is a whole number")
                 if int(data["format"]) != _MEMORY_FORMAT:
                     raise ValidationError("file", str(p), f"a LearningMemory file of format {_MEMORY_FORMAT}")
                 return cls(
@@ -372,7 +376,7 @@ class LearningMemory:
                 )
         except FileNotFoundError:
             raise ValidationError("file", str(p), "an existing .npz file") from None
-        except (OSError, ValueError) as err:
+        except (OSError, ValueError, TypeError, KeyError, zipfile.BadZipFile) as err:
             if isinstance(err, ValidationError):
                 raise
             raise ValidationError("file", str(p), f"a readable .npz LearningMemory file ({err})") from None
