@@ -280,3 +280,18 @@ def test_a_damaged_memory_file_is_a_clear_error(tmp_path):
     np.savez(tmp_path / "odd.npz", **arrays)
     with pytest.raises(tl.ValidationError, match="whole number"):
         LearningMemory.load(tmp_path / "odd.npz")
+
+
+@pytest.mark.parametrize(
+    ("make", "field"),
+    [
+        (lambda: tl.PID(kp=[[1.0, 0.0]], ki=[[0.0, 0.0]], kd=[[0.0, 0.0]], dt=0.005, u_max=[1, 2, 3]), "pid.u_max"),
+        (lambda: tl.RampGain([[1.0, 1.0]], rate="fast"), "gain.rate"),
+        (lambda: tl.LearningGuard(weights=1.0), "guard.weights"),
+        (lambda: tl.sine_reference(phase="late"), "phase"),
+    ],
+)
+def test_more_bad_inputs_name_their_field(make, field):
+    with pytest.raises(tl.ValidationError) as info:
+        make()
+    assert info.value.field == field

@@ -261,6 +261,7 @@ def test_negative_tension_refused(robot):
         (lambda: Robot.paper(anchor_2=(0.0, 0.9, 0.0)), "robot.anchor_2"),  # on the brace
         (lambda: Robot.paper(anchor_2=(0.9 * math.sin(0.1), 0.9 * math.cos(0.1), 0.0)), "robot.anchor_2"),
         (lambda: Robot.paper(anchor_1=(-0.6, 1.3, 0.2)), "robot.anchor_1"),
+        (lambda: Robot.paper(anchor_1=(0.6, 1.3, 0.0)), "robot.anchor_2"),  # both anchors in one place
         (lambda: Robot.paper(anchor_1=(-0.6, 1.3)), "robot.anchor_1"),
         (lambda: Robot.paper(anchor_1=(-0.6, float("nan"), 0.0)), "robot.anchor_1[1]"),
         (lambda: Robot.paper(gamma_limits=(0.2, -0.2)), "robot.gamma_limits"),

@@ -62,7 +62,7 @@ def nominal(k: int, gamma: float = GAMMA0, traction: float = F0) -> tuple[Measur
 def running_state(n: int = 5):
     """A supervisor that has run n nominal samples holding F0."""
     tau = hold_tensions(GAMMA0, F0)
-    state = replace(SUP.init_state(), last_traction=float(ROBOT.traction_force(tau, GAMMA0)))
+    state = SUP.init_state(traction=float(ROBOT.traction_force(tau, GAMMA0)))
     for k in range(n):
         out = SUP.step(state, k * DT, *nominal(k))
         assert out.mode == "run" and not out.events
@@ -123,7 +123,7 @@ def _fault_sample(name: str):
         state = replace(state, last_gamma_dot=deg(20.5))
         m = _m(K, gamma_dot=deg(21.0))
     if name == "traction commanded":
-        state = replace(state, last_traction=199.5)
+        state = replace(state, last_traction=199.5, traction_reference=199.5)
         tau = hold_tensions(GAMMA0, 201.0)
         c = Command((float(tau[0]), float(tau[1])), GAMMA0)
     if name == "traction_rate":

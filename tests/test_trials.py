@@ -208,3 +208,22 @@ def test_model_mismatch_plant_heavier_than_the_model_still_converges() -> None:
         run_trials(plant, object(), ref, 1)  # type: ignore[arg-type]
     with pytest.raises(tl.ValidationError, match="system"):
         run_trials(object(), CILC.paper(DT), ref, 1)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("bounds", [[[np.nan, np.nan], [-1.0, 1.0]], "ab", [[1.0, -1.0], [0.0, 1.0]], [0.0, 1.0]])
+def test_bad_state_bounds_are_refused_by_both_cores(bounds):
+    from tractionlab.fast import run_trials_fast
+
+    plant = tl.robot_system(alpha=0.3)
+    ref = tl.sine_reference(n_steps=20)
+    with pytest.raises(tl.ValidationError, match="state_bounds"):
+        tl.run_trials(plant, tl.CILC.paper(), ref, 1, state_bounds=bounds)
+    rplant = tl.RobotPlant(tl.LegPlant(plant_robot(), alpha=0.3), method="euler")
+    with pytest.raises(tl.ValidationError, match="state_bounds"):
+        run_trials_fast(rplant, tl.CILC.paper(), ref, 1, state_bounds=bounds)
+
+
+def plant_robot():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", tl.AnthropometryWarning)
+        return tl.Robot.paper()

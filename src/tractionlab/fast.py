@@ -967,14 +967,10 @@ def _additive(disturbance: Any, n: int) -> np.ndarray | None:
 
 
 def _state_bounds(state_bounds: Any) -> np.ndarray | None:
-    """``(2, 2)`` low and high per state, as :func:`tractionlab.run_trials` reads them (inf allowed)."""
-    if state_bounds is None:
-        return None
-    arr = np.nan_to_num(np.asarray(state_bounds, dtype=float), posinf=1e308, neginf=-1e308)
-    bounds = v.finite_array("state_bounds", arr)
-    if bounds.shape != (2, 2) or np.any(bounds[:, 0] > bounds[:, 1]):
-        raise ValidationError("state_bounds", state_bounds, "(2, 2) bounds (low <= high) per state")
-    return bounds
+    """``(2, 2)`` low and high per state, read as :func:`tractionlab.run_trials` reads them."""
+    from tractionlab.trials import state_bounds_array
+
+    return state_bounds_array(state_bounds, 2)
 
 
 def _check_reference(reference: Any, spec: _PlantSpec) -> None:
@@ -1334,7 +1330,7 @@ class BatchResult:
 def _as_list(name: str, value: Any, kind: type | tuple[type, ...]) -> list[Any]:
     if isinstance(value, kind):
         return [value]
-    if isinstance(value, str | bytes) or not isinstance(value, Sequence):
+    if isinstance(value, str | bytes) or not isinstance(value, Sequence | np.ndarray):
         raise ValidationError(name, value, "one object or a sequence of them (one per run)")
     if len(value) == 0:
         raise ValidationError(name, value, "at least one")

@@ -115,7 +115,10 @@ class RampGain:
         val = v.finite_array("gain.value", self.value)
         val.flags.writeable = False
         object.__setattr__(self, "value", val)
-        rate = float(self.rate) if not isinstance(self.rate, bool) else math.nan
+        try:
+            rate = float(self.rate) if not isinstance(self.rate, bool) else math.nan
+        except (TypeError, ValueError):
+            rate = math.nan
         if not (rate >= 0.0):
             raise ValidationError("gain.rate", self.rate, "a rate >= 0 (1/s), or inf for no ramp")
         object.__setattr__(self, "rate", rate)
@@ -406,6 +409,8 @@ class LearningGuard:
     def __post_init__(self) -> None:
         object.__setattr__(self, "patience", v.integer("guard.patience", self.patience, minimum=1))
         if self.weights is not None:
+            if isinstance(self.weights, str | bytes) or not hasattr(self.weights, "__len__"):
+                raise ValidationError("guard.weights", self.weights, "a sequence of weights, one per output")
             w = tuple(v.nonnegative(f"guard.weights[{i}]", x) for i, x in enumerate(self.weights))
             if not any(w):
                 raise ValidationError("guard.weights", self.weights, "at least one weight > 0")
@@ -611,7 +616,10 @@ class PID:
     dt : float
         Sample time, s.
     u_max : float or array_like
-        Actuator limit per input (> 0; inf for none).
+        Limit of the PID's own output ``u_b`` per input (> 0; inf for none), with anti-windup.
+        Inside a :class:`CILC` the input is ``u_f + u_b``: the learned feedforward is not limited
+        by it (the torque the cable tensions allow is enforced downstream, by the tension
+        distribution and the safety supervisor).
     """
 
     kp: Any
@@ -626,7 +634,12 @@ class PID:
         object.__setattr__(self, "ki", _matrix("pid.ki", self.ki, kp.shape))
         object.__setattr__(self, "kd", _matrix("pid.kd", self.kd, kp.shape))
         object.__setattr__(self, "dt", v.positive("pid.dt", self.dt))
-        umax = np.broadcast_to(np.asarray(self.u_max, dtype=float), (kp.shape[0],)).copy()
+        try:
+            umax = np.broadcast_to(np.asarray(self.u_max, dtype=float), (kp.shape[0],)).copy()
+        except (TypeError, ValueError):
+            raise ValidationError(
+                "pid.u_max", self.u_max, f"a limit > 0, a scalar or one per input ({kp.shape[0]})"
+            ) from None
         if np.any(np.isnan(umax)) or np.any(umax <= 0):
             raise ValidationError("pid.u_max", self.u_max, "a limit > 0 per input (inf for none)")
         umax.flags.writeable = False

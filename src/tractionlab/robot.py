@@ -321,6 +321,8 @@ class Robot:
         b0_arr.flags.writeable = False
         object.__setattr__(self, "_anchors", anchors)
         object.__setattr__(self, "_b0", b0_arr)
+        if math.dist(a1, a2) < 1e-3:
+            raise ValidationError("robot.anchor_2", a2, f"an anchor apart from anchor_1 = {a1} (>= 1 mm)")
         for i, name in enumerate(("robot.anchor_1", "robot.anchor_2")):
             if math.hypot(*anchors[i]) < 1e-3:
                 raise ValidationError(name, tuple(anchors[i]), "an anchor away from the hip (>= 1 mm)")
@@ -713,10 +715,15 @@ class Robot:
             upd = cand_hi < hi
             hi, hi_who = np.where(upd, cand_hi, hi), np.where(upd, hi_name, hi_who)
         torque_ok = lo <= hi + 1e-12
-        with np.errstate(invalid="ignore"):
+        with np.errstate(invalid="ignore", divide="ignore"):
             f_lo = np.where(torque_ok, f_p + slope * lo, np.nan)
             f_hi = np.where(torque_ok, f_p + slope * hi, np.nan)
-            t_want = (f - f_p) / slope
+            # Where the internal force does not change the traction (slope 0: both cables on one
+            # line through the brace), the traction is f_p whatever t: the demand is met or not.
+            flat = slope < 1e-12
+            mid = np.where(np.isfinite(lo) & np.isfinite(hi), 0.5 * (lo + hi), np.clip(0.0, lo, hi))
+            t_want = np.where(flat, np.where(np.abs(f - f_p) <= 1e-9, mid, np.where(f > f_p, np.inf, -np.inf)),
+                              (f - f_p) / np.where(flat, 1.0, slope))  # fmt: skip
         t = np.clip(t_want, lo, hi)
         feasible = torque_ok & (t_want >= lo - 1e-9) & (t_want <= hi + 1e-9)
         binding = np.where(feasible, "", np.where(t_want < lo, lo_who, hi_who))

@@ -19,8 +19,23 @@ At every control period it checks
   commanded cable tensions, the traction force (commanded and measured) and the rate of the
   commanded traction, and the tracking error ``gamma_d - gamma``.
 
+The traction is the **cable traction at the brace** (the pull of the cables along the leg, what
+the load cell measures). The traction on the spine is less by the leg's own axial load
+(:func:`tractionlab.force.leg_axial_load`), so ``traction_max`` on the cable traction also bounds
+the spine's traction (to within the leg's small centripetal term) without relying on a model of
+the leg. The rate limit is checked against a **rate-limited reference** ``F_ref`` that moves by at
+most ``traction_rate * dt`` per period towards the commanded traction: a command more than
+``traction_step`` away from it is a violation. The tolerance therefore does not accumulate: over
+any interval ``T`` the commanded traction changes by at most ``traction_rate * T + 2 traction_step``.
+
+The limits are validated against the device's outer bounds (:data:`tractionlab.prescription.DEVICE_SIDE_BENDING`
+and the others; the robot's ``tension_max`` at most the device's): a supervisor cannot be set up
+looser than the device.
+
 Any violation starts a **protective stop** at the same sample: it is latched, the traction is
-ramped linearly from its last applied value down over ``stop_ramp`` seconds, the leg is held
+ramped linearly from its last applied value down over ``stop_ramp`` seconds (never above that
+ramp and never rising from one sample to the next: the hold's torque is limited to what the
+ramp's traction allows, the traction limits come first), the leg is held
 where it was (a PD hold with gravity compensation, eq. 11 with ``u = G``, fed back on the
 side-bending sensor, or on the pose the cable lengths give when that sensor is implausible, or
 open loop at the last pose when no sensor is fresh), and learning is frozen
@@ -82,25 +97,28 @@ class SafetyLimits:
     Parameters
     ----------
     side_bending : float
-        Largest ``|gamma|``, rad (> 0).
+        Largest ``|gamma|``, rad, in (0, DEVICE_SIDE_BENDING].
     velocity : float
-        Largest ``|gamma_dot|``, rad/s (> 0).
+        Largest ``|gamma_dot|``, rad/s, in (0, DEVICE_VELOCITY].
     acceleration : float
-        Largest ``|gamma_ddot|``, rad/s^2 (> 0), estimated as the difference of two successive
+        Largest ``|gamma_ddot|``, rad/s^2, in (0, DEVICE_ACCELERATION], estimated as the difference of two successive
         trusted velocity samples over ``dt`` (so velocity noise ``n`` shows as up to
         ``2 n / dt``).
     tracking_error : float
         Largest ``|gamma_d - gamma|``, rad (> 0).
     traction_max : float
-        Largest traction force, N (> 0): commanded (from the tensions) and measured (load cell).
+        Largest cable traction at the brace, N, in (0, DEVICE_TRACTION_MAX]: commanded (from the
+        tensions) and measured (load cell).
     traction_rate : float
-        Largest rate of change of the commanded traction, N/s (> 0): a change between two
-        samples beyond ``traction_rate * dt + traction_step`` is a violation.
+        Largest rate of change of the commanded traction, N/s (> 0): the commanded traction
+        must stay within ``traction_step`` of a reference that follows it at this rate at most.
     traction_step : float
-        A change of the commanded traction between two samples tolerated on top of the rate,
-        N (>= 0, default 2 N). The least traction that gives a torque changes with the torque,
-        so near the traction floor the traction moves by fractions of a newton from one sample
-        to the next; such steps do not load the spine and must not stop a session.
+        The largest distance between the commanded traction and its rate-limited reference,
+        N (>= 0, default 2 N); not cumulative (a sustained ramp faster than ``traction_rate``
+        is a violation once it has drawn ``traction_step`` ahead of the reference). The least
+        traction that gives a torque changes with the torque, so near the traction floor the
+        traction moves by fractions of a newton from one sample to the next; such steps do
+        not load the spine and must not stop a session.
     stop_ramp : float
         Duration of the protective stop's traction ramp-down, s (> 0), at least
         ``traction_max / traction_rate`` so that the ramp itself respects the rate limit.
@@ -140,11 +158,29 @@ class SafetyLimits:
     hold_gains: tuple[float, float] = (300.0, 120.0)
 
     def __post_init__(self) -> None:
+        from tractionlab.prescription import (
+            DEVICE_ACCELERATION,
+            DEVICE_SIDE_BENDING,
+            DEVICE_TRACTION_MAX,
+            DEVICE_VELOCITY,
+        )
+
         for name in (
             "side_bending", "velocity", "acceleration", "tracking_error", "traction_max", "traction_rate",
             "stop_ramp", "stale", "jump", "length_jump", "length_tolerance", "sensor_gamma", "sensor_velocity",
         ):  # fmt: skip
             object.__setattr__(self, name, v.positive(f"safety.{name}", getattr(self, name)))
+        for name, bound, scale, unit in (
+            ("side_bending", DEVICE_SIDE_BENDING, to_deg(1.0), "deg"),
+            ("velocity", DEVICE_VELOCITY, to_deg(1.0), "deg/s"),
+            ("acceleration", DEVICE_ACCELERATION, to_deg(1.0), "deg/s^2"),
+            ("traction_max", DEVICE_TRACTION_MAX, 1.0, "N"),
+        ):
+            value = getattr(self, name)
+            if value > bound * (1 + 1e-12):
+                raise ValidationError(
+                    f"safety.{name}", value, f"at most the device's {bound * scale:.4g} {unit} ({bound:.6g} in SI)"
+                )
         if self.sensor_gamma <= self.side_bending:
             raise ValidationError("safety.sensor_gamma", self.sensor_gamma, f"> side_bending = {self.side_bending} rad")
         if self.sensor_velocity <= self.velocity:
@@ -279,6 +315,9 @@ class SupervisorState:
         Last trusted cable lengths, m.
     last_traction : float
         Traction of the tensions applied at the last sample, N (see :meth:`Supervisor.init_state`).
+    traction_reference : float
+        The rate-limited reference of the commanded traction, N (it moves by at most
+        ``traction_rate * dt`` per period); NaN means ``last_traction`` (a state built by hand).
     trusted : bool
         False once a sensor fault was seen (the hold then runs open loop).
     events : tuple of SafetyEvent
@@ -297,6 +336,7 @@ class SupervisorState:
     last_gamma_dot: float = math.nan
     last_lengths: tuple[float, float] = (math.nan, math.nan)
     last_traction: float = 0.0
+    traction_reference: float = math.nan
     trusted: bool = True
     events: tuple[SafetyEvent, ...] = ()
 
@@ -372,7 +412,21 @@ class Supervisor:
             raise ValidationError("supervisor.robot", self.robot, "a tractionlab.Robot")
         if not isinstance(self.limits, SafetyLimits):
             raise ValidationError("supervisor.limits", self.limits, "a tractionlab.SafetyLimits")
-        object.__setattr__(self, "alpha", v.real("supervisor.alpha", self.alpha))
+        from tractionlab.prescription import DEVICE_EXTENSION
+
+        alpha = v.real("supervisor.alpha", self.alpha)
+        if not 0.0 <= alpha <= DEVICE_EXTENSION * (1 + 1e-12):
+            raise ValidationError(
+                "supervisor.alpha", alpha, f"an extension in [0, {DEVICE_EXTENSION:.6g}] rad (the device's 50 deg)"
+            )
+        object.__setattr__(self, "alpha", alpha)
+        device_tension_max = Robot.__dataclass_fields__["tension_max"].default
+        if self.robot.tension_max > device_tension_max * (1 + 1e-12):
+            raise ValidationError(
+                "supervisor.robot.tension_max",
+                self.robot.tension_max,
+                f"at most the device's {device_tension_max:g} N",
+            )
         object.__setattr__(self, "dt", v.positive("supervisor.dt", self.dt))
         grid = np.linspace(-self.limits.sensor_gamma, self.limits.sensor_gamma, 401)
         lengths = self.robot.cable_lengths(grid)
@@ -402,9 +456,22 @@ class Supervisor:
         """Traction of both cables at ``tension_min`` with the leg at gamma = 0, N (the device at rest)."""
         return float(self.robot.traction_force(np.full(2, self.robot.tension_min), 0.0))
 
-    def init_state(self) -> SupervisorState:
-        """The state at power-up: running, the device at rest (both cables at ``tension_min``)."""
-        return SupervisorState(last_traction=self.rest_traction)
+    def init_state(self, traction: float | None = None) -> SupervisorState:
+        """The state at power-up: running, the device at rest (both cables at ``tension_min``).
+
+        Parameters
+        ----------
+        traction : float, optional
+            The cable traction the device already applies (e.g. holding the leg's own load at
+            the start pose before a trial), N, in ``[rest_traction, traction_max]``; default the
+            rest traction.
+        """
+        if traction is None:
+            traction = self.rest_traction
+        f = v.real("supervisor.traction", traction)
+        if not 0.0 <= f <= self.limits.traction_max:
+            raise ValidationError("supervisor.traction", f, f"a traction in [0, {self.limits.traction_max:g}] N")
+        return SupervisorState(last_traction=f, traction_reference=f)
 
     def reset(self, state: SupervisorState, t: float) -> SupervisorState:
         """Clear a protective stop after its ramp has ended (an explicit operator action).
@@ -419,7 +486,8 @@ class Supervisor:
                 f"a completed stop (the ramp-down ends at t = {state.stopped_at + self.limits.stop_ramp:.4g} s)",
             )
         event = SafetyEvent(float(t), "reset", {}, "operator reset; normal operation may restart")
-        return SupervisorState(events=(*state.events, event), last_traction=self.rest_traction)
+        rest = self.rest_traction
+        return SupervisorState(events=(*state.events, event), last_traction=rest, traction_reference=rest)
 
     def step(
         self,
@@ -494,7 +562,13 @@ class Supervisor:
         tau = np.asarray(command.tensions, dtype=float)
         traction = float(self.robot.traction_force(tau, measurement.gamma))
         torque = float(self.robot.generalized_torque(tau, measurement.gamma))
-        out_state = replace(new_last, mode="run", last_traction=traction, events=(*state.events, *events))
+        out_state = replace(
+            new_last,
+            mode="run",
+            last_traction=traction,
+            traction_reference=self._next_reference(state, traction),
+            events=(*state.events, *events),
+        )
         return SupervisorOutput(tau.copy(), traction, torque, "run", events, True, out_state)
 
     # ------------------------------------------------------------------ checks
@@ -515,12 +589,13 @@ class Supervisor:
             out.append(("non_finite", {name: math.nan for name in bad}, "non-finite sensor value: " + ", ".join(bad)))
             return out, False
         ts, gamma, gdot, load = float(m.time), float(m.gamma), float(m.gamma_dot), float(m.traction)
-        if ts <= state.last_sample_time or t - ts > lim.stale:
+        if ts <= state.last_sample_time or t - ts > lim.stale or ts > t:
+            why = "in the future" if ts > t else "stale"
             out.append(
                 (
                     "stale",
                     {"sample_time": ts, "last_sample_time": state.last_sample_time, "age": t - ts},
-                    f"stale sample: time stamp {ts:.4f} s at t = {t:.4f} s",
+                    f"{why} sample: time stamp {ts:.4f} s at t = {t:.4f} s",
                 )
             )
         lo, hi = self._length_range
@@ -642,18 +717,27 @@ class Supervisor:
                     f"commanded traction {traction:.4g} N above {lim.traction_max:.4g} N",
                 )
             )
-        change = traction - state.last_traction
-        if abs(change) > (lim.traction_rate * self.dt + lim.traction_step) * (1 + 1e-9):
+        reference = self._next_reference(state, traction)
+        ahead = traction - reference
+        if abs(ahead) > lim.traction_step + 1e-9 * max(1.0, lim.traction_max):
+            change = traction - state.last_traction
             rate = change / self.dt
             out.append(
                 (
                     "traction_rate",
-                    {"rate": rate, "change": change, "limit": lim.traction_rate, "step": lim.traction_step},
-                    f"traction changed by {change:.4g} N in one period ({rate:.4g} N/s; limit "
-                    f"{lim.traction_rate:.4g} N/s + {lim.traction_step:g} N)",
+                    {"rate": rate, "change": change, "reference": reference, "ahead": ahead,
+                     "limit": lim.traction_rate, "step": lim.traction_step},
+                    f"traction {traction:.4g} N is {ahead:+.4g} N from its rate-limited reference {reference:.4g} N "
+                    f"(limit {lim.traction_rate:.4g} N/s, tolerance {lim.traction_step:g} N)",
                 )
-            )
+            )  # fmt: skip
         return out
+
+    def _next_reference(self, state: SupervisorState, traction: float) -> float:
+        """The rate-limited reference after this sample: it moves towards ``traction`` by at most ``rate * dt``."""
+        ref = state.traction_reference if math.isfinite(state.traction_reference) else state.last_traction
+        step = self.limits.traction_rate * self.dt
+        return ref + min(max(traction - ref, -step), step)
 
     def _remember(self, state: SupervisorState, m: Measurement, trusted: bool) -> SupervisorState:
         ts = float(m.time) if _finite(m.time) else state.last_sample_time
@@ -705,9 +789,11 @@ class Supervisor:
         """Tensions that hold the leg at ``state.hold_gamma`` with the traction of the stop or pause.
 
         ``u = G(gamma) + Kp (hold_gamma - gamma) - Kd gamma_dot`` at the pose of
-        :meth:`_hold_pose`; the traction is the stop's ramp (or the pause's held force), never
-        below what that torque needs; if the result broke a limit, both cables go to
-        ``tension_min`` (the traction limit has priority over holding).
+        :meth:`_hold_pose`. The traction is capped at ``min(target, last_traction + rate * dt)``
+        (``target``: the stop's ramp or the pause's held force; never below the traction of both
+        cables at ``tension_min``), and the torque is limited to the interval that capped
+        traction allows; if the result still broke a limit, both cables go to ``tension_min``
+        (the traction limits have priority over holding).
         """
         lim, robot = self.limits, self.robot
         if stopping:
@@ -720,12 +806,44 @@ class Supervisor:
         gamma, gdot, state = self._hold_pose(state, m)
         kp, kd = lim.hold_gains
         u = float(robot.gravity_torque(gamma, self.alpha)) + kp * (state.hold_gamma - gamma) - kd * gdot
-        dist = robot.tensions(u, target, gamma)
+        floor_tau = np.full(2, robot.tension_min)
+        floor = float(robot.traction_force(floor_tau, gamma))
+        cap = max(min(target, state.last_traction + lim.traction_rate * self.dt, lim.traction_max), floor)
+        lo, hi = self._torque_interval(gamma, cap)
+        u_c = min(max(u, lo), hi) if math.isfinite(u) else float(robot.generalized_torque(floor_tau, gamma))
+        dist = robot.tensions(u_c, cap, gamma)
         tau = np.clip(dist.tensions, robot.tension_min, robot.tension_max)
         traction = float(robot.traction_force(tau, gamma))
-        if traction > lim.traction_max or not _finite(tau):
-            tau = np.full(2, robot.tension_min)  # the floor: validated to be below traction_max
-            traction = float(robot.traction_force(tau, gamma))
+        if not _finite(tau) or traction > cap + 1e-9 * max(1.0, cap):
+            tau = floor_tau  # the floor: validated to be below traction_max
+            traction = floor
         torque = float(robot.generalized_torque(tau, gamma))
-        state = replace(state, last_traction=traction)
+        state = replace(state, last_traction=traction, traction_reference=traction)
         return SupervisorOutput(tau, traction, torque, state.mode, events, not state.stopped, state)
+
+    def _torque_interval(self, gamma: float, cap: float) -> tuple[float, float]:
+        """The generalised torques the tensions in ``[tension_min, tension_max]^2`` give with traction <= ``cap``.
+
+        Traction and torque are linear in the tensions at a fixed pose, so the set of tensions is
+        the box cut by a half-plane and the torques are an interval spanned by its vertices.
+        """
+        robot = self.robot
+        a = np.asarray(robot.traction_force(np.eye(2), gamma), dtype=float)
+        b = np.asarray(robot.generalized_torque(np.eye(2), gamma), dtype=float)
+        lo_t, hi_t = robot.tension_min, robot.tension_max
+        tol = 1e-9 * max(1.0, abs(cap))
+        vertices = [np.array(c) for c in ((lo_t, lo_t), (lo_t, hi_t), (hi_t, lo_t), (hi_t, hi_t)) if a @ c <= cap + tol]
+        for i in (0, 1):
+            j = 1 - i
+            if abs(a[j]) > 1e-12:
+                for edge in (lo_t, hi_t):
+                    other = (cap - a[i] * edge) / a[j]
+                    if lo_t - tol <= other <= hi_t + tol:
+                        c = np.empty(2)
+                        c[i], c[j] = edge, min(max(other, lo_t), hi_t)
+                        vertices.append(c)
+        if not vertices:
+            u0 = float(b @ np.full(2, lo_t))
+            return u0, u0
+        torques = [float(b @ c) for c in vertices]
+        return min(torques), max(torques)

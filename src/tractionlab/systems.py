@@ -377,6 +377,7 @@ def sine_reference(
     period = v.positive("period", period)
     dt = v.positive("dt", dt)
     n_steps = v.integer("n_steps", n_steps, minimum=1)
+    phase = v.real("phase", phase)
     t = dt * np.arange(n_steps + 1)
     w = 2.0 * math.pi / period
     y = np.stack([amplitude * np.sin(w * t + phase), amplitude * w * np.cos(w * t + phase)], axis=-1)

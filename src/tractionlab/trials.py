@@ -179,6 +179,19 @@ class TrialResults:
         return self.mse[..., 0, output] / self.mse[..., -1, output]
 
 
+def state_bounds_array(state_bounds: Any, p: int) -> np.ndarray | None:
+    """``(p, 2)`` low and high per state (infinite ends allowed), or None; NaN and wrong shapes refused."""
+    if state_bounds is None:
+        return None
+    try:
+        arr = np.asarray(state_bounds, dtype=float)
+    except (TypeError, ValueError):
+        raise ValidationError("state_bounds", state_bounds, f"({p}, 2) numbers: low and high per state") from None
+    if arr.shape != (p, 2) or np.any(np.isnan(arr)) or np.any(arr[:, 0] > arr[:, 1]):
+        raise ValidationError("state_bounds", state_bounds, f"({p}, 2) bounds (low <= high, no NaN) per state")
+    return np.clip(arr, -1e308, 1e308)
+
+
 def _disturbance(w: Any, n: int, p: int) -> np.ndarray | None:
     if w is None:
         return None
@@ -266,12 +279,7 @@ def run_trials(
     if memory.batch_shape != batch or memory.u_f.shape[-2:] != (n, r) or memory.e_prev.shape[-1] != m:
         raise ValidationError("memory", memory.u_f.shape, f"a memory for {batch} runs of N = {n}, r = {r}, m = {m}")
     w = _disturbance(disturbance, n, p) if disturb else None
-    bounds = None
-    if state_bounds is not None:
-        bounds = v.finite_array("state_bounds", np.nan_to_num(np.asarray(state_bounds, dtype=float), posinf=1e308,
-                                                              neginf=-1e308))  # fmt: skip
-        if bounds.shape != (p, 2) or np.any(bounds[:, 0] > bounds[:, 1]):
-            raise ValidationError("state_bounds", state_bounds, f"({p}, 2) bounds (low <= high) per state")
+    bounds = state_bounds_array(state_bounds, p)
     start = memory.trial
     draws = trial_draws(seed, trials, p, m, n, x0_bound, noise_bound, start=start)
     x0e = draws.x0_error if initial_error else np.zeros_like(draws.x0_error)
