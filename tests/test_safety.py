@@ -193,8 +193,9 @@ def test_stop_ramps_traction_down_linearly_and_holds_the_leg():
     for k in range(K + 1, K + 1 + round(1.2 / DT)):
         o = SUP.step(st_, k * DT, *nominal(k))
         st_ = o.state
-        target = applied * max(0.0, 1.0 - (k * DT - ts) / LIMITS.stop_ramp)
-        assert o.traction == pytest.approx(max(target, floor), abs=1e-6)
+        # Linear from the applied traction down to the least traction that holds the leg.
+        target = floor + (applied - floor) * max(0.0, 1.0 - (k * DT - ts) / LIMITS.stop_ramp)
+        assert o.traction == pytest.approx(target, abs=1e-6)
         # The leg is held where it was: the torque is the gravity torque there (eq. 14).
         assert o.torque == pytest.approx(u_hold, abs=1e-6)
         seen.append(o.traction)
@@ -308,12 +309,106 @@ def test_actuators_never_get_out_of_limit_commands(samples):
 
 
 @pytest.mark.parametrize(("change", "stops"), [(3.5, False), (4.5, True)])
-def test_traction_rate_tolerates_a_small_step(change, stops):
-    # Limit: traction_rate * dt + traction_step = 400 * 0.005 + 2 = 4 N per period.
+def test_traction_rate_tolerates_a_single_small_step(change, stops):
+    # One step from a settled reference: rate * dt + traction_step = 400 * 0.005 + 2 = 4 N.
     state = running_state(K)
     tau = hold_tensions(GAMMA0, F0)
     base = float(ROBOT.traction_force(tau, GAMMA0))
-    state = replace(state, last_traction=base - change)
+    state = replace(state, last_traction=base - change, traction_reference=base - change)
     out = SUP.step(state, K * DT, *nominal(K))
     assert (out.mode == "stopping") is stops
     assert ("traction_rate" in {e.kind for e in out.events}) is stops
+
+
+def _ramp(per_period: float, n: int):
+    """Command a traction rising by per_period N every period from F0; return (outputs, state)."""
+    state = running_state(K)
+    start = state.last_traction
+    outs = []
+    for j in range(n):
+        k = K + j
+        f = start + per_period * (j + 1)
+        m = Measurement(k * DT, GAMMA0, 0.0, _lengths(GAMMA0), f)
+        tau = hold_tensions(GAMMA0, f)
+        out = SUP.step(state, k * DT, m, Command((float(tau[0]), float(tau[1])), GAMMA0))
+        outs.append(out)
+        state = out.state
+        if out.mode != "run":
+            break
+    return outs, start
+
+
+def test_sustained_ramp_faster_than_the_rate_stops_within_the_tolerance():
+    # 3.5 N per period is 700 N/s against 400 N/s: each step alone is inside rate * dt + step
+    # (4 N), but the tolerance must not accumulate. The reference moves 2 N per period, so the
+    # command draws 1.5 N ahead per period and exceeds the 2 N tolerance at the second period.
+    outs, start = _ramp(3.5, 40)
+    assert outs[-1].mode == "stopping"
+    assert "traction_rate" in {e.kind for e in outs[-1].events}
+    assert len(outs) == 2
+    # Before the stop, the applied traction never got further than the tolerance from the rate line.
+    applied = [o.traction for o in outs[:-1]]
+    for j, f in enumerate(applied):
+        assert f - start <= LIMITS.traction_rate * DT * (j + 1) + LIMITS.traction_step + 1e-9
+
+
+def test_ramp_at_the_rate_limit_runs():
+    # Exactly the prescribed rate (2 N per period), sustained: never a violation.
+    outs, start = _ramp(LIMITS.traction_rate * DT, 20)
+    assert all(o.mode == "run" and not o.events for o in outs)
+    assert outs[-1].traction == pytest.approx(start + 20 * LIMITS.traction_rate * DT, abs=1e-6)
+
+
+def test_stop_never_raises_the_traction_and_follows_the_ramp():
+    # A spasm (velocity fault) at 40 N: the hold wants a large torque, which used to raise the
+    # traction in a step (82.7 N) and hold it above the ramp. The traction must not rise.
+    f = 40.0
+    tau = hold_tensions(GAMMA0, f)
+    state = SUP.init_state(traction=float(ROBOT.traction_force(tau, GAMMA0)))
+    for k in range(5):
+        m = Measurement(k * DT, GAMMA0, 0.0, _lengths(GAMMA0), f)
+        state = SUP.step(state, k * DT, m, Command(tuple(tau), GAMMA0)).state
+    applied = state.last_traction
+    seen = [applied]
+    t_stop = 5 * DT
+    outs = []
+    for k in range(5, 5 + round(1.2 / DT)):
+        gd = deg(60.0) if k == 5 else deg(40.0)
+        m = Measurement(k * DT, GAMMA0, gd, _lengths(GAMMA0), f)
+        o = SUP.step(state, k * DT, m, Command(tuple(tau), GAMMA0))
+        state = o.state
+        outs.append(o)
+        seen.append(o.traction)
+        assert np.all(o.tensions >= ROBOT.tension_min) and np.all(o.tensions <= ROBOT.tension_max)
+        ramp = state.ramp_to + (applied - state.ramp_to) * max(0.0, 1.0 - (k * DT - t_stop) / LIMITS.stop_ramp)
+        assert o.traction <= ramp + 1e-6
+    assert outs[0].mode == "stopping" and "velocity" in {e.kind for e in outs[0].events}
+    assert np.all(np.diff(seen) <= 1e-9)
+    assert seen[-1] <= state.ramp_to + 1e-6
+
+
+@pytest.mark.parametrize(
+    ("changes", "field"),
+    [
+        ({"side_bending": deg(29.0)}, "safety.side_bending"),
+        ({"velocity": deg(200.0)}, "safety.velocity"),
+        ({"acceleration": deg(5000.0)}, "safety.acceleration"),
+        ({"traction_max": 1900.0, "traction_rate": 1e4, "load_cell": (-50.0, 3000.0)}, "safety.traction_max"),
+    ],
+)
+def test_limits_beyond_the_device_are_refused(changes, field):
+    with pytest.raises(ValidationError, match=field):
+        replace(LIMITS, **changes)
+
+
+def test_supervisor_refuses_an_extension_or_tension_beyond_the_device():
+    with pytest.raises(ValidationError, match=r"supervisor\.alpha"):
+        Supervisor(ROBOT, LIMITS, deg(85.0), DT)
+    with pytest.raises(ValidationError, match=r"supervisor\.robot\.tension_max"):
+        Supervisor(ROBOT.replace(tension_max=1500.0), LIMITS, ALPHA, DT)
+
+
+def test_a_sample_from_the_future_is_a_sensor_fault():
+    state = running_state(K)
+    out = SUP.step(state, K * DT, _m(K, time=(K + 3) * DT), nominal(K)[1])
+    assert out.mode == "stopping" and "stale" in {e.kind for e in out.events}

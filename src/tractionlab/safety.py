@@ -33,7 +33,8 @@ and the others; the robot's ``tension_max`` at most the device's): a supervisor 
 looser than the device.
 
 Any violation starts a **protective stop** at the same sample: it is latched, the traction is
-ramped linearly from its last applied value down over ``stop_ramp`` seconds (never above that
+ramped linearly from its last applied value down over ``stop_ramp`` seconds to the least traction
+that holds the leg at the stop's pose (never above that
 ramp and never rising from one sample to the next: the hold's torque is limited to what the
 ramp's traction allows, the traction limits come first), the leg is held
 where it was (a PD hold with gravity compensation, eq. 11 with ``u = G``, fed back on the
@@ -297,6 +298,9 @@ class SupervisorState:
         Time the protective stop started, s (NaN if none).
     ramp_from : float
         Traction the stop ramps down from, N.
+    ramp_to : float
+        Traction the stop ramps down to, N: the least traction that holds the leg at the stop's
+        pose with the gravity torque (at most ``ramp_from``).
     hold_gamma : float
         Side bending held during a pause or stop, rad.
     hold_traction : float
@@ -327,6 +331,7 @@ class SupervisorState:
     mode: Mode = "run"
     stopped_at: float = math.nan
     ramp_from: float = 0.0
+    ramp_to: float = 0.0
     hold_gamma: float = math.nan
     hold_traction: float = 0.0
     hold_estimate: float = math.nan
@@ -532,11 +537,18 @@ class Supervisor:
             hold = measurement.gamma if trusted else (state.last_gamma if state.trusted else state.hold_gamma)
             if not math.isfinite(hold):
                 hold = 0.0 if not math.isfinite(state.hold_gamma) else state.hold_gamma
+            ramp_from = min(state.last_traction, self.limits.traction_max)
+            if abs(hold) < math.pi / 2:
+                g_hold = float(self.robot.gravity_torque(hold, self.alpha))
+                ramp_to = float(self.robot.tensions(g_hold, 0.0, hold).traction_range[0])
+            else:
+                ramp_to = 0.0
             stop = replace(
                 new_last,
                 mode="stopping",
                 stopped_at=t,
-                ramp_from=min(state.last_traction, self.limits.traction_max),
+                ramp_from=ramp_from,
+                ramp_to=min(ramp_from, ramp_to) if math.isfinite(ramp_to) else 0.0,
                 hold_gamma=float(hold),
                 trusted=trusted and state.trusted,
                 events=(*state.events, *events),
@@ -798,7 +810,7 @@ class Supervisor:
         lim, robot = self.limits, self.robot
         if stopping:
             frac = max(0.0, 1.0 - (t - state.stopped_at) / lim.stop_ramp)
-            target = state.ramp_from * frac
+            target = state.ramp_to + (state.ramp_from - state.ramp_to) * frac
             if frac == 0.0 and state.mode == "stopping":
                 state = replace(state, mode="stopped")
         else:
