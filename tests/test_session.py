@@ -37,7 +37,7 @@ BASE = {
     "traction": {
         "mode": "constant",
         "set_force": 120.0,
-        "max_n": 160.0,
+        "max_n": 200.0,  # cable traction at the brace: 120 N on the spine + the leg's load (~48 N)
         "ramp_up": 0.5,
         "hold": 2.0,
         "ramp_down": 0.5,
@@ -179,7 +179,12 @@ def _first_visible(kind: str, tr, onset: int) -> int:
             P.robot.traction_force(t, g) if np.all(np.isfinite(t)) else np.nan
             for t, g in zip(tr.tensions_command, y[:-1, 0], strict=True)
         ])  # fmt: skip
-        return int(np.flatnonzero(f > P.traction.maximum)[0])
+        # The load cell (noise up to 1 N, SensorNoise) may see the drift first: at sample k it reads
+        # the traction applied at k - 1, so the first sample it can see is one after the commanded
+        # traction comes within 1 N of the maximum (the drift is 0.3 N a period).
+        near = np.flatnonzero(f > P.traction.maximum - 1.0)
+        over = np.flatnonzero(f > P.traction.maximum)
+        return int(over[0]) if over.size else int(near[0]) + 1
     if kind == "velocity":
         return int(np.flatnonzero(np.abs(y[:, 1]) > lim.velocity)[0])
     if kind == "acceleration":
@@ -203,7 +208,11 @@ def test_fault_injection_stops_within_one_period_and_freezes_learning(kind, one_
     onset = round(time / DT)
     visible = _first_visible(kind, faulty, onset)
     # The stop starts at the first sample where the fault is visible: within one control period.
-    assert onset <= visible <= faulty.stop_index <= visible + 1
+    if kind == "traction":  # the measured traction may cross first: within the load cell's 1 N
+        assert onset <= faulty.stop_index <= visible + 1
+        assert visible - faulty.stop_index <= math.ceil(1.0 / (FAULT_KINDS["traction"][0] * DT)) + 1
+    else:
+        assert onset <= visible <= faulty.stop_index <= visible + 1
     if kind not in ("traction", "velocity", "side_bending", "tracking_error"):
         assert faulty.stop_index - onset <= 1
     t_stop = rec.trial_starts[1] + faulty.t[faulty.stop_index]
@@ -215,15 +224,20 @@ def test_fault_injection_stops_within_one_period_and_freezes_learning(kind, one_
         assert np.max(tr.traction_supervisor) <= P.traction.maximum
         # At the true pose (the supervisor knows the pose only to the sensor noise).
         assert np.max(tr.traction) <= P.traction.maximum * 1.001
-    # The stop ramps the traction down to the least that holds the leg: one cable at its minimum
-    # (traction grows along the null space of J^T, where both tensions grow).
+    # The stop never raises the traction (not even at the stop sample), and ramps it down to the
+    # least traction that holds the leg where the stop found it (u = G there, one cable at its minimum).
     assert faulty.mode[-1] == "stopped"
-    assert np.min(faulty.tensions[-1]) == pytest.approx(P.robot.tension_min)
-    assert faulty.traction_supervisor[-1] < faulty.traction_supervisor[faulty.stop_index]
-    # The leg is held where the stop found it (the spasm faults keep pushing: not those).
+    k = faulty.stop_index
+    assert np.all(np.diff(faulty.traction_supervisor[k - 1 :]) <= 1e-6)
+    assert faulty.traction_supervisor[-1] < faulty.traction_supervisor[k]
+    poses = [g for g in (faulty.y[k - 1, 0], faulty.y[k, 0]) if np.isfinite(g) and abs(g) < 0.5]
+    floors = [float(P.robot.tensions(P.robot.gravity_torque(g, P.alpha), 0.0, g).traction_range[0]) for g in poses]
+    assert faulty.traction_supervisor[-1] <= max(floors) + 1.0
+    # The leg is held where the stop found it (the spasm faults keep pushing: not those). The hold
+    # torque is limited to what the ramp's traction allows, so a leg in motion settles within 0.6 deg.
     if kind not in ("velocity", "side_bending", "tracking_error"):
         k = faulty.stop_index
-        assert np.max(np.abs(faulty.x[k:, 0] - faulty.x[k, 0])) < deg(0.5)
+        assert np.max(np.abs(faulty.x[k:, 0] - faulty.x[k, 0])) < deg(0.6)
     # The learning memory is unchanged by the faulty trial, and equals a run of the first trial alone.
     assert rec.memory is rec.memories[1]
     assert rec.memory.trial == 1
@@ -303,6 +317,98 @@ def test_cli_run_trials_must_be_positive(tmp_path):
     path.write_text(tomli_w.dumps(BASE))
     status, _, err = _cli(["run", str(path), "--trials", "0", "--out", str(tmp_path / "r")])
     assert status == 2 and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("trials", ["0", "3", "150"])
+def test_cli_run_trials_within_the_prescription(tmp_path, trials):
+    # BASE prescribes 2 trials: --trials must be in [1, 2].
+    path = tmp_path / "p.toml"
+    path.write_text(tomli_w.dumps(BASE))
+    status, _, err = _cli(["run", str(path), "--trials", trials, "--out", str(tmp_path / "r")])
+    assert status == 2 and err.strip().splitlines()[-1].startswith("tractionlab run: error: --trials:")
+    assert not (tmp_path / "r").exists()
+    with pytest.raises(ValidationError, match="trials"):
+        run_session(P, trials=P.session.trials + 1)
+
+
+def test_a_fault_on_the_final_sample_is_a_stop_and_nothing_is_learned(one_trial):
+    # A sensor jump at t = T is seen only in e(N): it must go through the supervisor.
+    rec = run_session(P, trials=1, faults=(Fault("jump", 0, P.session.trial_duration, deg(8.0)),))
+    tr = rec.trials[0]
+    assert tr.stopped and tr.stop_index == P.session.n_steps and not tr.learned
+    assert "jump" in {e.kind for e in tr.events}
+    assert rec.memory is rec.memories[0]  # the feedforward is unchanged
+    # Up to the final sample the trial is the clean one (the fault changes nothing before it).
+    n = P.session.n_steps
+    np.testing.assert_array_equal(tr.x[: n + 1], one_trial.trials[0].x)
+    assert one_trial.trials[0].learned and not one_trial.trials[0].stopped
+
+
+def test_the_cables_carry_the_spine_demand_plus_the_legs_load(one_trial):
+    # The profile is the traction on the spine: the distribution is asked for it plus the leg's
+    # axial load at the measured pose; with the torque feasible the command gives exactly that.
+    from tractionlab.force import leg_axial_load
+
+    tr = one_trial.trials[0]
+    n = P.session.n_steps
+    y = tr.y[:n]
+    cable = np.array([P.robot.traction_force(t, g) for t, g in zip(tr.tensions_command, y[:, 0], strict=True)])
+    load = leg_axial_load(P.robot, y[:, 0], P.alpha, y[:, 1])
+    np.testing.assert_array_equal(tr.traction_demand[:n], P.traction_profile()[:n])
+    hold = tr.traction_demand[:n] > 20.0  # above the traction floor the distribution meets the demand
+    assert hold.sum() > n // 2
+    np.testing.assert_allclose(cable[hold], tr.traction_demand[:n][hold] + load[hold], rtol=1e-9, atol=1e-6)
+    assert float(np.min(load)) > 40.0  # alpha = 10 deg: the leg's weight along its axis matters
+
+
+def test_check_flags_a_traction_step_from_the_pre_trial_hold():
+    # A constant 150 N from t = 0 (ramp_up = 0): the run would stop at sample 0 of every trial.
+    d = copy.deepcopy(BASE)
+    d["traction"] = {"mode": "constant", "set_force": 100.0, "ramp_up": 0.0, "hold": 2.5, "ramp_down": 0.5,
+                     "max_n": 200.0, "rate_n_s": 300.0}  # fmt: skip
+    p = parse_prescription(d)
+    items = {it.name: it for it in check_prescription(p).items}
+    assert not items["traction rate"].ok
+    assert items["traction rate"].value >= 100.0 / DT * 0.99  # the step from the pre-trial hold
+    with pytest.raises(ValidationError, match="traction rate"):
+        run_session(p)
+    # The run agrees: without the check, trial 1 stops at its first sample on the traction rate.
+    rec = run_session(p, trials=1, require_check=False)
+    assert rec.trials[0].stop_index == 0 and "traction_rate" in {e.kind for e in rec.trials[0].events}
+
+
+def test_summary_is_written_last(tmp_path, monkeypatch):
+    # If a file of the record cannot be written, no summary.toml claims a complete record.
+    rec = run_session(P, trials=1)
+    from tractionlab import session as session_module
+
+    def broken(path, arrays):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(session_module, "write_npz_atomic", broken)
+    with pytest.raises(ValidationError, match="out"):
+        rec.write(tmp_path / "rec")
+    assert not (tmp_path / "rec" / "summary.toml").exists()
+
+
+def test_cli_run_reports_unwritable_plots_in_one_line(tmp_path, monkeypatch):
+    from tractionlab import plotting
+
+    def broken(record, stem):
+        raise OSError(13, "Permission denied")
+
+    monkeypatch.setattr(plotting, "plot_session", broken)
+    d = copy.deepcopy(BASE)
+    d["session"]["trials"] = 1
+    path = tmp_path / "p.toml"
+    path.write_text(tomli_w.dumps(d))
+    status, out, err = _cli(["run", str(path), "--out", str(tmp_path / "rec")])
+    assert status == 2 and "learned" in out  # the session's summary is printed before the plots
+    assert err.strip().splitlines() == [
+        f"tractionlab run: error: the plots could not be written to {tmp_path / 'rec'} (Permission denied); "
+        "the record above is complete"
+    ]
+    assert (tmp_path / "rec" / "summary.toml").exists()
 
 
 def test_fault_objects_are_validated():

@@ -124,12 +124,25 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if not report.ok:
         print("tractionlab run: the plan fails its check; nothing was run", file=sys.stderr)
         return 1
+    if args.trials is not None and not 1 <= args.trials <= prescription.session.trials:
+        raise ValidationError(
+            "--trials", args.trials, f"a number of trials in [1, {prescription.session.trials}] (the prescription's)"
+        )
     record = run_session(prescription, trials=args.trials)
-    paths = record.write(Path(args.out))
+    paths = record.write(Path(args.out))  # summary.toml last: present means complete
+    print(record.summary())
     from tractionlab.plotting import plot_session
 
-    paths += plot_session(record, Path(args.out) / "session")
-    print(record.summary())
+    try:
+        paths += plot_session(record, Path(args.out) / "session")
+    except OSError as err:
+        print("wrote " + ", ".join(str(p) for p in paths))
+        print(
+            f"tractionlab run: error: the plots could not be written to {Path(args.out)} "
+            f"({err.strerror or err}); the record above is complete",
+            file=sys.stderr,
+        )
+        return 2
     print("wrote " + ", ".join(str(p) for p in paths))
     return 1 if record.stopped else 0
 

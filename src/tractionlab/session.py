@@ -11,10 +11,24 @@ supervisor apart; per control period ``k``::
 
     sensors (true state + bounded noise, faults injected here)
       -> CILC (eq. 17, feedback eq. 50): torque u(k) = u_f(k) + u_b(k)
-      -> traction demand F(k) (the prescription's profile)
+      -> traction demand: the prescription's profile F(k) is the traction on the spine; the cables
+         are asked for F(k) + leg_axial_load at the measured pose (tractionlab.force, as its
+         traction loop does): the leg's own load along its axis comes first
       -> tension distribution (Robot.tensions at the measured pose)
       -> supervisor (tractionlab.safety): checks, and the tensions the actuators get
       -> actuators (ideal) -> plant (LegPlant, RK4) with the torque -J^T tau at the true pose
+
+The supervisor's ``traction_max`` (the prescription's ``traction.max_n``) limits the **cable
+traction at the brace** (what the load cell measures): the spine gets that less the leg's load,
+so the limit on the cable traction bounds the spine's too, without trusting a leg model in the
+loop. :func:`check_prescription` judges the same cable traction (spine demand + leg load). Before
+every trial the device holds the leg at the plan's start pose with the leg's load taken up and
+no traction on the spine (``u = G``, cable traction = leg load): the supervisor starts from that
+traction, and the check differences the profile from it.
+
+The sample at the end of the horizon, ``e(N)``, goes through the supervisor's checks like every
+other (with the last applied tensions as the command): a violation there is a protective stop
+and the trial does not learn.
 
 Nothing reaches the plant around the supervisor. A trial that ends in a protective stop never
 updates the learned feedforward; the session then ends, unless ``reset_after_stop`` asks for an
@@ -39,6 +53,7 @@ from tractionlab._units import deg, to_deg
 from tractionlab._validation import ValidationError
 from tractionlab.convergence import ConvergenceReport, analyze_convergence
 from tractionlab.dynamics import LegPlant
+from tractionlab.force import leg_axial_load
 from tractionlab.ilc import CILC, LearningMemory
 from tractionlab.prescription import Prescription
 from tractionlab.safety import Command, Measurement, SafetyEvent, Supervisor
@@ -261,6 +276,8 @@ def check_prescription(prescription: Prescription) -> CheckReport:
         + robot.gravity_torque(ref.gamma, p.alpha)
         + p.simulation.disturbance.torque(ref.t, ref.gamma_dot)
     )
+    # The profile is the spine's traction; the cables also carry the leg's own axial load.
+    force = force + leg_axial_load(robot, ref.gamma, p.alpha, ref.gamma_dot)
     dist = robot.tensions(torque, force, ref.gamma, p.alpha)
     torque_ok = bool(np.all(dist.torque_feasible))
     floor_only = dist.feasible | (dist.torque_feasible & (force < dist.traction_range[..., 0]))
@@ -285,8 +302,20 @@ def check_prescription(prescription: Prescription) -> CheckReport:
             f"{float(np.min(dist.traction_range[..., 0])):.3g} N with both cables at tension_min",
         )
     )  # fmt: skip
-    rate = float(np.max(np.abs(np.diff(dist.traction)))) / dt
-    items.append(CheckItem("traction rate", rate <= p.traction.rate_max * (1 + 1e-9), rate, p.traction.rate_max, "N/s"))
+    # From the pre-trial hold (leg load taken up, no spine traction), with the supervisor's own
+    # test: within traction_step of a reference that moves at most rate * dt per period.
+    start = pre_trial_traction(p)
+    series = np.concatenate([[start], dist.traction])
+    rate = float(np.max(np.abs(np.diff(series)))) / dt
+    ahead, k_r = _rate_excess(series, p.traction.rate_max * dt)
+    step = supervisor.limits.traction_step
+    items.append(
+        CheckItem(
+            "traction rate", ahead <= step + 1e-9 * max(1.0, p.traction.maximum), rate, p.traction.rate_max, "N/s",
+            f"from the pre-trial {start:.4g} N: at most {ahead:.3g} N from the supervisor's rate-limited reference "
+            f"(tolerance {step:g} N)" + ("" if ahead <= step else f", exceeded at t = {max(k_r - 1, 0) * dt:.3g} s"),
+        )
+    )  # fmt: skip
     ramp_rate = p.traction.maximum / supervisor.limits.stop_ramp
     items.append(
         CheckItem(
@@ -303,6 +332,32 @@ def check_prescription(prescription: Prescription) -> CheckReport:
     )  # fmt: skip
     converges = analysis.code in ("monotonic", "transient")
     return CheckReport(items=tuple(items), rho=analysis.rho_band_max, converges=converges, source=p.source)
+
+
+def pre_trial_traction(prescription: Prescription) -> float:
+    """Cable traction of the pre-trial hold, N: the leg at the plan's start pose, ``u = G``, the
+    cables carrying the leg's own axial load and no traction on the spine."""
+    p = prescription
+    g0 = float(p.reference().gamma[0])
+    return float(_pre_trial(p, g0).traction)
+
+
+def _pre_trial(p: Prescription, g0: float) -> Any:
+    robot = p.robot
+    return robot.tensions(float(robot.gravity_torque(g0, p.alpha)), float(leg_axial_load(robot, g0, p.alpha)), g0)
+
+
+def _rate_excess(traction: np.ndarray, max_step: float) -> tuple[float, int]:
+    """Largest ``|F - F_ref|`` and its index, ``F_ref`` following ``F`` by at most ``max_step`` a
+    sample from ``F[0]`` (the supervisor's traction-rate test, :class:`tractionlab.SafetyLimits`)."""
+    ref = float(traction[0])
+    worst, where = 0.0, 0
+    for k in range(1, traction.size):
+        f = float(traction[k])
+        ref += min(max(f - ref, -max_step), max_step)
+        if abs(f - ref) > worst:
+            worst, where = abs(f - ref), k
+    return worst, where
 
 
 def _convergence(p: Prescription, ref: Any) -> ConvergenceReport:
@@ -340,7 +395,8 @@ class TrialRecord:
     tensions : numpy.ndarray
         Tensions the supervisor gave the actuators, N, ``(n, 2)``.
     traction_demand : numpy.ndarray
-        Traction asked of the distribution, N, ``(n,)``.
+        The spine traction demanded (the profile, faults included), N, ``(n,)``; the distribution
+        is asked for this plus the leg's axial load at the measured pose.
     traction : numpy.ndarray
         Traction the applied tensions give at the true pose, N, ``(n,)``.
     traction_supervisor : numpy.ndarray
@@ -447,19 +503,21 @@ class SessionRecord:
         return "\n".join(rows)
 
     def write(self, out: str | os.PathLike[str]) -> list[Path]:
-        """Write the record to folder ``out``: ``summary.toml``, ``events.csv``, ``trials.npz``, ``memory.npz``.
+        """Write the record to folder ``out``: ``events.csv``, ``trials.npz``, ``memory.npz``, then ``summary.toml``.
 
-        Raises :class:`ValidationError` when the folder cannot be written.
+        Every file is written atomically and the summary last, so a folder with a
+        ``summary.toml`` holds a complete record (of this write or an earlier one). Raises
+        :class:`ValidationError` when the folder cannot be written.
         """
         folder = Path(out)
         try:
             folder.mkdir(parents=True, exist_ok=True)
             paths = [
-                write_toml_atomic(folder / "summary.toml", self._summary_dict()),
                 self._write_events(folder / "events.csv"),
                 self._write_trials(folder / "trials.npz"),
                 self.memory.save(folder / "memory.npz"),
             ]
+            paths.append(write_toml_atomic(folder / "summary.toml", self._summary_dict()))
         except OSError as err:
             raise ValidationError("out", str(folder), f"a folder that can be written ({err.strerror or err})") from None
         return paths
@@ -579,7 +637,7 @@ def run_session(
         performs the explicit :meth:`Supervisor.reset` (logged) and runs the next trial from
         the memory before the faulty trial.
     trials : int, optional
-        Run only this many trials (default: the prescription's).
+        Run only this many trials, in ``[1, prescription.session.trials]`` (default: all).
     memory : LearningMemory, optional
         Start from a saved memory (default: a fresh one, ``u_f = 0``).
     require_check : bool
@@ -601,6 +659,8 @@ def run_session(
         if not isinstance(f, Fault):
             raise ValidationError("faults", f, "tractionlab Fault objects")
     n_trials = p.session.trials if trials is None else v.integer("trials", trials, minimum=1)
+    if n_trials > p.session.trials:
+        raise ValidationError("trials", n_trials, f"at most the prescription's {p.session.trials} trials")
     robot, dt, n = p.robot, p.session.dt, p.session.n_steps
     plant = LegPlant(robot, p.alpha, p.simulation.disturbance)
     supervisor = Supervisor.from_prescription(p)
@@ -618,7 +678,11 @@ def run_session(
     memories = [mem]
     records: list[TrialRecord] = []
     starts: list[float] = []
-    state = supervisor.init_state()
+    g0 = float(ref.gamma[0])
+    pre = _pre_trial(p, g0)  # the pre-trial hold: leg load taken up, no spine traction
+    pre_tensions = np.clip(pre.tensions, robot.tension_min, robot.tension_max)
+    pre_traction = float(robot.traction_force(pre_tensions, g0))
+    state = supervisor.init_state(traction=pre_traction)
     t0 = 0.0
     for i in range(n_trials):
         rng = np.random.default_rng([p.simulation.seed, i])
@@ -628,16 +692,19 @@ def run_session(
         x = np.array([ref.gamma[0] + e0, 0.0])  # the leg starts at rest (the check requires the plan to)
         ctrl = controller.start_trial(mem)
         n_events = len(state.events)
-        tau_prev = np.full(2, robot.tension_min)
+        tau_prev = pre_tensions.copy()
         xs, ys, us, ubs, tcs, tas, fds, frs, fss, modes = [x.copy()], [], [], [], [], [], [], [], [], []
         errors = np.zeros((n + 1, 2))
         stop_index: int | None = None
         k = 0
         # Run the horizon; after a stop, run until its ramp-down has ended (then the trial ends:
         # a real device brakes the winches there), at most n_ramp periods past the horizon.
-        while (k < n or state.mode == "stopping") and state.mode != "stopped" and k < n + n_ramp:
+        # The sample k = N (e(N)) is checked by the supervisor too, with the last applied tensions
+        # as the command: if it passes, the trial ends there; a violation is a stop.
+        while (k <= n or state.mode == "stopping") and state.mode != "stopped" and k < n + n_ramp:
             t = k * dt
             kr = min(k, n)
+            final = k == n and not state.stopped
             m = sensors.read(t0 + t, t, x, tau_prev)
             y = np.array([m.gamma, m.gamma_dot], dtype=float)
             ys.append(y)
@@ -652,13 +719,17 @@ def run_session(
             f_acc = _active(trial_faults, "acceleration", t)
             if f_acc is not None:
                 u += f_acc.value
-            f_d = float(demand[kr])
+            f_d = float(demand[kr])  # the spine's traction
             if (fd := _active(trial_faults, "traction", t)) is not None:
                 f_d += fd.value * (t - fd.time)
             if (fd := _active(trial_faults, "traction_rate", t)) is not None:
                 f_d += fd.value
-            if math.isfinite(u) and math.isfinite(m.gamma) and abs(m.gamma) < math.pi / 2:
-                tau_cmd = robot.tensions(u, f_d, m.gamma).tensions
+            pose_ok = math.isfinite(m.gamma) and math.isfinite(m.gamma_dot) and abs(m.gamma) < math.pi / 2
+            if final:
+                tau_cmd = np.asarray(tau_prev, dtype=float)  # the trial is over: the last tensions stay
+            elif math.isfinite(u) and pose_ok:
+                f_c = f_d + float(leg_axial_load(robot, m.gamma, p.alpha, m.gamma_dot))  # cable traction
+                tau_cmd = robot.tensions(u, f_c, m.gamma).tensions
             else:
                 tau_cmd = np.full(2, math.nan)  # nothing sensible to command: the supervisor decides
             if (ft := _active(trial_faults, "tension", t)) is not None:
@@ -669,6 +740,8 @@ def run_session(
             state = out.state
             if stop_index is None and state.stopped:
                 stop_index = k
+            if final and not state.stopped:
+                break  # e(N) passed the checks: the trial ends (no period is run after it)
             tau = out.tensions
             # --- actuators (ideal) and plant: only the supervisor's tensions reach the leg
             torque = float(robot.generalized_torque(tau, x[0]))
@@ -688,13 +761,7 @@ def run_session(
             modes.append(out.mode)
             xs.append(x.copy())
             k += 1
-        # the last sample's measurement (e(N)) when the trial ran to its end
-        if stop_index is None:
-            m = sensors.read(t0 + n * dt, n * dt, x, tau_prev)
-            y = np.array([m.gamma, m.gamma_dot])
-            ys.append(y)
-            errors[n] = np.array([ref.gamma[n], ref.gamma_dot[n]]) - y
-        else:
+        if stop_index is not None:
             ys.append(np.full(2, np.nan))
         learned = stop_index is None and out.learning_allowed and bool(np.all(np.isfinite(errors)))
         x_arr = np.asarray(xs)
@@ -731,9 +798,11 @@ def run_session(
             if not reset_after_stop or i == n_trials - 1:
                 break
             state = supervisor.reset(state, t0)
+            # Before the next trial the device takes up the leg's load again (the pre-trial hold).
+            state = replace(state, last_traction=pre_traction, traction_reference=pre_traction)
         else:
-            # Between trials the device returns to rest; the log is kept.
-            state = replace(supervisor.init_state(), events=state.events)
+            # Between trials the device returns to the pre-trial hold; the log is kept.
+            state = replace(supervisor.init_state(traction=pre_traction), events=state.events)
     return SessionRecord(
         prescription=p,
         check=check,
