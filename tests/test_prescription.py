@@ -64,9 +64,9 @@ def test_example_file_parses_with_its_values():
     assert p.robot.leg == leg
     assert p.limits.side_bending == pytest.approx(deg(12.0))
     assert p.alpha == pytest.approx(deg(20.0))
-    # 25 % and 30 % of 78 kg body weight, computed here independently.
+    # 25 % and 40 % of 78 kg body weight, computed here independently.
     assert p.traction.profile.hold_force == pytest.approx(0.25 * 78.0 * 9.81)
-    assert p.traction.maximum == pytest.approx(0.30 * 78.0 * 9.81)
+    assert p.traction.maximum == pytest.approx(0.40 * 78.0 * 9.81)
     assert p.session.n_steps == 4000
     assert p.gains.L == (100.0, 70.0) and p.gains.L2 == (300.0, 120.0)
 
@@ -144,6 +144,17 @@ BAD_FIELDS = [
     ("gains.lam", -1.0, "gains.lam"),
     ("safety.stop_ramp_s", -1.0, "safety.stop_ramp_s"),
     ("safety.tension_max_n", 5000.0, "safety.tension_max_n"),
+    # Thresholds may only be tightened from the device's defaults (stale 20 ms, jump 2 deg, 5 mm).
+    ("safety.stale_s", 0.021, "safety.stale_s"),
+    ("safety.stale_s", 9.0, "safety.stale_s"),
+    ("safety.jump_deg", 2.5, "safety.jump_deg"),
+    ("safety.jump_deg", 29.0, "safety.jump_deg"),
+    ("safety.length_tolerance_mm", 5.5, "safety.length_tolerance_mm"),
+    ("safety.length_tolerance_mm", 100.0, "safety.length_tolerance_mm"),
+    ("safety.tension_min_n", 0.0, "safety.tension_min_n"),  # a cable must never go slack
+    ("safety.tension_min_n", 2000.0, "safety.tension_min_n"),  # above the device's tension_max
+    ("safety.tension_max_n", 5.0, "safety.tension_max_n"),  # below the device's tension_min
+    ("traction.body_mass", 300.0, "traction.body_mass"),  # the patient's body mass is the one
     ("simulation.seed", -1, "simulation.seed"),
     ("device.anchor_1", [0.0, 0.0, 0.0], "device.anchor_1"),  # at the hip
     ("extras.x", 1, "extras"),
@@ -160,6 +171,20 @@ def test_each_bad_field_names_field_value_and_expectation(path, value, field):
     msg = str(err)
     assert msg.startswith(f"{field}: expected ") and ", got " in msg
     assert "\n" not in msg
+
+
+def test_safety_thresholds_may_be_tightened():
+    d = valid()
+    d["safety"] = {"stale_s": 0.01, "jump_deg": 1.0, "length_tolerance_mm": 2.0, "tension_min_n": 5.0}
+    p = parse_prescription(d)
+    assert p.safety.stale == 0.01 and p.safety.jump == pytest.approx(deg(1.0))
+    assert p.safety.length_tolerance == pytest.approx(2e-3) and p.robot.tension_min == 5.0
+
+
+def test_percent_forces_use_the_patients_body_mass():
+    d = valid()
+    p = parse_prescription(d)
+    assert p.traction.profile.peak == pytest.approx(0.20 * 70.0 * 9.81)
 
 
 def test_force_percent_needs_a_body_mass():

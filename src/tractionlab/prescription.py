@@ -53,6 +53,7 @@ __all__ = [
     "DEVICE_SIDE_BENDING",
     "DEVICE_TRACTION_MAX",
     "DEVICE_VELOCITY",
+    "SAFETY_DEFAULTS",
     "CilcGains",
     "CsvTrajectory",
     "MinimumJerk",
@@ -78,6 +79,8 @@ DEVICE_VELOCITY = deg(45.0)
 DEVICE_ACCELERATION = deg(180.0)
 #: Device bound on the traction force, N: about 90 kgf (tractionlab.traction.MAX_TRACTION).
 DEVICE_TRACTION_MAX = MAX_TRACTION
+#: The device's sensor thresholds (SI): a prescription may only make them stricter (SafetySettings).
+SAFETY_DEFAULTS = {"stale": 0.02, "jump": deg(2.0), "length_tolerance": 0.005}
 #: Largest number of samples in one trial (memory and time bound of a simulated session).
 MAX_STEPS_PER_TRIAL = 200_000
 
@@ -537,19 +540,23 @@ class CilcGains:
 class SafetySettings:
     """Settings of the safety supervisor that a prescription may change.
 
+    A prescription may make a sensor threshold stricter than the device's default, never looser:
+    ``stale``, ``jump`` and ``length_tolerance`` are at most their defaults (:data:`SAFETY_DEFAULTS`).
+
     Parameters
     ----------
     stop_ramp : float
         Time over which a protective stop ramps the traction down, s, in (0, 30].
     stale : float
-        Largest age of a sensor sample, s, > 0 (a sample whose time does not advance is
-        stale at once).
+        Largest age of a sensor sample, s, in (0, 0.02] (a sample whose time does not advance
+        is stale at once).
     jump : float
-        Largest plausible change of the measured side bending in one period, rad.
+        Largest plausible change of the measured side bending in one period, rad, in (0, 2 deg].
     length_tolerance : float
-        Largest disagreement of a measured cable length with the measured pose, m.
+        Largest disagreement of a measured cable length with the measured pose, m, in (0, 5 mm].
     tension_min, tension_max : float or None
-        Cable tension limits, N; None keeps the device's.
+        Cable tension limits, N; None keeps the device's. ``tension_min > 0`` (a cable must
+        never go slack) and below ``tension_max``; ``tension_max`` at most the device's.
     """
 
     stop_ramp: float = 2.0
@@ -561,13 +568,24 @@ class SafetySettings:
 
     def __post_init__(self) -> None:
         _scaled("safety.stop_ramp_s", self.stop_ramp, 1.0, 0.0, 30.0, "s")
-        _scaled("safety.stale_s", self.stale, 1.0, 0.0, 10.0, "s")
-        _scaled("safety.jump_deg", self.jump, to_deg(1.0), 0.0, 30.0, "deg")
-        _scaled("safety.length_tolerance_mm", self.length_tolerance, 1e3, 0.0, 100.0, "mm")
-        if self.tension_min is not None:
-            _in_range(0.0, 5000.0, "N")("safety.tension_min_n", self.tension_min)
+        # Only tightening: the device's defaults are the loosest a prescription may set.
+        _scaled("safety.stale_s", self.stale, 1.0, 0.0, SAFETY_DEFAULTS["stale"], "s")
+        _scaled("safety.jump_deg", self.jump, to_deg(1.0), 0.0, to_deg(SAFETY_DEFAULTS["jump"]), "deg")
+        _scaled(
+            "safety.length_tolerance_mm", self.length_tolerance, 1e3, 0.0, 1e3 * SAFETY_DEFAULTS["length_tolerance"],
+            "mm",
+        )  # fmt: skip
+        device_max = Robot.__dataclass_fields__["tension_max"].default
         if self.tension_max is not None:
-            _in_range(0.0, 5000.0, "N", low_open=True)("safety.tension_max_n", self.tension_max)
+            tmax = _in_range(0.0, device_max, "N", low_open=True)("safety.tension_max_n", self.tension_max)
+            low = Robot.__dataclass_fields__["tension_min"].default if self.tension_min is None else self.tension_min
+            if tmax <= low:
+                raise ValidationError("safety.tension_max_n", tmax, f"> tension_min = {low:g} N")
+        if self.tension_min is not None:
+            high = device_max if self.tension_max is None else self.tension_max
+            tmin = _in_range(0.0, 5000.0, "N", low_open=True)("safety.tension_min_n", self.tension_min)
+            if tmin >= high:
+                raise ValidationError("safety.tension_min_n", tmin, f"< tension_max = {high:g} N")
 
 
 @dataclass(frozen=True)
@@ -748,6 +766,12 @@ def _parse_motion(tab: _Table, base_dir: Path) -> tuple[Motion, float]:
 
 
 def _parse_traction(tab: _Table, body_mass: float | None) -> TractionPrescription:
+    if "body_mass" in tab.data:
+        raise ValidationError(
+            "traction.body_mass",
+            tab.data["body_mass"],
+            "no value: the patient's body mass (patient.body_mass) is the one",
+        )
     data = dict(tab.data)
     body_weight = None if body_mass is None else body_mass * STANDARD_GRAVITY
     maximum = _force(tab, "max", body_weight)
