@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import tomllib
 
 import numpy as np
@@ -221,3 +222,34 @@ def test_tiny_ramps_and_transitions_stay_finite_and_bounded():
     f = p.force(np.linspace(-1.0, 11.0, 24001))
     assert np.all(np.isfinite(f)) and np.all((f >= 0.0) & (f <= 200.0))
     assert p.force(1.5) == 50.0 and p.force(0.5) == 200.0
+
+
+@pytest.mark.parametrize(
+    "profile",
+    [
+        HarmonicTraction(mean=300.0, amplitude=300.0, frequency=1.0, hold=3333.3333333333335),
+        HarmonicTraction(mean=200.0, amplitude=50.0, frequency=0.1, hold=1.5, ramp_up=1.0, ramp_down=1.0),
+        ConstantTraction(set_force=150.0, ramp_up=2.0, hold=5.0, ramp_down=2.0),
+        IntermittentTraction(hold_force=250.0, rest_force=80.0, hold_time=3.0, rest_time=2.0, hold=17.3),
+        StepTraction(start_force=100.0, end_force=40.0, steps=4, hold=8.0),
+        StepTraction(start_force=40.0, end_force=100.0, steps=4, hold=8.0, transition=0.5),
+    ],
+)
+def test_peak_is_the_closed_form_maximum(profile):
+    # Sampled on the profile's own clock at the instants where each mode peaks, and densely:
+    # the closed form is attained (not missed by a grid) and never exceeded.
+    t = np.linspace(0.0, profile.duration, 200_001)
+    dense = float(np.max(profile.force(t)))
+    assert dense <= profile.peak + 1e-9
+    if isinstance(profile, HarmonicTraction):
+        f, hold = profile.frequency, profile.hold
+        if f * hold >= 0.25:
+            # The top of the last whole cycle inside the hold, where a uniform grid can miss it.
+            k = math.floor(f * hold - 0.25)
+            at = profile.ramp_up + (k + 0.25) / f
+            assert float(profile.force(at)) == pytest.approx(profile.mean + profile.amplitude, abs=1e-6)
+            assert profile.peak == profile.mean + profile.amplitude
+        else:
+            assert profile.peak == pytest.approx(float(profile.force(profile.ramp_up + hold)), abs=1e-9)
+    else:
+        assert profile.peak == pytest.approx(dense, abs=1e-9)

@@ -108,8 +108,15 @@ class TractionProfile:
 
     @property
     def peak(self) -> float:
-        """The largest force of the profile, N."""
-        return float(np.max(self._pattern(np.linspace(0.0, self.hold, 20001))))
+        """The largest force of the profile, N, in closed form per mode.
+
+        The ramps go from 0 to the pattern's first value and from its last value to 0, so the
+        peak is the pattern's maximum over the hold ``[0, hold]``.
+        """
+        return float(self._peak())
+
+    def _peak(self) -> float:  # pragma: no cover - every mode overrides it
+        raise NotImplementedError
 
     def force(self, t: Any) -> np.ndarray:
         """The set traction force at times ``t`` (s, any shape), N, same shape as ``t``."""
@@ -165,6 +172,9 @@ class ConstantTraction(TractionProfile):
     def _pattern(self, tau: np.ndarray) -> np.ndarray:
         return np.full(np.shape(tau), self.set_force)
 
+    def _peak(self) -> float:
+        return self.set_force
+
 
 @dataclass(frozen=True, kw_only=True)
 class IntermittentTraction(TractionProfile):
@@ -202,6 +212,9 @@ class IntermittentTraction(TractionProfile):
         object.__setattr__(self, "hold_time", v.positive("traction.hold_time", self.hold_time))
         object.__setattr__(self, "rest_time", v.positive("traction.rest_time", self.rest_time))
         object.__setattr__(self, "transition", v.nonnegative("traction.transition", self.transition))
+
+    def _peak(self) -> float:
+        return self.hold_force  # the hold phase starts at the top of a cycle
 
     @property
     def period(self) -> float:
@@ -258,6 +271,12 @@ class HarmonicTraction(TractionProfile):
     def _pattern(self, tau: np.ndarray) -> np.ndarray:
         return self.mean + self.amplitude * np.sin(2.0 * math.pi * self.frequency * np.asarray(tau))
 
+    def _peak(self) -> float:
+        # sin(2 pi f tau) reaches 1 at tau = 1 / (4 f); a shorter hold peaks at its end.
+        if self.frequency * self.hold >= 0.25:
+            return self.mean + self.amplitude
+        return self.mean + self.amplitude * math.sin(2.0 * math.pi * self.frequency * self.hold)
+
 
 @dataclass(frozen=True, kw_only=True)
 class StepTraction(TractionProfile):
@@ -294,6 +313,9 @@ class StepTraction(TractionProfile):
                 "traction.transition", tr, f"a transition shorter than one step ({self.step_time:g} s)"
             )
         object.__setattr__(self, "transition", tr)
+
+    def _peak(self) -> float:
+        return max(self.start_force, self.end_force)  # monotone steps: the first or the last
 
     @property
     def step_time(self) -> float:
