@@ -33,7 +33,7 @@ from tractionlab.dynamics import LegPlant
 from tractionlab.ilc import CILC, PID
 from tractionlab.report import render_report
 from tractionlab.robot import AnthropometryWarning
-from tractionlab.scenario import Scenario
+from tractionlab.scenario import PIDGains, Scenario
 from tractionlab.systems import DiscreteSystem, Reference, RobotPlant, robot_system, sine_reference
 from tractionlab.trials import run_trials
 
@@ -206,6 +206,22 @@ def run_variants(
     return {name: runs[distinct[id(controllers[name])]] for name in names}, used
 
 
+def _run_trials(backend: Backend, *args: Any, **kwargs: Any) -> tuple[Any, str]:
+    """:func:`run_trials` on the fast core where it covers the run (``"auto"``), or as told.
+
+    Returns the :class:`tractionlab.TrialResults` and the backend used (the same numbers either way).
+    """
+    if backend in ("auto", "fast"):
+        from tractionlab import fast
+
+        try:
+            return fast.run_trials_fast(*args, **kwargs), "fast"
+        except fast.NotCoveredError:
+            if backend == "fast":
+                raise
+    return run_trials(*args, **kwargs), "reference"
+
+
 def learned_floor(setup_: StudySetup, controller: CILC, *, backend: Backend = "auto") -> VariantRun:
     """The MSE floor of each trial: the final learned feedforward, frozen, with that trial's draws.
 
@@ -218,21 +234,9 @@ def learned_floor(setup_: StudySetup, controller: CILC, *, backend: Backend = "a
     s = setup_.scenario
     kw = {"x0_bound": np.asarray(s.initial_error), "noise_bound": np.asarray(s.noise), "seed": s.seed}
     frozen = CILC(L=0.0, lam=0.0, feedback=controller.feedback)
-    run = run_trials
-    if backend in ("auto", "fast"):
-        from tractionlab import fast
-
-        try:
-            learned = fast.run_trials_fast(setup_.plant, controller, setup_.reference, s.trials, **kw)
-            run = fast.run_trials_fast
-        except fast.NotCoveredError:
-            if backend == "fast":
-                raise
-            learned = run_trials(setup_.plant, controller, setup_.reference, s.trials, **kw)
-    else:
-        learned = run_trials(setup_.plant, controller, setup_.reference, s.trials, **kw)
+    learned, used = _run_trials(backend, setup_.plant, controller, setup_.reference, s.trials, **kw)
     memory = replace(learned.memory, trial=0)  # the draws of trials 1, 2, ... again
-    held = run(setup_.plant, frozen, setup_.reference, s.trials, memory=memory, **kw)
+    held, _ = _run_trials(used, setup_.plant, frozen, setup_.reference, s.trials, memory=memory, **kw)
     return VariantRun(mse=held.tracking_mse, mse_measured=held.mse, max_error=held.max_error)
 
 
@@ -338,7 +342,7 @@ def _choices(s: Scenario) -> list[str]:
     pid = f"PID: kp {p.kp:g} N m/rad, ki {p.ki:g} N m/(rad s), kd {p.kd:g} N m s/rad, output limit {p.u_max:g} N m"
     if (p.kp, p.kd) == (g.L2[0] + g.L3[0], g.L2[1] + g.L3[1]):
         pid += " (kp, kd: the CILC feedback's L2 + L3"
-        pid += "; ki as tractionlab.studies.tune_pid picks it for the paper scenario)" if p.ki == 4000.0 else ")"
+        pid += "; ki as tractionlab.studies.tune_pid picks it for the paper scenario)" if p.ki == PIDGains().ki else ")"
     return [
         anchors + ".",
         inertia + ".",
@@ -544,7 +548,7 @@ def simulate(scenario: Scenario, out: str | Path = "results/simulation", *, cont
     summary: dict[str, Any] = {"version": __version__, "controller": controller, "scenario": scenario.to_dict()}
     profile = scenario.traction_profile
     if profile is None:
-        run = run_trials(st.plant, ctrl, st.reference, scenario.trials, seed=scenario.seed, **kw)
+        run, _ = _run_trials("auto", st.plant, ctrl, st.reference, scenario.trials, seed=scenario.seed, **kw)
         tracking = run.tracking_errors
         mse = run.tracking_mse
         summary["mse_x1"] = mse[:, 0].tolist()
