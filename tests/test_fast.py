@@ -261,9 +261,15 @@ def test_summary_memory_stays_small():
     s = paper_setup(n_steps=400)
     plant, ctrl, ref, bounds = s.plant, s.ctrl, s.ref, s.bounds
     bounds = {"x0_bound": bounds["x0_bound"], "noise_bound": bounds["noise_bound"]}
-    small = fast.run_batch(plant, ctrl, ref, 2, seeds=list(range(8)), chunk=4, trace_memory=True, **bounds)
-    large = fast.run_batch(plant, ctrl, ref, 2, seeds=list(range(32)), chunk=4, trace_memory=True, **bounds)
-    full = fast.run_batch(plant, ctrl, ref, 2, seeds=list(range(32)), chunk=4, keep="full", trace_memory=True, **bounds)
+    import gc
+
+    def batch(runs: int, **kw):
+        gc.collect()  # garbage of earlier tests must not be freed (or made) inside the traced window
+        return fast.run_batch(plant, ctrl, ref, 2, seeds=list(range(runs)), chunk=4, trace_memory=True, **bounds, **kw)
+
+    small = batch(8)
+    large = batch(32)
+    full = batch(32, keep="full")
     per_run_draws = 2 * (ref.n_steps + 1) * 2 * 8
     assert large.peak_memory < small.peak_memory + 8 * per_run_draws
     assert full.peak_memory > large.peak_memory + 32 * per_run_draws
