@@ -20,7 +20,7 @@ reproduce: $(STAMP)
 	MPLBACKEND=Agg $(BIN)/tractionlab reproduce --out $(OUT)
 
 lint: $(STAMP)
-	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/ruff check src tests benchmarks docs/figures
 
 test: $(STAMP) lint
 	MPLBACKEND=Agg OPENBLAS_NUM_THREADS=1 $(BIN)/python -m pytest -q

@@ -4,7 +4,7 @@ Compared on the paper's scenario (``tractionlab/data/paper.toml``: RK4 plant wit
 6000 steps a trial, 10 trials, noise and initial errors on) and on the paper's own Euler model
 (eq. 48):
 
-* ``fast``       -- ``tractionlab.fast`` (numba), end to end (draws, kernel, result object);
+* ``fast``       -- ``tractionlab.sim.fast`` (numba), end to end (draws, kernel, result object);
 * ``C floor``    -- the same loop in C, ``cc -O2``, single thread (``c_floor.py``);
 * ``plain``      -- a plain-Python loop, scalar floats (``plain.py``);
 * ``control``    -- python-control: ``NonlinearIOSystem`` plant and controller, ``interconnect``,
@@ -46,13 +46,13 @@ sys.path.insert(0, str(HERE))
 import c_floor  # noqa: E402
 from plain import PlainInputs, run_plain  # noqa: E402
 from pycontrol import run_pycontrol  # noqa: E402
-from tractionlab import fast  # noqa: E402
-from tractionlab.dynamics import LegPlant  # noqa: E402
-from tractionlab.ilc import CILC  # noqa: E402
-from tractionlab.robot import AnthropometryWarning  # noqa: E402
-from tractionlab.scenario import Scenario  # noqa: E402
-from tractionlab.systems import RobotPlant, sine_reference  # noqa: E402
-from tractionlab.trials import run_trials, trial_draws  # noqa: E402
+from tractionlab.control.ilc import CILC  # noqa: E402
+from tractionlab.model.dynamics import LegPlant  # noqa: E402
+from tractionlab.model.robot import AnthropometryWarning  # noqa: E402
+from tractionlab.model.systems import RobotPlant, sine_reference  # noqa: E402
+from tractionlab.paper.scenario import Scenario  # noqa: E402
+from tractionlab.sim import fast  # noqa: E402
+from tractionlab.sim.trials import run_trials, trial_draws  # noqa: E402
 
 warnings.simplefilter("ignore", AnthropometryWarning)
 
@@ -265,7 +265,7 @@ def latency(case: Case, exe_result: dict[str, Any]) -> dict[str, Any]:
 def compile_cost() -> dict[str, Any]:
     """First call in a fresh numba cache (compilation) and the next process (cache load)."""
     code = (
-        "import time; t = time.perf_counter(); import tractionlab.fast as f; f.warm_up(); "
+        "import time; t = time.perf_counter(); import tractionlab.sim.fast as f; f.warm_up(); "
         "print(time.perf_counter() - t)"
     )
     with tempfile.TemporaryDirectory() as cache:

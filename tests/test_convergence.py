@@ -11,10 +11,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import tractionlab as tl
-from tractionlab.convergence import analyze_convergence, lifted_maps, lifted_norm
-from tractionlab.ilc import CILC, PID, LinearFeedback, RampGain
-from tractionlab.systems import DiscreteSystem, linearize, robot_system, sine_reference
-from tractionlab.trials import run_trials
+from tractionlab.control.convergence import analyze_convergence, lifted_maps, lifted_norm
+from tractionlab.control.ilc import CILC, PID, LinearFeedback, RampGain
+from tractionlab.model.systems import DiscreteSystem, linearize, robot_system, sine_reference
+from tractionlab.sim.trials import run_trials
 
 DT = 0.005
 

@@ -1,4 +1,4 @@
-"""The fast core (tractionlab.fast) against the reference implementation (tractionlab.run_trials).
+"""The fast core (tractionlab.sim.fast) against the reference implementation (tractionlab.run_trials).
 
 Every comparison runs the plain reference on the same inputs and asks for the same numbers to
 1e-12 (relative to the size of the quantity). Short horizons keep the suite fast where they do
@@ -14,13 +14,14 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from tractionlab import ValidationError, fast
-from tractionlab.dynamics import Disturbance, LegPlant
-from tractionlab.ilc import CILC, PID, GeneralFeedback, LearningGuard, LinearFeedback, RampGain
-from tractionlab.robot import AnthropometryWarning, Leg, Robot
-from tractionlab.scenario import Scenario
-from tractionlab.systems import Reference, RobotPlant, robot_system, sine_reference
-from tractionlab.trials import run_trials
+from tractionlab import ValidationError
+from tractionlab.control.ilc import CILC, PID, GeneralFeedback, LearningGuard, LinearFeedback, RampGain
+from tractionlab.model.dynamics import Disturbance, LegPlant
+from tractionlab.model.robot import AnthropometryWarning, Leg, Robot
+from tractionlab.model.systems import Reference, RobotPlant, robot_system, sine_reference
+from tractionlab.paper.scenario import Scenario
+from tractionlab.sim import fast
+from tractionlab.sim.trials import run_trials
 
 TOL = 1e-12
 FIELDS = ("x", "y", "errors", "tracking_errors", "u", "u_f", "u_b", "mse", "max_error", "tracking_mse")
@@ -320,7 +321,7 @@ def test_resume_without_a_guard_ignores_a_stopped_flag():
     import dataclasses
 
     from tractionlab import CILC, LegPlant, Robot, RobotPlant, run_trials, sine_reference
-    from tractionlab.fast import run_trials_fast
+    from tractionlab.sim.fast import run_trials_fast
 
     plant = RobotPlant(LegPlant(Robot.paper(), alpha=0.5), method="euler")
     ref = sine_reference(n_steps=400)

@@ -14,18 +14,15 @@ import numpy as np
 import pytest
 
 from tractionlab import Disturbance, LegPlant, Robot, ValidationError, deg
-from tractionlab.force import (
-    Actuators,
-    ForceController,
-    LoadCell,
-    SpineModel,
-    leg_axial_load,
-    simulate_traction,
-)
-from tractionlab.ilc import CILC
-from tractionlab.systems import RobotPlant, sine_reference
-from tractionlab.traction import ConstantTraction, HarmonicTraction, IntermittentTraction
-from tractionlab.trials import run_trials
+from tractionlab.control.force import ForceController
+from tractionlab.control.ilc import CILC
+from tractionlab.control.traction import ConstantTraction, HarmonicTraction, IntermittentTraction
+from tractionlab.model.dynamics import leg_axial_load
+from tractionlab.model.hardware import Actuators, LoadCell
+from tractionlab.model.spine import SpineModel
+from tractionlab.model.systems import RobotPlant, sine_reference
+from tractionlab.sim.traction import simulate_traction
+from tractionlab.sim.trials import run_trials
 
 with warnings.catch_warnings():
     warnings.simplefilter("ignore")
@@ -208,7 +205,7 @@ def test_profile_longer_than_a_trial_is_refused():
 
 
 def test_plot_traction_run_writes_files(tmp_path):
-    from tractionlab.plotting import plot_traction_run
+    from tractionlab.viz.plotting import plot_traction_run
 
     short = sine_reference(deg(15.0), 10.0, DT, 200)
     p = ConstantTraction(ramp_up=0.2, hold=0.6, ramp_down=0.2, set_force=100.0)
@@ -218,8 +215,8 @@ def test_plot_traction_run_writes_files(tmp_path):
 
 
 def test_scenario_entry_point_equals_the_explicit_call():
-    from tractionlab.force import simulate_scenario_traction
-    from tractionlab.scenario import Scenario
+    from tractionlab.paper.scenario import Scenario
+    from tractionlab.paper.studies import simulate_scenario_traction
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 import tractionlab as tl
-from tractionlab.convergence import lifted_maps
-from tractionlab.ilc import (
+from tractionlab.control.convergence import lifted_maps
+from tractionlab.control.ilc import (
     CILC,
     PID,
     GeneralFeedback,
@@ -21,7 +21,7 @@ from tractionlab.ilc import (
     RampGain,
     gain_table,
 )
-from tractionlab.systems import linearize, robot_system, sine_reference
+from tractionlab.model.systems import linearize, robot_system, sine_reference
 
 DT = 0.005
 RNG = np.random.default_rng(20261213)
@@ -249,12 +249,12 @@ def test_a_user_feedback_with_only_the_protocol_methods_works() -> None:
             return 0
 
         def step(self, k, e, z):
-            from tractionlab.ilc import FeedbackStep
+            from tractionlab.control.ilc import FeedbackStep
 
             return FeedbackStep(u_b=2.0 * e[..., :1], z=z)
 
         def linearization(self, m: int, r: int):
-            from tractionlab.ilc import FeedbackLinearization
+            from tractionlab.control.ilc import FeedbackLinearization
 
             return FeedbackLinearization(np.zeros((0, 0)), np.zeros((0, m)), np.zeros((r, 0)), np.array([[2.0, 0.0]]))
 
@@ -268,7 +268,7 @@ def test_a_user_feedback_with_only_the_protocol_methods_works() -> None:
 
 
 def test_a_damaged_memory_file_is_a_clear_error(tmp_path):
-    from tractionlab.ilc import LearningMemory
+    from tractionlab.control.ilc import LearningMemory
 
     path = LearningMemory.zeros(10, 2, 1).save(tmp_path / "memory.npz")
     data = path.read_bytes()

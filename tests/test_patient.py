@@ -7,7 +7,7 @@ import warnings
 import pytest
 
 from tractionlab import Patient, ValidationError
-from tractionlab.patient import SEGMENTS
+from tractionlab.model.patient import SEGMENTS
 
 
 def test_reference_male_by_hand():

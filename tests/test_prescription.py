@@ -15,20 +15,18 @@ import tomli_w
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from tractionlab import cli
-from tractionlab._units import deg, to_deg
-from tractionlab._validation import ValidationError
-from tractionlab.patient import Patient
-from tractionlab.prescription import (
-    DEVICE_EXTENSION,
-    DEVICE_SIDE_BENDING,
-    DEVICE_TRACTION_MAX,
+from tractionlab.app import cli
+from tractionlab.clinic.prescription import (
     CsvTrajectory,
     MinimumJerk,
     Pendulum,
     load_prescription,
     parse_prescription,
 )
+from tractionlab.core.units import deg, to_deg
+from tractionlab.core.validation import ValidationError
+from tractionlab.model.device import DEVICE_EXTENSION, DEVICE_SIDE_BENDING, DEVICE_TRACTION_MAX
+from tractionlab.model.patient import Patient
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "prescription.toml"
 

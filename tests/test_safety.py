@@ -11,10 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tractionlab._units import deg
-from tractionlab._validation import ValidationError
-from tractionlab.patient import Patient
-from tractionlab.safety import (
+from tractionlab.control.safety import (
     EVENT_KINDS,
     LIMIT_KINDS,
     SENSOR_KINDS,
@@ -23,6 +20,9 @@ from tractionlab.safety import (
     SafetyLimits,
     Supervisor,
 )
+from tractionlab.core.units import deg
+from tractionlab.core.validation import ValidationError
+from tractionlab.model.patient import Patient
 
 DT = 0.005
 ALPHA = deg(20.0)

@@ -8,7 +8,7 @@ import tomllib
 import pytest
 
 from tractionlab import ValidationError
-from tractionlab.scenario import Scenario, default_scenario_text
+from tractionlab.paper.scenario import Scenario, default_scenario_text
 
 
 def test_paper_scenario_values():

@@ -17,12 +17,12 @@ import tomli_w
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from tractionlab import cli
-from tractionlab._units import deg
-from tractionlab._validation import ValidationError
-from tractionlab.ilc import LearningMemory
-from tractionlab.prescription import parse_prescription
-from tractionlab.session import FAULT_KINDS, Fault, check_prescription, run_session
+from tractionlab.app import cli
+from tractionlab.clinic.prescription import parse_prescription
+from tractionlab.clinic.session import FAULT_KINDS, Fault, check_prescription, run_session
+from tractionlab.control.ilc import LearningMemory
+from tractionlab.core.units import deg
+from tractionlab.core.validation import ValidationError
 
 BASE = {
     "patient": {"body_mass": 70.0, "height": 1.70, "sex": "male"},
@@ -139,7 +139,7 @@ def test_trials_are_independent_of_the_ones_before(clean, one_trial):
 
 def test_plant_sees_only_the_supervisors_tensions(one_trial):
     """Re-simulate the leg from the recorded applied tensions alone: the same trajectory."""
-    from tractionlab.dynamics import LegPlant
+    from tractionlab.model.dynamics import LegPlant
 
     tr = one_trial.trials[0]
     plant = LegPlant(P.robot, P.alpha, P.simulation.disturbance)
@@ -347,7 +347,7 @@ def test_a_fault_on_the_final_sample_is_a_stop_and_nothing_is_learned(one_trial)
 def test_the_cables_carry_the_spine_demand_plus_the_legs_load(one_trial):
     # The profile is the traction on the spine: the distribution is asked for it plus the leg's
     # axial load at the measured pose; with the torque feasible the command gives exactly that.
-    from tractionlab.force import leg_axial_load
+    from tractionlab.model.dynamics import leg_axial_load
 
     tr = one_trial.trials[0]
     n = P.session.n_steps
@@ -380,7 +380,7 @@ def test_check_flags_a_traction_step_from_the_pre_trial_hold():
 def test_summary_is_written_last(tmp_path, monkeypatch):
     # If a file of the record cannot be written, no summary.toml claims a complete record.
     rec = run_session(P, trials=1)
-    from tractionlab import session as session_module
+    from tractionlab.clinic import session as session_module
 
     def broken(path, arrays):
         raise OSError(28, "No space left on device")
@@ -392,7 +392,7 @@ def test_summary_is_written_last(tmp_path, monkeypatch):
 
 
 def test_cli_run_reports_unwritable_plots_in_one_line(tmp_path, monkeypatch):
-    from tractionlab import plotting
+    from tractionlab.viz import plotting
 
     def broken(record, stem):
         raise OSError(13, "Permission denied")
@@ -466,7 +466,7 @@ EXAMPLES = sorted((Path(__file__).resolve().parents[1] / "examples").glob("*.tom
 
 @pytest.mark.parametrize("path", EXAMPLES, ids=[p.name for p in EXAMPLES])
 def test_every_example_prescription_is_feasible_and_runs(path):
-    from tractionlab.prescription import load_prescription
+    from tractionlab.clinic.prescription import load_prescription
 
     p = load_prescription(path)
     assert check_prescription(p).ok

@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from tractionlab import ValidationError
-from tractionlab.claims import check_claims
-from tractionlab.cli import main
-from tractionlab.scenario import Scenario, default_scenario_text
-from tractionlab.studies import gain_name, reproduce, setup, simulate, variants
+from tractionlab.app.cli import main
+from tractionlab.paper.claims import check_claims
+from tractionlab.paper.scenario import Scenario, default_scenario_text
+from tractionlab.paper.studies import gain_name, reproduce, setup, simulate, variants
 
 FIGURES = ("fig6", "fig7", "fig8", "fig9", "fig10")
 VARIANTS = {
@@ -278,7 +278,7 @@ def test_cli_bad_scenario_one_clear_line(tmp_path, capsys, old, new, field):
 
 
 def test_tune_pid_still_picks_the_shipped_gain():
-    from tractionlab.studies import tune_pid
+    from tractionlab.paper.studies import tune_pid
 
     s = Scenario.paper()
     tuning = tune_pid(s)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import tractionlab as tl
-from tractionlab.systems import DiscreteSystem, RobotPlant, linearize, robot_system, sine_reference
+from tractionlab.model.systems import DiscreteSystem, RobotPlant, linearize, robot_system, sine_reference
 
 DT = 0.005
 

@@ -12,8 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tractionlab import ValidationError
-from tractionlab.traction import (
-    MAX_TRACTION,
+from tractionlab.control.traction import (
     TRACTION_MODES,
     ConstantTraction,
     HarmonicTraction,
@@ -22,6 +21,7 @@ from tractionlab.traction import (
     TractionProfile,
     traction_profile_from_dict,
 )
+from tractionlab.model.device import DEVICE_TRACTION_MAX
 
 PROFILES = [
     ConstantTraction(ramp_up=4.0, hold=20.0, ramp_down=3.0, set_force=250.0),
@@ -104,7 +104,7 @@ def test_steps_are_equal_and_monotone(p: StepTraction):
     ("cls", "kwargs", "field"),
     [
         (ConstantTraction, {"set_force": -1.0}, "traction.set_force"),
-        (ConstantTraction, {"set_force": MAX_TRACTION + 1.0}, "traction.set_force"),
+        (ConstantTraction, {"set_force": DEVICE_TRACTION_MAX + 1.0}, "traction.set_force"),
         (ConstantTraction, {"set_force": 100.0, "hold": 0.0}, "traction.hold"),
         (ConstantTraction, {"set_force": 100.0, "ramp_up": -1.0}, "traction.ramp_up"),
         (ConstantTraction, {"set_force": float("nan")}, "traction.set_force"),
@@ -183,7 +183,7 @@ def test_steps_without_transition_jump():
 
 @settings(max_examples=60, deadline=None)
 @given(
-    hold_force=st.floats(1.0, MAX_TRACTION),
+    hold_force=st.floats(1.0, DEVICE_TRACTION_MAX),
     rest_frac=st.floats(0.0, 1.0),
     hold_time=st.floats(0.2, 10.0),
     rest_time=st.floats(0.2, 10.0),

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 import tractionlab as tl
-from tractionlab.ilc import CILC, PID, LearningGuard, LearningMemory, NormOptimalILC
-from tractionlab.systems import DiscreteSystem, RobotPlant, robot_system, sine_reference
-from tractionlab.trials import run_trials, trial_draws
+from tractionlab.control.ilc import CILC, PID, LearningGuard, LearningMemory, NormOptimalILC
+from tractionlab.model.systems import DiscreteSystem, RobotPlant, robot_system, sine_reference
+from tractionlab.sim.trials import run_trials, trial_draws
 
 DT = 0.005
 DIST = tl.Disturbance(viscous=0.5, coulomb=0.3, bias=0.2, amplitude=0.5, frequency=0.3)
@@ -212,7 +212,7 @@ def test_model_mismatch_plant_heavier_than_the_model_still_converges() -> None:
 
 @pytest.mark.parametrize("bounds", [[[np.nan, np.nan], [-1.0, 1.0]], "ab", [[1.0, -1.0], [0.0, 1.0]], [0.0, 1.0]])
 def test_bad_state_bounds_are_refused_by_both_cores(bounds):
-    from tractionlab.fast import run_trials_fast
+    from tractionlab.sim.fast import run_trials_fast
 
     plant = tl.robot_system(alpha=0.3)
     ref = tl.sine_reference(n_steps=20)

@@ -8,14 +8,14 @@ import numpy as np
 import pytest
 
 from tractionlab import Robot, ValidationError, deg
-from tractionlab.force import leg_axial_load
-from tractionlab.workspace import (
+from tractionlab.control.workspace import (
     WrenchDemand,
     demand_margin,
     rank_anchor_placements,
     symmetric_anchor_grid,
     wrench_workspace,
 )
+from tractionlab.model.dynamics import leg_axial_load
 
 with warnings.catch_warnings():
     warnings.simplefilter("ignore")
@@ -120,7 +120,7 @@ def test_demand_validation(kwargs, field):
 
 
 def test_plots_write_files(tmp_path):
-    from tractionlab.plotting import plot_anchor_ranking, plot_wrench_workspace
+    from tractionlab.viz.plotting import plot_anchor_ranking, plot_wrench_workspace
 
     ws = wrench_workspace(ROBOT, n_gamma=5, n_alpha=2, n_torque=11, n_traction=11)
     rk = rank_anchor_placements(
@@ -131,8 +131,8 @@ def test_plots_write_files(tmp_path):
 
 
 def test_check_traction_profile_against_the_distribution():
-    from tractionlab.traction import ConstantTraction, HarmonicTraction
-    from tractionlab.workspace import check_traction_profile
+    from tractionlab.control.traction import ConstantTraction, HarmonicTraction
+    from tractionlab.control.workspace import check_traction_profile
 
     alpha = deg(30.0)
     ok = check_traction_profile(ROBOT, HarmonicTraction(hold=10.0, mean=300.0, amplitude=100.0, frequency=0.2), alpha)

@@ -14,12 +14,12 @@ from pathlib import Path
 import numpy as np
 
 from tractionlab import CILC, deg
-from tractionlab.force import simulate_traction
-from tractionlab.plotting import plot_anchor_ranking, plot_traction_run, plot_wrench_workspace
-from tractionlab.scenario import Scenario
-from tractionlab.systems import sine_reference
-from tractionlab.traction import ConstantTraction, HarmonicTraction, IntermittentTraction
-from tractionlab.workspace import WrenchDemand, rank_anchor_placements, symmetric_anchor_grid, wrench_workspace
+from tractionlab.control.traction import ConstantTraction, HarmonicTraction, IntermittentTraction
+from tractionlab.control.workspace import WrenchDemand, rank_anchor_placements, symmetric_anchor_grid, wrench_workspace
+from tractionlab.model.systems import sine_reference
+from tractionlab.paper.scenario import Scenario
+from tractionlab.sim.traction import simulate_traction
+from tractionlab.viz.plotting import plot_anchor_ranking, plot_traction_run, plot_wrench_workspace
 
 OUT = Path(__file__).parent
 

@@ -4,35 +4,23 @@ The whole public API is re-exported here; modules whose names start with ``_`` a
 Conventions: SI units and radians inside, arrays time- or batch-leading.
 """
 
-from tractionlab._units import deg, to_deg
-from tractionlab._validation import InfeasibleError, KinematicsError, ValidationError
-from tractionlab.convergence import (
+from tractionlab.clinic.prescription import Prescription, load_prescription, parse_prescription
+from tractionlab.clinic.session import (
+    CheckReport,
+    Fault,
+    SessionRecord,
+    TrialRecord,
+    check_prescription,
+    run_session,
+)
+from tractionlab.control.convergence import (
     ConvergenceReport,
     LiftedMaps,
     analyze_convergence,
     lifted_maps,
 )
-from tractionlab.dynamics import Disturbance, LegPlant, PlantTrajectory
-from tractionlab.fast import (
-    BatchResult,
-    FastStep,
-    FastStepper,
-    NotCoveredError,
-    fast_stepper,
-    run_batch,
-    run_trials_fast,
-)
-from tractionlab.force import (
-    Actuators,
-    ForceController,
-    LoadCell,
-    SpineModel,
-    TractionRun,
-    leg_axial_load,
-    simulate_scenario_traction,
-    simulate_traction,
-)
-from tractionlab.ilc import (
+from tractionlab.control.force import ForceController
+from tractionlab.control.ilc import (
     CILC,
     PID,
     Controller,
@@ -49,17 +37,7 @@ from tractionlab.ilc import (
     RampGain,
     TrialState,
 )
-from tractionlab.patient import Patient
-from tractionlab.prescription import Prescription, load_prescription, parse_prescription
-from tractionlab.robot import (
-    AnthropometryWarning,
-    ForwardKinematics,
-    Leg,
-    Robot,
-    SingularityReport,
-    TensionDistribution,
-)
-from tractionlab.safety import (
+from tractionlab.control.safety import (
     Command,
     Measurement,
     SafetyEvent,
@@ -68,25 +46,7 @@ from tractionlab.safety import (
     SupervisorOutput,
     SupervisorState,
 )
-from tractionlab.session import (
-    CheckReport,
-    Fault,
-    SessionRecord,
-    TrialRecord,
-    check_prescription,
-    run_session,
-)
-from tractionlab.systems import (
-    DiscreteSystem,
-    LinearizedSystem,
-    Plant,
-    Reference,
-    RobotPlant,
-    linearize,
-    robot_system,
-    sine_reference,
-)
-from tractionlab.traction import (
+from tractionlab.control.traction import (
     TRACTION_MODES,
     ConstantTraction,
     HarmonicTraction,
@@ -95,13 +55,7 @@ from tractionlab.traction import (
     TractionProfile,
     traction_profile_from_dict,
 )
-from tractionlab.trials import (
-    TrialDraws,
-    TrialResults,
-    run_trials,
-    trial_draws,
-)
-from tractionlab.workspace import (
+from tractionlab.control.workspace import (
     AnchorRanking,
     ProfileCheck,
     WrenchDemand,
@@ -112,8 +66,48 @@ from tractionlab.workspace import (
     symmetric_anchor_grid,
     wrench_workspace,
 )
-
-__version__ = "0.1.0"
+from tractionlab.core.units import deg, to_deg
+from tractionlab.core.validation import InfeasibleError, KinematicsError, ValidationError
+from tractionlab.core.version import __version__
+from tractionlab.model.dynamics import Disturbance, LegPlant, PlantTrajectory, leg_axial_load
+from tractionlab.model.hardware import Actuators, LoadCell
+from tractionlab.model.patient import Patient
+from tractionlab.model.robot import (
+    AnthropometryWarning,
+    ForwardKinematics,
+    Leg,
+    Robot,
+    SingularityReport,
+    TensionDistribution,
+)
+from tractionlab.model.spine import SpineModel
+from tractionlab.model.systems import (
+    DiscreteSystem,
+    LinearizedSystem,
+    Plant,
+    Reference,
+    RobotPlant,
+    linearize,
+    robot_system,
+    sine_reference,
+)
+from tractionlab.paper.studies import simulate_scenario_traction
+from tractionlab.sim.fast import (
+    BatchResult,
+    FastStep,
+    FastStepper,
+    NotCoveredError,
+    fast_stepper,
+    run_batch,
+    run_trials_fast,
+)
+from tractionlab.sim.traction import TractionRun, simulate_traction
+from tractionlab.sim.trials import (
+    TrialDraws,
+    TrialResults,
+    run_trials,
+    trial_draws,
+)
 
 __all__ = [
     "CILC",

@@ -1,0 +1,1 @@
+"""Layer 4, the clinic: prescriptions and supervised sessions."""

@@ -1,0 +1,512 @@
+"""Convergence analysis of a CILC before a trial runs: eq. (19) and the lifted trial-to-trial map.
+
+Two analyses, both of the *model* (a :class:`tractionlab.DiscreteSystem`), not of the plant:
+
+1. **Eq. (19)**: ``rho(k) = ||I - L(k) C B(X, k)||_2`` along the reference ``X_d(k)`` and its
+   maximum over a band of states around it. For the robot ``rho = |1 - l2 dt / I|``
+   (eq. 49: 0.907 with the paper's numbers once the gain has ramped in). It is the paper's
+   sufficient condition (together with the alpha-norm argument of eq. 37-43).
+
+2. **Lifted map** of the model linearised along the reference (NOTES.md). With ``e`` the
+   errors ``e(1..N)`` and ``u_f`` the feedforward ``u_f(0..N-1)`` of one trial (lifted vectors),
+   ``G`` the lifted plant, ``K`` the lifted feedback and ``L``, ``Lambda`` the block-diagonal
+   learning gains, one trial maps
+
+   * the error increments by ``T_e = I - (I + G K)^-1 G (L + Lambda K)``  (``N m`` square), and
+   * the feedforward increments by ``T_u = I - (L + Lambda K) (I + G K)^-1 G``  (``N r`` square).
+
+   ``T_e`` and ``T_u`` have the same nonzero spectrum: ``T_e`` only adds ``N (m - r)`` unit
+   eigenvalues in output directions the input cannot reach and the error increments never
+   visit (``Delta e = -(I + G K)^-1 G Delta u_f``). **This module analyses ``T_u``**: for the
+   robot it is 6000 x 6000 (288 MB), a quarter of ``T_e`` (12000 x 12000, 1.1 GB), and it is what
+   eq. (17) iterates. Both are block lower triangular (causality), so
+
+   * the spectral radius is exact and cheap on the whole trial: ``max_k rho_spec(I - L(k) C B_k)``
+     (the diagonal blocks; neither the feedback nor ``lam`` changes it);
+   * the 2-norm over the whole trial is exact without forming ``T_u``: ``T_u`` is the map of a
+     linear time-varying system (the closed loop driven by the feedforward change), and
+     ``||T_u|| < gamma`` exactly when the finite-horizon bounded-real Riccati recursion stays
+     positive; bisection on ``gamma`` (a compiled ``O(N n^3)`` kernel per test);
+   * the transient growth ``max_{j <= J} ||T_u^j||_2`` is computed exactly for
+     the principal blocks of ``T_u`` on ``windows`` windows of ``window`` samples each (default
+     two windows of 400 samples = 2 s: at the start and at the end of the trial), by dense
+     powers and a symmetric eigenvalue solver. Because ``T_u`` is lower
+     triangular, the block of ``T_u^j`` on a window of consecutive samples *is* the j-th power
+     of the block of ``T_u`` (every path from a sample to a later one stays between them): each
+     window is an exact sub-dynamics, and the values over the whole trial can only be larger
+     (a lower bound; pass ``window=N`` for the whole trial, at ``O(J (N r)^3)`` cost). Lanczos
+     (``svds``) on the full 6000 x 6000 map was tried and is far too slow here: the singular
+     values cluster at 1.
+
+   Each block is built by simulating the linearised closed loop from rest at the window's first
+   sample with all unit feedforward impulses of the window at once (``O(n^2 p)`` operations).
+
+   Samples where the learning gains are exactly zero (``L(k) = 0`` and ``lam(k) = 0``, e.g.
+   ``k = 0`` for the paper's ramped gains) never change ``u_f(k)``: the increments live in the
+   other samples, and the analysis is restricted to them (reported as ``unlearned``).
+
+Verdicts (plain language, :attr:`ConvergenceReport.verdict`):
+
+* ``"converges monotonically"`` -- spectral radius < 1 and ``||T_u||_2 <= 1``: the feedforward
+  error never grows from one trial to the next (in the 2-norm). This is a statement about
+  ``u_f``; the tracking error ``T_e`` (error space, NOTES.md) can still rise in some trial.
+* ``"converges but may first grow by a factor F or more"`` -- spectral radius < 1,
+  ``||T_u||_2 > 1``: ``F = max_j ||T_u^j||_2`` over the trials analysed, computed exactly on
+  windows, hence a lower bound of the whole trial's growth (which is at most ``||T_u||_2^J``).
+* ``"does not converge"`` -- spectral radius >= 1.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.linalg as sla
+from numba import njit
+
+from tractionlab.control.ilc import CILC, FeedbackLinearization, NoFeedback
+from tractionlab.core import validation as v
+from tractionlab.core.validation import ValidationError
+from tractionlab.model.systems import DiscreteSystem, LinearizedSystem, Reference, linearize
+
+__all__ = ["ConvergenceReport", "LiftedMaps", "analyze_convergence", "lifted_maps", "lifted_norm"]
+
+
+@dataclass(frozen=True, eq=False)
+class LiftedMaps:
+    """The lifted trial-to-trial maps of a CILC on a linearised model (first ``n`` samples).
+
+    Attributes
+    ----------
+    T_u : numpy.ndarray
+        Feedforward map ``u_f,i+1 - u_f,i = T_u (u_f,i - u_f,i-1)``, ``(n r, n r)``; index
+        ``k r + a`` is input ``a`` at sample ``k``.
+    R_e : numpy.ndarray or None
+        Closed-loop response of the errors ``e(1..n)`` to ``u_f(0..n-1)``, ``(n m, n r)``
+        (``= -(I + G K)^-1 G``); index ``(k - 1) m + b`` is output ``b`` at sample ``k``.
+    R_b : numpy.ndarray or None
+        Response of the feedback ``u_b(0..n-1)`` to ``u_f``, ``(n r, n r)``.
+    K : numpy.ndarray or None
+        Lifted feedback ``u_b(0..n-1)`` from ``e(1..n)``, ``(n r, n m)`` (strictly lower).
+    T_e : numpy.ndarray or None
+        Error map ``e_i+1 - e_i = T_e (e_i - e_i-1)`` on ``e(1..n)``, ``(n m, n m)``.
+    learned : numpy.ndarray
+        Mask of the samples whose feedforward is learned, ``(n,)``.
+    """
+
+    T_u: np.ndarray
+    R_e: np.ndarray | None
+    R_b: np.ndarray | None
+    K: np.ndarray | None
+    T_e: np.ndarray | None
+    learned: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class ConvergenceReport:
+    """What :func:`analyze_convergence` found.
+
+    Attributes
+    ----------
+    rho : numpy.ndarray
+        Eq. (19) along the reference, ``||I - L(k) C B(X_d(k), k)||_2``, ``(N,)``.
+    rho_max : float
+        ``max_k rho(k)`` over the learned samples.
+    rho_band_max : float
+        The maximum of ``rho`` over the band of states around the reference (= ``rho_max``
+        without a band).
+    condition_19 : bool
+        ``rho_band_max < 1``.
+    spectral_radius : float
+        Of the lifted map ``T_u`` (learned samples), exact.
+    norm_2 : float
+        ``||T_u||_2`` over the whole trial: the dense value when one window covers the trial,
+        otherwise from the bounded-real Riccati recursion and bisection, at most 1e-9 (relative)
+        above the true value (``inf`` beyond 1e15).
+    growth : numpy.ndarray
+        ``||T_u^j||_2`` for ``j = 1..trials``: the maximum over the windows (lower bounds), except
+        ``growth[0]``, the whole trial's ``||T_u||_2``.
+    transient_growth : float
+        ``max(1, max_j growth[j])``: the factor by which the feedforward error may first grow.
+    verdict : str
+        Plain-language verdict (see the module docstring), with the numbers.
+    code : str
+        ``"monotonic"``, ``"transient"``, ``"diverges"``, or ``"no_learning"`` (all gains zero).
+    unlearned : numpy.ndarray
+        Samples ``k`` whose feedforward is never changed (zero gains).
+    horizon : int
+        Samples analysed for ``spectral_radius`` (``N``, the whole trial).
+    window : int
+        Samples per window for ``norm_2`` and ``growth`` (maxima over the windows).
+    window_starts : numpy.ndarray
+        First sample of each window.
+    """
+
+    rho: np.ndarray
+    rho_max: float
+    rho_band_max: float
+    condition_19: bool
+    spectral_radius: float
+    norm_2: float
+    growth: np.ndarray
+    transient_growth: float
+    verdict: str
+    code: str
+    unlearned: np.ndarray
+    horizon: int
+    window: int
+    window_starts: np.ndarray
+
+    def __str__(self) -> str:
+        return self.verdict
+
+
+def _feedback_lin(controller: CILC, m: int, r: int) -> FeedbackLinearization:
+    if isinstance(controller.feedback, NoFeedback):
+        return NoFeedback().linearization(m, r)
+    return controller.feedback.linearization(m, r)
+
+
+def _check(controller: Any) -> CILC:
+    if not isinstance(controller, CILC):
+        raise ValidationError("controller", controller, "a tractionlab.CILC (the law of eq. 17 with a feedback (18))")
+    return controller
+
+
+def lifted_maps(
+    lin: LinearizedSystem,
+    controller: CILC,
+    horizon: int | None = None,
+    *,
+    start: int = 0,
+    responses: bool = False,
+    error_map: bool = False,
+) -> LiftedMaps:
+    """The lifted maps of ``controller`` on the linearised model ``lin`` on samples ``start .. start + horizon - 1``.
+
+    With ``start > 0`` the maps are the principal blocks of the whole trial's maps on that window
+    (the loop starts from rest at ``start``); ``T_u``'s block is an exact sub-dynamics (lower
+    triangular). Indices below are relative to ``start``.
+
+    Parameters
+    ----------
+    lin : LinearizedSystem
+        From :func:`tractionlab.model.systems.linearize`.
+    controller : CILC
+        Gains ``L(k)``, ``lam(k)`` and a feedback (linearised at zero).
+    horizon : int, optional
+        Samples ``n`` (default all ``N - start``).
+    start : int
+        First sample of the window.
+    responses : bool
+        Also return ``R_e`` and ``R_b`` (memory ``n^2 m r``).
+    error_map : bool
+        Also return ``K`` and the error-space map ``T_e`` (memory ``(n m)^2``; small ``n`` only).
+    """
+    controller = _check(controller)
+    N, p, r = lin.B.shape
+    m = lin.C.shape[0]
+    start = v.integer("start", start, minimum=0)
+    if start >= N:
+        raise ValidationError("start", start, f"a first sample < N = {N}")
+    n = N - start if horizon is None else v.integer("horizon", horizon, minimum=1)
+    if start + n > N:
+        raise ValidationError("horizon", n, f"at most N - start = {N - start} samples")
+    if error_map and start != 0:
+        raise ValidationError("start", start, "0 when the error map is requested")
+    L, lam = controller.gains(N, m, r)
+    L, lam = L[start : start + n], lam[start : start + n]
+    fb = _feedback_lin(controller, m, r)
+    nz = fb.P.shape[0]
+    nc = n * r
+    C = lin.C
+    dx = np.zeros((nc, p))
+    z = np.zeros((nc, nz))
+    T_u = np.zeros((nc, nc))
+    R_e = np.zeros((n * m, nc)) if (responses or error_map) else None
+    R_b = np.zeros((nc, nc)) if responses else None
+    eye_r = np.eye(r)
+    for k in range(n):
+        e_k = -dx @ C.T
+        ub = z @ fb.R.T + e_k @ fb.S.T
+        z = z @ fb.P.T + e_k @ fb.Q.T
+        u = ub.copy()
+        u[k * r : (k + 1) * r, :] += eye_r
+        dx = dx @ lin.A[start + k].T + u @ lin.B[start + k].T
+        e_next = -dx @ C.T
+        rows = slice(k * r, (k + 1) * r)
+        T_u[rows, :] = L[k] @ e_next.T + lam[k] @ ub.T
+        T_u[rows, rows] += eye_r
+        if R_e is not None:
+            R_e[k * m : (k + 1) * m, :] = e_next.T
+        if R_b is not None:
+            R_b[rows, :] = ub.T
+    learned = ~((np.abs(L).sum(axis=(1, 2)) == 0.0) & (np.abs(lam).sum(axis=(1, 2)) == 0.0))
+    K = T_e = None
+    if error_map:
+        K = np.zeros((nc, n * m))
+        ze = np.zeros((n * m, nz))
+        for k in range(n):
+            # columns: unit error at sample j = 1..n (index (j-1) m + b); e(k) is column block k-1
+            e_k = np.zeros((n * m, m))
+            if k >= 1:
+                e_k[(k - 1) * m : k * m, :] = np.eye(m)
+            ub = ze @ fb.R.T + e_k @ fb.S.T
+            ze = ze @ fb.P.T + e_k @ fb.Q.T
+            K[k * r : (k + 1) * r, :] = ub.T
+        L_blk = np.zeros((nc, n * m))
+        lam_blk = np.zeros((nc, nc))
+        for k in range(n):
+            L_blk[k * r : (k + 1) * r, k * m : (k + 1) * m] = L[k]
+            lam_blk[k * r : (k + 1) * r, k * r : (k + 1) * r] = lam[k]
+        T_e = np.eye(n * m) + R_e @ (L_blk + lam_blk @ K)
+    return LiftedMaps(T_u=T_u, R_e=R_e, R_b=R_b, K=K, T_e=T_e, learned=learned)
+
+
+@njit(cache=True)
+def _bounded_real(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, gamma2: float) -> bool:
+    """Finite-horizon bounded-real test: is the 2-norm of the LTV operator below ``sqrt(gamma2)``?
+
+    ``xi(k+1) = A_k xi + B_k w``, ``y = C_k xi + D_k w``, ``xi(0) = 0``, ``k = 0..N-1``. Backward
+    Riccati recursion of ``max sum ||y||^2 - gamma2 ||w||^2`` (dynamic programming): the norm is
+    below ``sqrt(gamma2)`` if and only if ``gamma2 I - D^T D - B^T X B > 0`` at every step.
+    """
+    N, n, r = B.shape
+    X = np.zeros((n, n))
+    eye = np.eye(r)
+    for k in range(N - 1, -1, -1):
+        Ak = A[k]
+        Bk = B[k]
+        Ck = C[k]
+        Dk = D[k]
+        XB = X @ Bk
+        Rm = gamma2 * eye - Dk.T @ Dk - Bk.T @ XB
+        Rm = 0.5 * (Rm + Rm.T)
+        w = np.linalg.eigvalsh(Rm)
+        if not (w[0] > 0.0):
+            return False
+        M = Ak.T @ XB + Ck.T @ Dk
+        X = Ak.T @ X @ Ak + Ck.T @ Ck + M @ np.linalg.solve(Rm, M.T)
+        X = 0.5 * (X + X.T)
+        if not np.all(np.isfinite(X)):
+            return False
+    return True
+
+
+def _realization(lin: LinearizedSystem, controller: CILC) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A state-space realisation of the feedforward map ``T_u`` (see :func:`lifted_norm`)."""
+    N, p, r = lin.B.shape
+    m = lin.C.shape[0]
+    L, lam = controller.gains(N, m, r)
+    fb = _feedback_lin(controller, m, r)
+    nz = fb.P.shape[0]
+    C = lin.C
+    n = p + nz
+    A = np.zeros((N, n, n))
+    A[:, :p, :p] = lin.A - np.einsum("kpr,rm,mq->kpq", lin.B, fb.S, C)
+    A[:, :p, p:] = np.einsum("kpr,rz->kpz", lin.B, fb.R)
+    A[:, p:, :p] = -fb.Q @ C
+    A[:, p:, p:] = fb.P
+    B = np.zeros((N, n, r))
+    B[:, :p, :] = lin.B
+    H = np.hstack([-fb.S @ C, fb.R])  # u_b = H xi
+    LC = np.einsum("krm,mp->krp", L, C)
+    Cy = -np.einsum("krp,kpn->krn", LC, A[:, :p, :]) + np.einsum("krs,sn->krn", lam, H)
+    Dy = np.eye(r) - np.einsum("krp,kps->krs", LC, lin.B)
+    learned = ~((np.abs(L).sum(axis=(1, 2)) == 0.0) & (np.abs(lam).sum(axis=(1, 2)) == 0.0))
+    B[~learned] = 0.0  # the feedforward of an unlearned sample never changes: no input, no output
+    Cy[~learned] = 0.0
+    Dy[~learned] = 0.0
+    return (np.ascontiguousarray(A), np.ascontiguousarray(B), np.ascontiguousarray(Cy), np.ascontiguousarray(Dy))
+
+
+def lifted_norm(lin: LinearizedSystem, controller: CILC, *, lower: float = 0.0, rtol: float = 1e-9) -> float:
+    """``||T_u||_2`` over the whole trial (learned samples), without forming ``T_u``.
+
+    ``T_u`` is the input-output map of a linear time-varying system (the closed loop
+    ``xi = (dX, Z)`` driven by the feedforward change, its output the next change):
+    ``||T_u|| < gamma`` exactly when a backward Riccati recursion (the finite-horizon bounded
+    real lemma) stays positive, so bisection on ``gamma`` gives the norm to relative ``rtol`` in
+    ``O(N n^3)`` per test (a compiled kernel). Returns ``inf`` if the norm exceeds ``1e15``
+    times ``max(lower, 1)`` (an unstable loop over a long trial).
+    """
+    A, B, C, D = _realization(lin, controller)
+    lo = max(float(lower), 0.0)
+    hi = max(lo, 1e-12) * 1.001 + 1e-12
+    while not _bounded_real(A, B, C, D, hi * hi):
+        lo = hi
+        hi *= 2.0
+        if hi > 1e15 * max(lower, 1.0):
+            return float("inf")
+    while hi - lo > rtol * hi:
+        mid = 0.5 * (lo + hi)
+        if _bounded_real(A, B, C, D, mid * mid):
+            hi = mid
+        else:
+            lo = mid
+    return hi
+
+
+def _restrict(T: np.ndarray, learned: np.ndarray, r: int) -> np.ndarray:
+    idx = np.flatnonzero(np.repeat(learned, r))
+    return T[np.ix_(idx, idx)]
+
+
+def _norm2(T: np.ndarray) -> float:
+    """``||T||_2 = sqrt(lambda_max(T^T T))`` (a symmetric solver: several times faster than an SVD)."""
+    if T.size == 0:
+        return 0.0
+    n = T.shape[1]
+    top = sla.eigh(T.T @ T, subset_by_index=[n - 1, n - 1], eigvals_only=True, check_finite=False)[0]
+    return float(np.sqrt(max(top, 0.0)))
+
+
+def analyze_convergence(
+    model: DiscreteSystem,
+    controller: CILC,
+    reference: Reference,
+    *,
+    band: Any = None,
+    band_samples: int = 32,
+    trials: int = 10,
+    window: int = 400,
+    windows: int = 2,
+    seed: int = 0,
+    X_d: Any = None,
+    u_d: Any = None,
+) -> ConvergenceReport:
+    """Analyse ``controller`` on ``model`` along ``reference`` before running a trial.
+
+    Parameters
+    ----------
+    model : DiscreteSystem
+        The model of the analysis (may differ from the simulated plant).
+    controller : CILC
+        The learning law (eq. 17) with its feedback (eq. 18).
+    reference : Reference
+        ``y_d (N + 1, m)``.
+    band : float or array_like, optional
+        Half-width of the band of states around ``X_d(k)`` (``(p,)`` or a scalar) over which
+        eq. (19) is maximised: its corners and ``band_samples`` random points (seeded).
+    band_samples : int
+        Random points per sample in the band.
+    trials : int
+        Trials ``J`` over which the transient growth ``max_j ||T_u^j||`` is computed.
+    window : int
+        Samples per analysis window for the 2-norm and the growth (default 400; capped at ``N``).
+    windows : int
+        Number of windows, evenly spread from the start to the end of the trial (default 2: the
+        first and the last ``window`` samples, where the ramped gains are smallest and largest).
+    seed : int
+        Seed of the band's random points.
+    X_d, u_d : array_like, optional
+        The linearisation trajectory (default ``pinv(C) y_d`` and the model's least-squares
+        inverse; see :func:`tractionlab.model.systems.linearize`).
+
+    Returns
+    -------
+    ConvergenceReport
+    """
+    if not isinstance(model, DiscreteSystem):
+        raise ValidationError("model", model, "a tractionlab.DiscreteSystem (the analysis model)")
+    controller = _check(controller)
+    trials = v.integer("trials", trials, minimum=1)
+    window = v.integer("window", window, minimum=1)
+    windows = v.integer("windows", windows, minimum=1)
+    band_samples = v.integer("band_samples", band_samples, minimum=0)
+    lin = linearize(model, reference, X_d=X_d, u_d=u_d)
+    N, p, r = lin.B.shape
+    m = model.m
+    L, lam = controller.gains(N, m, r)
+    C = model.C
+
+    def rho_of(Bk: np.ndarray) -> np.ndarray:
+        M = np.eye(r) - np.einsum("...rm,mp,...ps->...rs", L, C, Bk)
+        return np.linalg.norm(M, ord=2, axis=(-2, -1))
+
+    rho = rho_of(lin.B)
+    learned = ~((np.abs(L).sum(axis=(1, 2)) == 0.0) & (np.abs(lam).sum(axis=(1, 2)) == 0.0))
+    rho_max = float(np.max(rho[learned])) if np.any(learned) else float("nan")
+    rho_band = rho_max
+    if band is not None:
+        width = np.broadcast_to(v.finite_array("band", band), (p,))
+        corners = np.array(np.meshgrid(*[[-1.0, 1.0]] * p, indexing="ij")).reshape(p, -1).T
+        rng = np.random.default_rng(seed)
+        offsets = np.vstack([corners, rng.uniform(-1.0, 1.0, size=(band_samples, p))]) * width
+        Xk = lin.X_d[:-1]
+        worst = rho.copy()
+        for off in offsets:
+            if model.vectorized_k:
+                Bk = model.input_matrix(Xk + off, np.arange(N))
+            else:
+                Bk = np.stack([model.input_matrix(Xk[k] + off, k) for k in range(N)])
+            worst = np.maximum(worst, rho_of(np.asarray(Bk).reshape(N, p, r)))
+        rho_band = float(np.max(worst[learned])) if np.any(learned) else float("nan")
+
+    # Spectral radius: T_u is block lower triangular with diagonal blocks I - L(k) C B_k.
+    diag = np.eye(r) - np.einsum("krm,mp,kps->krs", L, C, lin.B)
+    spectral = float(np.max(np.abs(np.linalg.eigvals(diag[learned])))) if np.any(learned) else 0.0
+    nw = min(window, N)
+    starts = sorted({round(float(s0)) for s0 in np.linspace(0, N - nw, windows)})
+    window_norm = 0.0
+    growth = np.zeros(trials)
+    for k0 in starts:
+        maps = lifted_maps(lin, controller, nw, start=k0)
+        T = _restrict(maps.T_u, maps.learned, r)
+        window_norm = max(window_norm, _norm2(T))
+        P = np.eye(T.shape[0])
+        for j in range(trials):
+            P = T @ P
+            growth[j] = max(growth[j], _norm2(P))
+    # The whole trial's 2-norm, exactly (it is at least every window's).
+    if nw == N:  # one window is the whole trial: its dense norm is exact
+        norm2 = window_norm
+    else:  # an upper estimate within 1e-9 (on the safe side for the verdict)
+        norm2 = max(window_norm, lifted_norm(lin, controller, lower=window_norm)) if np.any(learned) else 0.0
+    growth[0] = max(growth[0], norm2)  # one trial: the whole trial's norm is known exactly
+    transient = float(max(1.0, np.max(growth)))
+    unlearned = np.flatnonzero(~learned)
+    secs = nw * reference.dt
+    eq19 = f"eq. 19: rho(k) from {np.min(rho[learned]):.4g} to {rho_max:.4g}" if np.any(learned) else ""
+    if not np.any(learned):
+        code = "no_learning"
+        verdict = "does not learn: L(k) and lam(k) are zero at every sample, every trial repeats the first"
+    elif spectral >= 1.0 - 1e-12:
+        code = "diverges"
+        verdict = f"does not converge: the lifted trial-to-trial map has spectral radius {spectral:.4g} >= 1 ({eq19})"
+        if rho_max < 1.0:
+            verdict += "; rho < 1 but the map is not contracting"
+    elif norm2 <= 1.0 + 1e-12:
+        code = "monotonic"
+        verdict = (
+            f"converges monotonically in the feedforward: spectral radius {spectral:.4g}, ||T_u||_2 = {norm2:.6g} "
+            f"<= 1, so the feedforward's distance to its limit never grows from trial to trial (the tracking "
+            f"error is a filtered image of it and need not fall in every trial) ({eq19})"
+        )
+    else:
+        code = "transient"
+        factor = f"{transient:.4g}" if np.isfinite(transient) else "of more than 1e15"
+        verdict = (
+            f"converges but may first grow by a factor {factor} or more (a lower bound, exact on windows of "
+            f"{secs:g} s over {trials} trials; at most ||T||_2^{trials}): spectral radius {spectral:.4g} < 1 but "
+            f"||T||_2 = {norm2:.6g} > 1 ({eq19})"
+        )
+    if code != "diverges" and spectral > 0.999:
+        verdict += f"; slowly where the gain is small (the slowest sample contracts by only {spectral:.5g} per trial)"
+    return ConvergenceReport(
+        rho=rho,
+        rho_max=rho_max,
+        rho_band_max=rho_band,
+        condition_19=bool(rho_band < 1.0),
+        spectral_radius=spectral,
+        norm_2=norm2,
+        growth=growth,
+        transient_growth=transient,
+        verdict=verdict,
+        code=code,
+        unlearned=unlearned,
+        horizon=N,
+        window=nw,
+        window_starts=np.array(starts),
+    )

@@ -1,0 +1,1096 @@
+"""Iterative learning controllers: the CILC of eq. (17)-(18), its feedbacks and its baselines.
+
+The controller interface (stable; every simulator in tractionlab drives controllers this way)
+---------------------------------------------------------------------------------------------
+A controller holds only parameters (frozen). Everything that changes lives in two explicit
+values that the caller passes in and gets back:
+
+* :class:`LearningMemory` -- what one trial hands to the next: the feedforward ``u_f`` to apply
+  in the coming trial, the last trial's errors ``e_prev`` and feedback ``u_b_prev``, the trial
+  count, and the learning guard's bookkeeping. Frozen, with read-only arrays; ``save`` / ``load``
+  (``.npz``, atomic write) so a run can be stopped and resumed.
+* a per-trial run-time state (:class:`TrialState`: the feedback state ``Z`` of eq. 18, e.g. a
+  PID integrator), created by ``start_trial`` and threaded through ``step``.
+
+One trial of any simulator::
+
+    memory = controller.init_memory(n_steps, m, r)          # once per run (or LearningMemory.load)
+    state = controller.start_trial(memory)                   # at k = 0 of every trial
+    for k in range(n_steps):                                 # k = 0 .. N-1
+        e_k = y_d[k] - y[k]                                  # current error, (m,) or (..., m)
+        out = controller.step(k, e_k, memory, state)         # out.u, out.u_f, out.u_b, out.state
+        state = out.state                                    # (out also unpacks: u, u_f, u_b, state = out)
+        ...apply out.u over [k, k+1]...
+    memory = controller.learn(memory, errors, u_b)           # errors (N+1, m), u_b (N, r)
+
+Time grid and the index of eq. (17)
+-----------------------------------
+A trial has ``N`` inputs ``u(0..N-1)`` and ``N + 1`` samples ``X(0..N)``, ``y(0..N)``,
+``e(0..N)`` (NOTES.md: dt = 5 ms, N = 6000, T = 30 s). The learning update (eq. 17)
+
+    u_f,i(k) = u_f,i-1(k) + L(k) e_i-1(k+1) + lam(k) u_b,i-1(k),     k = 0 .. N-1
+
+uses ``e(k+1)`` only for ``k + 1 <= N``, inside the horizon: no convention at the end is needed
+(``u(N)`` does not exist). The current-iteration part is the feedback ``u_b`` of eq. (18),
+computed from the *current* error ``e_i(k)`` (no delay); the feedback state starts at
+``Z_i(0) = 0`` in every trial.
+
+Shapes: ``L(k)`` is ``(r, m)``, ``lam(k)`` is ``(r, r)`` (a scalar means ``lam I_r``). Gains can be
+constant arrays, tables ``(N, r, m)`` / ``(N, r, r)``, or functions of ``k``. Errors, memory and
+state may carry leading batch axes ``(..., ...)``; a batched call equals the single calls.
+
+Controllers here
+----------------
+* :class:`CILC` -- eq. (17) with any feedback of form (18); ``CILC.paper(...)`` gives the
+  paper's gains (section IV) and its variants in one call; ``CILC.feedback_only(fb)`` (no
+  learning) and ``CILC.p_type(L)`` (Arimoto P-type ILC, no feedback) are the baselines.
+* Feedbacks of form (18): :class:`LinearFeedback` (eq. 50), :class:`GeneralFeedback`
+  (``p, q, r, s`` of eq. 18), :class:`PID` (with anti-windup), :class:`NoFeedback`.
+* :class:`NormOptimalILC` -- norm-optimal ILC on the lifted (linearised, closed-loop) model,
+  implemented by a Riccati recursion instead of the dense lifted matrices; see its docstring.
+* :class:`LearningGuard` -- optional: stop learning and fall back to the best feedforward so
+  far when the trial error grows several trials in a row.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import zipfile
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from tractionlab.core import validation as v
+from tractionlab.core.files import write_npz_atomic
+from tractionlab.core.validation import ValidationError
+
+__all__ = [
+    "CILC",
+    "PID",
+    "ControlStep",
+    "Controller",
+    "Feedback",
+    "FeedbackLinearization",
+    "FeedbackStep",
+    "GeneralFeedback",
+    "LearningGuard",
+    "LearningMemory",
+    "LinearFeedback",
+    "NoFeedback",
+    "NormOptimalILC",
+    "RampGain",
+    "TrialState",
+    "gain_table",
+]
+
+_MEMORY_FORMAT = 1
+
+
+# ---------------------------------------------------------------------------------------------
+# Gains
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class RampGain:
+    """A gain that ramps in: ``G(k) = (1 - exp(-rate k dt)) value`` (the paper's L(k), lam(k)).
+
+    Parameters
+    ----------
+    value : array_like
+        The final gain: ``(r, m)`` for ``L``, ``(r, r)`` or a scalar for ``lam``.
+    rate : float
+        Ramp rate, 1/s (>= 0); the paper uses 0.5. ``rate = inf`` is no ramp at all.
+    dt : float
+        Sample time, s (> 0).
+    """
+
+    value: Any
+    rate: float = 0.5
+    dt: float = 0.005
+
+    def __post_init__(self) -> None:
+        val = v.finite_array("gain.value", self.value)
+        val.flags.writeable = False
+        object.__setattr__(self, "value", val)
+        try:
+            rate = float(self.rate) if not isinstance(self.rate, bool) else math.nan
+        except (TypeError, ValueError):
+            rate = math.nan
+        if not (rate >= 0.0):
+            raise ValidationError("gain.rate", self.rate, "a rate >= 0 (1/s), or inf for no ramp")
+        object.__setattr__(self, "rate", rate)
+        object.__setattr__(self, "dt", v.positive("gain.dt", self.dt))
+
+    def envelope(self, k: Any) -> np.ndarray:
+        """``1 - exp(-rate k dt)`` at sample(s) ``k``."""
+        k = np.asarray(k, dtype=float)
+        if math.isinf(self.rate):
+            return np.where(k > 0, 1.0, 0.0)
+        return -np.expm1(-self.rate * k * self.dt)
+
+    def __call__(self, k: Any) -> np.ndarray:
+        """The gain at sample(s) ``k``: shape ``k.shape + value.shape``."""
+        env = self.envelope(k)
+        return env.reshape(env.shape + (1,) * self.value.ndim) * self.value
+
+    def table(self, n_steps: int) -> np.ndarray:
+        """The gain at ``k = 0 .. n_steps - 1``, ``(n_steps, *value.shape)``."""
+        return self(np.arange(n_steps))
+
+
+def gain_table(name: str, gain: Any, n_steps: int, shape: tuple[int, int]) -> np.ndarray:
+    """A gain given as a constant, a table or a function of ``k``, as a table ``(n_steps, *shape)``.
+
+    Parameters
+    ----------
+    name : str
+        Field name for error messages (``"L"``, ``"lam"``).
+    gain : array_like or callable
+        A scalar (times the identity; only for square ``shape``), a ``shape`` array, an
+        ``(n_steps, *shape)`` table, a :class:`RampGain`, or a function ``k -> shape``.
+    n_steps : int
+        Number of inputs per trial, ``N``.
+    shape : tuple of int
+        ``(r, m)`` for ``L``, ``(r, r)`` for ``lam``.
+    """
+    if isinstance(gain, RampGain):
+        tab = gain.table(n_steps)
+        tab = _square_or_shape(name, tab, n_steps, shape, table=True)
+        return tab
+    if callable(gain):
+        rows = [np.asarray(gain(k), dtype=float) for k in range(n_steps)]
+        tab = np.stack(rows) if rows else np.zeros((0, *shape))
+        return _square_or_shape(name, tab, n_steps, shape, table=True)
+    arr = v.finite_array(name, gain)
+    if arr.ndim == len(shape) + 1:
+        return _square_or_shape(name, arr, n_steps, shape, table=True)
+    return np.broadcast_to(_square_or_shape(name, arr, n_steps, shape, table=False), (n_steps, *shape)).copy()
+
+
+def _square_or_shape(name: str, arr: np.ndarray, n_steps: int, shape: tuple[int, int], *, table: bool) -> np.ndarray:
+    lead = (n_steps,) if table else ()
+    if not np.all(np.isfinite(arr)):
+        raise ValidationError(name, arr, "finite gains")
+    if table and (arr.ndim == 0 or arr.shape[0] != n_steps):
+        raise ValidationError(name, arr, f"a table of {n_steps} gains, shape ({n_steps}, {shape[0]}, {shape[1]})")
+    body = arr.shape[len(lead) :]
+    if body == shape:
+        return arr
+    if shape[0] == shape[1] and body in ((), (1,), (1, 1)):
+        scal = arr.reshape(lead)
+        return scal.reshape((*lead, 1, 1)) * np.eye(shape[0])
+    if shape[0] == 1 and body == (shape[1],):  # a row vector for a single input
+        return arr.reshape(lead + shape)
+    raise ValidationError(name, arr, f"a gain of shape {shape} (or a table {(n_steps, *shape)}, or a function of k)")
+
+
+def _matrix(name: str, value: Any, shape: tuple[int, int] | None = None) -> np.ndarray:
+    """A constant gain matrix; a 1-D vector is a single-input row ``(1, m)``."""
+    arr = v.finite_array(name, value)
+    if arr.ndim == 0:
+        arr = arr.reshape(1, 1)
+    elif arr.ndim == 1:
+        arr = arr.reshape(1, -1)
+    if arr.ndim != 2:
+        raise ValidationError(name, arr, "a matrix (r, m) or a vector (m,) for one input")
+    if shape is not None and arr.shape != shape:
+        raise ValidationError(name, arr, f"a matrix of shape {shape}")
+    arr = arr.copy()
+    arr.flags.writeable = False
+    return arr
+
+
+def _frozen(arr: np.ndarray) -> np.ndarray:
+    out = np.array(arr, dtype=float, copy=True)
+    out.flags.writeable = False
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Learning memory
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class LearningMemory:
+    """What one trial hands to the next (explicit, immutable; eq. 17).
+
+    All arrays are copied and made read-only on construction, so two runs never share memory
+    by accident. Leading batch axes ``B`` are allowed (the same for every field).
+
+    Attributes
+    ----------
+    u_f : numpy.ndarray
+        Feedforward for the coming trial, ``B + (N, r)``.
+    e_prev : numpy.ndarray
+        The last trial's errors ``e_i-1(0..N)``, ``B + (N + 1, m)`` (zeros before trial 1).
+    u_b_prev : numpy.ndarray
+        The last trial's feedback ``u_b,i-1(0..N-1)``, ``B + (N, r)`` (zeros before trial 1).
+    trial : int
+        Number of trials learned from so far (0 for a fresh memory).
+    best_u_f : numpy.ndarray
+        Feedforward of the best trial so far (learning guard), ``B + (N, r)``.
+    best_score : numpy.ndarray
+        That trial's score (RMS error, see :class:`LearningGuard`), ``B`` (inf before trial 1).
+    last_score : numpy.ndarray
+        The last trial's score, ``B`` (inf before trial 1).
+    growth : numpy.ndarray
+        How many trials in a row the score has grown, ``B`` (int).
+    stopped : numpy.ndarray
+        True where the learning guard has stopped learning, ``B`` (bool).
+    """
+
+    u_f: np.ndarray
+    e_prev: np.ndarray
+    u_b_prev: np.ndarray
+    trial: int = 0
+    best_u_f: np.ndarray | None = None
+    best_score: np.ndarray | None = None
+    last_score: np.ndarray | None = None
+    growth: np.ndarray | None = None
+    stopped: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        u_f = v.finite_array("memory.u_f", self.u_f)
+        if u_f.ndim < 2:
+            raise ValidationError("memory.u_f", u_f, "an array of shape (..., N, r)")
+        batch, (n, _r) = u_f.shape[:-2], u_f.shape[-2:]
+        e_prev = v.finite_array("memory.e_prev", self.e_prev)
+        if e_prev.ndim < 2 or e_prev.shape[:-2] != batch or e_prev.shape[-2] != n + 1:
+            raise ValidationError("memory.e_prev", e_prev, f"an array of shape {(*batch, n + 1, 'm')}")
+        u_b_prev = v.finite_array("memory.u_b_prev", self.u_b_prev)
+        if u_b_prev.shape != u_f.shape:
+            raise ValidationError("memory.u_b_prev", u_b_prev, f"an array of shape {u_f.shape} (as u_f)")
+        trial = v.integer("memory.trial", self.trial, minimum=0)
+        best_u_f = u_f if self.best_u_f is None else v.finite_array("memory.best_u_f", self.best_u_f)
+        if best_u_f.shape != u_f.shape:
+            raise ValidationError("memory.best_u_f", best_u_f, f"an array of shape {u_f.shape} (as u_f)")
+
+        def per_batch(name: str, value: Any, default: Any, dtype: Any) -> np.ndarray:
+            arr = np.full(batch, default, dtype=dtype) if value is None else np.asarray(value, dtype=dtype)
+            if arr.shape != batch:
+                raise ValidationError(f"memory.{name}", arr, f"an array of the batch shape {batch}")
+            out = arr.copy()
+            out.flags.writeable = False
+            return out
+
+        object.__setattr__(self, "u_f", _frozen(u_f))
+        object.__setattr__(self, "e_prev", _frozen(e_prev))
+        object.__setattr__(self, "u_b_prev", _frozen(u_b_prev))
+        object.__setattr__(self, "trial", trial)
+        object.__setattr__(self, "best_u_f", _frozen(best_u_f))
+        best = per_batch("best_score", self.best_score, np.inf, float)
+        last = per_batch("last_score", self.last_score, np.inf, float)
+        if np.any(np.isnan(best)) or np.any(np.isnan(last)):
+            raise ValidationError("memory.best_score", best, "scores that are numbers or inf (no NaN)")
+        object.__setattr__(self, "best_score", best)
+        object.__setattr__(self, "last_score", last)
+        growth = per_batch("growth", self.growth, 0, np.int64)
+        if np.any(growth < 0):
+            raise ValidationError("memory.growth", growth, "counts >= 0")
+        object.__setattr__(self, "growth", growth)
+        object.__setattr__(self, "stopped", per_batch("stopped", self.stopped, False, bool))
+
+    @classmethod
+    def zeros(cls, n_steps: int, m: int, r: int, batch_shape: tuple[int, ...] = ()) -> LearningMemory:
+        """A fresh memory: no feedforward, no previous errors, trial 0."""
+        n_steps = v.integer("n_steps", n_steps, minimum=1)
+        m = v.integer("m", m, minimum=1)
+        r = v.integer("r", r, minimum=1)
+        batch = tuple(v.integer("batch_shape", b, minimum=1) for b in batch_shape)
+        return cls(
+            u_f=np.zeros((*batch, n_steps, r)),
+            e_prev=np.zeros((*batch, n_steps + 1, m)),
+            u_b_prev=np.zeros((*batch, n_steps, r)),
+        )
+
+    @property
+    def n_steps(self) -> int:
+        """``N``, the number of inputs per trial."""
+        return self.u_f.shape[-2]
+
+    @property
+    def batch_shape(self) -> tuple[int, ...]:
+        """The leading batch axes."""
+        return self.u_f.shape[:-2]
+
+    def index(self, i: Any) -> LearningMemory:
+        """The memory of batch element(s) ``i`` (numpy indexing on the batch axes)."""
+        return replace(
+            self,
+            u_f=self.u_f[i],
+            e_prev=self.e_prev[i],
+            u_b_prev=self.u_b_prev[i],
+            best_u_f=self.best_u_f[i],
+            best_score=self.best_score[i],
+            last_score=self.last_score[i],
+            growth=self.growth[i],
+            stopped=self.stopped[i],
+        )
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the memory to an ``.npz`` file atomically (temporary file and rename)."""
+        p = Path(path)
+        write_npz_atomic(
+            p,
+            {
+                "format": np.array(_MEMORY_FORMAT),
+                "u_f": self.u_f,
+                "e_prev": self.e_prev,
+                "u_b_prev": self.u_b_prev,
+                "trial": np.array(self.trial),
+                "best_u_f": self.best_u_f,
+                "best_score": self.best_score,
+                "last_score": self.last_score,
+                "growth": self.growth,
+                "stopped": self.stopped,
+            },
+            compressed=False,
+        )
+        return p
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> LearningMemory:
+        """Read a memory written by :meth:`save`; a missing or foreign file raises ValidationError."""
+        p = Path(path)
+        try:
+            with np.load(p, allow_pickle=False) as data:
+                keys = set(data.files)
+                need = {"format", "u_f", "e_prev", "u_b_prev", "trial", "best_u_f", "best_score",
+                        "last_score", "growth", "stopped"}  # fmt: skip
+                if not need <= keys:
+                    raise ValidationError("file", str(p), f"a LearningMemory file with keys {sorted(need)}")
+                for key in ("format", "trial"):
+                    if data[key].shape != () or data[key].dtype.kind not in "iu":
+                        raise ValidationError("file", str(p), f"a LearningMemory file whose {key} is a whole number")
+                if int(data["format"]) != _MEMORY_FORMAT:
+                    raise ValidationError("file", str(p), f"a LearningMemory file of format {_MEMORY_FORMAT}")
+                return cls(
+                    u_f=data["u_f"],
+                    e_prev=data["e_prev"],
+                    u_b_prev=data["u_b_prev"],
+                    trial=int(data["trial"]),
+                    best_u_f=data["best_u_f"],
+                    best_score=data["best_score"],
+                    last_score=data["last_score"],
+                    growth=data["growth"],
+                    stopped=data["stopped"],
+                )
+        except FileNotFoundError:
+            raise ValidationError("file", str(p), "an existing .npz file") from None
+        except (OSError, ValueError, TypeError, KeyError, zipfile.BadZipFile) as err:
+            if isinstance(err, ValidationError):
+                raise
+            raise ValidationError("file", str(p), f"a readable .npz LearningMemory file ({err})") from None
+
+
+@dataclass(frozen=True)
+class LearningGuard:
+    """Stop learning when the trial error grows ``patience`` trials in a row.
+
+    After each trial its score, the RMS of ``weights * e(1..N)`` over samples and outputs, is
+    compared with the previous trial's. When it has grown ``patience`` times in a row the
+    guard fires: learning stops for good (for that batch element) and the feedforward falls
+    back to the best one so far (the ``u_f`` of the trial with the lowest score).
+
+    Parameters
+    ----------
+    patience : int
+        Number of consecutive growing trials that stops learning (>= 1).
+    weights : tuple of float, optional
+        Per-output weights of the score (outputs have different units, e.g. rad and rad/s);
+        default all ones.
+    """
+
+    patience: int = 2
+    weights: tuple[float, ...] | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "patience", v.integer("guard.patience", self.patience, minimum=1))
+        if self.weights is not None:
+            if isinstance(self.weights, str | bytes) or not hasattr(self.weights, "__len__"):
+                raise ValidationError("guard.weights", self.weights, "a sequence of weights, one per output")
+            w = tuple(v.nonnegative(f"guard.weights[{i}]", x) for i, x in enumerate(self.weights))
+            if not any(w):
+                raise ValidationError("guard.weights", self.weights, "at least one weight > 0")
+            object.__setattr__(self, "weights", w)
+
+    def score(self, errors: np.ndarray) -> np.ndarray:
+        """RMS of the weighted errors ``e(1..N)``, batch shape."""
+        e = errors[..., 1:, :]
+        if self.weights is not None:
+            if len(self.weights) != e.shape[-1]:
+                raise ValidationError("guard.weights", self.weights, f"{e.shape[-1]} weights (one per output)")
+            e = e * np.asarray(self.weights)
+        return np.sqrt(np.mean(e * e, axis=(-2, -1)))
+
+
+# ---------------------------------------------------------------------------------------------
+# Feedback of form (18)
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class FeedbackStep:
+    """One step of a feedback: ``u_b(k)`` and the next feedback state ``Z(k+1)``."""
+
+    u_b: np.ndarray
+    z: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class FeedbackLinearization:
+    """A feedback of form (18) linearised at ``Z = 0, e = 0``.
+
+    ``Z(k+1) = P Z(k) + Q e(k)``, ``u_b(k) = R Z(k) + S e(k)``; shapes ``(nz, nz)``, ``(nz, m)``,
+    ``(r, nz)``, ``(r, m)``.
+    """
+
+    P: np.ndarray
+    Q: np.ndarray
+    R: np.ndarray
+    S: np.ndarray
+
+
+@runtime_checkable
+class Feedback(Protocol):
+    """A feedback controller of the general form (18) with state ``Z`` (``Z(0) = 0``)."""
+
+    def state_size(self, m: int, r: int) -> int:
+        """``nz``, the length of the state ``Z``."""
+        ...
+
+    def step(self, k: int, e: np.ndarray, z: np.ndarray) -> FeedbackStep:
+        """``u_b(k)`` from the current error ``e(k)`` (``(..., m)``) and ``Z(k)`` (``(..., nz)``)."""
+        ...
+
+    def linearization(self, m: int, r: int) -> FeedbackLinearization:
+        """The linear part at ``Z = 0, e = 0`` (for the convergence analysis)."""
+        ...
+
+
+@dataclass(frozen=True, eq=False)
+class NoFeedback:
+    """No feedback: ``u_b = 0`` (pure ILC)."""
+
+    def state_size(self, m: int, r: int) -> int:
+        """No state."""
+        return 0
+
+    def inputs(self, m: int) -> int | None:
+        """The number of inputs this feedback produces, if it fixes it (it does not)."""
+        return None
+
+    def step(self, k: int, e: np.ndarray, z: np.ndarray) -> FeedbackStep:
+        """Not used: a controller with no feedback knows ``r`` and returns ``u_b = 0`` itself."""
+        raise TypeError("NoFeedback has no output of its own; CILC returns u_b = 0 for it")
+
+    def linearization(self, m: int, r: int) -> FeedbackLinearization:
+        """All zero."""
+        return FeedbackLinearization(np.zeros((0, 0)), np.zeros((0, m)), np.zeros((r, 0)), np.zeros((r, m)))
+
+
+@dataclass(frozen=True, eq=False)
+class LinearFeedback:
+    """The paper's linear dynamic feedback (eq. 50): ``Z(k+1) = L3 e(k)``, ``u_b(k) = Z(k) + L2 e(k)``.
+
+    A PD law on the current error (for the robot's outputs ``(gamma, gamma_dot)``) plus a term
+    in the previous sample's error. Form (18) with ``p = 0``, ``q = L3``, ``r = I``, ``s = L2``.
+
+    Parameters
+    ----------
+    L2 : array_like
+        ``(r, m)``, or ``(m,)`` for one input. The paper: ``[300, 120]`` (N m/rad, N m s/rad).
+    L3 : array_like
+        ``(r, m)``, or ``(m,)``. The paper: ``[60, 24]``. Zero for a static feedback.
+    """
+
+    L2: Any
+    L3: Any
+
+    def __post_init__(self) -> None:
+        L2 = _matrix("feedback.L2", self.L2)
+        L3 = _matrix("feedback.L3", self.L3)
+        if L3.shape != L2.shape:
+            raise ValidationError("feedback.L3", L3, f"a matrix of the shape of L2, {L2.shape}")
+        object.__setattr__(self, "L2", L2)
+        object.__setattr__(self, "L3", L3)
+
+    def state_size(self, m: int, r: int) -> int:
+        """``nz = r``."""
+        self._check(m, r)
+        return r
+
+    def inputs(self, m: int) -> int:
+        """``r``, the number of inputs."""
+        return self.L2.shape[0]
+
+    def _check(self, m: int, r: int) -> None:
+        if self.L2.shape != (r, m):
+            raise ValidationError("feedback.L2", self.L2, f"a gain of shape (r, m) = ({r}, {m})")
+
+    def step(self, k: int, e: np.ndarray, z: np.ndarray) -> FeedbackStep:
+        """``u_b = Z + L2 e``, ``Z' = L3 e``."""
+        return FeedbackStep(u_b=z + e @ self.L2.T, z=e @ self.L3.T)
+
+    def linearization(self, m: int, r: int) -> FeedbackLinearization:
+        """Exact: ``P = 0, Q = L3, R = I, S = L2``."""
+        self._check(m, r)
+        return FeedbackLinearization(np.zeros((r, r)), self.L3.copy(), np.eye(r), self.L2.copy())
+
+
+@dataclass(frozen=True, eq=False)
+class GeneralFeedback:
+    """Any feedback of form (18): ``Z(k+1) = p(Z) + q(Z) e``, ``u_b(k) = r(Z) + s(Z) e``.
+
+    Parameters
+    ----------
+    p : callable
+        ``Z (..., nz) -> (..., nz)``.
+    q : callable
+        ``Z (..., nz) -> (..., nz, m)``.
+    r : callable
+        ``Z (..., nz) -> (..., r)``.
+    s : callable
+        ``Z (..., nz) -> (..., r, m)``.
+    nz : int
+        Length of the state ``Z`` (>= 1).
+    """
+
+    p: Callable[[np.ndarray], np.ndarray]
+    q: Callable[[np.ndarray], np.ndarray]
+    r: Callable[[np.ndarray], np.ndarray]
+    s: Callable[[np.ndarray], np.ndarray]
+    nz: int
+
+    def __post_init__(self) -> None:
+        for name in ("p", "q", "r", "s"):
+            if not callable(getattr(self, name)):
+                raise ValidationError(f"feedback.{name}", getattr(self, name), "a function of Z")
+        object.__setattr__(self, "nz", v.integer("feedback.nz", self.nz, minimum=1))
+
+    def state_size(self, m: int, r: int) -> int:
+        """``nz``."""
+        return self.nz
+
+    def inputs(self, m: int) -> int:
+        """``r`` from ``r(0)``."""
+        return int(np.asarray(self.r(np.zeros(self.nz))).shape[-1])
+
+    def step(self, k: int, e: np.ndarray, z: np.ndarray) -> FeedbackStep:
+        """Eq. (18)."""
+        u_b = np.asarray(self.r(z)) + np.einsum("...rm,...m->...r", np.asarray(self.s(z)), e)
+        z_next = np.asarray(self.p(z)) + np.einsum("...zm,...m->...z", np.asarray(self.q(z)), e)
+        return FeedbackStep(u_b=u_b, z=z_next)
+
+    def linearization(self, m: int, r: int) -> FeedbackLinearization:
+        """Central differences of ``p``, ``r`` at ``Z = 0``; ``q(0)``, ``s(0)``."""
+        z0 = np.zeros(self.nz)
+        h = 1e-6
+        eye = np.eye(self.nz)
+        P = np.stack([(np.asarray(self.p(z0 + h * eye[j])) - np.asarray(self.p(z0 - h * eye[j]))) / (2 * h)
+                      for j in range(self.nz)], axis=-1)  # fmt: skip
+        R = np.stack([(np.asarray(self.r(z0 + h * eye[j])) - np.asarray(self.r(z0 - h * eye[j]))) / (2 * h)
+                      for j in range(self.nz)], axis=-1)  # fmt: skip
+        Q = np.asarray(self.q(z0), dtype=float).reshape(self.nz, m)
+        S = np.asarray(self.s(z0), dtype=float).reshape(r, m)
+        return FeedbackLinearization(P.reshape(self.nz, self.nz), Q, R.reshape(r, self.nz), S)
+
+
+@dataclass(frozen=True, eq=False)
+class PID:
+    """A discrete PID feedback with an actuator limit and anti-windup (conditional integration).
+
+    ``u_b(k) = clip(kp e(k) + I(k) + kd (e(k) - e(k-1)) / dt, -u_max, u_max)``, with the
+    integrator ``I(k+1) = I(k) + dt ki e(k)``, frozen in each input where the output is
+    saturated and the integration would push it further (anti-windup). ``e(-1) = 0``,
+    ``I(0) = 0``. State ``Z = (I, e(k-1))`` (form 18, up to the saturation).
+
+    For the robot, whose outputs are ``(gamma, gamma_dot)``, a PID on ``gamma`` is
+    ``kp = [Kp, Kd]``, ``ki = [Ki, 0]``, ``kd = 0``: the derivative is the measured velocity, not
+    a difference quotient. :meth:`robot` builds that.
+
+    Parameters
+    ----------
+    kp, ki, kd : array_like
+        Gains ``(r, m)`` (or ``(m,)`` for one input).
+    dt : float
+        Sample time, s.
+    u_max : float or array_like
+        Limit of the PID's own output ``u_b`` per input (> 0; inf for none), with anti-windup.
+        Inside a :class:`CILC` the input is ``u_f + u_b``: the learned feedforward is not limited
+        by it (the torque the cable tensions allow is enforced downstream, by the tension
+        distribution and the safety supervisor).
+    """
+
+    kp: Any
+    ki: Any
+    kd: Any
+    dt: float
+    u_max: Any = math.inf
+
+    def __post_init__(self) -> None:
+        kp = _matrix("pid.kp", self.kp)
+        object.__setattr__(self, "kp", kp)
+        object.__setattr__(self, "ki", _matrix("pid.ki", self.ki, kp.shape))
+        object.__setattr__(self, "kd", _matrix("pid.kd", self.kd, kp.shape))
+        object.__setattr__(self, "dt", v.positive("pid.dt", self.dt))
+        try:
+            umax = np.broadcast_to(np.asarray(self.u_max, dtype=float), (kp.shape[0],)).copy()
+        except (TypeError, ValueError):
+            raise ValidationError(
+                "pid.u_max", self.u_max, f"a limit > 0, a scalar or one per input ({kp.shape[0]})"
+            ) from None
+        if np.any(np.isnan(umax)) or np.any(umax <= 0):
+            raise ValidationError("pid.u_max", self.u_max, "a limit > 0 per input (inf for none)")
+        umax.flags.writeable = False
+        object.__setattr__(self, "u_max", umax)
+
+    @classmethod
+    def robot(cls, Kp: float, Ki: float, Kd: float, dt: float, u_max: float = math.inf) -> PID:
+        """PID on ``gamma`` for outputs ``(gamma, gamma_dot)``: ``u = Kp e1 + Ki sum(e1) dt + Kd e2``."""
+        return cls(kp=[[Kp, Kd]], ki=[[Ki, 0.0]], kd=[[0.0, 0.0]], dt=dt, u_max=u_max)
+
+    def state_size(self, m: int, r: int) -> int:
+        """``nz = r + m``."""
+        if self.kp.shape != (r, m):
+            raise ValidationError("pid.kp", self.kp, f"a gain of shape (r, m) = ({r}, {m})")
+        return r + m
+
+    def inputs(self, m: int) -> int:
+        """``r``."""
+        return self.kp.shape[0]
+
+    def step(self, k: int, e: np.ndarray, z: np.ndarray) -> FeedbackStep:
+        """One PID step with conditional integration."""
+        r = self.kp.shape[0]
+        integ, e_last = z[..., :r], z[..., r:]
+        raw = e @ self.kp.T + integ + (e - e_last) @ self.kd.T / self.dt
+        u_b = np.clip(raw, -self.u_max, self.u_max)
+        d_int = self.dt * (e @ self.ki.T)
+        windup = ((raw > self.u_max) & (d_int > 0)) | ((raw < -self.u_max) & (d_int < 0))
+        integ_next = integ + np.where(windup, 0.0, d_int)
+        return FeedbackStep(u_b=u_b, z=np.concatenate([integ_next, e], axis=-1))
+
+    def linearization(self, m: int, r: int) -> FeedbackLinearization:
+        """The unsaturated PID."""
+        self.state_size(m, r)
+        P = np.zeros((r + m, r + m))
+        P[:r, :r] = np.eye(r)
+        Q = np.vstack([self.dt * self.ki, np.eye(m)])
+        R = np.hstack([np.eye(r), -self.kd / self.dt])
+        S = self.kp + self.kd / self.dt
+        return FeedbackLinearization(P, Q, R, S)
+
+
+# ---------------------------------------------------------------------------------------------
+# Controllers
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class TrialState:
+    """Run-time state of one trial: the feedback state ``Z(k)``, ``(..., nz)``."""
+
+    z: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class ControlStep:
+    """The output of ``controller.step``: ``u(k) = u_f(k) + u_b(k)`` and the next state.
+
+    Unpacks as ``u, u_f, u_b, state = controller.step(...)``.
+    """
+
+    u: np.ndarray
+    u_f: np.ndarray
+    u_b: np.ndarray
+    state: TrialState
+
+    def __iter__(self) -> Iterator[Any]:
+        return iter((self.u, self.u_f, self.u_b, self.state))
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """What every simulator needs of a learning controller (see the module docstring)."""
+
+    def init_memory(self, n_steps: int, m: int, r: int, batch_shape: tuple[int, ...] = ()) -> LearningMemory:
+        """A fresh memory."""
+        ...
+
+    def start_trial(self, memory: LearningMemory) -> TrialState:
+        """The run-time state at ``k = 0``."""
+        ...
+
+    def step(self, k: int, e_k: Any, memory: LearningMemory, state: TrialState) -> ControlStep:
+        """``u(k)`` from the current error ``e(k)``."""
+        ...
+
+    def learn(self, memory: LearningMemory, errors: Any, u_b: Any) -> LearningMemory:
+        """The next trial's memory from this trial's errors ``(N+1, m)`` and feedback ``(N, r)``."""
+        ...
+
+
+def _feedback_or_none(feedback: Any) -> Any:
+    if feedback is None:
+        return NoFeedback()
+    if not isinstance(feedback, Feedback):
+        raise ValidationError("feedback", feedback, "a feedback of form (18) (LinearFeedback, PID, ...) or None")
+    return feedback
+
+
+@dataclass(frozen=True, eq=False)
+class CILC:
+    """Current-iteration iterative learning control, eq. (17) with a feedback of form (18).
+
+    ``u_i(k) = u_f,i(k) + u_b,i(k)``, ``u_f,i(k) = u_f,i-1(k) + L(k) e_i-1(k+1) + lam(k) u_b,i-1(k)``.
+
+    Parameters
+    ----------
+    L : array_like or callable
+        Learning gain ``L(k)``, ``(r, m)``: a constant, a table ``(N, r, m)``, a :class:`RampGain`
+        or a function of ``k``. Convergence condition (19): ``||I - L(k) C B(X, k)|| < 1``
+        (see :func:`tractionlab.analyze_convergence`).
+    lam : array_like or callable
+        Gain ``lam(k)`` on the last trial's feedback, ``(r, r)`` or a scalar (times ``I_r``);
+        the same forms as ``L``.
+    feedback : Feedback or None
+        The current-iteration feedback ``u_b`` (eq. 18); None for pure ILC (``u_b = 0``).
+    guard : LearningGuard or None
+        Optional learning guard.
+    """
+
+    L: Any
+    lam: Any = 0.0
+    feedback: Any = None
+    guard: LearningGuard | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("L", "lam"):
+            value = getattr(self, name)
+            if not (callable(value) or isinstance(value, RampGain)):
+                arr = v.finite_array(name, value)
+                arr = arr.copy()
+                arr.flags.writeable = False
+                object.__setattr__(self, name, arr)
+        object.__setattr__(self, "feedback", _feedback_or_none(self.feedback))
+        if self.guard is not None and not isinstance(self.guard, LearningGuard):
+            raise ValidationError("guard", self.guard, "a tractionlab.LearningGuard or None")
+
+    # ---------------------------------------------------------------- constructors
+    @classmethod
+    def paper(
+        cls,
+        dt: float = 0.005,
+        *,
+        L: Any = (100.0, 70.0),
+        lam: float = 0.4,
+        L2: Any = (300.0, 120.0),
+        L3: Any = (60.0, 24.0),
+        rate: float = 0.5,
+        scale: float = 1.0,
+        guard: LearningGuard | None = None,
+    ) -> CILC:
+        """The paper's CILC for the robot (section IV, eq. 49-50) and its variants.
+
+        ``L(k) = scale (1 - exp(-rate k dt)) L``, ``lam(k) = lam (1 - exp(-rate k dt))``,
+        ``u_b = Z + L2 e``, ``Z(k+1) = L3 e(k)``. Defaults: ``L = [100, 70]``, ``lam = 0.4``,
+        ``L2 = [300, 120]``, ``L3 = [60, 24]``, ``rate = 0.5`` 1/s. Study 2 of the paper is
+        ``paper(L=(0, 0), L3=(0, 0))``, ``paper(lam=0, L3=(0, 0))``, ``paper(L3=(0, 0))``;
+        study 3 is ``paper(L=(50, 25))`` and ``paper(L=(200, 140))``.
+        """
+        L_vec = _matrix("L", L) * v.real("scale", scale)
+        return cls(
+            L=RampGain(L_vec, rate=rate, dt=dt),
+            lam=RampGain(np.array([[v.real("lam", lam)]]), rate=rate, dt=dt),
+            feedback=LinearFeedback(L2, L3),
+            guard=guard,
+        )
+
+    @classmethod
+    def feedback_only(cls, feedback: Any) -> CILC:
+        """The feedback alone, no learning (``L = 0``, ``lam = 0``): the first trial, repeated."""
+        return cls(L=0.0, lam=0.0, feedback=feedback)
+
+    @classmethod
+    def p_type(cls, L: Any, guard: LearningGuard | None = None) -> CILC:
+        """Arimoto's P-type ILC without feedback: ``u_i(k) = u_i-1(k) + L(k) e_i-1(k+1)``."""
+        return cls(L=L, lam=0.0, feedback=None, guard=guard)
+
+    # ---------------------------------------------------------------- gains
+    def gains(self, n_steps: int, m: int, r: int) -> tuple[np.ndarray, np.ndarray]:
+        """The tables ``L (N, r, m)`` and ``lam (N, r, r)``."""
+        if not (callable(self.L) or isinstance(self.L, RampGain)) and np.ndim(self.L) == 0 and float(self.L) == 0.0:
+            L = np.zeros((n_steps, r, m))  # a scalar 0 means no learning whatever the shape
+        else:
+            L = gain_table("L", self.L, n_steps, (r, m))
+        lam = gain_table("lam", self.lam, n_steps, (r, r))
+        return L, lam
+
+    # ---------------------------------------------------------------- the interface
+    def init_memory(self, n_steps: int, m: int, r: int, batch_shape: tuple[int, ...] = ()) -> LearningMemory:
+        """A fresh :class:`LearningMemory` (``u_f = 0``, trial 0)."""
+        self._check_sizes(m, r)
+        return LearningMemory.zeros(n_steps, m, r, batch_shape)
+
+    def _check_sizes(self, m: int, r: int) -> None:
+        fb_r = self.feedback.inputs(m) if hasattr(self.feedback, "inputs") else None
+        if fb_r is not None and fb_r != r:
+            raise ValidationError("feedback", self.feedback, f"a feedback with r = {r} inputs (it has {fb_r})")
+        if not isinstance(self.feedback, NoFeedback):
+            self.feedback.state_size(m, r)
+
+    def start_trial(self, memory: LearningMemory) -> TrialState:
+        """``Z(0) = 0`` for every batch element."""
+        r = memory.u_f.shape[-1]
+        m = memory.e_prev.shape[-1]
+        nz = self.feedback.state_size(m, r)
+        return TrialState(z=np.zeros((*memory.batch_shape, nz)))
+
+    def step(self, k: int, e_k: Any, memory: LearningMemory, state: TrialState) -> ControlStep:
+        """``u(k) = u_f(k) + u_b(k)`` with ``u_b`` from the current error ``e_k`` (eq. 17-18)."""
+        e_k = np.asarray(e_k, dtype=float)
+        u_f = memory.u_f[..., k, :]
+        if isinstance(self.feedback, NoFeedback):
+            u_b = np.zeros(np.broadcast_shapes(u_f.shape, (*e_k.shape[:-1], u_f.shape[-1])))
+            return ControlStep(u=u_f + u_b, u_f=u_f, u_b=u_b, state=state)
+        fb = self.feedback.step(k, e_k, state.z)
+        return ControlStep(u=u_f + fb.u_b, u_f=u_f, u_b=fb.u_b, state=TrialState(z=fb.z))
+
+    def learn(self, memory: LearningMemory, errors: Any, u_b: Any) -> LearningMemory:
+        """Eq. (17): the next trial's feedforward from this trial's ``errors`` and ``u_b``.
+
+        Parameters
+        ----------
+        memory : LearningMemory
+            The memory the trial was run with (its ``u_f`` was applied).
+        errors : array_like
+            ``e_i(0..N) = y_d - y_i``, ``B + (N + 1, m)``.
+        u_b : array_like
+            ``u_b,i(0..N-1)``, ``B + (N, r)``.
+
+        Returns
+        -------
+        LearningMemory
+            ``u_f,i+1``, with ``e_prev = errors``, ``u_b_prev = u_b``, ``trial + 1``; if a guard
+            is set and fires, learning stops and ``u_f`` falls back to the best so far.
+        """
+        n, r = memory.u_f.shape[-2:]
+        errors = v.finite_array("errors", errors)
+        u_b = v.finite_array("u_b", u_b)
+        if errors.shape[:-2] != memory.batch_shape or errors.shape[-2] != n + 1:
+            raise ValidationError("errors", errors, f"errors of shape {(*memory.batch_shape, n + 1, 'm')}")
+        m = errors.shape[-1]
+        if u_b.shape != memory.u_f.shape:
+            raise ValidationError("u_b", u_b, f"feedback of shape {memory.u_f.shape}")
+        L, lam = self.gains(n, m, r)
+        u_next = (
+            memory.u_f + np.einsum("krm,...km->...kr", L, errors[..., 1:, :]) + np.einsum("krs,...ks->...kr", lam, u_b)
+        )
+        return _next_memory(self.guard, memory, errors, u_b, u_next)
+
+
+def _next_memory(
+    guard: LearningGuard | None, memory: LearningMemory, errors: np.ndarray, u_b: np.ndarray, u_next: np.ndarray
+) -> LearningMemory:
+    """Apply the learning guard (if any) and build the next memory."""
+    if guard is None:
+        return LearningMemory(u_f=u_next, e_prev=errors, u_b_prev=u_b, trial=memory.trial + 1)
+    score = guard.score(errors)
+    better = score < memory.best_score
+    best_score = np.where(better, score, memory.best_score)
+    best_u_f = np.where(better[..., None, None], memory.u_f, memory.best_u_f)
+    grew = score > memory.last_score
+    growth = np.where(grew, memory.growth + 1, 0)
+    stopped = memory.stopped | (growth >= guard.patience)
+    u_f = np.where(stopped[..., None, None], best_u_f, u_next)
+    return LearningMemory(
+        u_f=u_f,
+        e_prev=errors,
+        u_b_prev=u_b,
+        trial=memory.trial + 1,
+        best_u_f=best_u_f,
+        best_score=best_score,
+        last_score=score,
+        growth=growth,
+        stopped=stopped,
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class NormOptimalILC:
+    """Norm-optimal ILC (Amann, Owens & Rogers 1996) on the lifted closed-loop model.
+
+    Between trials, the feedforward change minimises the predicted next-trial error plus an
+    input-change penalty on the *model* linearised along the reference, with the feedback
+    ``u_b`` (eq. 18, linearised) in the loop::
+
+        du = argmin  sum_k ||e_i(k+1) + (R_e du)(k+1)||_Q^2 + ||du(k)||_R^2
+           = -(R_e^T Q R_e + R)^-1 R_e^T Q e_i,        u_f,i+1 = u_f,i + du,
+
+    with ``R_e = -(I + G K)^-1 G`` the lifted closed-loop response of ``e(1..N)`` to ``u_f``.
+    The lifted matrices would be ``N m x N r`` (12000 x 6000 for the robot); instead the
+    minimisation is solved exactly as a finite-horizon LQ tracking problem of the closed-loop
+    state ``xi = (dX, Z)`` (a backward Riccati recursion for the gains, done once at
+    construction, then per trial one backward pass for the error-driven term and one forward
+    pass): ``O(N (p + nz)^3)``. The current-iteration feedback runs as in :class:`CILC`.
+
+    Build it with :meth:`from_model`. Attributes are the recursion's precomputed arrays.
+
+    Attributes
+    ----------
+    feedback : Feedback
+        The current-iteration feedback (``NoFeedback`` for none).
+    A_cl : numpy.ndarray
+        Closed-loop model ``xi(k+1) = A_cl(k) xi(k) + B_cl(k) du(k)``, ``(N, n, n)``.
+    B_cl : numpy.ndarray
+        ``(N, n, r)``.
+    C_cl : numpy.ndarray
+        ``(m, n)``: the change of ``y`` is ``C_cl xi`` (the error changes by ``-C_cl xi``).
+    K_x, K_g, A_s : numpy.ndarray
+        Gains of the solution: ``du(k) = K_g(k) g(k) - K_x(k) xi(k)``, ``s(k) = g(k) A_s(k)``.
+    CtQ : numpy.ndarray
+        ``C_cl^T Q``, ``(n, m)``.
+    guard : LearningGuard or None
+        Optional learning guard.
+    """
+
+    feedback: Any
+    A_cl: np.ndarray
+    B_cl: np.ndarray
+    C_cl: np.ndarray
+    K_x: np.ndarray
+    K_g: np.ndarray
+    A_s: np.ndarray
+    CtQ: np.ndarray
+    guard: LearningGuard | None = None
+
+    @classmethod
+    def from_model(
+        cls,
+        model: Any,
+        reference: Any,
+        feedback: Any = None,
+        *,
+        Q: Any = None,
+        R: Any = 1e-6,
+        guard: LearningGuard | None = None,
+        X_d: Any = None,
+        u_d: Any = None,
+    ) -> NormOptimalILC:
+        """Build the norm-optimal ILC of ``model`` (a DiscreteSystem) along ``reference``.
+
+        Parameters
+        ----------
+        model : DiscreteSystem
+            The controller's model (linearised along the reference; may differ from the plant).
+        reference : Reference
+            ``y_d (N + 1, m)``.
+        feedback : Feedback or None
+            Current-iteration feedback, also part of the model's closed loop.
+        Q : array_like, optional
+            Error weight ``(m, m)`` or ``(m,)`` (diagonal); default ``I_m``.
+        R : array_like
+            Input-change weight ``(r, r)``, ``(r,)`` or a scalar (> 0). Smaller is faster and
+            less robust; for the robot (N m against rad) ``1e-6`` is a fair default.
+        """
+        from tractionlab.model.systems import linearize
+
+        lin = linearize(model, reference, X_d=X_d, u_d=u_d)
+        fb = _feedback_or_none(feedback)
+        N, p, r = lin.B.shape
+        m = lin.C.shape[0]
+        fl = fb.linearization(m, r)
+        nz = fl.P.shape[0]
+        Qa = v.finite_array("Q", np.ones(m) if Q is None else Q)
+        Qw = Qa * np.eye(m) if Qa.ndim == 0 else (np.diag(Qa) if Qa.ndim == 1 else Qa)
+        if Qw.shape != (m, m):
+            raise ValidationError("Q", Q, f"{m} weights (one per output), a scalar or an ({m}, {m}) matrix")
+        Rw = v.finite_array("R", R)
+        Rw = Rw * np.eye(r) if Rw.ndim == 0 else (np.diag(Rw) if Rw.ndim == 1 else Rw)
+        if Rw.shape != (r, r) or np.any(np.linalg.eigvalsh(0.5 * (Rw + Rw.T)) <= 0):
+            raise ValidationError("R", R, f"a positive definite ({r}, {r}) weight (or a scalar > 0)")
+        if np.any(np.linalg.eigvalsh(0.5 * (Qw + Qw.T)) < 0):
+            raise ValidationError("Q", Q, "a positive semi-definite weight")
+        n = p + nz
+        C = lin.C
+        A_cl = np.zeros((N, n, n))
+        A_cl[:, :p, :p] = lin.A - np.einsum("kpr,rm,mq->kpq", lin.B, fl.S, C)
+        A_cl[:, :p, p:] = np.einsum("kpr,rz->kpz", lin.B, fl.R)
+        A_cl[:, p:, :p] = -fl.Q @ C
+        A_cl[:, p:, p:] = fl.P
+        B_cl = np.zeros((N, n, r))
+        B_cl[:, :p, :] = lin.B
+        C_cl = np.hstack([C, np.zeros((m, nz))])
+        CtQ = C_cl.T @ Qw
+        CtQC = CtQ @ C_cl
+        K_x = np.empty((N, r, n))
+        K_g = np.empty((N, r, n))
+        A_s = np.empty((N, n, n))
+        P = np.zeros((n, n))
+        for k in range(N - 1, -1, -1):
+            M = CtQC + P
+            Ak, Bk = A_cl[k], B_cl[k]
+            G = np.linalg.inv(Rw + Bk.T @ M @ Bk)
+            K_g[k] = G @ Bk.T
+            K_x[k] = K_g[k] @ M @ Ak
+            A_s[k] = Ak - Bk @ K_x[k]
+            P = Ak.T @ M @ A_s[k]
+            P = 0.5 * (P + P.T)
+        out = cls(feedback=fb, A_cl=A_cl, B_cl=B_cl, C_cl=C_cl, K_x=K_x, K_g=K_g, A_s=A_s, CtQ=CtQ, guard=guard)
+        for name in ("A_cl", "B_cl", "C_cl", "K_x", "K_g", "A_s", "CtQ"):
+            getattr(out, name).flags.writeable = False
+        return out
+
+    @property
+    def n_steps(self) -> int:
+        """``N`` the controller was built for."""
+        return self.A_cl.shape[0]
+
+    def _cilc(self) -> CILC:
+        return CILC(L=0.0, lam=0.0, feedback=self.feedback)
+
+    def init_memory(self, n_steps: int, m: int, r: int, batch_shape: tuple[int, ...] = ()) -> LearningMemory:
+        """A fresh memory (``n_steps`` must be the model's ``N``)."""
+        if n_steps != self.n_steps or m != self.C_cl.shape[0] or r != self.B_cl.shape[2]:
+            raise ValidationError(
+                "n_steps", (n_steps, m, r), f"(N, m, r) = {(self.n_steps, self.C_cl.shape[0], self.B_cl.shape[2])}"
+            )
+        return self._cilc().init_memory(n_steps, m, r, batch_shape)
+
+    def start_trial(self, memory: LearningMemory) -> TrialState:
+        """``Z(0) = 0``."""
+        return self._cilc().start_trial(memory)
+
+    def step(self, k: int, e_k: Any, memory: LearningMemory, state: TrialState) -> ControlStep:
+        """``u = u_f + u_b`` as in :class:`CILC`."""
+        return self._cilc().step(k, e_k, memory, state)
+
+    def update(self, errors: Any) -> np.ndarray:
+        """The optimal feedforward change ``du`` for the trial errors ``errors`` (``B + (N + 1, m)``)."""
+        e = v.finite_array("errors", errors)
+        N = self.n_steps
+        if e.ndim < 2 or e.shape[-2] != N + 1:
+            raise ValidationError("errors", e, f"errors of shape (..., {N + 1}, m)")
+        batch = e.shape[:-2]
+        n = self.A_cl.shape[1]
+        g = np.empty((*batch, N, n))
+        s = np.zeros((*batch, n))
+        for k in range(N - 1, -1, -1):
+            gk = e[..., k + 1, :] @ self.CtQ.T + s
+            g[..., k, :] = gk
+            s = gk @ self.A_s[k]
+        xi = np.zeros((*batch, n))
+        du = np.empty((*batch, N, self.B_cl.shape[2]))
+        for k in range(N):
+            d = g[..., k, :] @ self.K_g[k].T - xi @ self.K_x[k].T
+            du[..., k, :] = d
+            xi = xi @ self.A_cl[k].T + d @ self.B_cl[k].T
+        return du
+
+    def learn(self, memory: LearningMemory, errors: Any, u_b: Any) -> LearningMemory:
+        """``u_f,i+1 = u_f,i + du`` (the lifted norm-optimal update), with the guard if set."""
+        errors = v.finite_array("errors", errors)
+        u_b = v.finite_array("u_b", u_b)
+        if u_b.shape != memory.u_f.shape:
+            raise ValidationError("u_b", u_b, f"feedback of shape {memory.u_f.shape}")
+        u_next = memory.u_f + self.update(errors)
+        return _next_memory(self.guard, memory, errors, u_b, u_next)

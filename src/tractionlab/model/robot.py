@@ -1,0 +1,851 @@
+"""The robot of the paper: geometry, kinematics, Jacobian and the terms of its dynamics.
+
+Frames and conventions (paper section II.B, NOTES.md):
+
+* Origin at the hip, the spherical joint of the combined legs. In the holder frame the leg
+  lies along +y and the brace is at ``B0`` (``(0, L_L, 0)`` for the paper's robot).
+* The holder frame is rotated by ``alpha`` about x (extension), the leg by ``gamma`` about the
+  holder's z axis (side bending): ``R_B = Rot_x(alpha) Rot_z(gamma)``, ``R_A = Rot_x(alpha)``
+  (eq. 3). Gravity acts along world -z.
+* Cable ``i`` runs from anchor ``A_i`` to the brace; ``S_i`` is the unit vector from ``A_i``
+  to ``B`` (eq. 4). Cables only pull: cable ``i`` pulls the brace with force
+  ``-tau_i S_i``, ``tau_i >= 0``.
+* ``J_i = dL_i/dgamma = (b x s_i)_z`` (eq. 9-10, with omega = (0, 0, gamma_dot)), so the
+  generalised torque of the tensions about the hip is ``u = -J^T tau`` (the paper writes
+  ``J^T tau``; NOTES.md).
+
+Arrays are time- or batch-leading: ``gamma`` of any shape ``S`` gives lengths ``S + (2,)``,
+directions ``S + (2, 3)``. SI units and radians throughout.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import warnings
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from tractionlab.core import validation as v
+from tractionlab.core.files import read_toml, write_toml_atomic
+from tractionlab.core.units import deg, to_deg
+from tractionlab.core.validation import InfeasibleError, KinematicsError, ValidationError
+from tractionlab.model.device import DEVICE_TENSION_MAX, DEVICE_TENSION_MIN
+
+__all__ = [
+    "AnthropometryWarning",
+    "ForwardKinematics",
+    "Leg",
+    "Robot",
+    "SingularityReport",
+    "TensionDistribution",
+]
+
+#: Gravitational acceleration used by default, m/s^2.
+STANDARD_GRAVITY = 9.81
+#: The default anchors of NOTES.md, m: beyond the feet, both cables keep a moment arm.
+PAPER_ANCHOR_1 = (-0.6, 1.3, 0.0)
+PAPER_ANCHOR_2 = (0.6, 1.3, 0.0)
+
+
+class AnthropometryWarning(UserWarning):
+    """A leg model far from what anthropometric tables give for a human body."""
+
+
+# Two-leg mass fraction of body mass and hip-to-ankle length fraction of stature, from the
+# de Leva (1996) tables (see tractionlab.model.patient); used to judge a leg model's plausibility.
+_TWO_LEG_MASS_FRACTION = {"male": 2 * (0.1416 + 0.0433 + 0.0137), "female": 2 * (0.1478 + 0.0481 + 0.0129)}
+_LEG_LENGTH_FRACTION = {"male": (422.2 + 434.0) / 1741.0, "female": (368.5 + 432.3) / 1735.0}
+_PLAUSIBLE_BMI = (14.0, 60.0)
+
+
+@dataclass(frozen=True)
+class Leg:
+    """The moving body: the patient's two legs combined into one segment (paper, Fig. 3-4).
+
+    Parameters
+    ----------
+    mass : float
+        Combined mass of both legs, kg (> 0). The paper uses 14 kg.
+    length : float
+        Hip-joint centre to ankle brace, m (> 0). The paper's ``L_L`` = 0.9 m.
+    inertia : float
+        Rotational inertia about the hip's z axis (the side-bending axis), kg m^2 (> 0).
+        ``M(x) = I`` in eq. (12).
+    com_distance : float
+        Hip to the centre of mass along the leg, m, in (0, length]. Eq. (14) assumes
+        ``L_L / 2``.
+
+    Notes
+    -----
+    A leg whose mass is outside what the de Leva tables give for a body with a body-mass
+    index of 14-60 at the stature implied by ``length`` raises an :class:`AnthropometryWarning`
+    (the paper's 14 kg for a 0.9 m leg does). It is a warning, not an error.
+    """
+
+    mass: float
+    length: float
+    inertia: float
+    com_distance: float
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "mass", v.positive("leg.mass", self.mass))
+        object.__setattr__(self, "length", v.positive("leg.length", self.length))
+        object.__setattr__(self, "inertia", v.positive("leg.inertia", self.inertia))
+        d = v.positive("leg.com_distance", self.com_distance)
+        if d > self.length:
+            raise ValidationError("leg.com_distance", d, f"a distance in (0, leg.length = {self.length}] m")
+        object.__setattr__(self, "com_distance", d)
+        # The inertia about the hip is at least that of the point mass at the centre of mass
+        # would be if all of it were there; anything below m d^2 is not a physical body.
+        if self.inertia < self.mass * d * d * (1.0 - 1e-9):
+            raise ValidationError(
+                "leg.inertia",
+                self.inertia,
+                f">= mass * com_distance^2 = {self.mass * d * d:.4g} kg m^2 (parallel-axis bound)",
+            )
+        self._check_anthropometry()
+
+    @classmethod
+    def slender_rod(cls, mass: float, length: float) -> Leg:
+        """A uniform slender rod about its end: ``I = m L^2 / 3``, centre of mass at ``L / 2``."""
+        mass = v.positive("leg.mass", mass)
+        length = v.positive("leg.length", length)
+        return cls(mass=mass, length=length, inertia=mass * length**2 / 3.0, com_distance=length / 2.0)
+
+    def anthropometry_warning(self) -> str | None:
+        """Why this leg is far from the de Leva (1996) tables, or None when it is plausible.
+
+        The two-leg mass must lie in what the tables give for a body-mass index of 14-60 at the
+        stature that ``length`` implies (either sex).
+        """
+        lows, highs = [], []
+        for sex in ("male", "female"):
+            stature = self.length / _LEG_LENGTH_FRACTION[sex]
+            lows.append(_PLAUSIBLE_BMI[0] * stature**2 * _TWO_LEG_MASS_FRACTION[sex])
+            highs.append(_PLAUSIBLE_BMI[1] * stature**2 * _TWO_LEG_MASS_FRACTION[sex])
+        low, high = min(lows), max(highs)
+        if low <= self.mass <= high:
+            return None
+        return (
+            f"leg.mass = {self.mass:g} kg is outside {low:.1f}-{high:.1f} kg, the two-leg mass "
+            f"that the de Leva (1996) tables give for a body mass index of "
+            f"{_PLAUSIBLE_BMI[0]:g}-{_PLAUSIBLE_BMI[1]:g} at the stature implied by "
+            f"leg.length = {self.length:g} m; consider tractionlab.Patient for a patient-specific leg"
+        )
+
+    def _check_anthropometry(self) -> None:
+        message = self.anthropometry_warning()
+        if message is not None:
+            warnings.warn(message, AnthropometryWarning, stacklevel=4)
+
+
+@dataclass(frozen=True)
+class ForwardKinematics:
+    """Side bending from measured cable lengths (:meth:`Robot.forward_kinematics`).
+
+    Attributes
+    ----------
+    gamma : numpy.ndarray
+        Least-squares side-bending angle from both lengths, rad, shape ``S``.
+    gamma_per_cable : numpy.ndarray
+        The angle each cable alone gives (root inside the range of motion), ``S + (2,)``;
+        NaN where that cable's length fits no pose. Where both roots of a cable lie in the
+        range (an anchor near the leg's axis), the one nearer mid-range is given: use
+        ``gamma``, which both lengths decide.
+    residual : numpy.ndarray
+        Measured minus modelled length of each cable at ``gamma``, m, ``S + (2,)``. A residual
+        of millimetres means a slack or stretched cable, or a sensor fault.
+    max_residual : numpy.ndarray
+        ``max |residual|`` over the two cables, m, shape ``S``.
+    """
+
+    gamma: np.ndarray
+    gamma_per_cable: np.ndarray
+    residual: np.ndarray
+    max_residual: np.ndarray
+
+
+@dataclass(frozen=True)
+class SingularityReport:
+    """Jacobian analysis over a range of side bending (:meth:`Robot.singularity_report`).
+
+    Attributes
+    ----------
+    gamma : numpy.ndarray
+        The side-bending angles analysed, rad, shape ``(n,)``.
+    singular_values : numpy.ndarray
+        The one singular value of the 2 x 1 Jacobian, ``||J||``, m, shape ``(n,)``.
+    rank : numpy.ndarray
+        Numerical rank of J (1, or 0 at a singularity), shape ``(n,)``.
+    moment_arms : numpy.ndarray
+        Each cable's moment arm about the hip, ``|J_i|``, m, shape ``(n, 2)``.
+    min_moment_arm : float
+        The smallest moment arm over the range, m.
+    gamma_at_min : float
+        Where it occurs, rad.
+    cable_at_min : int
+        Which cable (0 or 1) it belongs to.
+    opposite_sides : numpy.ndarray
+        True where the cables pull on opposite sides of the hip (``J_1 J_2 < 0``), the
+        condition for positive tensions to produce torque of either sign.
+    """
+
+    gamma: np.ndarray
+    singular_values: np.ndarray
+    rank: np.ndarray
+    moment_arms: np.ndarray
+    min_moment_arm: float
+    gamma_at_min: float
+    cable_at_min: int
+    opposite_sides: np.ndarray
+
+    @property
+    def singular(self) -> bool:
+        """True when the Jacobian loses rank somewhere in the range."""
+        return bool(np.any(self.rank < 1))
+
+
+@dataclass(frozen=True)
+class TensionDistribution:
+    """Cable tensions for a torque and a traction demand (:meth:`Robot.tensions`).
+
+    All arrays have the demand's broadcast shape ``S`` (``S + (2,)`` for per-cable ones).
+
+    Attributes
+    ----------
+    tensions : numpy.ndarray
+        Cable tensions, N, ``S + (2,)``, always inside ``[tension_min, tension_max]``.
+    torque : numpy.ndarray
+        Generalised torque the tensions produce, N m.
+    traction : numpy.ndarray
+        Traction force the tensions produce along the leg, N.
+    feasible : numpy.ndarray
+        True where both demands are met exactly.
+    torque_feasible : numpy.ndarray
+        True where the torque demand is met (at some traction in the limits).
+    traction_range : numpy.ndarray
+        ``S + (2,)``: the lowest and highest traction the limits allow with the demanded
+        torque, N (NaN where the torque itself is infeasible).
+    binding : numpy.ndarray
+        Which limit binds where a demand was not met: ``""`` (none), ``"cable 1 min"``,
+        ``"cable 2 max"`` and so on, as strings.
+    margin : numpy.ndarray
+        Smallest distance of a tension from its limits, N (0 where a limit binds).
+    """
+
+    tensions: np.ndarray
+    torque: np.ndarray
+    traction: np.ndarray
+    feasible: np.ndarray
+    torque_feasible: np.ndarray
+    traction_range: np.ndarray
+    binding: np.ndarray
+    margin: np.ndarray
+
+
+@dataclass(frozen=True)
+class Robot:
+    """A two-cable traction robot as validated data (paper section II, NOTES.md).
+
+    Parameters
+    ----------
+    anchor_1, anchor_2 : tuple of 3 floats
+        Actuator anchor points ``A1``, ``A2`` in the holder frame, m. Planar model: z = 0.
+    leg : Leg
+        The moving legs.
+    brace : tuple of 3 floats, optional
+        Brace point ``B0`` in the holder frame at gamma = 0, m, on the leg's axis ``(0, y, 0)``;
+        default None: ``(0, leg.length, 0)``, which follows the leg when it is replaced.
+    gravity : float
+        Gravitational acceleration, m/s^2 (> 0).
+    tension_min, tension_max : float
+        Cable tension limits, N, ``0 <= tension_min < tension_max``. A small positive minimum
+        keeps the cables taut.
+    gamma_limits : tuple of 2 floats
+        Side-bending range of motion, rad, inside (-pi/2, pi/2). The paper: +-15 deg.
+    alpha_limits : tuple of 2 floats
+        Extension range (frame tilt), rad, inside [0, pi/2]. The paper: 0 to 50 deg.
+    """
+
+    anchor_1: tuple[float, float, float]
+    anchor_2: tuple[float, float, float]
+    leg: Leg
+    brace: tuple[float, float, float] | None = None
+    gravity: float = STANDARD_GRAVITY
+    tension_min: float = DEVICE_TENSION_MIN
+    tension_max: float = DEVICE_TENSION_MAX
+    gamma_limits: tuple[float, float] = (deg(-15.0), deg(15.0))
+    alpha_limits: tuple[float, float] = (0.0, deg(50.0))
+    _anchors: np.ndarray = field(init=False, repr=False, compare=False)
+    _b0: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.leg, Leg):
+            raise ValidationError("robot.leg", self.leg, "a tractionlab.Leg")
+        a1 = v.vector("robot.anchor_1", self.anchor_1, 3)
+        a2 = v.vector("robot.anchor_2", self.anchor_2, 3)
+        b0 = (0.0, self.leg.length, 0.0) if self.brace is None else v.vector("robot.brace", self.brace, 3)
+        if self.brace is not None:
+            object.__setattr__(self, "brace", b0)  # as given (None: follows the leg's length)
+        for name, p in (("robot.anchor_1", a1), ("robot.anchor_2", a2), ("robot.brace", b0)):
+            if p[2] != 0.0:
+                raise ValidationError(name, p, "a point in the holder's plane (z = 0): the model is planar")
+        if b0[0] != 0.0 or b0[1] < 1e-3:
+            raise ValidationError(
+                "robot.brace", b0, "a brace on the leg's axis, (0, y, 0) with y >= 1 mm (the leg lies along +y)"
+            )
+        gl = v.vector("robot.gamma_limits", self.gamma_limits, 2)
+        v.ordered("robot.gamma_limits", *gl)
+        if not (-math.pi / 2 < gl[0] and gl[1] < math.pi / 2):
+            raise ValidationError("robot.gamma_limits", gl, "limits inside (-pi/2, pi/2) rad")
+        al = v.vector("robot.alpha_limits", self.alpha_limits, 2)
+        v.ordered("robot.alpha_limits", *al)
+        if not (0.0 <= al[0] and al[1] <= math.pi / 2):
+            raise ValidationError("robot.alpha_limits", al, "limits inside [0, pi/2] rad")
+        g = v.positive("robot.gravity", self.gravity)
+        tmin = v.nonnegative("robot.tension_min", self.tension_min)
+        tmax = v.positive("robot.tension_max", self.tension_max)
+        if not tmin < tmax:
+            raise ValidationError("robot.tension_max", tmax, f"> tension_min = {tmin} N")
+        for name, value in (
+            ("anchor_1", a1), ("anchor_2", a2), ("gravity", g),
+            ("tension_min", tmin), ("tension_max", tmax), ("gamma_limits", gl), ("alpha_limits", al),
+        ):  # fmt: skip
+            object.__setattr__(self, name, value)
+        anchors = np.array([a1, a2], dtype=float)
+        anchors.flags.writeable = False
+        b0_arr = np.array(b0, dtype=float)
+        b0_arr.flags.writeable = False
+        object.__setattr__(self, "_anchors", anchors)
+        object.__setattr__(self, "_b0", b0_arr)
+        if math.dist(a1, a2) < 1e-3:
+            raise ValidationError("robot.anchor_2", a2, f"an anchor apart from anchor_1 = {a1} (>= 1 mm)")
+        for i, name in enumerate(("robot.anchor_1", "robot.anchor_2")):
+            if math.hypot(*anchors[i]) < 1e-3:
+                raise ValidationError(name, tuple(anchors[i]), "an anchor away from the hip (>= 1 mm)")
+            shortest = self._shortest_cable(i)
+            if shortest < 1e-3:
+                raise ValidationError(
+                    name,
+                    tuple(anchors[i]),
+                    "an anchor off the brace's path (cable length >= 1 mm over the side-bending "
+                    f"range; it comes to {shortest * 1e3:.3g} mm)",
+                )
+
+    def _shortest_cable(self, i: int) -> float:
+        grid = np.linspace(self.gamma_limits[0], self.gamma_limits[1], 2001)
+        aligned = math.atan2(self._anchors[i, 1], self._anchors[i, 0]) - math.atan2(self._b0[1], self._b0[0])
+        aligned = (aligned + math.pi) % (2 * math.pi) - math.pi
+        if self.gamma_limits[0] <= aligned <= self.gamma_limits[1]:
+            grid = np.append(grid, aligned)
+        return float(np.min(self.cable_lengths(grid)[..., i]))
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def paper(cls, **overrides: Any) -> Robot:
+        """The paper's robot: 14 kg, 0.9 m slender-rod leg, anchors of NOTES.md.
+
+        ``A1 = (-0.6, 1.3, 0)`` m, ``A2 = (0.6, 1.3, 0)`` m, ``I = m L^2 / 3 = 3.78 kg m^2``,
+        side bending +-15 deg, extension 0-50 deg. Keyword arguments replace fields. The leg
+        is lighter than anthropometric tables give (an :class:`AnthropometryWarning`).
+        """
+        base = dict(
+            anchor_1=PAPER_ANCHOR_1,
+            anchor_2=PAPER_ANCHOR_2,
+            leg=Leg.slender_rod(14.0, 0.9),
+        )
+        base.update(overrides)
+        return cls(**base)
+
+    def replace(self, **changes: Any) -> Robot:
+        """A copy with some fields changed (validated again)."""
+        return replace(self, **changes)
+
+    # ------------------------------------------------------------------ read-only views
+    @property
+    def anchors(self) -> np.ndarray:
+        """Both anchor points, ``(2, 3)``, m (read-only)."""
+        return self._anchors
+
+    @property
+    def A1(self) -> np.ndarray:
+        """Anchor point A1 in the holder frame, m."""
+        return self._anchors[0]
+
+    @property
+    def A2(self) -> np.ndarray:
+        """Anchor point A2 in the holder frame, m."""
+        return self._anchors[1]
+
+    @property
+    def B0(self) -> np.ndarray:
+        """Brace point at gamma = 0 in the holder frame, m."""
+        return self._b0
+
+    @property
+    def inertia(self) -> float:
+        """``M(x) = I``, the leg's inertia about the hip z axis, kg m^2 (eq. 12)."""
+        return self.leg.inertia
+
+    # ------------------------------------------------------------------ kinematics
+    def brace_position(self, gamma: Any) -> np.ndarray:
+        """``R_z(gamma) B0``: the brace in the holder frame, ``S + (3,)``, m."""
+        g = v.finite_array("gamma", gamma)
+        c, s = np.cos(g), np.sin(g)
+        bx, by = self._b0[0], self._b0[1]
+        return np.stack([c * bx - s * by, s * bx + c * by, np.zeros_like(g)], axis=-1)
+
+    def _cable_vectors(self, gamma: np.ndarray) -> np.ndarray:
+        """``L_i s_i = R_z(gamma) B0 - A_i`` in the holder frame, ``S + (2, 3)``."""
+        return self.brace_position(gamma)[..., None, :] - self._anchors
+
+    def cable_lengths(self, gamma: Any, alpha: Any = 0.0) -> np.ndarray:
+        """Cable lengths ``L_i`` (eq. 3), ``S + (2,)``, m.
+
+        ``alpha`` rotates anchors and brace together, so it does not change the lengths; it is
+        accepted (and broadcast) so that a pose is always given the same way.
+        """
+        g, _a = np.broadcast_arrays(v.finite_array("gamma", gamma), v.finite_array("alpha", alpha))
+        return np.linalg.norm(self._cable_vectors(g), axis=-1)
+
+    def cable_directions(self, gamma: Any, alpha: Any = 0.0) -> np.ndarray:
+        """Unit vectors ``S_i`` from ``A_i`` to the brace in the world frame (eq. 4), ``S + (2, 3)``."""
+        g, a = np.broadcast_arrays(v.finite_array("gamma", gamma), v.finite_array("alpha", alpha))
+        vec = self._cable_vectors(g)
+        s = vec / np.linalg.norm(vec, axis=-1, keepdims=True)
+        ca, sa = np.cos(a)[..., None], np.sin(a)[..., None]
+        # Rot_x(alpha) applied to each holder-frame direction.
+        return np.stack([s[..., 0], ca * s[..., 1] - sa * s[..., 2], sa * s[..., 1] + ca * s[..., 2]], axis=-1)
+
+    def jacobian(self, gamma: Any) -> np.ndarray:
+        """``J_i = dL_i/dgamma = (R_B B0 x S_i)_z`` (eq. 9-10), ``S + (2,)``, m.
+
+        The holder-frame z component of eq. (10): with omega = (0, 0, gamma_dot) the other two
+        components multiply zero. ``|J_i|`` is cable i's moment arm about the hip.
+        """
+        g = v.finite_array("gamma", gamma)
+        b = self.brace_position(g)
+        vec = b[..., None, :] - self._anchors
+        length = np.linalg.norm(vec, axis=-1)
+        cross_z = b[..., None, 0] * vec[..., 1] - b[..., None, 1] * vec[..., 0]
+        return cross_z / length
+
+    def leg_axis(self, gamma: Any, alpha: Any = 0.0) -> np.ndarray:
+        """Unit vector from the hip to the brace in the world frame, ``S + (3,)``."""
+        g, a = np.broadcast_arrays(v.finite_array("gamma", gamma), v.finite_array("alpha", alpha))
+        b = self.brace_position(g) / np.linalg.norm(self._b0)
+        ca, sa = np.cos(a), np.sin(a)
+        return np.stack([b[..., 0], ca * b[..., 1], sa * b[..., 1]], axis=-1)
+
+    def _single_cable_roots(self, lengths: np.ndarray, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Both roots of ``|R_z(gamma) B0 - A_i| = L`` and a mask of lengths no pose gives.
+
+        ``(R_z B0) . A_i = P cos(gamma) + Q sin(gamma) = R cos(gamma - psi)``, and
+        ``L^2 = |B0|^2 + |A_i|^2 - 2 (R_z B0) . A_i`` (eq. 5-6 with NOTES.md's corrections).
+        """
+        a, b = self._anchors[i], self._b0
+        p = b[0] * a[0] + b[1] * a[1]
+        q = b[0] * a[1] - b[1] * a[0]
+        r = math.hypot(p, q)
+        psi = math.atan2(q, p)
+        c = (b @ b + a @ a - lengths**2) / (2.0 * r)
+        impossible = np.abs(c) > 1.0
+        theta = np.arccos(np.clip(c, -1.0, 1.0))
+        roots = np.stack([psi + theta, psi - theta], axis=-1)
+        roots = (roots + np.pi) % (2 * np.pi) - np.pi
+        return roots[..., 0], roots[..., 1], impossible
+
+    def side_bending(self, lengths: Any, cable: int | None = None, *, margin: float = 1e-6) -> np.ndarray:
+        """Side bending ``gamma`` from cable lengths (forward kinematics, eq. 5-6).
+
+        Parameters
+        ----------
+        lengths : array_like
+            Both lengths, ``S + (2,)`` m, when ``cable`` is None; one cable's lengths, ``S``,
+            when ``cable`` is 0 or 1.
+        cable : {None, 0, 1}
+            None: least squares over both cables (see :meth:`forward_kinematics` for the
+            residual). 0 or 1: that cable alone; of its two roots the one inside the range of
+            motion is returned.
+        margin : float
+            How far outside ``gamma_limits`` (rad) a solution may lie and still be accepted.
+
+        Returns
+        -------
+        numpy.ndarray
+            gamma, rad, shape ``S``.
+
+        Raises
+        ------
+        KinematicsError
+            When a length fits no pose inside the range of motion, or (one cable) when both
+            roots are inside it.
+        """
+        if cable is None:
+            return self.forward_kinematics(lengths, margin=margin).gamma
+        if cable not in (0, 1):
+            raise ValidationError("cable", cable, "None, 0 or 1")
+        ell = v.finite_array("lengths", lengths)
+        lo, hi = self.gamma_limits[0] - margin, self.gamma_limits[1] + margin
+        r1, r2, impossible = self._single_cable_roots(ell, cable)
+        in1 = (r1 >= lo) & (r1 <= hi) & ~impossible
+        in2 = (r2 >= lo) & (r2 <= hi) & ~impossible
+        if np.any(in1 & in2 & (np.abs(r1 - r2) > 1e-9)):
+            raise KinematicsError(
+                f"cable {cable + 1}: both roots of the length equation lie inside the range of "
+                "motion, so one length cannot tell them apart; use both cables (cable=None)"
+            )
+        bad = ~(in1 | in2)
+        if np.any(bad):
+            worst = ell[bad].flat[0] if ell.ndim else float(ell)
+            raise KinematicsError(
+                f"cable {cable + 1}: length {worst:.6g} m fits no pose inside the side-bending "
+                f"range [{to_deg(self.gamma_limits[0]):.3g}, {to_deg(self.gamma_limits[1]):.3g}] deg"
+                f" (lengths over the range: {self._length_span(cable)})"
+            )
+        return np.where(in1, r1, r2)
+
+    def _length_span(self, i: int) -> str:
+        grid = self.cable_lengths(np.linspace(*self.gamma_limits, 201))[:, i]
+        return f"{grid.min():.6g} to {grid.max():.6g} m"
+
+    def forward_kinematics(self, lengths: Any, *, margin: float = 1e-6, iterations: int = 8) -> ForwardKinematics:
+        """Side bending from both cable lengths, with the residual (over-determined pose).
+
+        Starts from the single-cable solutions and refines by Gauss-Newton on
+        ``sum_i (L_i(gamma) - lengths_i)^2``.
+
+        Raises
+        ------
+        KinematicsError
+            When neither cable's length fits a pose in range, or the fitted angle lies
+            outside the range of motion by more than ``margin``.
+        """
+        ell = v.last_axis("lengths", lengths, 2)
+        lo, hi = self.gamma_limits[0] - margin, self.gamma_limits[1] + margin
+        mid = 0.5 * (self.gamma_limits[0] + self.gamma_limits[1])
+        per_cable = []
+        for i in (0, 1):
+            r1, r2, impossible = self._single_cable_roots(ell[..., i], i)
+            in1 = (r1 >= lo) & (r1 <= hi)
+            in2 = (r2 >= lo) & (r2 <= hi)
+            pick = np.where(in1 & ~in2, r1, np.where(in2 & ~in1, r2, np.where(abs(r1 - mid) <= abs(r2 - mid), r1, r2)))
+            per_cable.append(np.where(impossible | ~(in1 | in2), np.nan, pick))
+        per = np.stack(per_cable, axis=-1)
+        if np.any(np.all(np.isnan(per), axis=-1)):
+            raise KinematicsError(
+                "cable lengths fit no pose inside the side-bending range "
+                f"[{to_deg(self.gamma_limits[0]):.3g}, {to_deg(self.gamma_limits[1]):.3g}] deg "
+                f"(cable 1 spans {self._length_span(0)}, cable 2 {self._length_span(1)})"
+            )
+        gamma = np.nanmean(per, axis=-1)
+        for _ in range(iterations):
+            res = self.cable_lengths(gamma) - ell
+            jac = self.jacobian(gamma)
+            gamma = gamma - np.sum(jac * res, axis=-1) / np.sum(jac * jac, axis=-1)
+        if np.any((gamma < lo) | (gamma > hi)):
+            raise KinematicsError(
+                "the cable lengths fit best a side bending outside the range of motion "
+                f"[{to_deg(self.gamma_limits[0]):.3g}, {to_deg(self.gamma_limits[1]):.3g}] deg"
+            )
+        residual = ell - self.cable_lengths(gamma)
+        return ForwardKinematics(
+            gamma=gamma,
+            gamma_per_cable=per,
+            residual=residual,
+            max_residual=np.max(np.abs(residual), axis=-1),
+        )
+
+    def singularity_report(self, gamma: Any = None, *, n: int = 301, tol: float = 1e-9) -> SingularityReport:
+        """Singular values and moment arms of J over a range of side bending.
+
+        Parameters
+        ----------
+        gamma : array_like, optional
+            Angles to analyse, rad; default ``n`` points over ``gamma_limits``.
+        tol : float
+            A singular value below ``tol`` (m) counts as rank loss.
+        """
+        if gamma is None:
+            g = np.linspace(*self.gamma_limits, v.integer("n", n, minimum=1))
+        else:
+            g = np.atleast_1d(v.finite_array("gamma", gamma))
+            if g.ndim != 1 or g.size == 0:
+                raise ValidationError("gamma", g, "a non-empty 1-D array of side-bending angles")
+        jac = self.jacobian(g)
+        sv = np.linalg.norm(jac, axis=-1)
+        arms = np.abs(jac)
+        k = int(np.argmin(arms))
+        row, col = divmod(k, 2)
+        return SingularityReport(
+            gamma=g,
+            singular_values=sv,
+            rank=(sv > tol).astype(int),
+            moment_arms=arms,
+            min_moment_arm=float(arms[row, col]),
+            gamma_at_min=float(g[row]),
+            cable_at_min=int(col),
+            opposite_sides=jac[:, 0] * jac[:, 1] < 0.0,
+        )
+
+    # ------------------------------------------------------------------ dynamics terms
+    def potential_energy(self, gamma: Any, alpha: Any) -> np.ndarray:
+        """``p = m g d sin(alpha) cos(gamma)``: the leg's potential energy, J.
+
+        The centre of mass ``R_x(alpha) R_z(gamma) (0, d, 0)`` is at height
+        ``d cos(gamma) sin(alpha)``.
+        """
+        g, a = np.broadcast_arrays(v.finite_array("gamma", gamma), v.finite_array("alpha", alpha))
+        return self.leg.mass * self.gravity * self.leg.com_distance * np.sin(a) * np.cos(g)
+
+    def gravity_torque(self, gamma: Any, alpha: Any) -> np.ndarray:
+        """``G = dp/dgamma = -m g d sin(alpha) sin(gamma)`` (eq. 14), N m.
+
+        G is on the left of ``I gamma_ddot + G + T_d = u``: with alpha > 0 it pushes the leg
+        away from gamma = 0, an inverted pendulum on a tilted plane.
+        """
+        g, a = np.broadcast_arrays(v.finite_array("gamma", gamma), v.finite_array("alpha", alpha))
+        return -self.leg.mass * self.gravity * self.leg.com_distance * np.sin(a) * np.sin(g)
+
+    def _tensions_array(self, tensions: Any) -> np.ndarray:
+        tau = v.last_axis("tensions", tensions, 2)
+        if np.any(tau < 0.0):
+            raise ValidationError("tensions", tau, "tensions >= 0 N (cables only pull)")
+        return tau
+
+    def generalized_torque(self, tensions: Any, gamma: Any) -> np.ndarray:
+        """``u = -J^T tau``: the torque about the hip of cable tensions ``tau >= 0`` (N m).
+
+        Cable i pulls the brace with ``-tau_i S_i``; its moment about the hip z axis is
+        ``-tau_i J_i`` (NOTES.md on the paper's sign).
+        """
+        tau = self._tensions_array(tensions)
+        return -np.sum(tau * self.jacobian(gamma), axis=-1)
+
+    def _traction_coefficients(self, gamma: np.ndarray) -> np.ndarray:
+        """``-S_i . e``, the traction per newton of tension in cable i (holder frame)."""
+        b = self.brace_position(gamma)
+        e = b / np.linalg.norm(self._b0)
+        vec = b[..., None, :] - self._anchors
+        s = vec / np.linalg.norm(vec, axis=-1, keepdims=True)
+        return -np.sum(s * e[..., None, :], axis=-1)
+
+    def traction_force(self, tensions: Any, gamma: Any) -> np.ndarray:
+        """The pull of the cables along the leg, away from the hip: ``F = -sum tau_i S_i . e``, N.
+
+        This force, reacted at the hip, is the traction on the lumbar spine.
+        """
+        tau = self._tensions_array(tensions)
+        return np.sum(tau * self._traction_coefficients(v.finite_array("gamma", gamma)), axis=-1)
+
+    def tensions(
+        self,
+        torque: Any,
+        traction: Any,
+        gamma: Any,
+        alpha: Any = 0.0,
+        *,
+        priority: Literal["motion", "refuse"] = "motion",
+    ) -> TensionDistribution:
+        """Cable tensions giving a generalised torque and a traction force, inside the limits.
+
+        Every tension vector with torque ``u`` is ``tau = tau_p + t n``: ``tau_p = -J u/|J|^2``,
+        ``n`` spans the null space of ``J^T``. The limits make ``t`` an interval (closed
+        form), and the traction is affine in ``t``, so the traction the limits allow with
+        torque ``u`` is an interval too.
+
+        Parameters
+        ----------
+        torque : array_like
+            Demanded generalised torque ``u``, N m.
+        traction : array_like
+            Demanded traction force, N.
+        gamma, alpha : array_like
+            The pose, rad. Tensions do not depend on alpha (it is accepted for symmetry).
+        priority : {"motion", "refuse"}
+            Where a demand cannot be met: ``"motion"`` keeps the torque exact and caps the
+            traction at the nearest end of its feasible range; if even the torque is out of
+            reach, one cable goes to its maximum and the other to its minimum (the largest
+            torque of the demanded sign). ``"refuse"`` raises :class:`InfeasibleError`.
+            Either way the result says what was met and which limit binds.
+        """
+        if priority not in ("motion", "refuse"):
+            raise ValidationError("priority", priority, '"motion" or "refuse"')
+        u, f, g, _ = np.broadcast_arrays(
+            v.finite_array("torque", torque),
+            v.finite_array("traction", traction),
+            v.finite_array("gamma", gamma),
+            v.finite_array("alpha", alpha),
+        )
+        jac = self.jacobian(g)
+        coef = self._traction_coefficients(g)
+        j2 = np.sum(jac * jac, axis=-1)
+        tau_p = -jac * (u / j2)[..., None]
+        n = np.stack([jac[..., 1], -jac[..., 0]], axis=-1) / np.sqrt(j2)[..., None]
+        slope = np.sum(coef * n, axis=-1)
+        flip = np.where(slope < 0.0, -1.0, 1.0)
+        n = n * flip[..., None]
+        slope = slope * flip
+        f_p = np.sum(coef * tau_p, axis=-1)
+        # Interval of t from each cable's limits.
+        lo = np.full(u.shape, -np.inf)
+        hi = np.full(u.shape, np.inf)
+        lo_who = np.full(u.shape, "", dtype=object)
+        hi_who = np.full(u.shape, "", dtype=object)
+        for i in (0, 1):
+            ni, pi = n[..., i], tau_p[..., i]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                a = (self.tension_min - pi) / ni
+                b = (self.tension_max - pi) / ni
+            pos, neg = ni > 1e-12, ni < -1e-12
+            zero = ~(pos | neg)
+            cand_lo = np.where(
+                pos, a, np.where(neg, b, np.where((pi >= self.tension_min) & (pi <= self.tension_max), -np.inf, np.inf))
+            )
+            cand_hi = np.where(
+                pos, b, np.where(neg, a, np.where((pi >= self.tension_min) & (pi <= self.tension_max), np.inf, -np.inf))
+            )
+            lo_name = np.where(pos | zero, f"cable {i + 1} min", f"cable {i + 1} max")
+            hi_name = np.where(pos | zero, f"cable {i + 1} max", f"cable {i + 1} min")
+            upd = cand_lo > lo
+            lo, lo_who = np.where(upd, cand_lo, lo), np.where(upd, lo_name, lo_who)
+            upd = cand_hi < hi
+            hi, hi_who = np.where(upd, cand_hi, hi), np.where(upd, hi_name, hi_who)
+        torque_ok = lo <= hi + 1e-12
+        with np.errstate(invalid="ignore", divide="ignore"):
+            f_lo = np.where(torque_ok, f_p + slope * lo, np.nan)
+            f_hi = np.where(torque_ok, f_p + slope * hi, np.nan)
+            # Where the internal force does not change the traction (slope 0: both cables on one
+            # line through the brace), the traction is f_p whatever t: the demand is met or not.
+            flat = slope < 1e-12
+            mid = np.where(np.isfinite(lo) & np.isfinite(hi), 0.5 * (lo + hi), np.clip(0.0, lo, hi))
+            t_want = np.where(flat, np.where(np.abs(f - f_p) <= 1e-9, mid, np.where(f > f_p, np.inf, -np.inf)),
+                              (f - f_p) / np.where(flat, 1.0, slope))  # fmt: skip
+        t = np.clip(t_want, lo, hi)
+        feasible = torque_ok & (t_want >= lo - 1e-9) & (t_want <= hi + 1e-9)
+        binding = np.where(feasible, "", np.where(t_want < lo, lo_who, hi_who))
+        tau = tau_p + t[..., None] * n
+        if np.any(~torque_ok):
+            # The nearest torque the limits allow: the box of tensions maps onto an interval of
+            # torques; above its top, each cable goes to the limit that raises the torque, below
+            # its bottom to the one that lowers it. (For cables on opposite sides this is the
+            # largest torque of the demanded sign; for cables on one side it is not.)
+            per = -jac[..., None] * np.array([self.tension_min, self.tension_max])
+            direction = np.where(u > per.max(axis=-1).sum(axis=-1), 1.0, -1.0)
+            pull = np.where((-jac * direction[..., None]) > 0.0, self.tension_max, self.tension_min)
+            tau = np.where(torque_ok[..., None], tau, pull)
+            sat_name = np.where(
+                pull[..., 0] == self.tension_max,
+                "cable 1 max",
+                np.where(pull[..., 1] == self.tension_max, "cable 2 max", "cable 1 min"),
+            )
+            binding = np.where(torque_ok, binding, sat_name)
+        tau = np.clip(tau, self.tension_min, self.tension_max)  # rounding only: tau is inside by construction
+        if priority == "refuse" and not np.all(feasible):
+            k = int(np.flatnonzero(~feasible.ravel())[0])
+            reason = "torque" if not torque_ok.ravel()[k] else "traction"
+            raise InfeasibleError(
+                f"demand {k} (torque {u.ravel()[k]:.4g} N m, traction {f.ravel()[k]:.4g} N at gamma "
+                f"{to_deg(float(g.ravel()[k])):.3g} deg): the {reason} is outside what tensions in "
+                f"[{self.tension_min:g}, {self.tension_max:g}] N allow; binding limit "
+                f"{binding.ravel()[k]}"
+            )
+        margin = np.min(np.minimum(tau - self.tension_min, self.tension_max - tau), axis=-1)
+        return TensionDistribution(
+            tensions=tau,
+            torque=-np.sum(tau * jac, axis=-1),
+            traction=np.sum(tau * coef, axis=-1),
+            feasible=feasible,
+            torque_feasible=torque_ok,
+            traction_range=np.stack([f_lo, f_hi], axis=-1),
+            binding=binding.astype(str),
+            margin=margin,
+        )
+
+    # ------------------------------------------------------------------ files
+    def to_dict(self) -> dict[str, Any]:
+        """The robot as plain TOML-ready data (degrees for the angle limits)."""
+        return {
+            "anchor_1": list(self.anchor_1),
+            "anchor_2": list(self.anchor_2),
+            "brace": list(self.brace) if self.brace is not None else None,
+            "gravity": self.gravity,
+            "tension_min": self.tension_min,
+            "tension_max": self.tension_max,
+            "gamma_limits_deg": [to_deg(x) for x in self.gamma_limits],
+            "alpha_limits_deg": [to_deg(x) for x in self.alpha_limits],
+            "leg": {f.name: getattr(self.leg, f.name) for f in fields(Leg)},
+        }
+
+    @classmethod
+    def from_dict(cls, data: Any, *, where: str = "robot") -> Robot:
+        """Build a robot from :meth:`to_dict`'s layout; unknown keys are refused."""
+        if not isinstance(data, dict):
+            raise ValidationError(where, data, "a table of robot fields")
+        known = {"anchor_1", "anchor_2", "brace", "gravity", "tension_min", "tension_max",
+                 "gamma_limits_deg", "alpha_limits_deg", "leg"}  # fmt: skip
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValidationError(f"{where}.{unknown[0]}", data[unknown[0]], f"one of the keys {sorted(known)}")
+        for key in ("anchor_1", "anchor_2", "leg"):
+            if key not in data:
+                raise ValidationError(f"{where}.{key}", None, "a value (the field is required)")
+        leg = data["leg"]
+        if not isinstance(leg, dict):
+            raise ValidationError(f"{where}.leg", leg, "a table with mass, length, inertia, com_distance")
+        leg_known = {f.name for f in fields(Leg)}
+        for key in leg:
+            if key not in leg_known:
+                raise ValidationError(f"{where}.leg.{key}", leg[key], f"one of the keys {sorted(leg_known)}")
+        if "mass" not in leg or "length" not in leg:
+            raise ValidationError(f"{where}.leg", leg, "a table with at least mass and length")
+        try:
+            if "inertia" in leg or "com_distance" in leg:
+                rod = Leg.slender_rod(leg["mass"], leg["length"])
+                leg_obj = Leg(
+                    mass=leg["mass"],
+                    length=leg["length"],
+                    inertia=leg.get("inertia", rod.inertia),
+                    com_distance=leg.get("com_distance", rod.com_distance),
+                )
+            else:
+                leg_obj = Leg.slender_rod(leg["mass"], leg["length"])
+            kwargs: dict[str, Any] = {"anchor_1": data["anchor_1"], "anchor_2": data["anchor_2"], "leg": leg_obj}
+            for key in ("brace", "gravity", "tension_min", "tension_max"):
+                if key in data:
+                    kwargs[key] = data[key]
+            for key, target, lo, hi in (
+                ("gamma_limits_deg", "gamma_limits", -90.0, 90.0),
+                ("alpha_limits_deg", "alpha_limits", 0.0, 90.0),
+            ):
+                if key in data:
+                    pair = v.vector(f"robot.{key}", data[key], 2)
+                    v.ordered(f"robot.{key}", *pair)
+                    inside = (lo < pair[0] if lo < 0 else lo <= pair[0]) and (pair[1] < hi if lo < 0 else pair[1] <= hi)
+                    if not inside:
+                        bounds = f"({lo:g}, {hi:g})" if lo < 0 else f"[{lo:g}, {hi:g}]"
+                        raise ValidationError(f"robot.{key}", pair, f"limits inside {bounds} deg")
+                    kwargs[target] = tuple(deg(x) for x in pair)
+            return cls(**kwargs)
+        except ValidationError as err:
+            name = err.field.removeprefix("robot.")
+            raise ValidationError(f"{where}.{name}", err.value, err.expected) from None
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the robot to a TOML file, atomically (a crash never leaves half a file)."""
+        data = self.to_dict()
+        if data["brace"] is None:
+            del data["brace"]
+        return write_toml_atomic(path, {"robot": data})
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> Robot:
+        """Read a robot from a TOML file written by :meth:`save` (or by hand)."""
+        data = read_toml(path)
+        if "robot" not in data:
+            raise ValidationError("robot", None, f"a [robot] table in {path}")
+        return cls.from_dict(data["robot"])

@@ -1,0 +1,1 @@
+"""Layer 6, the paper: scenario files, the three studies and the PID comparison, claims, report."""

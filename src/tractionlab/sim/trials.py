@@ -1,0 +1,359 @@
+"""Running trials: a plant, a learning controller and a reference, trial after trial.
+
+Randomness (so that another simulator, e.g. the fast core, can reproduce ``run_trials``
+exactly): everything comes from one ``rng = numpy.random.default_rng(seed)``. For each trial
+``j = 0, 1, ...`` in order, two draws are made, *always* (also when a bound is zero, so that
+switching one source off does not change the other's numbers):
+
+1. the initial-state error ``rng.uniform(-b_x0, b_x0, size=p)``,
+2. the output noise ``rng.uniform(-b_v, b_v, size=(N + 1, m))``.
+
+``b_x0`` and ``b_v`` may be scalars or per-component arrays (``(p,)`` and ``(m,)``).
+:func:`trial_draws` returns exactly these arrays. A run resumed from a memory that has learned
+from ``n0`` trials uses the draws of trials ``n0, n0 + 1, ...``: a run of 5 trials, saved and
+resumed for 5 more, equals a run of 10.
+
+The disturbance ``w(k)`` (``(N, p)``, or a function of ``k``) is the same in every trial; it is
+added to the plant's step: ``X(k+1) = plant.step(k, X(k), u(k)) + w(k)``. Output:
+``y(k) = C X(k) + v(k)``; the controller sees ``e(k) = y_d(k) - y(k)`` (the paper's ``e_i``).
+
+Arrays: for a single run, ``x`` is ``(trials, N + 1, p)``; a batch of runs (initial states with
+leading axes ``B``, ``x0`` of shape ``B + (p,)``) gives ``B + (trials, N + 1, p)``. The draws are
+the same for every batch element, so a batched run equals the single runs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from tractionlab.control.ilc import Controller, LearningMemory
+from tractionlab.core import validation as v
+from tractionlab.core.validation import ValidationError
+from tractionlab.model.systems import Plant, Reference
+
+__all__ = ["TrialDraws", "TrialResults", "run_trials", "trial_draws"]
+
+
+@dataclass(frozen=True, eq=False)
+class TrialDraws:
+    """The random draws of a run (see the module docstring for the order).
+
+    Attributes
+    ----------
+    x0_error : numpy.ndarray
+        Initial-state errors, ``(trials, p)``.
+    noise : numpy.ndarray
+        Output noise ``v(0..N)``, ``(trials, N + 1, m)``.
+    """
+
+    x0_error: np.ndarray
+    noise: np.ndarray
+
+
+def trial_draws(
+    seed: int, trials: int, p: int, m: int, n_steps: int, x0_bound: Any = 0.0, noise_bound: Any = 0.0, start: int = 0
+) -> TrialDraws:
+    """The initial-state errors and output noise of trials ``start .. start + trials - 1``.
+
+    Parameters
+    ----------
+    seed : int
+        Seed of ``numpy.random.default_rng``.
+    trials : int
+        Number of trials to return.
+    p, m, n_steps : int
+        States, outputs, ``N``.
+    x0_bound : float or array_like
+        ``b_x0`` (>= 0), scalar or ``(p,)``.
+    noise_bound : float or array_like
+        ``b_v`` (>= 0), scalar or ``(m,)``.
+    start : int
+        Index of the first trial returned (earlier trials are drawn and discarded).
+    """
+    seed = v.integer("seed", seed, minimum=0)
+    trials = v.integer("trials", trials, minimum=0)
+    start = v.integer("start", start, minimum=0)
+    bx = _bound("x0_bound", x0_bound, p)
+    bv = _bound("noise_bound", noise_bound, m)
+    rng = np.random.default_rng(seed)
+    x0e = np.empty((trials, p))
+    noise = np.empty((trials, n_steps + 1, m))
+    for j in range(start + trials):
+        a = rng.uniform(-bx, bx, size=p)
+        b = rng.uniform(-bv, bv, size=(n_steps + 1, m))
+        if j >= start:
+            x0e[j - start] = a
+            noise[j - start] = b
+    return TrialDraws(x0_error=x0e, noise=noise)
+
+
+def _bound(name: str, value: Any, size: int) -> np.ndarray:
+    arr = v.finite_array(name, value)
+    if arr.ndim > 1 or (arr.ndim == 1 and arr.shape[0] != size) or np.any(arr < 0):
+        raise ValidationError(name, arr, f"a bound >= 0, a scalar or one per component ({size},)")
+    return np.broadcast_to(arr, (size,)) + 0.0  # a copy, with -0.0 made 0.0 (uniform(-0.0, 0.0) is refused)
+
+
+@dataclass(frozen=True, eq=False)
+class TrialResults:
+    """All trials of a run (:func:`run_trials`).
+
+    Shapes for a single run (a batched run has its batch axes ``B`` in front of each).
+
+    Attributes
+    ----------
+    t : numpy.ndarray
+        Sample times ``k dt``, s, ``(N + 1,)``.
+    x : numpy.ndarray
+        States, ``(trials, N + 1, p)``.
+    y : numpy.ndarray
+        Measured outputs ``C X + v``, ``(trials, N + 1, m)``.
+    errors : numpy.ndarray
+        ``e = y_d - y`` (with the noise, what the controller saw), ``(trials, N + 1, m)``.
+    tracking_errors : numpy.ndarray
+        ``y_d - C X`` (without the noise), ``(trials, N + 1, m)``.
+    u, u_f, u_b : numpy.ndarray
+        Input, feedforward, feedback, ``(trials, N, r)``.
+    mse : numpy.ndarray
+        Mean square of ``errors`` over ``k = 0..N`` per output (Figures 6-7), ``(trials, m)``.
+    rms : numpy.ndarray
+        ``sqrt(mse)``, ``(trials, m)``.
+    max_error : numpy.ndarray
+        ``max_k |errors|`` per output, ``(trials, m)``.
+    tracking_mse : numpy.ndarray
+        Mean square of ``tracking_errors``, ``(trials, m)``.
+    learning_stopped : numpy.ndarray
+        True after a trial where the learning guard had stopped learning, ``(trials,)``.
+    bounds_exceeded : numpy.ndarray
+        True for a trial whose states left ``state_bounds`` (all False without bounds),
+        ``(trials,)``. Optional when building the object (default all False).
+    first_violation : numpy.ndarray
+        First sample ``k`` at which they did, -1 where they did not, ``(trials,)`` (default -1).
+    memory : LearningMemory
+        The memory after the last trial (pass it to ``run_trials(memory=...)`` to resume).
+    draws : TrialDraws
+        The initial-state errors and noise used.
+    x0 : numpy.ndarray
+        Nominal initial state, ``B + (p,)``.
+    parameters : dict
+        Seed, bounds, first trial index, number of trials, ``dt``.
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    errors: np.ndarray
+    tracking_errors: np.ndarray
+    u: np.ndarray
+    u_f: np.ndarray
+    u_b: np.ndarray
+    mse: np.ndarray
+    rms: np.ndarray
+    max_error: np.ndarray
+    tracking_mse: np.ndarray
+    learning_stopped: np.ndarray
+    memory: LearningMemory
+    draws: TrialDraws
+    x0: np.ndarray
+    parameters: dict[str, Any]
+    bounds_exceeded: np.ndarray | None = None
+    first_violation: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        shape = self.x.shape[:-2]
+        if self.bounds_exceeded is None:
+            object.__setattr__(self, "bounds_exceeded", np.zeros(shape, dtype=bool))
+        if self.first_violation is None:
+            object.__setattr__(self, "first_violation", np.full(shape, -1))
+
+    @property
+    def trials(self) -> int:
+        """Number of trials."""
+        return self.x.shape[-3]
+
+    def mse_reduction(self, output: int = 0) -> np.ndarray:
+        """``mse[first] / mse[last]`` of one output (batch shape)."""
+        return self.mse[..., 0, output] / self.mse[..., -1, output]
+
+
+def state_bounds_array(state_bounds: Any, p: int) -> np.ndarray | None:
+    """``(p, 2)`` low and high per state (infinite ends allowed), or None; NaN and wrong shapes refused."""
+    if state_bounds is None:
+        return None
+    try:
+        arr = np.asarray(state_bounds, dtype=float)
+    except (TypeError, ValueError):
+        raise ValidationError("state_bounds", state_bounds, f"({p}, 2) numbers: low and high per state") from None
+    if arr.shape != (p, 2) or np.any(np.isnan(arr)) or np.any(arr[:, 0] > arr[:, 1]):
+        raise ValidationError("state_bounds", state_bounds, f"({p}, 2) bounds (low <= high, no NaN) per state")
+    return np.clip(arr, -1e308, 1e308)
+
+
+def _disturbance(w: Any, n: int, p: int) -> np.ndarray | None:
+    if w is None:
+        return None
+    if callable(w):
+        arr = np.stack([np.asarray(w(k), dtype=float) for k in range(n)])
+    else:
+        arr = v.finite_array("disturbance", w)
+    if arr.shape != (n, p):
+        raise ValidationError("disturbance", arr, f"w(0..N-1) of shape ({n}, {p}) (or a function of k)")
+    return arr
+
+
+def run_trials(
+    system: Plant,
+    controller: Controller,
+    reference: Reference,
+    trials: int,
+    *,
+    x0: Any = None,
+    x0_bound: Any = 0.0,
+    noise_bound: Any = 0.0,
+    disturbance: Any = None,
+    seed: int = 0,
+    memory: LearningMemory | None = None,
+    initial_error: bool = True,
+    noise: bool = True,
+    disturb: bool = True,
+    state_bounds: Any = None,
+) -> TrialResults:
+    """Run ``trials`` trials of ``system`` under ``controller`` tracking ``reference``.
+
+    Parameters
+    ----------
+    system : Plant
+        The simulated plant: a :class:`tractionlab.DiscreteSystem`, a
+        :class:`tractionlab.RobotPlant`, or anything with ``step(k, X, u)``, ``C``, ``p``, ``r``.
+    controller : Controller
+        A learning controller (:class:`tractionlab.CILC`, ...).
+    reference : Reference
+        ``y_d (N + 1, m)``; ``N = reference.n_steps``.
+    trials : int
+        Number of trials (>= 1).
+    x0 : array_like, optional
+        Nominal initial state ``B + (p,)``; default ``pinv(C) y_d(0)`` (on the reference).
+    x0_bound : float or array_like
+        ``b_x0``: each trial starts at ``x0 + U(-b_x0, b_x0)`` (Assumption 5).
+    noise_bound : float or array_like
+        ``b_v``: output noise ``U(-b_v, b_v)``, fresh each trial (Assumption 4).
+    disturbance : array_like or callable, optional
+        ``w(k)``, ``(N, p)`` or ``k -> (p,)``, the same in every trial.
+    seed : int
+        Seed of the one random generator.
+    memory : LearningMemory, optional
+        Resume from this memory (default a fresh one); its ``trial`` count selects the draws.
+    initial_error, noise, disturb : bool
+        Switch the initial-state error, the output noise, the disturbance ``w`` off (the draws
+        are still made, so the other sources keep their numbers).
+    state_bounds : array_like, optional
+        ``(p, 2)`` lower and upper bound per state (inf for none), e.g. the patient's range of
+        motion: trials whose states leave them are flagged in ``bounds_exceeded`` (the
+        simulation itself enforces nothing: a plant model has no end stops).
+
+    Returns
+    -------
+    TrialResults
+    """
+    trials = v.integer("trials", trials, minimum=1)
+    if not all(hasattr(system, name) for name in ("step", "C", "p", "r")):
+        raise ValidationError("system", system, "a plant with step(k, X, u), C, p and r (e.g. a DiscreteSystem)")
+    if not isinstance(controller, Controller):
+        raise ValidationError("controller", controller, "a controller with init_memory, start_trial, step and learn")
+    if not isinstance(reference, Reference):
+        raise ValidationError("reference", reference, "a tractionlab.Reference")
+    C = np.asarray(system.C, dtype=float)
+    p, r = int(system.p), int(system.r)
+    m, n = reference.m, reference.n_steps
+    if C.shape != (m, p):
+        raise ValidationError("system.C", C, f"an output matrix of shape (m, p) = ({m}, {p}) for this reference")
+    x_nom = reference.states(C)[0] if x0 is None else v.last_axis("x0", x0, p)
+    batch = x_nom.shape[:-1]
+    if memory is None:
+        memory = controller.init_memory(n, m, r, batch)
+    elif not isinstance(memory, LearningMemory):
+        raise ValidationError("memory", memory, "a tractionlab.LearningMemory or None")
+    if memory.batch_shape != batch or memory.u_f.shape[-2:] != (n, r) or memory.e_prev.shape[-1] != m:
+        raise ValidationError("memory", memory.u_f.shape, f"a memory for {batch} runs of N = {n}, r = {r}, m = {m}")
+    w = _disturbance(disturbance, n, p) if disturb else None
+    bounds = state_bounds_array(state_bounds, p)
+    start = memory.trial
+    draws = trial_draws(seed, trials, p, m, n, x0_bound, noise_bound, start=start)
+    x0e = draws.x0_error if initial_error else np.zeros_like(draws.x0_error)
+    vnoise = draws.noise if noise else np.zeros_like(draws.noise)
+    y_d = reference.y_d
+
+    xs = np.empty((*batch, trials, n + 1, p))
+    us = np.empty((*batch, trials, n, r))
+    ufs = np.empty_like(us)
+    ubs = np.empty_like(us)
+    stopped = np.zeros((*batch, trials), dtype=bool)
+    Ct = C.T
+    for j in range(trials):
+        X = x_nom + x0e[j]
+        noise_j = vnoise[j]
+        e_all = np.empty((*batch, n + 1, m))
+        state = controller.start_trial(memory)
+        for k in range(n):
+            xs[..., j, k, :] = X
+            e_k = y_d[k] - (X @ Ct + noise_j[k])
+            e_all[..., k, :] = e_k
+            out = controller.step(k, e_k, memory, state)
+            state = out.state
+            us[..., j, k, :] = out.u
+            ufs[..., j, k, :] = out.u_f
+            ubs[..., j, k, :] = out.u_b
+            X = system.step(k, X, out.u)
+            if w is not None:
+                X = X + w[k]
+        xs[..., j, n, :] = X
+        e_all[..., n, :] = y_d[n] - (X @ Ct + noise_j[n])
+        memory = controller.learn(memory, e_all, ubs[..., j, :, :])
+        stopped[..., j] = memory.stopped
+    y_true = xs @ Ct
+    y = y_true + vnoise
+    errors = y_d - y
+    tracking = y_d - y_true
+    mse = np.mean(errors**2, axis=-2)
+    if bounds is None:
+        outside = np.zeros(xs.shape[:-1], dtype=bool)
+    else:
+        outside = np.any((xs < bounds[:, 0]) | (xs > bounds[:, 1]), axis=-1)
+    exceeded = np.any(outside, axis=-1)
+    first = np.where(exceeded, np.argmax(outside, axis=-1), -1)
+    return TrialResults(
+        t=reference.t.copy(),
+        x=xs,
+        y=y,
+        errors=errors,
+        tracking_errors=tracking,
+        u=us,
+        u_f=ufs,
+        u_b=ubs,
+        mse=mse,
+        rms=np.sqrt(mse),
+        max_error=np.max(np.abs(errors), axis=-2),
+        tracking_mse=np.mean(tracking**2, axis=-2),
+        learning_stopped=stopped,
+        bounds_exceeded=exceeded,
+        first_violation=first,
+        memory=memory,
+        draws=draws,
+        x0=x_nom,
+        parameters={
+            "seed": seed,
+            "trials": trials,
+            "first_trial": start,
+            "x0_bound": np.broadcast_to(np.asarray(x0_bound, dtype=float), (p,)).tolist(),
+            "noise_bound": np.broadcast_to(np.asarray(noise_bound, dtype=float), (m,)).tolist(),
+            "initial_error": initial_error,
+            "noise": noise,
+            "disturb": disturb and w is not None,
+            "dt": reference.dt,
+            "n_steps": n,
+            "state_bounds": None if bounds is None else bounds.tolist(),
+        },
+    )

@@ -1,0 +1,1 @@
+"""Layer 5, figures of the results of the layers below."""
