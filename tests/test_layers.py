@@ -16,8 +16,19 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "src" / "tractionlab"
 
-#: The folders of src/tractionlab, lowest layer first.
-LAYERS = ("core", "model", "control", "sim", "clinic", "viz", "paper", "app")
+#: The folders of src/tractionlab, lowest layer first; folders of one layer are peers that
+#: import nothing from each other.
+LAYERS: tuple[tuple[str, ...], ...] = (
+    ("core",),
+    ("model",),
+    ("control",),
+    ("sim",),
+    ("clinic",),
+    ("viz",),
+    ("paper", "sweep"),
+    ("app",),
+)
+FOLDERS = {folder: rank for rank, peers in enumerate(LAYERS) for folder in peers}
 
 
 def _module_name(path: Path) -> str:
@@ -57,13 +68,17 @@ def _is_module(dotted: str) -> bool:
     return (PACKAGE / rel).with_suffix(".py").is_file() or (PACKAGE / rel / "__init__.py").is_file()
 
 
-def _layer(module: str) -> int:
+def _folder(module: str) -> str:
+    """The layer folder of a module ('' for the package root)."""
     parts = module.split(".")
-    if len(parts) == 1:
-        return len(LAYERS)  # the package root
-    if parts[1] not in LAYERS:
-        raise AssertionError(f"{module} lies in no layer: every module belongs to one of {LAYERS}")
-    return LAYERS.index(parts[1])
+    if len(parts) > 1 and parts[1] not in FOLDERS:
+        raise AssertionError(f"{module} lies in no layer: every module belongs to one of {sorted(FOLDERS)}")
+    return parts[1] if len(parts) > 1 else ""
+
+
+def _layer(module: str) -> int:
+    folder = _folder(module)
+    return FOLDERS[folder] if folder else len(LAYERS)
 
 
 MODULES = sorted(PACKAGE.rglob("*.py"))
@@ -72,8 +87,8 @@ MODULES = sorted(PACKAGE.rglob("*.py"))
 def test_every_module_lies_in_a_layer() -> None:
     loose = [p.name for p in PACKAGE.glob("*.py") if p.name != "__init__.py"]
     assert loose == [], f"modules outside the layer folders: {loose}"
-    folders = sorted(p.name for p in PACKAGE.iterdir() if p.is_dir() and p.name != "__pycache__")
-    assert folders == sorted(LAYERS)
+    folders = {p.name for p in PACKAGE.iterdir() if p.is_dir() and p.name != "__pycache__"}
+    assert folders <= set(FOLDERS), f"folders in no layer: {sorted(folders - set(FOLDERS))}"
 
 
 @pytest.mark.parametrize("path", MODULES, ids=lambda p: _module_name(p))
@@ -82,11 +97,11 @@ def test_imports_point_down(path: Path) -> None:
     if me == "tractionlab":
         return
     upward = [
-        f"line {line}: {target} ({LAYERS[_layer(target)] if _layer(target) < len(LAYERS) else 'package root'})"
+        f"line {line}: {target} ({_folder(target) or 'the package root'})"
         for line, target in _imports(path)
-        if _layer(target) > _layer(me)
+        if _layer(target) > _layer(me) or (_layer(target) == _layer(me) and _folder(target) != _folder(me))
     ]
-    assert upward == [], f"{me} ({LAYERS[_layer(me)]}) imports upward: {upward}"
+    assert upward == [], f"{me} ({_folder(me)}) imports upward or from a peer: {upward}"
 
 
 def test_no_import_cycle() -> None:
