@@ -25,15 +25,21 @@ import os
 import warnings
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 
 from tractionlab.core import validation as v
 from tractionlab.core.files import read_toml, write_toml_atomic
 from tractionlab.core.units import deg, to_deg
-from tractionlab.core.validation import InfeasibleError, KinematicsError, ValidationError
-from tractionlab.model.device import DEVICE_TENSION_MAX, DEVICE_TENSION_MIN
+from tractionlab.core.validation import KinematicsError, ValidationError
+from tractionlab.model.device import (
+    DEVICE_EXTENSION,
+    DEVICE_SIDE_BENDING,
+    DEVICE_TENSION_MAX,
+    DEVICE_TENSION_MIN,
+)
+from tractionlab.model.tensions import TensionDistribution, TensionPriority, tension_distribution
 
 __all__ = [
     "AnthropometryWarning",
@@ -210,44 +216,6 @@ class SingularityReport:
 
 
 @dataclass(frozen=True)
-class TensionDistribution:
-    """Cable tensions for a torque and a traction demand (:meth:`Robot.tensions`).
-
-    All arrays have the demand's broadcast shape ``S`` (``S + (2,)`` for per-cable ones).
-
-    Attributes
-    ----------
-    tensions : numpy.ndarray
-        Cable tensions, N, ``S + (2,)``, always inside ``[tension_min, tension_max]``.
-    torque : numpy.ndarray
-        Generalised torque the tensions produce, N m.
-    traction : numpy.ndarray
-        Traction force the tensions produce along the leg, N.
-    feasible : numpy.ndarray
-        True where both demands are met exactly.
-    torque_feasible : numpy.ndarray
-        True where the torque demand is met (at some traction in the limits).
-    traction_range : numpy.ndarray
-        ``S + (2,)``: the lowest and highest traction the limits allow with the demanded
-        torque, N (NaN where the torque itself is infeasible).
-    binding : numpy.ndarray
-        Which limit binds where a demand was not met: ``""`` (none), ``"cable 1 min"``,
-        ``"cable 2 max"`` and so on, as strings.
-    margin : numpy.ndarray
-        Smallest distance of a tension from its limits, N (0 where a limit binds).
-    """
-
-    tensions: np.ndarray
-    torque: np.ndarray
-    traction: np.ndarray
-    feasible: np.ndarray
-    torque_feasible: np.ndarray
-    traction_range: np.ndarray
-    binding: np.ndarray
-    margin: np.ndarray
-
-
-@dataclass(frozen=True)
 class Robot:
     """A two-cable traction robot as validated data (paper section II, NOTES.md).
 
@@ -278,8 +246,8 @@ class Robot:
     gravity: float = STANDARD_GRAVITY
     tension_min: float = DEVICE_TENSION_MIN
     tension_max: float = DEVICE_TENSION_MAX
-    gamma_limits: tuple[float, float] = (deg(-15.0), deg(15.0))
-    alpha_limits: tuple[float, float] = (0.0, deg(50.0))
+    gamma_limits: tuple[float, float] = (-DEVICE_SIDE_BENDING, DEVICE_SIDE_BENDING)
+    alpha_limits: tuple[float, float] = (0.0, DEVICE_EXTENSION)
     _anchors: np.ndarray = field(init=False, repr=False, compare=False)
     _b0: np.ndarray = field(init=False, repr=False, compare=False)
 
@@ -626,8 +594,11 @@ class Robot:
         tau = self._tensions_array(tensions)
         return -np.sum(tau * self.jacobian(gamma), axis=-1)
 
-    def _traction_coefficients(self, gamma: np.ndarray) -> np.ndarray:
-        """``-S_i . e``, the traction per newton of tension in cable i (holder frame)."""
+    def traction_coefficients(self, gamma: Any) -> np.ndarray:
+        """``-S_i . e``: the traction along the leg per newton of tension in cable i, ``S + (2,)``.
+
+        ``e`` is the unit vector from the hip to the brace (holder frame).
+        """
         b = self.brace_position(gamma)
         e = b / np.linalg.norm(self._b0)
         vec = b[..., None, :] - self._anchors
@@ -640,7 +611,7 @@ class Robot:
         This force, reacted at the hip, is the traction on the lumbar spine.
         """
         tau = self._tensions_array(tensions)
-        return np.sum(tau * self._traction_coefficients(v.finite_array("gamma", gamma)), axis=-1)
+        return np.sum(tau * self.traction_coefficients(gamma), axis=-1)
 
     def tensions(
         self,
@@ -649,122 +620,28 @@ class Robot:
         gamma: Any,
         alpha: Any = 0.0,
         *,
-        priority: Literal["motion", "refuse"] = "motion",
+        priority: TensionPriority | str = TensionPriority.MOTION,
     ) -> TensionDistribution:
         """Cable tensions giving a generalised torque and a traction force, inside the limits.
 
-        Every tension vector with torque ``u`` is ``tau = tau_p + t n``: ``tau_p = -J u/|J|^2``,
-        ``n`` spans the null space of ``J^T``. The limits make ``t`` an interval (closed
-        form), and the traction is affine in ``t``, so the traction the limits allow with
-        torque ``u`` is an interval too.
+        :func:`tractionlab.model.tensions.tension_distribution` of this robot (its docstring
+        gives the method and the parameters).
 
         Parameters
         ----------
-        torque : array_like
-            Demanded generalised torque ``u``, N m.
-        traction : array_like
-            Demanded traction force, N.
+        torque, traction : array_like
+            Demanded generalised torque ``u``, N m, and traction force, N.
         gamma, alpha : array_like
-            The pose, rad. Tensions do not depend on alpha (it is accepted for symmetry).
-        priority : {"motion", "refuse"}
-            Where a demand cannot be met: ``"motion"`` keeps the torque exact and caps the
-            traction at the nearest end of its feasible range; if even the torque is out of
-            reach, one cable goes to its maximum and the other to its minimum (the largest
-            torque of the demanded sign). ``"refuse"`` raises :class:`InfeasibleError`.
-            Either way the result says what was met and which limit binds.
+            The pose, rad.
+        priority : TensionPriority or {"motion", "refuse"}
+            Keep the torque and cap the traction where a demand cannot be met, or refuse
+            (:class:`InfeasibleError`).
+
+        Returns
+        -------
+        TensionDistribution
         """
-        if priority not in ("motion", "refuse"):
-            raise ValidationError("priority", priority, '"motion" or "refuse"')
-        u, f, g, _ = np.broadcast_arrays(
-            v.finite_array("torque", torque),
-            v.finite_array("traction", traction),
-            v.finite_array("gamma", gamma),
-            v.finite_array("alpha", alpha),
-        )
-        jac = self.jacobian(g)
-        coef = self._traction_coefficients(g)
-        j2 = np.sum(jac * jac, axis=-1)
-        tau_p = -jac * (u / j2)[..., None]
-        n = np.stack([jac[..., 1], -jac[..., 0]], axis=-1) / np.sqrt(j2)[..., None]
-        slope = np.sum(coef * n, axis=-1)
-        flip = np.where(slope < 0.0, -1.0, 1.0)
-        n = n * flip[..., None]
-        slope = slope * flip
-        f_p = np.sum(coef * tau_p, axis=-1)
-        # Interval of t from each cable's limits.
-        lo = np.full(u.shape, -np.inf)
-        hi = np.full(u.shape, np.inf)
-        lo_who = np.full(u.shape, "", dtype=object)
-        hi_who = np.full(u.shape, "", dtype=object)
-        for i in (0, 1):
-            ni, pi = n[..., i], tau_p[..., i]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                a = (self.tension_min - pi) / ni
-                b = (self.tension_max - pi) / ni
-            pos, neg = ni > 1e-12, ni < -1e-12
-            zero = ~(pos | neg)
-            cand_lo = np.where(
-                pos, a, np.where(neg, b, np.where((pi >= self.tension_min) & (pi <= self.tension_max), -np.inf, np.inf))
-            )
-            cand_hi = np.where(
-                pos, b, np.where(neg, a, np.where((pi >= self.tension_min) & (pi <= self.tension_max), np.inf, -np.inf))
-            )
-            lo_name = np.where(pos | zero, f"cable {i + 1} min", f"cable {i + 1} max")
-            hi_name = np.where(pos | zero, f"cable {i + 1} max", f"cable {i + 1} min")
-            upd = cand_lo > lo
-            lo, lo_who = np.where(upd, cand_lo, lo), np.where(upd, lo_name, lo_who)
-            upd = cand_hi < hi
-            hi, hi_who = np.where(upd, cand_hi, hi), np.where(upd, hi_name, hi_who)
-        torque_ok = lo <= hi + 1e-12
-        with np.errstate(invalid="ignore", divide="ignore"):
-            f_lo = np.where(torque_ok, f_p + slope * lo, np.nan)
-            f_hi = np.where(torque_ok, f_p + slope * hi, np.nan)
-            # Where the internal force does not change the traction (slope 0: both cables on one
-            # line through the brace), the traction is f_p whatever t: the demand is met or not.
-            flat = slope < 1e-12
-            mid = np.where(np.isfinite(lo) & np.isfinite(hi), 0.5 * (lo + hi), np.clip(0.0, lo, hi))
-            t_want = np.where(flat, np.where(np.abs(f - f_p) <= 1e-9, mid, np.where(f > f_p, np.inf, -np.inf)),
-                              (f - f_p) / np.where(flat, 1.0, slope))  # fmt: skip
-        t = np.clip(t_want, lo, hi)
-        feasible = torque_ok & (t_want >= lo - 1e-9) & (t_want <= hi + 1e-9)
-        binding = np.where(feasible, "", np.where(t_want < lo, lo_who, hi_who))
-        tau = tau_p + t[..., None] * n
-        if np.any(~torque_ok):
-            # The nearest torque the limits allow: the box of tensions maps onto an interval of
-            # torques; above its top, each cable goes to the limit that raises the torque, below
-            # its bottom to the one that lowers it. (For cables on opposite sides this is the
-            # largest torque of the demanded sign; for cables on one side it is not.)
-            per = -jac[..., None] * np.array([self.tension_min, self.tension_max])
-            direction = np.where(u > per.max(axis=-1).sum(axis=-1), 1.0, -1.0)
-            pull = np.where((-jac * direction[..., None]) > 0.0, self.tension_max, self.tension_min)
-            tau = np.where(torque_ok[..., None], tau, pull)
-            sat_name = np.where(
-                pull[..., 0] == self.tension_max,
-                "cable 1 max",
-                np.where(pull[..., 1] == self.tension_max, "cable 2 max", "cable 1 min"),
-            )
-            binding = np.where(torque_ok, binding, sat_name)
-        tau = np.clip(tau, self.tension_min, self.tension_max)  # rounding only: tau is inside by construction
-        if priority == "refuse" and not np.all(feasible):
-            k = int(np.flatnonzero(~feasible.ravel())[0])
-            reason = "torque" if not torque_ok.ravel()[k] else "traction"
-            raise InfeasibleError(
-                f"demand {k} (torque {u.ravel()[k]:.4g} N m, traction {f.ravel()[k]:.4g} N at gamma "
-                f"{to_deg(float(g.ravel()[k])):.3g} deg): the {reason} is outside what tensions in "
-                f"[{self.tension_min:g}, {self.tension_max:g}] N allow; binding limit "
-                f"{binding.ravel()[k]}"
-            )
-        margin = np.min(np.minimum(tau - self.tension_min, self.tension_max - tau), axis=-1)
-        return TensionDistribution(
-            tensions=tau,
-            torque=-np.sum(tau * jac, axis=-1),
-            traction=np.sum(tau * coef, axis=-1),
-            feasible=feasible,
-            torque_feasible=torque_ok,
-            traction_range=np.stack([f_lo, f_hi], axis=-1),
-            binding=binding.astype(str),
-            margin=margin,
-        )
+        return tension_distribution(self, torque, traction, gamma, alpha, priority=priority)
 
     # ------------------------------------------------------------------ files
     def to_dict(self) -> dict[str, Any]:
