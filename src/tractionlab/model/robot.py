@@ -254,6 +254,12 @@ class Robot:
     def __post_init__(self) -> None:
         if not isinstance(self.leg, Leg):
             raise ValidationError("robot.leg", self.leg, "a tractionlab.Leg")
+        self._set_points()
+        self._set_limits()
+        self._check_anchors()
+
+    def _set_points(self) -> None:
+        """Validate and store the anchors and the brace (planar, brace on the leg's axis)."""
         a1 = v.vector("robot.anchor_1", self.anchor_1, 3)
         a2 = v.vector("robot.anchor_2", self.anchor_2, 3)
         b0 = (0.0, self.leg.length, 0.0) if self.brace is None else v.vector("robot.brace", self.brace, 3)
@@ -266,6 +272,17 @@ class Robot:
             raise ValidationError(
                 "robot.brace", b0, "a brace on the leg's axis, (0, y, 0) with y >= 1 mm (the leg lies along +y)"
             )
+        object.__setattr__(self, "anchor_1", a1)
+        object.__setattr__(self, "anchor_2", a2)
+        anchors = np.array([a1, a2], dtype=float)
+        anchors.flags.writeable = False
+        b0_arr = np.array(b0, dtype=float)
+        b0_arr.flags.writeable = False
+        object.__setattr__(self, "_anchors", anchors)
+        object.__setattr__(self, "_b0", b0_arr)
+
+    def _set_limits(self) -> None:
+        """Validate and store the ranges of motion, gravity and the tension limits."""
         gl = v.vector("robot.gamma_limits", self.gamma_limits, 2)
         v.ordered("robot.gamma_limits", *gl)
         if not (-math.pi / 2 < gl[0] and gl[1] < math.pi / 2):
@@ -280,26 +297,23 @@ class Robot:
         if not tmin < tmax:
             raise ValidationError("robot.tension_max", tmax, f"> tension_min = {tmin} N")
         for name, value in (
-            ("anchor_1", a1), ("anchor_2", a2), ("gravity", g),
-            ("tension_min", tmin), ("tension_max", tmax), ("gamma_limits", gl), ("alpha_limits", al),
+            ("gravity", g), ("tension_min", tmin), ("tension_max", tmax), ("gamma_limits", gl), ("alpha_limits", al),
         ):  # fmt: skip
             object.__setattr__(self, name, value)
-        anchors = np.array([a1, a2], dtype=float)
-        anchors.flags.writeable = False
-        b0_arr = np.array(b0, dtype=float)
-        b0_arr.flags.writeable = False
-        object.__setattr__(self, "_anchors", anchors)
-        object.__setattr__(self, "_b0", b0_arr)
+
+    def _check_anchors(self) -> None:
+        """Anchors apart from each other, away from the hip and off the brace's path."""
+        a1, a2 = self.anchor_1, self.anchor_2
         if math.dist(a1, a2) < 1e-3:
             raise ValidationError("robot.anchor_2", a2, f"an anchor apart from anchor_1 = {a1} (>= 1 mm)")
         for i, name in enumerate(("robot.anchor_1", "robot.anchor_2")):
-            if math.hypot(*anchors[i]) < 1e-3:
-                raise ValidationError(name, tuple(anchors[i]), "an anchor away from the hip (>= 1 mm)")
+            if math.hypot(*self._anchors[i]) < 1e-3:
+                raise ValidationError(name, tuple(self._anchors[i]), "an anchor away from the hip (>= 1 mm)")
             shortest = self._shortest_cable(i)
             if shortest < 1e-3:
                 raise ValidationError(
                     name,
-                    tuple(anchors[i]),
+                    tuple(self._anchors[i]),
                     "an anchor off the brace's path (cable length >= 1 mm over the side-bending "
                     f"range; it comes to {shortest * 1e3:.3g} mm)",
                 )
@@ -321,11 +335,11 @@ class Robot:
         side bending +-15 deg, extension 0-50 deg. Keyword arguments replace fields. The leg
         is lighter than anthropometric tables give (an :class:`AnthropometryWarning`).
         """
-        base = dict(
-            anchor_1=PAPER_ANCHOR_1,
-            anchor_2=PAPER_ANCHOR_2,
-            leg=Leg.slender_rod(14.0, 0.9),
-        )
+        base: dict[str, Any] = {
+            "anchor_1": PAPER_ANCHOR_1,
+            "anchor_2": PAPER_ANCHOR_2,
+            "leg": Leg.slender_rod(14.0, 0.9),
+        }
         base.update(overrides)
         return cls(**base)
 
@@ -660,53 +674,36 @@ class Robot:
 
     @classmethod
     def from_dict(cls, data: Any, *, where: str = "robot") -> Robot:
-        """Build a robot from :meth:`to_dict`'s layout; unknown keys are refused."""
+        """Build a robot from :meth:`to_dict`'s layout; unknown keys are refused.
+
+        Parameters
+        ----------
+        data : dict
+            The ``[robot]`` table: anchors, brace, gravity and tension limits in SI units, the
+            ranges of motion in degrees (``gamma_limits_deg``, ``alpha_limits_deg``) and a
+            ``leg`` table (mass and length; inertia and centre of mass default to a slender rod).
+        where : str
+            The table's name in error messages.
+
+        Raises
+        ------
+        ValidationError
+            Naming the field (``robot.leg.mass``, ...) for an unknown or missing key or an
+            impossible value.
+        """
         if not isinstance(data, dict):
             raise ValidationError(where, data, "a table of robot fields")
-        known = {"anchor_1", "anchor_2", "brace", "gravity", "tension_min", "tension_max",
-                 "gamma_limits_deg", "alpha_limits_deg", "leg"}  # fmt: skip
-        unknown = sorted(set(data) - known)
+        unknown = sorted(set(data) - _ROBOT_KEYS)
         if unknown:
-            raise ValidationError(f"{where}.{unknown[0]}", data[unknown[0]], f"one of the keys {sorted(known)}")
+            raise ValidationError(f"{where}.{unknown[0]}", data[unknown[0]], f"one of the keys {sorted(_ROBOT_KEYS)}")
         for key in ("anchor_1", "anchor_2", "leg"):
             if key not in data:
                 raise ValidationError(f"{where}.{key}", None, "a value (the field is required)")
-        leg = data["leg"]
-        if not isinstance(leg, dict):
-            raise ValidationError(f"{where}.leg", leg, "a table with mass, length, inertia, com_distance")
-        leg_known = {f.name for f in fields(Leg)}
-        for key in leg:
-            if key not in leg_known:
-                raise ValidationError(f"{where}.leg.{key}", leg[key], f"one of the keys {sorted(leg_known)}")
-        if "mass" not in leg or "length" not in leg:
-            raise ValidationError(f"{where}.leg", leg, "a table with at least mass and length")
+        _check_leg_table(data["leg"], where)
         try:
-            if "inertia" in leg or "com_distance" in leg:
-                rod = Leg.slender_rod(leg["mass"], leg["length"])
-                leg_obj = Leg(
-                    mass=leg["mass"],
-                    length=leg["length"],
-                    inertia=leg.get("inertia", rod.inertia),
-                    com_distance=leg.get("com_distance", rod.com_distance),
-                )
-            else:
-                leg_obj = Leg.slender_rod(leg["mass"], leg["length"])
-            kwargs: dict[str, Any] = {"anchor_1": data["anchor_1"], "anchor_2": data["anchor_2"], "leg": leg_obj}
-            for key in ("brace", "gravity", "tension_min", "tension_max"):
-                if key in data:
-                    kwargs[key] = data[key]
-            for key, target, lo, hi in (
-                ("gamma_limits_deg", "gamma_limits", -90.0, 90.0),
-                ("alpha_limits_deg", "alpha_limits", 0.0, 90.0),
-            ):
-                if key in data:
-                    pair = v.vector(f"robot.{key}", data[key], 2)
-                    v.ordered(f"robot.{key}", *pair)
-                    inside = (lo < pair[0] if lo < 0 else lo <= pair[0]) and (pair[1] < hi if lo < 0 else pair[1] <= hi)
-                    if not inside:
-                        bounds = f"({lo:g}, {hi:g})" if lo < 0 else f"[{lo:g}, {hi:g}]"
-                        raise ValidationError(f"robot.{key}", pair, f"limits inside {bounds} deg")
-                    kwargs[target] = tuple(deg(x) for x in pair)
+            kwargs: dict[str, Any] = {key: data[key] for key in _ROBOT_SI_KEYS if key in data}
+            kwargs["leg"] = _leg_from_table(data["leg"])
+            kwargs.update(_limits_from_table(data))
             return cls(**kwargs)
         except ValidationError as err:
             name = err.field.removeprefix("robot.")
@@ -726,3 +723,52 @@ class Robot:
         if "robot" not in data:
             raise ValidationError("robot", None, f"a [robot] table in {path}")
         return cls.from_dict(data["robot"])
+
+
+#: The keys of a ``[robot]`` table, and those of them given in SI units as the fields are.
+_ROBOT_KEYS = frozenset({"anchor_1", "anchor_2", "brace", "gravity", "tension_min", "tension_max",
+                         "gamma_limits_deg", "alpha_limits_deg", "leg"})  # fmt: skip
+_ROBOT_SI_KEYS = ("anchor_1", "anchor_2", "brace", "gravity", "tension_min", "tension_max")
+#: The ranges of motion of a ``[robot]`` table in degrees: key, field, bounds (open for
+#: side bending, closed for extension).
+_ROBOT_LIMIT_KEYS = (("gamma_limits_deg", "gamma_limits", -90.0, 90.0), ("alpha_limits_deg", "alpha_limits", 0.0, 90.0))
+
+
+def _check_leg_table(leg: Any, where: str) -> None:
+    """Refuse a ``leg`` table that is not one, has an unknown key, or lacks mass or length."""
+    if not isinstance(leg, dict):
+        raise ValidationError(f"{where}.leg", leg, "a table with mass, length, inertia, com_distance")
+    leg_known = {f.name for f in fields(Leg)}
+    for key in leg:
+        if key not in leg_known:
+            raise ValidationError(f"{where}.leg.{key}", leg[key], f"one of the keys {sorted(leg_known)}")
+    if "mass" not in leg or "length" not in leg:
+        raise ValidationError(f"{where}.leg", leg, "a table with at least mass and length")
+
+
+def _leg_from_table(leg: dict[str, Any]) -> Leg:
+    """The leg of a checked ``leg`` table: a slender rod unless inertia or com_distance is given."""
+    rod = Leg.slender_rod(leg["mass"], leg["length"])
+    if "inertia" not in leg and "com_distance" not in leg:
+        return rod
+    return Leg(
+        mass=leg["mass"],
+        length=leg["length"],
+        inertia=leg.get("inertia", rod.inertia),
+        com_distance=leg.get("com_distance", rod.com_distance),
+    )
+
+
+def _limits_from_table(data: dict[str, Any]) -> dict[str, tuple[float, ...]]:
+    """The ranges of motion of a ``[robot]`` table, degrees to radians, checked against their bounds."""
+    out = {}
+    for key, target, lo, hi in _ROBOT_LIMIT_KEYS:
+        if key in data:
+            pair = v.vector(f"robot.{key}", data[key], 2)
+            v.ordered(f"robot.{key}", *pair)
+            inside = (lo < pair[0] if lo < 0 else lo <= pair[0]) and (pair[1] < hi if lo < 0 else pair[1] <= hi)
+            if not inside:
+                bounds = f"({lo:g}, {hi:g})" if lo < 0 else f"[{lo:g}, {hi:g}]"
+                raise ValidationError(f"robot.{key}", pair, f"limits inside {bounds} deg")
+            out[target] = tuple(deg(x) for x in pair)
+    return out
