@@ -58,19 +58,29 @@ Verdicts (plain language, :attr:`ConvergenceReport.verdict`):
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from enum import StrEnum
 from typing import Any
 
 import numpy as np
 import scipy.linalg as sla
 from numba import njit
 
-from tractionlab.control.ilc import CILC, FeedbackLinearization, NoFeedback
+from tractionlab.control.ilc import CILC, FeedbackLinearization
 from tractionlab.core import validation as v
 from tractionlab.core.validation import ValidationError
 from tractionlab.model.systems import DiscreteSystem, LinearizedSystem, Reference, linearize
 
-__all__ = ["ConvergenceReport", "LiftedMaps", "analyze_convergence", "lifted_maps", "lifted_norm"]
+__all__ = [
+    "ConvergenceOutcome",
+    "ConvergenceReport",
+    "LiftedMaps",
+    "analyze_convergence",
+    "convergence_verdict",
+    "lifted_maps",
+    "lifted_norm",
+]
 
 
 @dataclass(frozen=True, eq=False)
@@ -103,16 +113,36 @@ class LiftedMaps:
     learned: np.ndarray
 
 
+class ConvergenceOutcome(StrEnum):
+    """What :func:`analyze_convergence` concludes (:attr:`ConvergenceReport.code`)."""
+
+    #: Spectral radius < 1 and ``||T_u||_2 <= 1``: the feedforward error never grows.
+    MONOTONIC = "monotonic"
+    #: Spectral radius < 1 but ``||T_u||_2 > 1``: it converges after a transient growth.
+    TRANSIENT = "transient"
+    #: Spectral radius >= 1.
+    DIVERGES = "diverges"
+    #: All learning gains are zero: every trial repeats the first.
+    NO_LEARNING = "no_learning"
+
+    @property
+    def converges(self) -> bool:
+        """True for :attr:`MONOTONIC` and :attr:`TRANSIENT`."""
+        return self in (ConvergenceOutcome.MONOTONIC, ConvergenceOutcome.TRANSIENT)
+
+
 @dataclass(frozen=True, eq=False)
 class ConvergenceReport:
-    """What :func:`analyze_convergence` found.
+    """What :func:`analyze_convergence` found: the numbers and the outcome.
+
+    The plain-language verdict is built from them (:attr:`verdict`, :func:`convergence_verdict`).
 
     Attributes
     ----------
     rho : numpy.ndarray
         Eq. (19) along the reference, ``||I - L(k) C B(X_d(k), k)||_2``, ``(N,)``.
     rho_max : float
-        ``max_k rho(k)`` over the learned samples.
+        ``max_k rho(k)`` over the learned samples (NaN when no sample learns).
     rho_band_max : float
         The maximum of ``rho`` over the band of states around the reference (= ``rho_max``
         without a band).
@@ -129,10 +159,9 @@ class ConvergenceReport:
         ``growth[0]``, the whole trial's ``||T_u||_2``.
     transient_growth : float
         ``max(1, max_j growth[j])``: the factor by which the feedforward error may first grow.
-    verdict : str
-        Plain-language verdict (see the module docstring), with the numbers.
-    code : str
-        ``"monotonic"``, ``"transient"``, ``"diverges"``, or ``"no_learning"`` (all gains zero).
+    code : ConvergenceOutcome
+        ``"monotonic"``, ``"transient"``, ``"diverges"``, or ``"no_learning"`` (all gains zero);
+        a :class:`enum.StrEnum`, so it compares equal to these strings.
     unlearned : numpy.ndarray
         Samples ``k`` whose feedforward is never changed (zero gains).
     horizon : int
@@ -141,6 +170,8 @@ class ConvergenceReport:
         Samples per window for ``norm_2`` and ``growth`` (maxima over the windows).
     window_starts : numpy.ndarray
         First sample of each window.
+    dt : float
+        Sample time of the reference, s (the windows last ``window dt``).
     """
 
     rho: np.ndarray
@@ -151,27 +182,117 @@ class ConvergenceReport:
     norm_2: float
     growth: np.ndarray
     transient_growth: float
-    verdict: str
-    code: str
+    code: ConvergenceOutcome
     unlearned: np.ndarray
     horizon: int
     window: int
     window_starts: np.ndarray
+    dt: float
+
+    @property
+    def converges(self) -> bool:
+        """True when the lifted map converges (monotonically or after a transient)."""
+        return self.code.converges
+
+    @property
+    def learned(self) -> np.ndarray:
+        """Mask of the samples whose feedforward is learned, ``(N,)``."""
+        mask = np.ones(self.horizon, dtype=bool)
+        mask[self.unlearned] = False
+        return mask
+
+    @property
+    def verdict(self) -> str:
+        """Plain-language verdict with the numbers (see the module docstring)."""
+        return convergence_verdict(self)
 
     def __str__(self) -> str:
         return self.verdict
 
 
-def _feedback_lin(controller: CILC, m: int, r: int) -> FeedbackLinearization:
-    if isinstance(controller.feedback, NoFeedback):
-        return NoFeedback().linearization(m, r)
-    return controller.feedback.linearization(m, r)
+def _learned(L: np.ndarray, lam: np.ndarray) -> np.ndarray:
+    """Mask of the samples where ``L(k)`` or ``lam(k)`` is nonzero, ``(N,)``."""
+    return ~((np.abs(L).sum(axis=(1, 2)) == 0.0) & (np.abs(lam).sum(axis=(1, 2)) == 0.0))
 
 
 def _check(controller: Any) -> CILC:
     if not isinstance(controller, CILC):
         raise ValidationError("controller", controller, "a tractionlab.CILC (the law of eq. 17 with a feedback (18))")
     return controller
+
+
+def _window(N: int, horizon: int | None, start: int, error_map: bool) -> tuple[int, int]:
+    """The validated first sample and length of a window of a trial of ``N`` samples."""
+    start = v.integer("start", start, minimum=0)
+    if start >= N:
+        raise ValidationError("start", start, f"a first sample < N = {N}")
+    n = N - start if horizon is None else v.integer("horizon", horizon, minimum=1)
+    if start + n > N:
+        raise ValidationError("horizon", n, f"at most N - start = {N - start} samples")
+    if error_map and start != 0:
+        raise ValidationError("start", start, "0 when the error map is requested")
+    return start, n
+
+
+def _feedforward_maps(
+    lin: LinearizedSystem, gains: tuple[np.ndarray, np.ndarray], fb: FeedbackLinearization, start: int, *,
+    responses: bool, error_response: bool,
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:  # fmt: skip
+    """``T_u`` (and ``R_e``, ``R_b`` when asked) of the window from ``start`` (``n`` = the gains' length).
+
+    Simulates the linearised closed loop from rest with all unit feedforward impulses of the
+    window at once (one column per impulse).
+    """
+    L, lam = gains
+    n, r, m = L.shape
+    nc, C = n * r, lin.C
+    dx = np.zeros((nc, lin.B.shape[1]))
+    z = np.zeros((nc, fb.P.shape[0]))
+    T_u = np.zeros((nc, nc))
+    R_e = np.zeros((n * m, nc)) if (responses or error_response) else None
+    R_b = np.zeros((nc, nc)) if responses else None
+    eye_r = np.eye(r)
+    for k in range(n):
+        e_k = -dx @ C.T
+        ub = z @ fb.R.T + e_k @ fb.S.T
+        z = z @ fb.P.T + e_k @ fb.Q.T
+        u = ub.copy()
+        u[k * r : (k + 1) * r, :] += eye_r
+        dx = dx @ lin.A[start + k].T + u @ lin.B[start + k].T
+        e_next = -dx @ C.T
+        rows = slice(k * r, (k + 1) * r)
+        T_u[rows, :] = L[k] @ e_next.T + lam[k] @ ub.T
+        T_u[rows, rows] += eye_r
+        if R_e is not None:
+            R_e[k * m : (k + 1) * m, :] = e_next.T
+        if R_b is not None:
+            R_b[rows, :] = ub.T
+    return T_u, R_e, R_b
+
+
+def _error_map(
+    R_e: np.ndarray, gains: tuple[np.ndarray, np.ndarray], fb: FeedbackLinearization
+) -> tuple[np.ndarray, np.ndarray]:
+    """The lifted feedback ``K`` and the error map ``T_e = I + R_e (L + Lambda K)`` from sample 0."""
+    L, lam = gains
+    n, r, m = L.shape
+    nc = n * r
+    K = np.zeros((nc, n * m))
+    ze = np.zeros((n * m, fb.P.shape[0]))
+    for k in range(n):
+        # columns: unit error at sample j = 1..n (index (j-1) m + b); e(k) is column block k-1
+        e_k = np.zeros((n * m, m))
+        if k >= 1:
+            e_k[(k - 1) * m : k * m, :] = np.eye(m)
+        ub = ze @ fb.R.T + e_k @ fb.S.T
+        ze = ze @ fb.P.T + e_k @ fb.Q.T
+        K[k * r : (k + 1) * r, :] = ub.T
+    L_blk = np.zeros((nc, n * m))
+    lam_blk = np.zeros((nc, nc))
+    for k in range(n):
+        L_blk[k * r : (k + 1) * r, k * m : (k + 1) * m] = L[k]
+        lam_blk[k * r : (k + 1) * r, k * r : (k + 1) * r] = lam[k]
+    return K, np.eye(n * m) + R_e @ (L_blk + lam_blk @ K)
 
 
 def lifted_maps(
@@ -203,65 +324,24 @@ def lifted_maps(
         Also return ``R_e`` and ``R_b`` (memory ``n^2 m r``).
     error_map : bool
         Also return ``K`` and the error-space map ``T_e`` (memory ``(n m)^2``; small ``n`` only).
+
+    Returns
+    -------
+    LiftedMaps
     """
     controller = _check(controller)
-    N, p, r = lin.B.shape
+    N, _, r = lin.B.shape
     m = lin.C.shape[0]
-    start = v.integer("start", start, minimum=0)
-    if start >= N:
-        raise ValidationError("start", start, f"a first sample < N = {N}")
-    n = N - start if horizon is None else v.integer("horizon", horizon, minimum=1)
-    if start + n > N:
-        raise ValidationError("horizon", n, f"at most N - start = {N - start} samples")
-    if error_map and start != 0:
-        raise ValidationError("start", start, "0 when the error map is requested")
+    start, n = _window(N, horizon, start, error_map)
     L, lam = controller.gains(N, m, r)
-    L, lam = L[start : start + n], lam[start : start + n]
-    fb = _feedback_lin(controller, m, r)
-    nz = fb.P.shape[0]
-    nc = n * r
-    C = lin.C
-    dx = np.zeros((nc, p))
-    z = np.zeros((nc, nz))
-    T_u = np.zeros((nc, nc))
-    R_e = np.zeros((n * m, nc)) if (responses or error_map) else None
-    R_b = np.zeros((nc, nc)) if responses else None
-    eye_r = np.eye(r)
-    for k in range(n):
-        e_k = -dx @ C.T
-        ub = z @ fb.R.T + e_k @ fb.S.T
-        z = z @ fb.P.T + e_k @ fb.Q.T
-        u = ub.copy()
-        u[k * r : (k + 1) * r, :] += eye_r
-        dx = dx @ lin.A[start + k].T + u @ lin.B[start + k].T
-        e_next = -dx @ C.T
-        rows = slice(k * r, (k + 1) * r)
-        T_u[rows, :] = L[k] @ e_next.T + lam[k] @ ub.T
-        T_u[rows, rows] += eye_r
-        if R_e is not None:
-            R_e[k * m : (k + 1) * m, :] = e_next.T
-        if R_b is not None:
-            R_b[rows, :] = ub.T
-    learned = ~((np.abs(L).sum(axis=(1, 2)) == 0.0) & (np.abs(lam).sum(axis=(1, 2)) == 0.0))
+    gains = (L[start : start + n], lam[start : start + n])
+    fb = controller.feedback.linearization(m, r)
+    T_u, R_e, R_b = _feedforward_maps(lin, gains, fb, start, responses=responses, error_response=error_map)
     K = T_e = None
     if error_map:
-        K = np.zeros((nc, n * m))
-        ze = np.zeros((n * m, nz))
-        for k in range(n):
-            # columns: unit error at sample j = 1..n (index (j-1) m + b); e(k) is column block k-1
-            e_k = np.zeros((n * m, m))
-            if k >= 1:
-                e_k[(k - 1) * m : k * m, :] = np.eye(m)
-            ub = ze @ fb.R.T + e_k @ fb.S.T
-            ze = ze @ fb.P.T + e_k @ fb.Q.T
-            K[k * r : (k + 1) * r, :] = ub.T
-        L_blk = np.zeros((nc, n * m))
-        lam_blk = np.zeros((nc, nc))
-        for k in range(n):
-            L_blk[k * r : (k + 1) * r, k * m : (k + 1) * m] = L[k]
-            lam_blk[k * r : (k + 1) * r, k * r : (k + 1) * r] = lam[k]
-        T_e = np.eye(n * m) + R_e @ (L_blk + lam_blk @ K)
-    return LiftedMaps(T_u=T_u, R_e=R_e, R_b=R_b, K=K, T_e=T_e, learned=learned)
+        assert R_e is not None  # computed for the error map
+        K, T_e = _error_map(R_e, gains, fb)
+    return LiftedMaps(T_u=T_u, R_e=R_e, R_b=R_b, K=K, T_e=T_e, learned=_learned(*gains))
 
 
 @njit(cache=True)
@@ -299,7 +379,7 @@ def _realization(lin: LinearizedSystem, controller: CILC) -> tuple[np.ndarray, n
     N, p, r = lin.B.shape
     m = lin.C.shape[0]
     L, lam = controller.gains(N, m, r)
-    fb = _feedback_lin(controller, m, r)
+    fb = controller.feedback.linearization(m, r)
     nz = fb.P.shape[0]
     C = lin.C
     n = p + nz
@@ -314,7 +394,7 @@ def _realization(lin: LinearizedSystem, controller: CILC) -> tuple[np.ndarray, n
     LC = np.einsum("krm,mp->krp", L, C)
     Cy = -np.einsum("krp,kpn->krn", LC, A[:, :p, :]) + np.einsum("krs,sn->krn", lam, H)
     Dy = np.eye(r) - np.einsum("krp,kps->krs", LC, lin.B)
-    learned = ~((np.abs(L).sum(axis=(1, 2)) == 0.0) & (np.abs(lam).sum(axis=(1, 2)) == 0.0))
+    learned = _learned(L, lam)
     B[~learned] = 0.0  # the feedforward of an unlearned sample never changes: no input, no output
     Cy[~learned] = 0.0
     Dy[~learned] = 0.0
@@ -362,6 +442,74 @@ def _norm2(T: np.ndarray) -> float:
     return float(np.sqrt(max(top, 0.0)))
 
 
+def _rho(L: np.ndarray, C: np.ndarray, Bk: np.ndarray) -> np.ndarray:
+    """Eq. (19), ``||I - L(k) C B_k||_2`` at every sample, for ``B_k`` of shape ``(N, p, r)``."""
+    M = np.eye(L.shape[1]) - np.einsum("...rm,mp,...ps->...rs", L, C, Bk)
+    return np.linalg.norm(M, ord=2, axis=(-2, -1))
+
+
+def _rho_band(
+    model: DiscreteSystem, lin: LinearizedSystem, L: np.ndarray, rho: np.ndarray, learned: np.ndarray, *,
+    band: Any, band_samples: int, seed: int,
+) -> float:  # fmt: skip
+    """``max rho`` over the corners of the band around ``X_d(k)`` and ``band_samples`` random points.
+
+    The random points are drawn once (``default_rng(seed)``) and used at every sample.
+    """
+    N, p, r = lin.B.shape
+    width = np.broadcast_to(v.finite_array("band", band), (p,))
+    corners = np.array(np.meshgrid(*[[-1.0, 1.0]] * p, indexing="ij")).reshape(p, -1).T
+    rng = np.random.default_rng(seed)
+    offsets = np.vstack([corners, rng.uniform(-1.0, 1.0, size=(band_samples, p))]) * width
+    Xk = lin.X_d[:-1]
+    worst = rho.copy()
+    for off in offsets:
+        if model.vectorized_k:
+            Bk = model.input_matrix(Xk + off, np.arange(N))
+        else:
+            Bk = np.stack([model.input_matrix(Xk[k] + off, k) for k in range(N)])
+        worst = np.maximum(worst, _rho(L, model.C, np.asarray(Bk).reshape(N, p, r)))
+    return float(np.max(worst[learned])) if np.any(learned) else float("nan")
+
+
+@dataclass(frozen=True)
+class _WindowGrowth:
+    """The dense analysis of ``T_u`` on the windows: their first samples, the largest window
+    norm, and ``max over the windows of ||T_u^j||_2`` for ``j = 1..trials``."""
+
+    starts: list[int]
+    norm: float
+    growth: np.ndarray
+
+
+def _window_growth(lin: LinearizedSystem, controller: CILC, window: int, windows: int, trials: int) -> _WindowGrowth:
+    """``||T_u||_2`` and the powers' norms on ``windows`` windows of ``window`` samples, exactly."""
+    N, _, r = lin.B.shape
+    starts = sorted({round(float(s0)) for s0 in np.linspace(0, N - window, windows)})
+    window_norm = 0.0
+    growth = np.zeros(trials)
+    for k0 in starts:
+        maps = lifted_maps(lin, controller, window, start=k0)
+        T = _restrict(maps.T_u, maps.learned, r)
+        window_norm = max(window_norm, _norm2(T))
+        P = np.eye(T.shape[0])
+        for j in range(trials):
+            P = T @ P
+            growth[j] = max(growth[j], _norm2(P))
+    return _WindowGrowth(starts=starts, norm=window_norm, growth=growth)
+
+
+def _outcome(any_learned: bool, spectral: float, norm2: float) -> ConvergenceOutcome:
+    """The outcome of the analysis from the spectral radius and the 2-norm of ``T_u``."""
+    if not any_learned:
+        return ConvergenceOutcome.NO_LEARNING
+    if spectral >= 1.0 - 1e-12:
+        return ConvergenceOutcome.DIVERGES
+    if norm2 <= 1.0 + 1e-12:
+        return ConvergenceOutcome.MONOTONIC
+    return ConvergenceOutcome.TRANSIENT
+
+
 def analyze_convergence(
     model: DiscreteSystem,
     controller: CILC,
@@ -407,6 +555,7 @@ def analyze_convergence(
     Returns
     -------
     ConvergenceReport
+        The numbers and the outcome; its :attr:`~ConvergenceReport.verdict` says them in words.
     """
     if not isinstance(model, DiscreteSystem):
         raise ValidationError("model", model, "a tractionlab.DiscreteSystem (the analysis model)")
@@ -416,84 +565,27 @@ def analyze_convergence(
     windows = v.integer("windows", windows, minimum=1)
     band_samples = v.integer("band_samples", band_samples, minimum=0)
     lin = linearize(model, reference, X_d=X_d, u_d=u_d)
-    N, p, r = lin.B.shape
-    m = model.m
-    L, lam = controller.gains(N, m, r)
-    C = model.C
-
-    def rho_of(Bk: np.ndarray) -> np.ndarray:
-        M = np.eye(r) - np.einsum("...rm,mp,...ps->...rs", L, C, Bk)
-        return np.linalg.norm(M, ord=2, axis=(-2, -1))
-
-    rho = rho_of(lin.B)
-    learned = ~((np.abs(L).sum(axis=(1, 2)) == 0.0) & (np.abs(lam).sum(axis=(1, 2)) == 0.0))
-    rho_max = float(np.max(rho[learned])) if np.any(learned) else float("nan")
+    N, _, r = lin.B.shape
+    L, lam = controller.gains(N, model.m, r)
+    rho = _rho(L, model.C, lin.B)
+    learned = _learned(L, lam)
+    any_learned = bool(np.any(learned))
+    rho_max = float(np.max(rho[learned])) if any_learned else float("nan")
     rho_band = rho_max
     if band is not None:
-        width = np.broadcast_to(v.finite_array("band", band), (p,))
-        corners = np.array(np.meshgrid(*[[-1.0, 1.0]] * p, indexing="ij")).reshape(p, -1).T
-        rng = np.random.default_rng(seed)
-        offsets = np.vstack([corners, rng.uniform(-1.0, 1.0, size=(band_samples, p))]) * width
-        Xk = lin.X_d[:-1]
-        worst = rho.copy()
-        for off in offsets:
-            if model.vectorized_k:
-                Bk = model.input_matrix(Xk + off, np.arange(N))
-            else:
-                Bk = np.stack([model.input_matrix(Xk[k] + off, k) for k in range(N)])
-            worst = np.maximum(worst, rho_of(np.asarray(Bk).reshape(N, p, r)))
-        rho_band = float(np.max(worst[learned])) if np.any(learned) else float("nan")
-
+        rho_band = _rho_band(model, lin, L, rho, learned, band=band, band_samples=band_samples, seed=seed)
     # Spectral radius: T_u is block lower triangular with diagonal blocks I - L(k) C B_k.
-    diag = np.eye(r) - np.einsum("krm,mp,kps->krs", L, C, lin.B)
-    spectral = float(np.max(np.abs(np.linalg.eigvals(diag[learned])))) if np.any(learned) else 0.0
+    diag = np.eye(r) - np.einsum("krm,mp,kps->krs", L, model.C, lin.B)
+    spectral = float(np.max(np.abs(np.linalg.eigvals(diag[learned])))) if any_learned else 0.0
     nw = min(window, N)
-    starts = sorted({round(float(s0)) for s0 in np.linspace(0, N - nw, windows)})
-    window_norm = 0.0
-    growth = np.zeros(trials)
-    for k0 in starts:
-        maps = lifted_maps(lin, controller, nw, start=k0)
-        T = _restrict(maps.T_u, maps.learned, r)
-        window_norm = max(window_norm, _norm2(T))
-        P = np.eye(T.shape[0])
-        for j in range(trials):
-            P = T @ P
-            growth[j] = max(growth[j], _norm2(P))
+    dense = _window_growth(lin, controller, nw, windows, trials)
     # The whole trial's 2-norm, exactly (it is at least every window's).
     if nw == N:  # one window is the whole trial: its dense norm is exact
-        norm2 = window_norm
+        norm2 = dense.norm
     else:  # an upper estimate within 1e-9 (on the safe side for the verdict)
-        norm2 = max(window_norm, lifted_norm(lin, controller, lower=window_norm)) if np.any(learned) else 0.0
+        norm2 = max(dense.norm, lifted_norm(lin, controller, lower=dense.norm)) if any_learned else 0.0
+    growth = dense.growth
     growth[0] = max(growth[0], norm2)  # one trial: the whole trial's norm is known exactly
-    transient = float(max(1.0, np.max(growth)))
-    unlearned = np.flatnonzero(~learned)
-    secs = nw * reference.dt
-    eq19 = f"eq. 19: rho(k) from {np.min(rho[learned]):.4g} to {rho_max:.4g}" if np.any(learned) else ""
-    if not np.any(learned):
-        code = "no_learning"
-        verdict = "does not learn: L(k) and lam(k) are zero at every sample, every trial repeats the first"
-    elif spectral >= 1.0 - 1e-12:
-        code = "diverges"
-        verdict = f"does not converge: the lifted trial-to-trial map has spectral radius {spectral:.4g} >= 1 ({eq19})"
-        if rho_max < 1.0:
-            verdict += "; rho < 1 but the map is not contracting"
-    elif norm2 <= 1.0 + 1e-12:
-        code = "monotonic"
-        verdict = (
-            f"converges monotonically in the feedforward: spectral radius {spectral:.4g}, ||T_u||_2 = {norm2:.6g} "
-            f"<= 1, so the feedforward's distance to its limit never grows from trial to trial (the tracking "
-            f"error is a filtered image of it and need not fall in every trial) ({eq19})"
-        )
-    else:
-        code = "transient"
-        factor = f"{transient:.4g}" if np.isfinite(transient) else "of more than 1e15"
-        verdict = (
-            f"converges but may first grow by a factor {factor} or more (a lower bound, exact on windows of "
-            f"{secs:g} s over {trials} trials; at most ||T||_2^{trials}): spectral radius {spectral:.4g} < 1 but "
-            f"||T||_2 = {norm2:.6g} > 1 ({eq19})"
-        )
-    if code != "diverges" and spectral > 0.999:
-        verdict += f"; slowly where the gain is small (the slowest sample contracts by only {spectral:.5g} per trial)"
     return ConvergenceReport(
         rho=rho,
         rho_max=rho_max,
@@ -502,11 +594,84 @@ def analyze_convergence(
         spectral_radius=spectral,
         norm_2=norm2,
         growth=growth,
-        transient_growth=transient,
-        verdict=verdict,
-        code=code,
-        unlearned=unlearned,
+        transient_growth=float(max(1.0, np.max(growth))),
+        code=_outcome(any_learned, spectral, norm2),
+        unlearned=np.flatnonzero(~learned),
         horizon=N,
         window=nw,
-        window_starts=np.array(starts),
+        window_starts=np.array(dense.starts),
+        dt=reference.dt,
     )
+
+
+# ---------------------------------------------------------------------------------------------
+# The verdict in words
+# ---------------------------------------------------------------------------------------------
+def _eq19(report: ConvergenceReport) -> str:
+    rho = report.rho[report.learned]
+    return f"eq. 19: rho(k) from {np.min(rho):.4g} to {report.rho_max:.4g}" if rho.size else ""
+
+
+def _no_learning(report: ConvergenceReport) -> str:
+    return "does not learn: L(k) and lam(k) are zero at every sample, every trial repeats the first"
+
+
+def _diverges(report: ConvergenceReport) -> str:
+    text = (
+        f"does not converge: the lifted trial-to-trial map has spectral radius {report.spectral_radius:.4g} >= 1 "
+        f"({_eq19(report)})"
+    )
+    return text + "; rho < 1 but the map is not contracting" if report.rho_max < 1.0 else text
+
+
+def _monotonic(report: ConvergenceReport) -> str:
+    return (
+        f"converges monotonically in the feedforward: spectral radius {report.spectral_radius:.4g}, "
+        f"||T_u||_2 = {report.norm_2:.6g} <= 1, so the feedforward's distance to its limit never grows from "
+        f"trial to trial (the tracking error is a filtered image of it and need not fall in every trial) "
+        f"({_eq19(report)})"
+    )
+
+
+def _transient(report: ConvergenceReport) -> str:
+    trials = report.growth.size
+    growth = report.transient_growth
+    factor = f"{growth:.4g}" if np.isfinite(growth) else "of more than 1e15"
+    return (
+        f"converges but may first grow by a factor {factor} or more (a lower bound, exact on windows of "
+        f"{report.window * report.dt:g} s over {trials} trials; at most ||T||_2^{trials}): spectral radius "
+        f"{report.spectral_radius:.4g} < 1 but ||T||_2 = {report.norm_2:.6g} > 1 ({_eq19(report)})"
+    )
+
+
+#: The sentence of each outcome (an explicit mapping: every outcome has one).
+_SENTENCES: dict[ConvergenceOutcome, Callable[[ConvergenceReport], str]] = {
+    ConvergenceOutcome.NO_LEARNING: _no_learning,
+    ConvergenceOutcome.DIVERGES: _diverges,
+    ConvergenceOutcome.MONOTONIC: _monotonic,
+    ConvergenceOutcome.TRANSIENT: _transient,
+}
+
+
+def convergence_verdict(report: ConvergenceReport) -> str:
+    """The plain-language verdict of a :class:`ConvergenceReport`, with its numbers.
+
+    One sentence per :class:`ConvergenceOutcome` (see the module docstring); a converging map
+    whose slowest sample contracts by more than 0.999 per trial also says so.
+
+    Parameters
+    ----------
+    report : ConvergenceReport
+        From :func:`analyze_convergence`.
+
+    Returns
+    -------
+    str
+    """
+    verdict = _SENTENCES[report.code](report)
+    if report.code is not ConvergenceOutcome.DIVERGES and report.spectral_radius > 0.999:
+        verdict += (
+            "; slowly where the gain is small (the slowest sample contracts by only "
+            f"{report.spectral_radius:.5g} per trial)"
+        )
+    return verdict
