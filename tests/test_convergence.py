@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import warnings
 
@@ -11,7 +12,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import tractionlab as tl
-from tractionlab.control.convergence import analyze_convergence, lifted_maps, lifted_norm
+from tractionlab.control.convergence import (
+    ConvergenceOutcome,
+    analyze_convergence,
+    convergence_verdict,
+    lifted_maps,
+    lifted_norm,
+)
 from tractionlab.control.ilc import CILC, PID, LinearFeedback, RampGain
 from tractionlab.model.systems import DiscreteSystem, linearize, robot_system, sine_reference
 from tractionlab.sim.trials import run_trials
@@ -64,6 +71,49 @@ def test_rho_for_two_inputs_worked_by_hand() -> None:
     assert rep_i.rho_max == pytest.approx(rep.rho_max, rel=1e-12) and rep_i.norm_2 > 0.5
     # A band changes nothing when B is constant.
     assert analyze_convergence(sysm, CILC(L=np.diag([a, b])), ref, band=0.3, trials=1).rho_band_max == rep.rho_max
+
+
+def test_outcome_is_an_enum_and_the_verdict_is_built_from_the_numbers() -> None:
+    """The report holds numbers and a ConvergenceOutcome; the sentence is made from them alone."""
+    dt = 0.01
+    sysm = DiscreteSystem.linear(np.zeros((2, 2)), dt * np.diag([1.0, 2.0]), np.eye(2))
+    ref = tl.Reference.from_array(np.zeros((21, 2)), dt)
+    rep = analyze_convergence(sysm, CILC(L=np.diag([150.0, 30.0]), lam=0.0), ref, trials=3)
+    assert rep.code is ConvergenceOutcome.MONOTONIC and rep.code == "monotonic" and rep.converges
+    assert rep.dt == dt and rep.window == 20 and np.array_equal(rep.learned, np.ones(20, dtype=bool))
+    assert (
+        rep.verdict
+        == str(rep)
+        == convergence_verdict(rep)
+        == (
+            "converges monotonically in the feedforward: spectral radius 0.5, ||T_u||_2 = 0.5 <= 1, so the "
+            "feedforward's distance to its limit never grows from trial to trial (the tracking error is a filtered "
+            "image of it and need not fall in every trial) (eq. 19: rho(k) from 0.5 to 0.5)"
+        )
+    )
+    # Other numbers, other words: each outcome's sentence quotes the report's fields.
+    grown = dataclasses.replace(
+        rep, code=ConvergenceOutcome.TRANSIENT, norm_2=1.25, growth=np.array([1.25, 2.5, 3.0]), transient_growth=3.0
+    )
+    assert grown.verdict.startswith("converges but may first grow by a factor 3 or more (a lower bound, exact on ")
+    assert (
+        "windows of 0.2 s over 3 trials; at most ||T||_2^3" in grown.verdict and "||T||_2 = 1.25 > 1" in grown.verdict
+    )
+    assert not grown.verdict.endswith("per trial)")  # spectral radius 0.5: not slow
+    slow = dataclasses.replace(grown, spectral_radius=0.9995)
+    assert slow.verdict.endswith(
+        "; slowly where the gain is small (the slowest sample contracts by only 0.9995 per trial)"
+    )
+    diverges = dataclasses.replace(rep, code=ConvergenceOutcome.DIVERGES, spectral_radius=1.5)
+    assert diverges.verdict == (
+        "does not converge: the lifted trial-to-trial map has spectral radius 1.5 >= 1 (eq. 19: rho(k) from 0.5 to "
+        "0.5); rho < 1 but the map is not contracting"
+    )
+    assert not diverges.converges
+    assert dataclasses.replace(rep, code=ConvergenceOutcome.NO_LEARNING, spectral_radius=0.0).verdict.startswith(
+        "does not learn: L(k) and lam(k) are zero at every sample"
+    )
+    assert [o.converges for o in ConvergenceOutcome] == [True, True, False, False]
 
 
 def test_rho_band_covers_a_state_dependent_input_matrix() -> None:

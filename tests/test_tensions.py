@@ -1,4 +1,4 @@
-"""Tension distribution (Robot.tensions) against independent computations.
+"""Tension distribution (model.tensions, Robot.tensions) against independent computations.
 
 The checks: the 2 x 2 linear system ``[-J^T; c^T] tau = [u; F]`` solved directly, the force on
 the brace built from the cable directions, an LP (scipy.optimize.linprog) for the traction
@@ -16,6 +16,7 @@ from hypothesis import strategies as st
 from scipy.optimize import linprog
 
 from tractionlab import InfeasibleError, Robot, ValidationError, deg
+from tractionlab.model.tensions import Binding, TensionPriority, tension_distribution
 
 with warnings.catch_warnings():
     warnings.simplefilter("ignore")
@@ -94,7 +95,7 @@ def test_traction_too_high_is_capped_at_the_binding_maximum():
     assert not bool(d.feasible) and bool(d.torque_feasible)
     assert float(d.torque) == pytest.approx(10.0, abs=1e-9)  # motion first
     assert float(d.traction) == pytest.approx(d.traction_range[1], rel=1e-12)
-    cable = int(str(d.binding).split()[1]) - 1
+    cable = Binding(str(d.binding)).cable
     assert str(d.binding).endswith("max")
     assert d.tensions[cable] == pytest.approx(ROBOT.tension_max)
     assert float(d.margin) == pytest.approx(0.0, abs=1e-9)
@@ -106,7 +107,7 @@ def test_traction_too_low_is_raised_to_the_binding_minimum():
     assert float(d.torque) == pytest.approx(-30.0, abs=1e-9)
     assert float(d.traction) == pytest.approx(d.traction_range[0], rel=1e-12)
     assert str(d.binding).endswith("min")
-    cable = int(str(d.binding).split()[1]) - 1
+    cable = Binding(str(d.binding)).cable
     assert d.tensions[cable] == pytest.approx(ROBOT.tension_min)
 
 
@@ -123,7 +124,7 @@ def test_torque_out_of_reach_saturates_towards_its_sign(u):
     best = np.max(np.sign(u) * ROBOT.generalized_torque(vertices, gamma))
     assert np.sign(u) * float(d.torque) == pytest.approx(best)
     assert str(d.binding).endswith("max")
-    cable = int(str(d.binding).split()[1]) - 1
+    cable = Binding(str(d.binding)).cable
     assert d.tensions[cable] == pytest.approx(ROBOT.tension_max)
 
 
@@ -184,7 +185,7 @@ def test_property_limits_and_exactness(gamma, u, f):
     if outside:
         assert not bool(d.feasible)
         who = str(d.binding)
-        cable = int(who.split()[1]) - 1
+        cable = Binding(who).cable
         limit = ROBOT.tension_max if who.endswith("max") else ROBOT.tension_min
         assert d.tensions[cable] == pytest.approx(limit, abs=1e-7)
         if bool(d.torque_feasible):
@@ -223,5 +224,55 @@ def test_out_of_reach_torque_goes_to_the_nearest_reachable_torque(u):
     assert not bool(d.torque_feasible)
     assert float(d.torque) == pytest.approx(np.clip(u, lo, hi))
     who = str(d.binding)
-    cable = int(who.split()[1]) - 1
+    cable = Binding(who).cable
     assert d.tensions[cable] == pytest.approx(robot.tension_max if who.endswith("max") else robot.tension_min)
+
+
+def test_binding_is_an_enum_held_in_a_string_array():
+    """Feasible demands bind nothing (""), the README's example among them; a batch is no object array."""
+    d = ROBOT.tensions(torque=5.0, traction=200.0, gamma=deg(6.0))  # the README's example
+    assert bool(d.feasible) and str(d.binding) == "" and Binding(str(d.binding)) is Binding.NONE
+    assert d.binding.shape == () and d.binding.dtype.kind == "U"
+    u = np.array([0.0, 0.0, 0.0, 10.0])
+    f = np.array([200.0, 5000.0, 0.0, 5000.0])
+    batch = ROBOT.tensions(u, f, np.array([0.0, 0.0, 0.0, deg(8.0)]))
+    assert batch.binding.dtype.kind == "U"  # fixed-width strings, not objects
+    assert list(batch.feasible) == [True, False, False, False]
+    np.testing.assert_array_equal(batch.binding == Binding.NONE, batch.feasible)
+    for value in batch.binding:
+        b = Binding(str(value))  # every value decodes to a member
+        assert b.value == value
+    # At gamma = 0 the robot is symmetric: too much traction binds a maximum, too little a minimum.
+    assert Binding(str(batch.binding[1])).at_max and not Binding(str(batch.binding[2])).at_max
+    hit = Binding(str(batch.binding[3]))
+    assert hit.at_max and batch.tensions[3, hit.cable] == pytest.approx(ROBOT.tension_max)
+
+
+def test_binding_members_name_their_cable_and_limit():
+    assert [b.value for b in Binding] == ["", "cable 1 min", "cable 1 max", "cable 2 min", "cable 2 max"]
+    assert Binding.NONE.cable is None and not Binding.NONE.at_max
+    assert (Binding.CABLE_1_MIN.cable, Binding.CABLE_1_MIN.at_max) == (0, False)
+    assert (Binding.CABLE_2_MAX.cable, Binding.CABLE_2_MAX.at_max) == (1, True)
+    assert Binding.CABLE_2_MAX == "cable 2 max"  # a StrEnum: the old strings still compare equal
+
+
+def test_distribution_function_is_the_robot_method_and_priority_parses():
+    rng = np.random.default_rng(5)
+    u, f, g = rng.uniform(-600, 600, 30), rng.uniform(-50, 1500, 30), rng.uniform(-0.25, 0.25, 30)
+    a, b = ROBOT.tensions(u, f, g), tension_distribution(ROBOT, u, f, g, priority=TensionPriority.MOTION)
+    assert not np.all(a.torque_feasible) and not np.all(a.feasible)  # some NaN ranges, some bindings
+    for name in (
+        "tensions",
+        "torque",
+        "traction",
+        "feasible",
+        "torque_feasible",
+        "traction_range",
+        "binding",
+        "margin",
+    ):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), strict=True)  # NaN == NaN here
+    with pytest.raises(InfeasibleError, match="binding limit cable"):
+        tension_distribution(ROBOT, 0.0, 5000.0, 0.0, priority=TensionPriority.REFUSE)
+    with pytest.raises(ValidationError, match='"motion" or "refuse"'):
+        tension_distribution(ROBOT, 0.0, 200.0, 0.0, priority=["motion"])
