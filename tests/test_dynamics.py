@@ -11,6 +11,7 @@ from scipy.integrate import solve_ivp
 
 import tractionlab as tl
 from tractionlab import Disturbance, LegPlant, Robot, ValidationError
+from tractionlab.model.dynamics import Integrator
 
 
 @pytest.fixture(scope="module")
@@ -141,3 +142,20 @@ def test_plant_validation(plant):
         plant.simulate([0.1, 0.0], np.zeros(3), 0.0)
     with pytest.raises(ValidationError, match="method"):
         plant.step(0.0, [0.0, 0.0], 0.0, 0.005, method="heun")
+
+
+def test_integrator_is_an_enum_and_the_strings_still_name_it(plant):
+    x0, u, dt = np.array([0.1, -0.2]), 3.0, 0.005
+    assert [m.value for m in Integrator] == ["euler", "rk4"]
+    for method in Integrator:
+        by_name = plant.step(0.0, x0, u, dt, method=method.value)
+        np.testing.assert_array_equal(plant.step(0.0, x0, u, dt, method=method), by_name)
+    np.testing.assert_array_equal(plant.step(0.0, x0, u, dt, method="euler"), plant.euler_step(0.0, x0, u, dt))
+    np.testing.assert_array_equal(
+        plant.step(0.0, x0, u, dt, method="rk4", substeps=3), plant.rk4_step(0.0, x0, u, dt, 3)
+    )
+    with pytest.raises(ValidationError, match='"euler" or "rk4"'):
+        plant.simulate(x0, np.zeros(3), dt, method="heun")  # refused before any step
+    with pytest.raises(ValidationError, match=r"robot_plant\.method"):
+        tl.RobotPlant(plant, method=4)  # type: ignore[arg-type]
+    assert tl.RobotPlant(plant, method="euler").method is Integrator.EULER

@@ -7,7 +7,7 @@ import warnings
 import pytest
 
 from tractionlab import Patient, ValidationError
-from tractionlab.model.patient import SEGMENTS
+from tractionlab.model.patient import SEGMENTS, Sex
 
 
 def test_reference_male_by_hand():
@@ -80,3 +80,12 @@ def test_bad_patient_names_the_field(kwargs, field):
     with pytest.raises(ValidationError) as info:
         Patient(**kwargs)
     assert info.value.field == field
+
+
+def test_sex_is_an_enum_that_the_strings_still_name():
+    p = Patient(body_mass=70.0, height=1.7, sex="female")
+    assert p.sex is Sex.FEMALE and p.sex == "female"
+    assert Patient(body_mass=70.0, height=1.7, sex=Sex.FEMALE).leg == p.leg
+    assert set(SEGMENTS) == {s.value for s in Sex}
+    with pytest.raises(ValidationError, match=r"patient\.sex"):
+        Patient(body_mass=70.0, height=1.7, sex=["male"])  # type: ignore[arg-type]

@@ -140,3 +140,16 @@ def test_validation_names_the_field() -> None:
     leg = tl.LegPlant(paper_robot())
     with pytest.raises(tl.ValidationError, match=r"robot_plant\.method"):
         RobotPlant(leg, method="midpoint")  # type: ignore[arg-type]
+
+
+def test_linearize_refuses_an_input_matrix_that_changes_shape_along_the_reference() -> None:
+    def B(X, k):  # (2, 1) at rest, as DiscreteSystem checks, (2, 2) away from it
+        X = np.asarray(X)
+        cols = 1 if np.all(X == 0.0) else 2
+        return np.ones((*X.shape[:-1], 2, cols))
+
+    sysm = DiscreteSystem(f=lambda X, k: np.asarray(X, dtype=float), B=B, C=np.eye(2))
+    ref = tl.Reference.from_array(np.ones((5, 2)), 0.01)
+    with pytest.raises(tl.ValidationError, match=r"system\.B"):
+        linearize(sysm, ref)
+    assert linearize(sysm, tl.Reference.from_array(np.zeros((5, 2)), 0.01)).B.shape == (4, 2, 1)

@@ -13,7 +13,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Literal
+from enum import StrEnum
+from typing import Any
 
 import numpy as np
 
@@ -21,7 +22,24 @@ from tractionlab.core import validation as v
 from tractionlab.core.validation import ValidationError
 from tractionlab.model.robot import Robot
 
-__all__ = ["Disturbance", "LegPlant", "PlantTrajectory", "leg_axial_load"]
+__all__ = ["Disturbance", "Integrator", "LegPlant", "PlantTrajectory", "integrator", "leg_axial_load"]
+
+
+class Integrator(StrEnum):
+    """How :meth:`LegPlant.step` integrates over one sample period."""
+
+    #: One explicit Euler step: the paper's discrete model (eq. 48).
+    EULER = "euler"
+    #: Classical fourth-order Runge-Kutta in substeps, the input held.
+    RK4 = "rk4"
+
+
+def integrator(field: str, value: Any) -> Integrator:
+    """``value`` as an :class:`Integrator`, or a :class:`ValidationError` naming ``field``."""
+    try:
+        return Integrator(value)
+    except (ValueError, TypeError):
+        raise ValidationError(field, value, '"euler" or "rk4"') from None
 
 
 @dataclass(frozen=True)
@@ -173,14 +191,28 @@ class LegPlant:
         return x
 
     def step(
-        self, t: Any, x: Any, u: Any, dt: float, method: Literal["euler", "rk4"] = "rk4", substeps: int = 4
+        self, t: Any, x: Any, u: Any, dt: float, method: Integrator | str = Integrator.RK4, substeps: int = 4
     ) -> np.ndarray:
-        """One sample period with the named integrator (``"euler"``: eq. 48)."""
-        if method == "euler":
+        """One sample period with the named integrator (``"euler"``: eq. 48).
+
+        Parameters
+        ----------
+        t : float
+            Time at the start of the period, s.
+        x : array_like
+            State ``(..., 2)``.
+        u : array_like
+            Torque held over the period, N m, ``(...)``.
+        dt : float
+            The period, s.
+        method : Integrator or {"euler", "rk4"}
+            The integrator.
+        substeps : int
+            RK4 substeps (ignored by Euler).
+        """
+        if integrator("method", method) is Integrator.EULER:
             return self.euler_step(t, x, u, dt)
-        if method == "rk4":
-            return self.rk4_step(t, x, u, dt, substeps)
-        raise ValidationError("method", method, '"euler" or "rk4"')
+        return self.rk4_step(t, x, u, dt, substeps)
 
     def simulate(
         self,
@@ -188,11 +220,12 @@ class LegPlant:
         u: Any,
         dt: float,
         *,
-        method: Literal["euler", "rk4"] = "rk4",
+        method: Integrator | str = Integrator.RK4,
         substeps: int = 4,
     ) -> PlantTrajectory:
         """Simulate from ``x0`` (``(..., 2)``) under torques ``u`` (``(..., n)``, held over each ``dt``)."""
         dt = v.positive("dt", dt)
+        method = integrator("method", method)
         substeps = v.integer("substeps", substeps, minimum=1)
         x0 = v.last_axis("x0", x0, 2)
         u = v.finite_array("u", u)

@@ -21,13 +21,21 @@ Modelling choices (documented, and parameters of :func:`leg_from_segments`):
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Literal
+from enum import StrEnum
+from typing import Any
 
 from tractionlab.core import validation as v
 from tractionlab.core.validation import ValidationError
 from tractionlab.model.robot import PAPER_ANCHOR_1, PAPER_ANCHOR_2, Leg, Robot
 
-__all__ = ["SEGMENTS", "Patient", "Segment"]
+__all__ = ["SEGMENTS", "Patient", "Segment", "Sex"]
+
+
+class Sex(StrEnum):
+    """Which of de Leva's tables a patient's legs come from."""
+
+    MALE = "male"
+    FEMALE = "female"
 
 
 @dataclass(frozen=True)
@@ -81,8 +89,8 @@ class Patient:
         Body mass, kg, in [20, 300].
     height : float
         Stature, m, in [1.0, 2.5].
-    sex : {"male", "female"}
-        Selects the de Leva table.
+    sex : Sex or {"male", "female"}
+        Selects the de Leva table (stored as a :class:`Sex`).
     age : float, optional
         Age in years, in [0, 120]; informational here (range-of-motion limits by age belong to
         a prescription).
@@ -90,7 +98,7 @@ class Patient:
 
     body_mass: float
     height: float
-    sex: Literal["male", "female"]
+    sex: Sex | str
     age: float | None = None
 
     def __post_init__(self) -> None:
@@ -100,8 +108,11 @@ class Patient:
         h = v.positive("patient.height", self.height)
         if not 1.0 <= h <= 2.5:
             raise ValidationError("patient.height", h, "a stature in [1.0, 2.5] m")
-        if self.sex not in SEGMENTS:
-            raise ValidationError("patient.sex", self.sex, '"male" or "female"')
+        try:
+            sex = Sex(self.sex)
+        except (ValueError, TypeError):
+            raise ValidationError("patient.sex", self.sex, '"male" or "female"') from None
+        object.__setattr__(self, "sex", sex)
         object.__setattr__(self, "body_mass", m)
         object.__setattr__(self, "height", h)
         if self.age is not None:

@@ -28,17 +28,18 @@ with ``G(gamma) = -m g d sin(alpha) sin(gamma)`` (eq. 14) and ``T_d`` a
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Literal, Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
 from tractionlab.core import validation as v
 from tractionlab.core.units import deg
 from tractionlab.core.validation import ValidationError
-from tractionlab.model.dynamics import Disturbance, LegPlant
-from tractionlab.model.robot import Robot
+from tractionlab.model.dynamics import Disturbance, Integrator, LegPlant, integrator
+from tractionlab.model.robot import AnthropometryWarning, Robot
 
 __all__ = [
     "DiscreteSystem",
@@ -212,7 +213,7 @@ class RobotPlant:
         The continuous model (eq. 47) at a fixed extension, with its disturbance ``T_d``.
     dt : float
         Sample time, s.
-    method : {"rk4", "euler"}
+    method : Integrator or {"rk4", "euler"}
         Integrator over each sample (``"euler"`` is eq. 48 exactly).
     substeps : int
         RK4 substeps per sample.
@@ -220,15 +221,14 @@ class RobotPlant:
 
     plant: LegPlant
     dt: float = PAPER_DT
-    method: Literal["rk4", "euler"] = "rk4"
+    method: Integrator | str = Integrator.RK4
     substeps: int = 4
 
     def __post_init__(self) -> None:
         if not isinstance(self.plant, LegPlant):
             raise ValidationError("robot_plant.plant", self.plant, "a tractionlab.LegPlant")
         object.__setattr__(self, "dt", v.positive("robot_plant.dt", self.dt))
-        if self.method not in ("rk4", "euler"):
-            raise ValidationError("robot_plant.method", self.method, '"rk4" or "euler"')
+        object.__setattr__(self, "method", integrator("robot_plant.method", self.method))
         object.__setattr__(self, "substeps", v.integer("robot_plant.substeps", self.substeps, minimum=1))
 
     C = np.eye(2)
@@ -240,6 +240,32 @@ class RobotPlant:
     def step(self, k: int, X: np.ndarray, u: np.ndarray) -> np.ndarray:
         """One sample of the leg under the held torque ``u`` (``(..., 1)``)."""
         return self.plant.step(k * self.dt, X, np.asarray(u)[..., 0], self.dt, self.method, self.substeps)
+
+
+def _paper_robot() -> Robot:
+    """:meth:`Robot.paper`, without its :class:`AnthropometryWarning` (the paper's leg is light)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", AnthropometryWarning)
+        return Robot.paper()
+
+
+def _euler_jacobian(plant: LegPlant, dt: float) -> Callable[[np.ndarray, Any], np.ndarray]:
+    """``df/dX`` of the Euler model of ``plant`` (eq. 48), in closed form, ``(..., 2, 2)``."""
+    robot, dist = plant.robot, plant.disturbance
+    mgd = robot.leg.mass * robot.gravity * robot.leg.com_distance * math.sin(plant.alpha)
+
+    def df(X: np.ndarray, k: Any) -> np.ndarray:
+        X = np.asarray(X, dtype=float)
+        th = np.tanh(X[..., 1] / dist.coulomb_velocity)
+        d_td = dist.viscous + dist.coulomb / dist.coulomb_velocity * (1.0 - th * th)
+        out = np.zeros((*X.shape[:-1], 2, 2))
+        out[..., 0, 0] = 1.0
+        out[..., 0, 1] = dt
+        out[..., 1, 0] = dt * mgd * np.cos(X[..., 0]) / robot.inertia
+        out[..., 1, 1] = 1.0 - dt * d_td / robot.inertia
+        return out
+
+    return df
 
 
 def robot_system(
@@ -265,44 +291,22 @@ def robot_system(
     -------
     DiscreteSystem
         ``f(X, k) = X + dt [x2, (-G(x1) - T_d(k dt, x2)) / I]``, ``B = [0, dt / I]^T``,
-        ``C = I_2``; ``k`` may be an array (``vectorized_k``).
+        ``C = I_2``; ``k`` may be an array (``vectorized_k``); the exact Jacobian ``df``.
     """
-    if robot is None:
-        import warnings
-
-        from tractionlab.model.robot import AnthropometryWarning
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", AnthropometryWarning)
-            robot = Robot.paper()
+    robot = _paper_robot() if robot is None else robot
     plant = LegPlant(robot, alpha=alpha, disturbance=disturbance if disturbance is not None else Disturbance())
     dt = v.positive("dt", dt)
-    B = np.array([[0.0], [dt / robot.inertia]])
 
     def f(X: np.ndarray, k: Any) -> np.ndarray:
         return plant.euler_step(np.asarray(k) * dt, X, 0.0, dt)
 
-    mgd = robot.leg.mass * robot.gravity * robot.leg.com_distance * math.sin(plant.alpha)
-    dist = plant.disturbance
-
-    def df(X: np.ndarray, k: Any) -> np.ndarray:
-        X = np.asarray(X, dtype=float)
-        th = np.tanh(X[..., 1] / dist.coulomb_velocity)
-        d_td = dist.viscous + dist.coulomb / dist.coulomb_velocity * (1.0 - th * th)
-        out = np.zeros((*X.shape[:-1], 2, 2))
-        out[..., 0, 0] = 1.0
-        out[..., 0, 1] = dt
-        out[..., 1, 0] = dt * mgd * np.cos(X[..., 0]) / robot.inertia
-        out[..., 1, 1] = 1.0 - dt * d_td / robot.inertia
-        return out
-
     return DiscreteSystem(
         f=f,
-        B=B,
+        B=np.array([[0.0], [dt / robot.inertia]]),
         C=np.eye(2),
         vectorized_k=True,
         name=f"robot Euler model (eq. 48), alpha = {math.degrees(alpha):g} deg",
-        df=df,
+        df=_euler_jacobian(plant, dt),
     )
 
 
@@ -445,14 +449,17 @@ def linearize(
     """
     if not isinstance(system, DiscreteSystem):
         raise ValidationError("system", system, "a tractionlab.DiscreteSystem (the model of the analysis)")
-    n, p, r = reference.n_steps, system.p, system.r
+    n, p = reference.n_steps, system.p
     if reference.m != system.m:
         raise ValidationError("reference.y_d", reference.y_d, f"a reference with m = {system.m} outputs")
     Xd = reference.states(system.C) if X_d is None else v.finite_array("X_d", X_d)
     if Xd.shape != (n + 1, p):
         raise ValidationError("X_d", Xd, f"states of shape ({n + 1}, {p})")
     Xk = Xd[:-1]
-    Bk = _along(system.input_matrix, Xk, system.vectorized_k).reshape(n, p, r)
+    Bk = _along(system.input_matrix, Xk, system.vectorized_k).reshape(n, p, -1)
+    r = Bk.shape[2]
+    if r != system.r:
+        raise ValidationError("system.B", Bk, f"input matrices of shape (p, r) = ({p}, {system.r}) along the reference")
     if u_d is None:
         fk = _along(system.f, Xk, system.vectorized_k).reshape(n, p)
         CB = np.einsum("mp,kpr->kmr", system.C, Bk)
