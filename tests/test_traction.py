@@ -18,6 +18,7 @@ from tractionlab.control.traction import (
     HarmonicTraction,
     IntermittentTraction,
     StepTraction,
+    TractionPhase,
     TractionProfile,
     traction_profile_from_dict,
 )
@@ -253,3 +254,16 @@ def test_peak_is_the_closed_form_maximum(profile):
             assert profile.peak == pytest.approx(float(profile.force(profile.ramp_up + hold)), abs=1e-9)
     else:
         assert profile.peak == pytest.approx(dense, abs=1e-9)
+
+
+def test_phase_values_are_the_traction_phase_enum():
+    p = PROFILES[0]  # ramp-up 4 s, hold 20 s, ramp-down 3 s
+    t = np.array([-1.0, 2.0, 4.0, 14.0, 24.0, 25.0, 27.0, 28.0])
+    phases = p.phase(t)
+    assert phases.dtype.kind == "U" and phases.shape == t.shape
+    assert [TractionPhase(str(x)) for x in phases] == [
+        TractionPhase.OFF, TractionPhase.RAMP_UP, TractionPhase.HOLD, TractionPhase.HOLD,
+        TractionPhase.HOLD, TractionPhase.RAMP_DOWN, TractionPhase.RAMP_DOWN, TractionPhase.OFF,
+    ]  # fmt: skip
+    hold = phases == TractionPhase.HOLD
+    np.testing.assert_array_equal(p.force(t[hold]), 250.0)

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import MISSING, dataclass, fields
+from enum import StrEnum
 from typing import Any, ClassVar
 
 import numpy as np
@@ -37,6 +38,7 @@ import numpy as np
 from tractionlab.core import validation as v
 from tractionlab.core.validation import ValidationError
 from tractionlab.model.device import DEVICE_TRACTION_MAX
+from tractionlab.model.robot import STANDARD_GRAVITY
 
 __all__ = [
     "TRACTION_MODES",
@@ -44,6 +46,7 @@ __all__ = [
     "HarmonicTraction",
     "IntermittentTraction",
     "StepTraction",
+    "TractionPhase",
     "TractionProfile",
     "traction_profile_from_dict",
 ]
@@ -51,8 +54,15 @@ __all__ = [
 #: Highest frequency of harmonic traction, Hz. Cyclic clinical traction runs at periods of
 #: seconds; anything faster is a vibration, not a traction.
 MAX_HARMONIC_FREQUENCY = 1.0
-#: Gravitational acceleration for the percent-of-body-weight form, m/s^2.
-_G = 9.81
+
+
+class TractionPhase(StrEnum):
+    """The phases of a traction profile (:meth:`TractionProfile.phase`)."""
+
+    OFF = "off"
+    RAMP_UP = "ramp-up"
+    HOLD = "hold"
+    RAMP_DOWN = "ramp-down"
 
 
 def _force(field: str, value: Any) -> float:
@@ -129,11 +139,19 @@ class TractionProfile:
         return np.where((t < 0.0) | (t > self.duration), 0.0, out)
 
     def phase(self, t: Any) -> np.ndarray:
-        """The phase at times ``t``: ``"off"``, ``"ramp-up"``, ``"hold"`` or ``"ramp-down"``."""
+        """The phase at times ``t`` (s, any shape): the values of :class:`TractionPhase`.
+
+        A string array of the shape of ``t`` (``"off"``, ``"ramp-up"``, ``"hold"`` or
+        ``"ramp-down"``), so that ``profile.phase(t) == TractionPhase.HOLD`` is a mask.
+        """
         t = v.finite_array("t", t)
         t_end = self.ramp_up + self.hold
-        out = np.where(t < self.ramp_up, "ramp-up", np.where(t <= t_end, "hold", "ramp-down"))
-        return np.where((t < 0.0) | (t > self.duration), "off", out)
+        out = np.where(
+            t < self.ramp_up,
+            TractionPhase.RAMP_UP.value,
+            np.where(t <= t_end, TractionPhase.HOLD.value, TractionPhase.RAMP_DOWN.value),
+        )
+        return np.where((t < 0.0) | (t > self.duration), TractionPhase.OFF.value, out)
 
     def to_dict(self) -> dict[str, Any]:
         """The profile as a TOML ``[traction]`` table: ``mode`` and every field (SI units)."""
@@ -380,25 +398,9 @@ def traction_profile_from_dict(
     if not isinstance(mode, str) or mode not in TRACTION_MODES:
         raise ValidationError(f"{where}.mode", mode, f"one of {sorted(TRACTION_MODES)}")
     cls = TRACTION_MODES[mode]
-    known = {f.name for f in fields(cls)}
     if "body_mass" in data:
         body_mass = data.pop("body_mass")
-    kwargs: dict[str, Any] = {}
-    for key, value in data.items():
-        if key.endswith("_percent_bw") and key.removesuffix("_percent_bw") in known & _FORCE_FIELDS:
-            name = key.removesuffix("_percent_bw")
-            if name in data:
-                raise ValidationError(f"{where}.{key}", value, f"either {name} or {key}, not both")
-            if body_mass is None:
-                raise ValidationError(f"{where}.body_mass", None, f"a body mass in kg to convert {key}")
-            bm = v.positive(f"{where}.body_mass", body_mass)
-            pct = v.nonnegative(f"{where}.{key}", value)
-            kwargs[name] = pct / 100.0 * bm * _G
-        elif key in known:
-            kwargs[key] = value
-        else:
-            allowed = sorted(known | {f"{k}_percent_bw" for k in known & _FORCE_FIELDS} | {"body_mass"})
-            raise ValidationError(f"{where}.{key}", value, f"one of the keys of mode {mode!r}: {allowed}")
+    kwargs = _profile_fields(cls, data, body_mass, where)
     required = [f.name for f in fields(cls) if f.default is MISSING and f.name not in kwargs]
     if required:
         raise ValidationError(f"{where}.{required[0]}", None, f"a value (mode {mode!r} needs it)")
@@ -407,3 +409,29 @@ def traction_profile_from_dict(
     except ValidationError as err:
         name = err.field.removeprefix("traction.")
         raise ValidationError(f"{where}.{name}", err.value, err.expected) from None
+
+
+def _profile_fields(cls: type[TractionProfile], data: dict[str, Any], body_mass: Any, where: str) -> dict[str, Any]:
+    """The fields of mode ``cls`` from a table without ``mode`` and ``body_mass``, forces in N.
+
+    A force ``X`` may come as ``X_percent_bw``, converted with ``body_mass`` (kg); any other key
+    is refused with the list of the mode's keys.
+    """
+    known = {f.name for f in fields(cls)}
+    kwargs: dict[str, Any] = {}
+    for key, value in data.items():
+        name = key.removesuffix("_percent_bw")
+        if key.endswith("_percent_bw") and name in known & _FORCE_FIELDS:
+            if name in data:
+                raise ValidationError(f"{where}.{key}", value, f"either {name} or {key}, not both")
+            if body_mass is None:
+                raise ValidationError(f"{where}.body_mass", None, f"a body mass in kg to convert {key}")
+            bm = v.positive(f"{where}.body_mass", body_mass)
+            pct = v.nonnegative(f"{where}.{key}", value)
+            kwargs[name] = pct / 100.0 * bm * STANDARD_GRAVITY
+        elif key in known:
+            kwargs[key] = value
+        else:
+            allowed = sorted(known | {f"{k}_percent_bw" for k in known & _FORCE_FIELDS} | {"body_mass"})
+            raise ValidationError(f"{where}.{key}", value, f"one of the keys of mode {cls.mode!r}: {allowed}")
+    return kwargs
