@@ -5,7 +5,7 @@ onto the generalised torque and the cable traction,
 
     [u, F_c]^T = A(gamma) tau,   A = [[-J_1, -J_2], [c_1, c_2]]      (u = -J^T tau, eq. 10-11),
 
-with ``c_i`` the traction per newton of cable ``i`` (:meth:`Robot.traction_force`). So the
+with ``c_i`` the traction per newton of cable ``i`` (:meth:`Robot.traction_coefficients`). So the
 demands the limits allow form a parallelogram, and a demand is allowed exactly when
 ``A^-1 [u, F_c]`` lies in the box. The traction that reaches the spine is the cable traction
 less the leg's own axial load (its weight along the tilted leg, :func:`leg_axial_load`), which
@@ -54,10 +54,7 @@ def _pose_grid(robot: Robot, gamma: Any, alpha: Any, n_gamma: int, n_alpha: int)
 
 def _map(robot: Robot, gamma: np.ndarray) -> np.ndarray:
     """``A(gamma)``, ``S + (2, 2)``: rows torque and cable traction, columns the two cables."""
-    jac = robot.jacobian(gamma)
-    eye = np.broadcast_to(np.eye(2), (*np.shape(gamma), 2, 2))
-    coef = robot.traction_force(eye, np.asarray(gamma)[..., None])
-    return np.stack([-jac, coef], axis=-2)
+    return np.stack([-robot.jacobian(gamma), robot.traction_coefficients(gamma)], axis=-2)
 
 
 def _solve_tensions(robot: Robot, torque: np.ndarray, cable_traction: np.ndarray, gamma: np.ndarray) -> np.ndarray:
