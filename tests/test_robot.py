@@ -13,6 +13,8 @@ from hypothesis import strategies as st
 
 import tractionlab as tl
 from tractionlab import KinematicsError, Leg, Robot, ValidationError
+from tractionlab.model.device import DEVICE_EXTENSION, DEVICE_SIDE_BENDING, DEVICE_TENSION_MAX, DEVICE_TENSION_MIN
+from tractionlab.model.kinematics import ForwardKinematics, forward_kinematics, side_bending
 
 
 @pytest.fixture(scope="module")
@@ -35,6 +37,10 @@ def test_paper_robot_values(robot):
     np.testing.assert_array_equal(robot.B0, [0.0, 0.9, 0.0])
     assert robot.gamma_limits == pytest.approx((-LIMIT, LIMIT))
     assert robot.alpha_limits == pytest.approx((0.0, math.radians(50.0)))
+    # The defaults are the device's bounds, from model.device (one place).
+    assert robot.gamma_limits == (-DEVICE_SIDE_BENDING, DEVICE_SIDE_BENDING)
+    assert robot.alpha_limits == (0.0, DEVICE_EXTENSION)
+    assert (robot.tension_min, robot.tension_max) == (DEVICE_TENSION_MIN, DEVICE_TENSION_MAX)
 
 
 def test_paper_leg_warns_as_too_light():
@@ -125,6 +131,26 @@ def test_forward_inverts_inverse(gamma):
 def test_forward_kinematics_whole_range_vectorised(robot):
     g = np.linspace(-LIMIT, LIMIT, 2001)
     np.testing.assert_allclose(robot.side_bending(robot.cable_lengths(g)), g, atol=1e-12)
+
+
+def test_kinematics_functions_are_the_robot_methods(robot):
+    rng = np.random.default_rng(4)
+    lengths = robot.cable_lengths(rng.uniform(-LIMIT, LIMIT, 50)) + rng.normal(0.0, 1e-3, (50, 2))
+    fk, method = forward_kinematics(robot, lengths), robot.forward_kinematics(lengths)
+    for name in ("gamma", "gamma_per_cable", "residual", "max_residual"):
+        np.testing.assert_array_equal(getattr(fk, name), getattr(method, name))
+    assert tl.ForwardKinematics is ForwardKinematics
+    np.testing.assert_array_equal(side_bending(robot, lengths[:, 1], 1), robot.side_bending(lengths[:, 1], cable=1))
+
+
+def test_traction_coefficients_are_the_traction_per_newton(robot):
+    g = np.linspace(-LIMIT, LIMIT, 7)
+    coef = robot.traction_coefficients(g)
+    assert coef.shape == (7, 2)
+    for i in (0, 1):
+        tau = np.zeros((7, 2))
+        tau[:, i] = 250.0
+        np.testing.assert_allclose(robot.traction_force(tau, g), 250.0 * coef[:, i], rtol=1e-14)
 
 
 def test_residual_reveals_a_stretched_cable(robot):

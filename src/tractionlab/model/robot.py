@@ -32,13 +32,14 @@ import numpy as np
 from tractionlab.core import validation as v
 from tractionlab.core.files import read_toml, write_toml_atomic
 from tractionlab.core.units import deg, to_deg
-from tractionlab.core.validation import KinematicsError, ValidationError
+from tractionlab.core.validation import ValidationError
 from tractionlab.model.device import (
     DEVICE_EXTENSION,
     DEVICE_SIDE_BENDING,
     DEVICE_TENSION_MAX,
     DEVICE_TENSION_MIN,
 )
+from tractionlab.model.kinematics import ForwardKinematics, forward_kinematics, side_bending
 from tractionlab.model.tensions import TensionDistribution, TensionPriority, tension_distribution
 
 __all__ = [
@@ -147,32 +148,6 @@ class Leg:
         message = self.anthropometry_warning()
         if message is not None:
             warnings.warn(message, AnthropometryWarning, stacklevel=4)
-
-
-@dataclass(frozen=True)
-class ForwardKinematics:
-    """Side bending from measured cable lengths (:meth:`Robot.forward_kinematics`).
-
-    Attributes
-    ----------
-    gamma : numpy.ndarray
-        Least-squares side-bending angle from both lengths, rad, shape ``S``.
-    gamma_per_cable : numpy.ndarray
-        The angle each cable alone gives (root inside the range of motion), ``S + (2,)``;
-        NaN where that cable's length fits no pose. Where both roots of a cable lie in the
-        range (an anchor near the leg's axis), the one nearer mid-range is given: use
-        ``gamma``, which both lengths decide.
-    residual : numpy.ndarray
-        Measured minus modelled length of each cable at ``gamma``, m, ``S + (2,)``. A residual
-        of millimetres means a slack or stretched cable, or a sensor fault.
-    max_residual : numpy.ndarray
-        ``max |residual|`` over the two cables, m, shape ``S``.
-    """
-
-    gamma: np.ndarray
-    gamma_per_cable: np.ndarray
-    residual: np.ndarray
-    max_residual: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -423,124 +398,23 @@ class Robot:
         ca, sa = np.cos(a), np.sin(a)
         return np.stack([b[..., 0], ca * b[..., 1], sa * b[..., 1]], axis=-1)
 
-    def _single_cable_roots(self, lengths: np.ndarray, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Both roots of ``|R_z(gamma) B0 - A_i| = L`` and a mask of lengths no pose gives.
-
-        ``(R_z B0) . A_i = P cos(gamma) + Q sin(gamma) = R cos(gamma - psi)``, and
-        ``L^2 = |B0|^2 + |A_i|^2 - 2 (R_z B0) . A_i`` (eq. 5-6 with NOTES.md's corrections).
-        """
-        a, b = self._anchors[i], self._b0
-        p = b[0] * a[0] + b[1] * a[1]
-        q = b[0] * a[1] - b[1] * a[0]
-        r = math.hypot(p, q)
-        psi = math.atan2(q, p)
-        c = (b @ b + a @ a - lengths**2) / (2.0 * r)
-        impossible = np.abs(c) > 1.0
-        theta = np.arccos(np.clip(c, -1.0, 1.0))
-        roots = np.stack([psi + theta, psi - theta], axis=-1)
-        roots = (roots + np.pi) % (2 * np.pi) - np.pi
-        return roots[..., 0], roots[..., 1], impossible
-
     def side_bending(self, lengths: Any, cable: int | None = None, *, margin: float = 1e-6) -> np.ndarray:
-        """Side bending ``gamma`` from cable lengths (forward kinematics, eq. 5-6).
+        """Side bending ``gamma`` from cable lengths (forward kinematics, eq. 5-6), rad, shape ``S``.
 
-        Parameters
-        ----------
-        lengths : array_like
-            Both lengths, ``S + (2,)`` m, when ``cable`` is None; one cable's lengths, ``S``,
-            when ``cable`` is 0 or 1.
-        cable : {None, 0, 1}
-            None: least squares over both cables (see :meth:`forward_kinematics` for the
-            residual). 0 or 1: that cable alone; of its two roots the one inside the range of
-            motion is returned.
-        margin : float
-            How far outside ``gamma_limits`` (rad) a solution may lie and still be accepted.
-
-        Returns
-        -------
-        numpy.ndarray
-            gamma, rad, shape ``S``.
-
-        Raises
-        ------
-        KinematicsError
-            When a length fits no pose inside the range of motion, or (one cable) when both
-            roots are inside it.
+        :func:`tractionlab.model.kinematics.side_bending` of this robot: from both lengths
+        ``S + (2,)`` (least squares) when ``cable`` is None, from one cable's lengths ``S`` when
+        it is 0 or 1. Raises :class:`KinematicsError` when a length fits no pose in the range
+        of motion (``margin`` rad beyond ``gamma_limits`` accepted).
         """
-        if cable is None:
-            return self.forward_kinematics(lengths, margin=margin).gamma
-        if cable not in (0, 1):
-            raise ValidationError("cable", cable, "None, 0 or 1")
-        ell = v.finite_array("lengths", lengths)
-        lo, hi = self.gamma_limits[0] - margin, self.gamma_limits[1] + margin
-        r1, r2, impossible = self._single_cable_roots(ell, cable)
-        in1 = (r1 >= lo) & (r1 <= hi) & ~impossible
-        in2 = (r2 >= lo) & (r2 <= hi) & ~impossible
-        if np.any(in1 & in2 & (np.abs(r1 - r2) > 1e-9)):
-            raise KinematicsError(
-                f"cable {cable + 1}: both roots of the length equation lie inside the range of "
-                "motion, so one length cannot tell them apart; use both cables (cable=None)"
-            )
-        bad = ~(in1 | in2)
-        if np.any(bad):
-            worst = ell[bad].flat[0] if ell.ndim else float(ell)
-            raise KinematicsError(
-                f"cable {cable + 1}: length {worst:.6g} m fits no pose inside the side-bending "
-                f"range [{to_deg(self.gamma_limits[0]):.3g}, {to_deg(self.gamma_limits[1]):.3g}] deg"
-                f" (lengths over the range: {self._length_span(cable)})"
-            )
-        return np.where(in1, r1, r2)
-
-    def _length_span(self, i: int) -> str:
-        grid = self.cable_lengths(np.linspace(*self.gamma_limits, 201))[:, i]
-        return f"{grid.min():.6g} to {grid.max():.6g} m"
+        return side_bending(self, lengths, cable, margin=margin)
 
     def forward_kinematics(self, lengths: Any, *, margin: float = 1e-6, iterations: int = 8) -> ForwardKinematics:
-        """Side bending from both cable lengths, with the residual (over-determined pose).
+        """Side bending from both cable lengths ``S + (2,)``, with the residual (over-determined pose).
 
-        Starts from the single-cable solutions and refines by Gauss-Newton on
-        ``sum_i (L_i(gamma) - lengths_i)^2``.
-
-        Raises
-        ------
-        KinematicsError
-            When neither cable's length fits a pose in range, or the fitted angle lies
-            outside the range of motion by more than ``margin``.
+        :func:`tractionlab.model.kinematics.forward_kinematics` of this robot (Gauss-Newton from
+        the single-cable solutions, ``iterations`` steps).
         """
-        ell = v.last_axis("lengths", lengths, 2)
-        lo, hi = self.gamma_limits[0] - margin, self.gamma_limits[1] + margin
-        mid = 0.5 * (self.gamma_limits[0] + self.gamma_limits[1])
-        per_cable = []
-        for i in (0, 1):
-            r1, r2, impossible = self._single_cable_roots(ell[..., i], i)
-            in1 = (r1 >= lo) & (r1 <= hi)
-            in2 = (r2 >= lo) & (r2 <= hi)
-            pick = np.where(in1 & ~in2, r1, np.where(in2 & ~in1, r2, np.where(abs(r1 - mid) <= abs(r2 - mid), r1, r2)))
-            per_cable.append(np.where(impossible | ~(in1 | in2), np.nan, pick))
-        per = np.stack(per_cable, axis=-1)
-        if np.any(np.all(np.isnan(per), axis=-1)):
-            raise KinematicsError(
-                "cable lengths fit no pose inside the side-bending range "
-                f"[{to_deg(self.gamma_limits[0]):.3g}, {to_deg(self.gamma_limits[1]):.3g}] deg "
-                f"(cable 1 spans {self._length_span(0)}, cable 2 {self._length_span(1)})"
-            )
-        gamma = np.nanmean(per, axis=-1)
-        for _ in range(iterations):
-            res = self.cable_lengths(gamma) - ell
-            jac = self.jacobian(gamma)
-            gamma = gamma - np.sum(jac * res, axis=-1) / np.sum(jac * jac, axis=-1)
-        if np.any((gamma < lo) | (gamma > hi)):
-            raise KinematicsError(
-                "the cable lengths fit best a side bending outside the range of motion "
-                f"[{to_deg(self.gamma_limits[0]):.3g}, {to_deg(self.gamma_limits[1]):.3g}] deg"
-            )
-        residual = ell - self.cable_lengths(gamma)
-        return ForwardKinematics(
-            gamma=gamma,
-            gamma_per_cable=per,
-            residual=residual,
-            max_residual=np.max(np.abs(residual), axis=-1),
-        )
+        return forward_kinematics(self, lengths, margin=margin, iterations=iterations)
 
     def singularity_report(self, gamma: Any = None, *, n: int = 301, tol: float = 1e-9) -> SingularityReport:
         """Singular values and moment arms of J over a range of side bending.
