@@ -429,6 +429,7 @@ def lifted_norm(lin: LinearizedSystem, controller: CILC, *, lower: float = 0.0, 
 
 
 def _restrict(T: np.ndarray, learned: np.ndarray, r: int) -> np.ndarray:
+    """The block of a lifted map ``T`` on the learned samples (``r`` inputs per sample)."""
     idx = np.flatnonzero(np.repeat(learned, r))
     return T[np.ix_(idx, idx)]
 
@@ -608,6 +609,7 @@ def analyze_convergence(
 # The verdict in words
 # ---------------------------------------------------------------------------------------------
 def _eq19(report: ConvergenceReport) -> str:
+    """The span of eq. (19)'s rho over the learned samples ("" when none learns)."""
     rho = report.rho[report.learned]
     return f"eq. 19: rho(k) from {np.min(rho):.4g} to {report.rho_max:.4g}" if rho.size else ""
 
