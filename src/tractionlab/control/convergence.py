@@ -500,6 +500,61 @@ def _window_growth(lin: LinearizedSystem, controller: CILC, window: int, windows
     return _WindowGrowth(starts=starts, norm=window_norm, growth=growth)
 
 
+@dataclass(frozen=True)
+class _Eq19:
+    """Eq. (19) along the reference (``rho``), its maximum there and over the band."""
+
+    rho: np.ndarray
+    rho_max: float
+    rho_band_max: float
+
+
+def _condition_19(
+    model: DiscreteSystem, lin: LinearizedSystem, L: np.ndarray, learned: np.ndarray, *, band: Any, band_samples: int,
+    seed: int,
+) -> _Eq19:  # fmt: skip
+    """``rho(k)`` along ``X_d``, its maximum over the learned samples, and over the band (if any)."""
+    rho = _rho(L, model.C, lin.B)
+    rho_max = float(np.max(rho[learned])) if np.any(learned) else float("nan")
+    rho_band = rho_max
+    if band is not None:
+        rho_band = _rho_band(model, lin, L, rho, learned, band=band, band_samples=band_samples, seed=seed)
+    return _Eq19(rho=rho, rho_max=rho_max, rho_band_max=rho_band)
+
+
+@dataclass(frozen=True)
+class _Lifted:
+    """The numbers of the lifted map ``T_u``: spectral radius, 2-norm, growth, the windows."""
+
+    spectral_radius: float
+    norm_2: float
+    growth: np.ndarray
+    window: int
+    window_starts: list[int]
+
+
+def _lifted_numbers(
+    lin: LinearizedSystem, controller: CILC, L: np.ndarray, learned: np.ndarray, *, window: int, windows: int,
+    trials: int,
+) -> _Lifted:  # fmt: skip
+    """Spectral radius (whole trial), 2-norm (whole trial) and growth (windows of ``window``, capped at N)."""
+    N, _, r = lin.B.shape
+    any_learned = bool(np.any(learned))
+    # Spectral radius: T_u is block lower triangular with diagonal blocks I - L(k) C B_k.
+    diag = np.eye(r) - np.einsum("krm,mp,kps->krs", L, lin.C, lin.B)
+    spectral = float(np.max(np.abs(np.linalg.eigvals(diag[learned])))) if any_learned else 0.0
+    nw = min(window, N)
+    dense = _window_growth(lin, controller, nw, windows, trials)
+    # The whole trial's 2-norm, exactly (it is at least every window's).
+    if nw == N:  # one window is the whole trial: its dense norm is exact
+        norm2 = dense.norm
+    else:  # an upper estimate within 1e-9 (on the safe side for the verdict)
+        norm2 = max(dense.norm, lifted_norm(lin, controller, lower=dense.norm)) if any_learned else 0.0
+    growth = dense.growth
+    growth[0] = max(growth[0], norm2)  # one trial: the whole trial's norm is known exactly
+    return _Lifted(spectral_radius=spectral, norm_2=norm2, growth=growth, window=nw, window_starts=dense.starts)
+
+
 def _outcome(any_learned: bool, spectral: float, norm2: float) -> ConvergenceOutcome:
     """The outcome of the analysis from the spectral radius and the 2-norm of ``T_u``."""
     if not any_learned:
@@ -566,41 +621,24 @@ def analyze_convergence(
     windows = v.integer("windows", windows, minimum=1)
     band_samples = v.integer("band_samples", band_samples, minimum=0)
     lin = linearize(model, reference, X_d=X_d, u_d=u_d)
-    N, _, r = lin.B.shape
-    L, lam = controller.gains(N, model.m, r)
-    rho = _rho(L, model.C, lin.B)
+    L, lam = controller.gains(lin.B.shape[0], model.m, lin.B.shape[2])
     learned = _learned(L, lam)
-    any_learned = bool(np.any(learned))
-    rho_max = float(np.max(rho[learned])) if any_learned else float("nan")
-    rho_band = rho_max
-    if band is not None:
-        rho_band = _rho_band(model, lin, L, rho, learned, band=band, band_samples=band_samples, seed=seed)
-    # Spectral radius: T_u is block lower triangular with diagonal blocks I - L(k) C B_k.
-    diag = np.eye(r) - np.einsum("krm,mp,kps->krs", L, model.C, lin.B)
-    spectral = float(np.max(np.abs(np.linalg.eigvals(diag[learned])))) if any_learned else 0.0
-    nw = min(window, N)
-    dense = _window_growth(lin, controller, nw, windows, trials)
-    # The whole trial's 2-norm, exactly (it is at least every window's).
-    if nw == N:  # one window is the whole trial: its dense norm is exact
-        norm2 = dense.norm
-    else:  # an upper estimate within 1e-9 (on the safe side for the verdict)
-        norm2 = max(dense.norm, lifted_norm(lin, controller, lower=dense.norm)) if any_learned else 0.0
-    growth = dense.growth
-    growth[0] = max(growth[0], norm2)  # one trial: the whole trial's norm is known exactly
+    eq19 = _condition_19(model, lin, L, learned, band=band, band_samples=band_samples, seed=seed)
+    lifted = _lifted_numbers(lin, controller, L, learned, window=window, windows=windows, trials=trials)
     return ConvergenceReport(
-        rho=rho,
-        rho_max=rho_max,
-        rho_band_max=rho_band,
-        condition_19=bool(rho_band < 1.0),
-        spectral_radius=spectral,
-        norm_2=norm2,
-        growth=growth,
-        transient_growth=float(max(1.0, np.max(growth))),
-        code=_outcome(any_learned, spectral, norm2),
+        rho=eq19.rho,
+        rho_max=eq19.rho_max,
+        rho_band_max=eq19.rho_band_max,
+        condition_19=bool(eq19.rho_band_max < 1.0),
+        spectral_radius=lifted.spectral_radius,
+        norm_2=lifted.norm_2,
+        growth=lifted.growth,
+        transient_growth=float(max(1.0, np.max(lifted.growth))),
+        code=_outcome(bool(np.any(learned)), lifted.spectral_radius, lifted.norm_2),
         unlearned=np.flatnonzero(~learned),
-        horizon=N,
-        window=nw,
-        window_starts=np.array(dense.starts),
+        horizon=lin.B.shape[0],
+        window=lifted.window,
+        window_starts=np.array(lifted.window_starts),
         dt=reference.dt,
     )
 

@@ -197,7 +197,8 @@ def plot_anchor_ranking(ranking: AnchorRanking, stem: Path, *, top: int = 10) ->
     sc = ax.scatter(a2[:, 0], a2[:, 1], c=np.maximum(m, -4.0 * top_m), cmap="RdYlGn", norm=norm, s=60,
                     edgecolors="k", linewidths=0.4)  # fmt: skip
     for rank, j in enumerate(ranking.order[:top]):
-        ax.annotate(str(rank + 1), (float(a2[j, 0]), float(a2[j, 1])), textcoords="offset points", xytext=(5, 5), fontsize=8)
+        xy = (float(a2[j, 0]), float(a2[j, 1]))
+        ax.annotate(str(rank + 1), xy, textcoords="offset points", xytext=(5, 5), fontsize=8)
     ax.plot([0.0], [0.0], "k+", ms=12)
     ax.annotate("hip", (0.0, 0.0), textcoords="offset points", xytext=(5, -10), fontsize=8)
     fig.colorbar(sc, ax=ax, label="worst tension margin [N] (< 0: infeasible; clipped)")
