@@ -220,6 +220,14 @@ def _wanted_t(basis: _Basis, f: np.ndarray, span: _Interval) -> np.ndarray:
                         (f - f_p) / np.where(flat, 1.0, slope))  # fmt: skip
 
 
+def _traction_range(basis: _Basis, span: _Interval, torque_ok: np.ndarray) -> np.ndarray:
+    """``F = f_p + slope t`` at both ends of the interval of ``t``, ``S + (2,)`` (NaN where it is empty)."""
+    with np.errstate(invalid="ignore"):
+        f_lo = np.where(torque_ok, basis.f_p + basis.slope * span.lo, np.nan)
+        f_hi = np.where(torque_ok, basis.f_p + basis.slope * span.hi, np.nan)
+    return np.stack([f_lo, f_hi], axis=-1)
+
+
 def _nearest_torque(robot: CableGeometry, jac: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Tensions of the nearest torque the limits allow, and the binding code, at every demand.
 
@@ -297,9 +305,6 @@ def tension_distribution(
     basis = _basis(robot, u, g)
     span = _interval(robot, basis)
     torque_ok = span.lo <= span.hi + 1e-12
-    with np.errstate(invalid="ignore"):
-        f_lo = np.where(torque_ok, basis.f_p + basis.slope * span.lo, np.nan)
-        f_hi = np.where(torque_ok, basis.f_p + basis.slope * span.hi, np.nan)
     t_want = _wanted_t(basis, f, span)
     t = np.clip(t_want, span.lo, span.hi)
     feasible = torque_ok & (t_want >= span.lo - 1e-9) & (t_want <= span.hi + 1e-9)
@@ -319,7 +324,7 @@ def tension_distribution(
         traction=np.sum(tau * basis.coef, axis=-1),
         feasible=feasible,
         torque_feasible=torque_ok,
-        traction_range=np.stack([f_lo, f_hi], axis=-1),
+        traction_range=_traction_range(basis, span, torque_ok),
         binding=binding,
         margin=np.min(np.minimum(tau - robot.tension_min, robot.tension_max - tau), axis=-1),
     )
