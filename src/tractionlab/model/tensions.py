@@ -79,6 +79,7 @@ class TensionPriority(StrEnum):
 
 
 def _priority(value: Any) -> TensionPriority:
+    """``value`` as a :class:`TensionPriority`, or a :class:`ValidationError` naming ``priority``."""
     try:
         return TensionPriority(value)
     except (ValueError, TypeError):
@@ -178,8 +179,8 @@ def _basis(robot: CableGeometry, u: np.ndarray, g: np.ndarray) -> _Basis:
     n = np.stack([jac[..., 1], -jac[..., 0]], axis=-1) / np.sqrt(j2)[..., None]
     slope = np.sum(coef * n, axis=-1)
     flip = np.where(slope < 0.0, -1.0, 1.0)  # orient n so that a larger t pulls harder
-    return _Basis(jac=jac, coef=coef, tau_p=tau_p, n=n * flip[..., None], slope=slope * flip,
-                  f_p=np.sum(coef * tau_p, axis=-1))  # fmt: skip
+    f_p = np.sum(coef * tau_p, axis=-1)
+    return _Basis(jac=jac, coef=coef, tau_p=tau_p, n=n * flip[..., None], slope=slope * flip, f_p=f_p)
 
 
 def _interval(robot: CableGeometry, basis: _Basis) -> _Interval:
@@ -286,8 +287,9 @@ def tension_distribution(
     priority : TensionPriority or {"motion", "refuse"}
         Where a demand cannot be met: ``"motion"`` keeps the torque exact and caps the
         traction at the nearest end of its feasible range; if even the torque is out of
-        reach, one cable goes to its maximum and the other to its minimum (the largest
-        torque of the demanded sign). ``"refuse"`` raises :class:`InfeasibleError`.
+        reach, each cable goes to one of its limits, giving the nearest torque the limits
+        allow (for cables on opposite sides of the hip, the largest torque of the demanded
+        sign). ``"refuse"`` raises :class:`InfeasibleError`.
         Either way the result says what was met and which limit binds.
 
     Returns
