@@ -566,6 +566,26 @@ def _outcome(any_learned: bool, spectral: float, norm2: float) -> ConvergenceOut
     return ConvergenceOutcome.TRANSIENT
 
 
+def _report(eq19: _Eq19, lifted: _Lifted, learned: np.ndarray, dt: float) -> ConvergenceReport:
+    """The report of eq. (19)'s and the lifted map's numbers, with the outcome they give."""
+    return ConvergenceReport(
+        rho=eq19.rho,
+        rho_max=eq19.rho_max,
+        rho_band_max=eq19.rho_band_max,
+        condition_19=bool(eq19.rho_band_max < 1.0),
+        spectral_radius=lifted.spectral_radius,
+        norm_2=lifted.norm_2,
+        growth=lifted.growth,
+        transient_growth=float(max(1.0, np.max(lifted.growth))),
+        code=_outcome(bool(np.any(learned)), lifted.spectral_radius, lifted.norm_2),
+        unlearned=np.flatnonzero(~learned),
+        horizon=learned.size,
+        window=lifted.window,
+        window_starts=np.array(lifted.window_starts),
+        dt=dt,
+    )
+
+
 def analyze_convergence(
     model: DiscreteSystem,
     controller: CILC,
@@ -625,22 +645,7 @@ def analyze_convergence(
     learned = _learned(L, lam)
     eq19 = _condition_19(model, lin, L, learned, band=band, band_samples=band_samples, seed=seed)
     lifted = _lifted_numbers(lin, controller, L, learned, window=window, windows=windows, trials=trials)
-    return ConvergenceReport(
-        rho=eq19.rho,
-        rho_max=eq19.rho_max,
-        rho_band_max=eq19.rho_band_max,
-        condition_19=bool(eq19.rho_band_max < 1.0),
-        spectral_radius=lifted.spectral_radius,
-        norm_2=lifted.norm_2,
-        growth=lifted.growth,
-        transient_growth=float(max(1.0, np.max(lifted.growth))),
-        code=_outcome(bool(np.any(learned)), lifted.spectral_radius, lifted.norm_2),
-        unlearned=np.flatnonzero(~learned),
-        horizon=lin.B.shape[0],
-        window=lifted.window,
-        window_starts=np.array(lifted.window_starts),
-        dt=reference.dt,
-    )
+    return _report(eq19, lifted, learned, reference.dt)
 
 
 # ---------------------------------------------------------------------------------------------
