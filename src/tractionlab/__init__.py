@@ -14,9 +14,11 @@ from tractionlab.clinic.session import (
     run_session,
 )
 from tractionlab.control.convergence import (
+    ConvergenceOutcome,
     ConvergenceReport,
     LiftedMaps,
     analyze_convergence,
+    convergence_verdict,
     lifted_maps,
 )
 from tractionlab.control.force import ForceController
@@ -52,6 +54,7 @@ from tractionlab.control.traction import (
     HarmonicTraction,
     IntermittentTraction,
     StepTraction,
+    TractionPhase,
     TractionProfile,
     traction_profile_from_dict,
 )
@@ -69,17 +72,11 @@ from tractionlab.control.workspace import (
 from tractionlab.core.units import deg, to_deg
 from tractionlab.core.validation import InfeasibleError, KinematicsError, ValidationError
 from tractionlab.core.version import __version__
-from tractionlab.model.dynamics import Disturbance, LegPlant, PlantTrajectory, leg_axial_load
+from tractionlab.model.dynamics import Disturbance, Integrator, LegPlant, PlantTrajectory, leg_axial_load
 from tractionlab.model.hardware import Actuators, LoadCell
-from tractionlab.model.patient import Patient
-from tractionlab.model.robot import (
-    AnthropometryWarning,
-    ForwardKinematics,
-    Leg,
-    Robot,
-    SingularityReport,
-    TensionDistribution,
-)
+from tractionlab.model.kinematics import ForwardKinematics
+from tractionlab.model.patient import Patient, Sex
+from tractionlab.model.robot import AnthropometryWarning, Leg, Robot, SingularityReport
 from tractionlab.model.spine import SpineModel
 from tractionlab.model.systems import (
     DiscreteSystem,
@@ -91,6 +88,7 @@ from tractionlab.model.systems import (
     robot_system,
     sine_reference,
 )
+from tractionlab.model.tensions import Binding, TensionDistribution, TensionPriority, tension_distribution
 from tractionlab.paper.studies import simulate_scenario_traction
 from tractionlab.sim.fast import (
     BatchResult,
@@ -117,11 +115,13 @@ __all__ = [
     "AnchorRanking",
     "AnthropometryWarning",
     "BatchResult",
+    "Binding",
     "CheckReport",
     "Command",
     "ConstantTraction",
     "ControlStep",
     "Controller",
+    "ConvergenceOutcome",
     "ConvergenceReport",
     "DiscreteSystem",
     "Disturbance",
@@ -136,6 +136,7 @@ __all__ = [
     "GeneralFeedback",
     "HarmonicTraction",
     "InfeasibleError",
+    "Integrator",
     "IntermittentTraction",
     "KinematicsError",
     "LearningGuard",
@@ -162,6 +163,7 @@ __all__ = [
     "SafetyEvent",
     "SafetyLimits",
     "SessionRecord",
+    "Sex",
     "SingularityReport",
     "SpineModel",
     "StepTraction",
@@ -169,6 +171,8 @@ __all__ = [
     "SupervisorOutput",
     "SupervisorState",
     "TensionDistribution",
+    "TensionPriority",
+    "TractionPhase",
     "TractionProfile",
     "TractionRun",
     "TrialDraws",
@@ -182,6 +186,7 @@ __all__ = [
     "analyze_convergence",
     "check_prescription",
     "check_traction_profile",
+    "convergence_verdict",
     "deg",
     "demand_margin",
     "fast_stepper",
@@ -200,6 +205,7 @@ __all__ = [
     "simulate_traction",
     "sine_reference",
     "symmetric_anchor_grid",
+    "tension_distribution",
     "to_deg",
     "traction_profile_from_dict",
     "trial_draws",
