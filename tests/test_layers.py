@@ -24,6 +24,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("control",),
     ("sim",),
     ("clinic",),
+    ("device",),
     ("viz",),
     ("paper", "sweep"),
     ("app",),
