@@ -71,7 +71,7 @@ def test_example_file_parses_with_its_values():
 
 def test_defaults_are_the_papers_gains():
     p = parse_prescription(valid())
-    assert (p.gains.L, p.gains.lam, p.gains.L2, p.gains.L3, p.gains.decay) == (
+    assert (p.gains.L, p.gains.lam, p.gains.L2, p.gains.L3, p.gains.rate) == (
         (100.0, 70.0),
         0.4,
         (300.0, 120.0),
@@ -79,6 +79,27 @@ def test_defaults_are_the_papers_gains():
         0.5,
     )
     assert p.session.dt == 0.005
+
+
+def test_one_gain_class_and_one_name_for_the_ramp_rate():
+    from dataclasses import replace
+
+    from tractionlab.control.ilc import CILCGains
+    from tractionlab.paper.scenario import Scenario
+
+    p = parse_prescription(valid())
+    assert type(p.gains) is CILCGains and type(Scenario.paper().cilc) is CILCGains
+    d = valid()
+    d["gains"] = {"decay": 2.0}  # a file saved before the rename keeps its meaning
+    assert parse_prescription(d).gains.rate == 2.0
+    d["gains"] = {"decay": 2.0, "rate": 0.5}
+    with pytest.raises(ValidationError) as info:
+        parse_prescription(d)
+    assert info.value.field == "gains.decay" and "old name of rate" in str(info.value)
+    # The clinic's ranges hold for a prescription built through the API too.
+    with pytest.raises(ValidationError) as info:
+        replace(p, gains=CILCGains(lam=20.0))
+    assert info.value.field == "gains.lam"
 
 
 def test_force_in_newtons_equals_percent_of_body_weight():
@@ -140,6 +161,8 @@ BAD_FIELDS = [
     ("session.dt_s", 1.0, "session.dt_s"),
     ("gains.L", [100.0], "gains.L"),
     ("gains.lam", -1.0, "gains.lam"),
+    ("gains.rate", 0.0, "gains.rate"),
+    ("gains.decay", -1.0, "gains.decay"),
     ("safety.stop_ramp_s", -1.0, "safety.stop_ramp_s"),
     ("safety.tension_max_n", 5000.0, "safety.tension_max_n"),
     # Thresholds may only be tightened from the device's defaults (stale 20 ms, jump 2 deg, 5 mm).
@@ -306,6 +329,7 @@ KEYS = [(t, k) for t, table in VALID.items() for k in table] + [
     ("traction", "steps"),
     ("traction", "rate_n_s"),
     ("gains", "L"),
+    ("gains", "rate"),
     ("gains", "decay"),
     ("safety", "jump_deg"),
     ("safety", "tension_min_n"),

@@ -8,6 +8,7 @@ import tomllib
 import pytest
 
 from tractionlab import ValidationError
+from tractionlab.control.ilc import CILC
 from tractionlab.paper.scenario import Scenario, default_scenario_text
 
 
@@ -17,7 +18,7 @@ def test_paper_scenario_values():
     assert s.dt == 0.005 and s.duration == 30.0 and s.trials == 10
     assert s.alpha == pytest.approx(math.radians(30.0))
     assert s.amplitude == pytest.approx(math.radians(15.0))
-    assert s.cilc.L == (100.0, 70.0) and s.cilc.lam == 0.4 and s.cilc.rise == 0.5
+    assert s.cilc.L == (100.0, 70.0) and s.cilc.lam == 0.4 and s.cilc.rate == 0.5
     assert s.cilc.L2 == (300.0, 120.0) and s.cilc.L3 == (60.0, 24.0)
     assert s.learning_gains == ((50.0, 25.0), (100.0, 70.0), (200.0, 140.0))
     assert s.robot.inertia == pytest.approx(3.78)
@@ -36,11 +37,29 @@ def test_round_trip(tmp_path):
     assert Scenario.load(s.save(tmp_path / "s.toml")) == s
 
 
-def test_ramp():
-    s = Scenario.paper()
-    ramp = s.cilc.ramp(4, s.dt)
-    assert ramp[0] == 0.0
-    assert ramp[3] == pytest.approx(1 - math.exp(-0.5 * 3 * 0.005))
+def test_the_gains_ramp_at_the_files_rate(tmp_path):
+    text = _edit(default_scenario_text(), "rate = 0.5 ", "rate = 2.0 ")
+    path = tmp_path / "fast_ramp.toml"
+    path.write_text(text)
+    s = Scenario.load(path)
+    L, lam = CILC.from_gains(s.cilc, s.dt).gains(4, 2, 1)
+    assert L[0, 0, 0] == 0.0 and lam[0, 0, 0] == 0.0
+    assert L[3, 0, 0] == pytest.approx(100.0 * (1 - math.exp(-2.0 * 3 * 0.005)))
+    assert lam[3, 0, 0] == pytest.approx(0.4 * (1 - math.exp(-2.0 * 3 * 0.005)))
+
+
+def test_the_old_name_of_the_ramp_rate_is_read_with_its_meaning(tmp_path):
+    path = tmp_path / "old.toml"
+    path.write_text(_edit(default_scenario_text(), "rate = 0.5 ", "rise = 2.0 "))
+    assert Scenario.load(path).cilc.rate == 2.0
+    both = _edit(default_scenario_text(), "rate = 0.5 ", "rate = 0.5\nrise = 2.0 ")
+    path.write_text(both)
+    with pytest.raises(ValidationError) as info:
+        Scenario.load(path)
+    assert info.value.field == "cilc.rise" and "old name of rate" in str(info.value)
+    # A saved scenario writes the new name only.
+    saved = Scenario.paper().save(tmp_path / "saved.toml").read_text()
+    assert "rate = 0.5" in saved and "rise" not in saved
 
 
 def _edit(text: str, old: str, new: str) -> str:

@@ -14,7 +14,7 @@ from tractionlab import ValidationError
 from tractionlab.app.cli import main
 from tractionlab.paper.claims import check_claims
 from tractionlab.paper.scenario import Scenario, default_scenario_text
-from tractionlab.paper.studies import gain_name, reproduce, setup, simulate, variants
+from tractionlab.paper.studies import Backend, gain_name, reproduce, run_variants, setup, simulate, variants
 
 FIGURES = ("fig6", "fig7", "fig8", "fig9", "fig10")
 VARIANTS = {
@@ -79,6 +79,23 @@ def test_json_numbers_are_the_runs(reproduction):
     assert same["structures"]["cilc"] == same["convergence"]["cilc"] == same["pid"]["cilc"]
     assert same["learning_gains"]["L=[100,70]"] == same["convergence"]["cilc"]
     assert same["learning_gains"]["L=[200,140]"] != same["convergence"]["cilc"]
+
+
+def test_a_variant_run_names_its_mses_as_trial_results_do(reproduction):
+    """``mse`` is the measured error's everywhere, ``tracking_mse`` the true state's (results.json's mse_x1)."""
+    result, _ = reproduction
+    run = result.runs["cilc"]
+    data = result.results["studies"]["convergence"]["cilc"]
+    assert run.tracking_mse[:, 0].tolist() == data["mse_x1"] and run.tracking_mse[:, 1].tolist() == data["mse_x2"]
+    assert run.mse[:, 0].tolist() == data["mse_measured_x1"] and run.mse[:, 1].tolist() == data["mse_measured_x2"]
+    assert run.mse[:, 0].tolist() != run.tracking_mse[:, 0].tolist()
+    assert result.backend == Backend.REFERENCE == "reference" and result.results["backend"] == "reference"
+
+
+def test_the_backend_is_one_of_the_enums_values(short):
+    with pytest.raises(ValidationError) as info:
+        run_variants(setup(short), variants(short), backend="gpu")
+    assert info.value.field == "backend" and '"auto", "fast", "reference"' in str(info.value)
 
 
 def test_report_shows_claims_figures_and_tables(reproduction):

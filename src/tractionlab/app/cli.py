@@ -11,8 +11,13 @@ import argparse
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from tractionlab.core.validation import InfeasibleError, KinematicsError, ValidationError
+from tractionlab.core.version import __version__
+
+if TYPE_CHECKING:
+    from tractionlab.paper.scenario import Scenario
 
 __all__ = ["main"]
 
@@ -24,11 +29,11 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
-def _scenario(args: argparse.Namespace):  # -> Scenario
+def _scenario(args: argparse.Namespace) -> Scenario:
     from tractionlab.paper.scenario import Scenario
 
     scenario = Scenario.paper() if args.scenario is None else Scenario.load(args.scenario)
-    changes = {}
+    changes: dict[str, Any] = {}
     if getattr(args, "seed", None) is not None:
         changes["seed"] = args.seed
     if getattr(args, "trials", None) is not None:
@@ -36,7 +41,7 @@ def _scenario(args: argparse.Namespace):  # -> Scenario
     return scenario.replace(**changes) if changes else scenario
 
 
-def _print_warnings(notes) -> None:
+def _print_warnings(notes: Sequence[str]) -> None:
     for note in notes:
         print(f"warning: {note}", file=sys.stderr)
 
@@ -147,13 +152,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 1 if record.stopped else 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of every command (also used to document them)."""
-    parser = argparse.ArgumentParser(
-        prog="tractionlab",
-        description="Model, iterative learning control and safety of a cable-driven rehabilitation traction robot.",
-    )
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+def _scenario_options(cmd: argparse.ArgumentParser, *, positional: bool) -> None:
+    if positional:
+        cmd.add_argument("scenario", help="scenario TOML file (tractionlab scenario writes the paper's)")
+    else:
+        cmd.add_argument("--scenario", default=None, metavar="FILE", help="scenario TOML file (default: the paper's)")
+    cmd.add_argument("--seed", type=int, default=None, help="seed of every random draw (default: the scenario's)")
+    cmd.add_argument("--trials", type=int, default=None, help="trials per run (default: the scenario's)")
+
+
+def _add_demo(sub: Any) -> None:
     demo = sub.add_parser(
         "demo",
         help="print a table of the paper's robot over the range of motion and plot it",
@@ -163,15 +171,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", default="results", help="output folder (default: results)")
     demo.set_defaults(run=_cmd_demo)
 
-    def scenario_options(cmd: argparse.ArgumentParser, positional: bool) -> None:
-        if positional:
-            cmd.add_argument("scenario", help="scenario TOML file (tractionlab scenario writes the paper's)")
-        else:
-            cmd.add_argument(
-                "--scenario", default=None, metavar="FILE", help="scenario TOML file (default: the paper's)"
-            )
-        cmd.add_argument("--seed", type=int, default=None, help="seed of every random draw (default: the scenario's)")
-        cmd.add_argument("--trials", type=int, default=None, help="trials per run (default: the scenario's)")
+
+def _add_reproduce(sub: Any) -> None:
+    from tractionlab.paper.studies import Backend
 
     repro = sub.add_parser(
         "reproduce",
@@ -180,15 +182,18 @@ def build_parser() -> argparse.ArgumentParser:
         "(Figure 10) on one scenario, the convergence analysis, and each claim of the paper checked against "
         "the data (PASS/FAIL). Writes fig6..fig10 (PNG and SVG), results.json and report.md into --out.",
     )
-    scenario_options(repro, positional=False)
+    _scenario_options(repro, positional=False)
     repro.add_argument("--out", default="results", help="output folder (default: results)")
     repro.add_argument(
         "--backend",
-        choices=("auto", "fast", "reference"),
-        default="auto",
+        choices=[b.value for b in Backend],
+        default=Backend.AUTO.value,
         help="simulation core: compiled (fast), plain numpy (reference), or fast where it applies (auto)",
     )
     repro.set_defaults(run=_cmd_reproduce)
+
+
+def _add_simulate(sub: Any) -> None:
     simu = sub.add_parser(
         "simulate",
         help="run one controller of the studies on a scenario: its plots and data",
@@ -196,7 +201,7 @@ def build_parser() -> argparse.ArgumentParser:
         "simulation.json. With a [traction] table the traction-force loop runs with the motion loop and the "
         "tensions, traction against its profile and margins are reported and plotted.",
     )
-    scenario_options(simu, positional=True)
+    _scenario_options(simu, positional=True)
     simu.add_argument(
         "--controller",
         default="cilc",
@@ -205,6 +210,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     simu.add_argument("--out", default="results/simulation", help="output folder (default: results/simulation)")
     simu.set_defaults(run=_cmd_simulate)
+
+
+def _add_analyze(sub: Any) -> None:
     ana = sub.add_parser(
         "analyze",
         help="the convergence analysis alone: eq. (19) and the lifted trial-to-trial map, with a verdict",
@@ -212,9 +220,12 @@ def build_parser() -> argparse.ArgumentParser:
         "map of the linearised model: spectral radius, 2-norm, transient growth; a plain-language verdict. "
         "Exit 0: converges; 1: does not converge or does not learn; 2: invalid input.",
     )
-    scenario_options(ana, positional=True)
+    _scenario_options(ana, positional=True)
     ana.add_argument("--controller", default="cilc", help="which controller of the studies (default: cilc)")
     ana.set_defaults(run=_cmd_analyze)
+
+
+def _add_scenario(sub: Any) -> None:
     scen = sub.add_parser(
         "scenario",
         help="write the paper's scenario file (with its comments) to edit and rerun",
@@ -223,6 +234,9 @@ def build_parser() -> argparse.ArgumentParser:
     scen.add_argument("--out", default=None, metavar="FILE", help="file to write (default: print)")
     scen.add_argument("--force", action="store_true", help="overwrite an existing file")
     scen.set_defaults(run=_cmd_scenario)
+
+
+def _add_check(sub: Any) -> None:
     check = sub.add_parser(
         "check",
         help="validate a prescription and report the feasibility of its whole plan",
@@ -233,6 +247,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     check.add_argument("prescription", help="prescription TOML file (see examples/prescription.toml)")
     check.set_defaults(run=_cmd_check)
+
+
+def _add_run(sub: Any) -> None:
     run = sub.add_parser(
         "run",
         help="check a prescription, simulate its session under the safety supervisor, write the record",
@@ -244,6 +261,22 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", default="results/session", help="record folder (default: results/session)")
     run.add_argument("--trials", type=int, default=None, help="run only this many trials (default: all)")
     run.set_defaults(run=_cmd_run)
+
+
+#: The commands, in the order of ``tractionlab --help``.
+_COMMANDS = (_add_demo, _add_reproduce, _add_simulate, _add_analyze, _add_scenario, _add_check, _add_run)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of every command (also used to document them)."""
+    parser = argparse.ArgumentParser(
+        prog="tractionlab",
+        description="Model, iterative learning control and safety of a cable-driven rehabilitation traction robot.",
+    )
+    parser.add_argument("--version", action="version", version=f"tractionlab {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for add in _COMMANDS:
+        add(sub)
     return parser
 
 

@@ -17,31 +17,38 @@ Tables (``examples/prescription.toml`` shows all of them)::
                   "harmonic" | "steps" and its fields, forces in N or <field>_percent_bw),
                   plus max_n or max_percent_bw and rate_n_s
     [session]     trials, trial_duration_s, dt_s
-    [gains]       L, lam, L2, L3, decay                  (CILC eq. 17 and 50; paper defaults)
+    [gains]       L, lam, L2, L3, rate                   (CILC eq. 17 and 50, tractionlab.CILCGains;
+                                                          paper defaults; "decay", the old name of rate, is read)
     [safety]      stop_ramp_s, stale_s, jump_deg, length_tolerance_mm, tension_min_n, tension_max_n
     [simulation]  seed, gamma_noise_deg, initial_error_deg, [simulation.disturbance]
     [device]      anchor_1, anchor_2                     (default: the anchors of NOTES.md)
 
 The device's outer bounds (paper section II.A) are side bending at most 15 deg and extension
-at most 50 deg; a patient's limits must lie inside them.
+at most 50 deg; a patient's limits must lie inside them. Files are read by the strict reader of
+:mod:`tractionlab.core.toml` (the one of scenario files too).
 """
 
 from __future__ import annotations
 
 import csv
+import enum
+import io
 import math
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
+from tractionlab.control.ilc import CILCGains
 from tractionlab.control.safety import SafetyLimits, Supervisor
 from tractionlab.control.traction import TRACTION_MODES, TractionProfile, traction_profile_from_dict
+from tractionlab.core import toml
 from tractionlab.core import validation as v
-from tractionlab.core.files import read_toml
+from tractionlab.core.files import read_input, read_toml
+from tractionlab.core.toml import Table
 from tractionlab.core.units import deg, to_deg
 from tractionlab.core.validation import ValidationError
 from tractionlab.model.device import (
@@ -59,9 +66,9 @@ from tractionlab.model.robot import PAPER_ANCHOR_1, PAPER_ANCHOR_2, STANDARD_GRA
 
 __all__ = [
     "SAFETY_DEFAULTS",
-    "CilcGains",
     "CsvTrajectory",
     "MinimumJerk",
+    "MotionType",
     "PatientLimits",
     "Pendulum",
     "Prescription",
@@ -79,111 +86,51 @@ SAFETY_DEFAULTS = {"stale": 0.02, "jump": deg(2.0), "length_tolerance": 0.005}
 #: Largest number of samples in one trial (memory and time bound of a simulated session).
 MAX_STEPS_PER_TRIAL = 200_000
 
-_REQUIRED = object()
+#: Keys of prescription files that were renamed (old -> new), per table; the old ones are still read.
+RENAMED_KEYS: dict[str, dict[str, str]] = {"gains": {"decay": "rate"}}
 
 
-# ---------------------------------------------------------------------------- strict reading
-class _Table:
-    """One TOML table read key by key; :meth:`done` refuses the keys nobody asked for."""
+class MotionType(enum.StrEnum):
+    """The kinds of ``[motion]``: a faded-in sine, minimum-jerk waypoints, or a CSV trajectory."""
 
-    def __init__(self, data: Any, where: str) -> None:
-        if not isinstance(data, dict):
-            raise ValidationError(where, data, "a TOML table")
-        self.data = data
-        self.where = where
-        self.known: list[str] = []
-
-    def name(self, key: str) -> str:
-        return f"{self.where}.{key}" if self.where else key
-
-    def has(self, key: str) -> bool:
-        self.known.append(key)
-        return key in self.data
-
-    def get(self, key: str, check: Callable[[str, Any], Any], default: Any = _REQUIRED) -> Any:
-        self.known.append(key)
-        if key not in self.data:
-            if default is _REQUIRED:
-                raise ValidationError(self.name(key), None, "a value (the key is required)")
-            return default
-        return check(self.name(key), self.data[key])
-
-    def table(self, key: str, required: bool = False) -> _Table | None:
-        self.known.append(key)
-        if key not in self.data:
-            if required:
-                raise ValidationError(self.name(key), None, "a table (it is required)")
-            return None
-        return _Table(self.data[key], self.name(key))
-
-    def done(self) -> None:
-        unknown = [k for k in self.data if k not in self.known]
-        if unknown:
-            key = sorted(unknown)[0]
-            raise ValidationError(self.name(key), self.data[key], f"one of the keys {sorted(set(self.known))}")
+    PENDULUM = "pendulum"
+    MIN_JERK = "min_jerk"
+    CSV = "csv"
 
 
-def _in_range(low: float, high: float, unit: str, *, low_open: bool = False) -> Callable[[str, Any], float]:
-    def check(name: str, value: Any) -> float:
-        x = v.real(name, value)
-        ok = (low < x if low_open else low <= x) and x <= high
-        if not ok:
-            bracket = "(" if low_open else "["
-            raise ValidationError(name, value, f"a number in {bracket}{low:g}, {high:g}] {unit}".rstrip())
-        return x
+class Sex(enum.StrEnum):
+    """``patient.sex``: selects the de Leva (1996) tables of :class:`tractionlab.Patient`."""
 
-    return check
+    MALE = "male"
+    FEMALE = "female"
 
 
-def _whole(low: int, high: int) -> Callable[[str, Any], int]:
-    def check(name: str, value: Any) -> int:
-        n = v.integer(name, value)
-        if not low <= n <= high:
-            raise ValidationError(name, value, f"a whole number in [{low}, {high}]")
-        return n
-
-    return check
-
-
-def _choice(options: tuple[str, ...]) -> Callable[[str, Any], str]:
-    def check(name: str, value: Any) -> str:
-        if not isinstance(value, str) or value not in options:
-            raise ValidationError(name, value, "one of " + ", ".join(f'"{o}"' for o in options))
-        return value
-
-    return check
-
-
-def _pair(low: float, high: float) -> Callable[[str, Any], tuple[float, float]]:
-    def check(name: str, value: Any) -> tuple[float, float]:
-        x = v.vector(name, value, 2)
-        for i, xi in enumerate(x):
-            if not low <= xi <= high:
-                raise ValidationError(f"{name}[{i}]", xi, f"a number in [{low:g}, {high:g}]")
-        return (x[0], x[1])
-
-    return check
+_SEX: dict[Sex, Literal["male", "female"]] = {Sex.MALE: "male", Sex.FEMALE: "female"}
 
 
 def _scaled(name: str, value: Any, scale: float, low: float, high: float, unit: str, low_open: bool = True) -> float:
     """Check ``value * scale`` (the file's unit) against ``[low, high]`` and return ``value`` (SI)."""
     x = v.real(name, value)
-    _in_range(low, high, unit, low_open=low_open)(name, x * scale)
+    toml.number(low, high, unit, low_open=low_open)(name, x * scale)
     return x
 
 
+_coordinate = toml.vector(3, -10.0, 10.0, "m")
+
+
 def _point(name: str, value: Any) -> tuple[float, float, float]:
-    x = v.vector(name, value, 3)
-    for i, xi in enumerate(x):
-        if abs(xi) > 10.0:
-            raise ValidationError(f"{name}[{i}]", xi, "a coordinate in [-10, 10] m")
+    x = _coordinate(name, value)
     return (x[0], x[1], x[2])
 
 
-def _string(name: str, value: Any) -> str:
-    if not isinstance(value, str) or not value.strip() or len(value) > 4096 or "\x00" in value:
-        raise ValidationError(name, value, "a non-empty file name")
-    return value
+#: The clinic's ranges of the CILC gains (a study may explore others; a prescription may not).
+GAIN_CHECKS: dict[str, Callable[[str, Any], Any]] = {
+    "L": toml.pair(0.0, 1e5),
+    "lam": toml.number(0.0, 10.0),
+    "L2": toml.pair(0.0, 1e5),
+    "L3": toml.pair(0.0, 1e5),
+    "rate": toml.number(0.0, 1e3, "1/s", low_open=True),
+}
 
 
 # ---------------------------------------------------------------------------- parts
@@ -386,25 +333,15 @@ class CsvTrajectory:
 
     @classmethod
     def read(cls, path: str | os.PathLike[str]) -> CsvTrajectory:
-        """Read ``t_s, gamma_deg`` rows; refuses a missing, binary or malformed file."""
+        """Read ``t_s, gamma_deg`` rows; refuses a missing, binary, special or malformed file."""
         p = Path(path)
-        rows: list[tuple[float, float]] = []
         try:
-            with p.open(newline="", encoding="utf-8") as fh:
-                for n, row in enumerate(csv.reader(fh), start=1):
-                    if not row or all(not c.strip() for c in row):
-                        continue
-                    if len(row) != 2:
-                        raise ValidationError("motion.file", str(p), f"2 columns t_s, gamma_deg (row {n}: {row!r:.60})")
-                    try:
-                        rows.append((float(row[0]), float(row[1])))
-                    except ValueError:
-                        if n == 1 and not rows:
-                            continue  # a header line
-                        raise ValidationError("motion.file", str(p), f"numbers in row {n} (got {row!r:.60})") from None
-                    if len(rows) > MAX_STEPS_PER_TRIAL:
-                        raise ValidationError("motion.file", str(p), f"at most {MAX_STEPS_PER_TRIAL} rows")
-        except (OSError, UnicodeDecodeError, csv.Error) as err:
+            text = read_input(p, field="motion.file", what="CSV file").decode("utf-8")
+        except UnicodeDecodeError:
+            raise ValidationError("motion.file", str(p), "a readable UTF-8 CSV file (UnicodeDecodeError)") from None
+        try:
+            rows = _csv_rows(str(p), csv.reader(io.StringIO(text, newline="")))
+        except csv.Error as err:
             raise ValidationError("motion.file", str(p), f"a readable UTF-8 CSV file ({type(err).__name__})") from None
         if not rows:
             raise ValidationError("motion.file", str(p), "a CSV file of at least 4 rows t_s, gamma_deg")
@@ -426,6 +363,25 @@ class CsvTrajectory:
         return SampledTrajectory(
             t=t, gamma=spline(tc), gamma_dot=spline(tc, 1) * inside, gamma_ddot=spline(tc, 2) * inside
         )
+
+
+def _csv_rows(source: str, reader: Any) -> list[tuple[float, float]]:
+    """The ``(t_s, gamma_deg)`` rows of a CSV reader (blank lines skipped, one header line allowed)."""
+    rows: list[tuple[float, float]] = []
+    for n, row in enumerate(reader, start=1):
+        if not row or all(not c.strip() for c in row):
+            continue
+        if len(row) != 2:
+            raise ValidationError("motion.file", source, f"2 columns t_s, gamma_deg (row {n}: {row!r:.60})")
+        try:
+            rows.append((float(row[0]), float(row[1])))
+        except ValueError:
+            if n == 1 and not rows:
+                continue  # a header line
+            raise ValidationError("motion.file", source, f"numbers in row {n} (got {row!r:.60})") from None
+        if len(rows) > MAX_STEPS_PER_TRIAL:
+            raise ValidationError("motion.file", source, f"at most {MAX_STEPS_PER_TRIAL} rows")
+    return rows
 
 
 Motion = Pendulum | MinimumJerk | CsvTrajectory
@@ -466,7 +422,7 @@ class TractionPrescription:
             )
         object.__setattr__(self, "maximum", mx)
         object.__setattr__(
-            self, "rate_max", _in_range(0.0, 1e5, "N/s", low_open=True)("traction.rate_n_s", self.rate_max)
+            self, "rate_max", toml.number(0.0, 1e5, "N/s", low_open=True)("traction.rate_n_s", self.rate_max)
         )
 
     def force_at(self, t: Any) -> np.ndarray:
@@ -493,9 +449,9 @@ class SessionPlan:
     dt: float = 0.005
 
     def __post_init__(self) -> None:
-        _whole(1, 100)("session.trials", self.trials)
-        _in_range(0.0, 3600.0, "s", low_open=True)("session.trial_duration_s", self.trial_duration)
-        _in_range(1e-4, 0.05, "s")("session.dt_s", self.dt)
+        toml.whole(1, 100)("session.trials", self.trials)
+        toml.number(0.0, 3600.0, "s", low_open=True)("session.trial_duration_s", self.trial_duration)
+        toml.number(1e-4, 0.05, "s")("session.dt_s", self.dt)
         n = self.trial_duration / self.dt
         if n < 10 or n > MAX_STEPS_PER_TRIAL:
             raise ValidationError(
@@ -508,27 +464,6 @@ class SessionPlan:
     def n_steps(self) -> int:
         """Samples per trial, ``N = round(trial_duration / dt)``."""
         return round(self.trial_duration / self.dt)
-
-
-@dataclass(frozen=True)
-class CilcGains:
-    """The CILC gains of eq. (17) and the feedback of eq. (50); defaults from the paper.
-
-    ``L(k) = (1 - exp(-decay k dt)) L``, ``lam(k) = (1 - exp(-decay k dt)) lam``;
-    ``Z(k+1) = L3 e(k)``, ``u_b(k) = Z(k) + L2 e(k)``, ``e = (e_gamma, e_gamma_dot)``.
-    """
-
-    L: tuple[float, float] = (100.0, 70.0)
-    lam: float = 0.4
-    L2: tuple[float, float] = (300.0, 120.0)
-    L3: tuple[float, float] = (60.0, 24.0)
-    decay: float = 0.5
-
-    def __post_init__(self) -> None:
-        for name in ("L", "L2", "L3"):
-            object.__setattr__(self, name, _pair(0.0, 1e5)(f"gains.{name}", getattr(self, name)))
-        object.__setattr__(self, "lam", _in_range(0.0, 10.0, "")("gains.lam", self.lam))
-        object.__setattr__(self, "decay", _in_range(0.0, 1e3, "1/s", low_open=True)("gains.decay", self.decay))
 
 
 @dataclass(frozen=True)
@@ -572,13 +507,13 @@ class SafetySettings:
         )  # fmt: skip
         device_max = DEVICE_TENSION_MAX
         if self.tension_max is not None:
-            tmax = _in_range(0.0, device_max, "N", low_open=True)("safety.tension_max_n", self.tension_max)
+            tmax = toml.number(0.0, device_max, "N", low_open=True)("safety.tension_max_n", self.tension_max)
             low = DEVICE_TENSION_MIN if self.tension_min is None else self.tension_min
             if tmax <= low:
                 raise ValidationError("safety.tension_max_n", tmax, f"> tension_min = {low:g} N")
         if self.tension_min is not None:
             high = device_max if self.tension_max is None else self.tension_max
-            tmin = _in_range(0.0, 5000.0, "N", low_open=True)("safety.tension_min_n", self.tension_min)
+            tmin = toml.number(0.0, 5000.0, "N", low_open=True)("safety.tension_min_n", self.tension_min)
             if tmin >= high:
                 raise ValidationError("safety.tension_min_n", tmin, f"< tension_max = {high:g} N")
 
@@ -605,7 +540,7 @@ class SimulationSettings:
     disturbance: Disturbance = field(default_factory=lambda: Disturbance(viscous=0.5, coulomb=0.3))
 
     def __post_init__(self) -> None:
-        _whole(0, 2**63 - 1)("simulation.seed", self.seed)
+        toml.whole(0, toml.INT64_MAX)("simulation.seed", self.seed)
         _scaled("simulation.gamma_noise_deg", self.gamma_noise, to_deg(1.0), 0.0, 2.0, "deg", low_open=False)
         _scaled("simulation.initial_error_deg", self.initial_error, to_deg(1.0), 0.0, 5.0, "deg", low_open=False)
         if not isinstance(self.disturbance, Disturbance):
@@ -632,7 +567,8 @@ class Prescription:
     motion : Pendulum, MinimumJerk or CsvTrajectory
     traction : TractionPrescription
     session : SessionPlan
-    gains : CilcGains
+    gains : CILCGains
+        The CILC's gains, inside the clinic's ranges (:data:`GAIN_CHECKS`).
     safety : SafetySettings
     simulation : SimulationSettings
     source : str
@@ -647,7 +583,7 @@ class Prescription:
     motion: Motion
     traction: TractionPrescription
     session: SessionPlan
-    gains: CilcGains = field(default_factory=CilcGains)
+    gains: CILCGains = field(default_factory=CILCGains)
     safety: SafetySettings = field(default_factory=SafetySettings)
     simulation: SimulationSettings = field(default_factory=SimulationSettings)
     source: str = ""
@@ -666,6 +602,10 @@ class Prescription:
                 to_deg(self.alpha),
                 f"an extension in [0, {to_deg(self.limits.extension):g}] deg (limits.extension_deg)",
             )
+        if not isinstance(self.gains, CILCGains):
+            raise ValidationError("gains", self.gains, "a tractionlab.CILCGains")
+        for name, check in GAIN_CHECKS.items():
+            check(f"gains.{name}", getattr(self.gains, name))
 
     def reference(self) -> SampledTrajectory:
         """The desired trajectory on the control grid ``k dt``, ``k = 0..N``."""
@@ -703,29 +643,34 @@ class Prescription:
 
 
 # ---------------------------------------------------------------------------- parsing
-def _parse_patient(tab: _Table) -> tuple[Leg, float | None, float | None]:
+def _parse_explicit_leg(tab: Table, leg_tab: Table) -> tuple[Leg, float | None, float | None]:
+    mass = leg_tab.get("mass", toml.number(1.0, 200.0, "kg"))
+    length = leg_tab.get("length", toml.number(0.3, 1.5, "m"))
+    rod = Leg.slender_rod(mass, length)
+    inertia = leg_tab.get("inertia", v.positive, rod.inertia)
+    com = leg_tab.get("com_distance", v.positive, rod.com_distance)
+    leg_tab.done()
+    leg = _with_prefix("patient.leg", lambda: Leg(mass=mass, length=length, inertia=inertia, com_distance=com))
+    body_mass = tab.get("body_mass", toml.number(20.0, 300.0, "kg"), None)
+    age = tab.get("age", toml.number(0.0, 120.0, "years"), None)
+    for key in ("height", "sex"):
+        if key in tab.data:
+            raise ValidationError(f"patient.{key}", tab.data[key], "no value: an explicit [patient.leg] is given")
+    return leg, body_mass, age
+
+
+def _parse_patient(tab: Table) -> tuple[Leg, float | None, float | None]:
     leg_tab = tab.table("leg")
     if leg_tab is not None:
-        mass = leg_tab.get("mass", _in_range(1.0, 200.0, "kg"))
-        length = leg_tab.get("length", _in_range(0.3, 1.5, "m"))
-        rod = Leg.slender_rod(mass, length)
-        inertia = leg_tab.get("inertia", v.positive, rod.inertia)
-        com = leg_tab.get("com_distance", v.positive, rod.com_distance)
-        leg_tab.done()
-        leg = _with_prefix("patient.leg", lambda: Leg(mass=mass, length=length, inertia=inertia, com_distance=com))
-        body_mass = tab.get("body_mass", _in_range(20.0, 300.0, "kg"), None)
-        age = tab.get("age", _in_range(0.0, 120.0, "years"), None)
-        for key in ("height", "sex"):
-            if key in tab.data:
-                raise ValidationError(f"patient.{key}", tab.data[key], "no value: an explicit [patient.leg] is given")
+        leg, body_mass, age = _parse_explicit_leg(tab, leg_tab)
         tab.done()
         return leg, body_mass, age
     body_mass = tab.get("body_mass", v.real)
     height = tab.get("height", v.real)
-    sex = tab.get("sex", _choice(("male", "female")))
+    sex = tab.get("sex", toml.choice(Sex))
     age = tab.get("age", v.real, None)
     tab.done()
-    patient = Patient(body_mass=body_mass, height=height, sex=sex, age=age)
+    patient = Patient(body_mass=body_mass, height=height, sex=_SEX[sex], age=age)
     return patient.leg, patient.body_mass, patient.age
 
 
@@ -737,15 +682,27 @@ def _with_prefix(prefix: str, build: Callable[[], Any]) -> Any:
         raise ValidationError(f"{prefix}.{name}", err.value, err.expected) from None
 
 
-def _force(tab: _Table, stem: str, body_weight: float | None, default: float | None = None) -> float | None:
+def _parse_limits(lim: Table) -> PatientLimits:
+    limits = PatientLimits(
+        side_bending=lim.angle("side_bending_deg", v.real),
+        extension=lim.angle("extension_deg", v.real),
+        velocity=lim.angle("velocity_deg_s", v.real, to_deg(DEVICE_VELOCITY) / 2),
+        acceleration=lim.angle("acceleration_deg_s2", v.real, to_deg(DEVICE_ACCELERATION) / 2),
+        tracking_error=lim.angle("tracking_error_deg", v.real, 3.0),
+    )
+    lim.done()
+    return limits
+
+
+def _force(tab: Table, stem: str, body_weight: float | None, default: float | None = None) -> float | None:
     """``stem_n`` or ``stem_percent_bw`` (exactly one), in N."""
     has_n, has_pct = tab.has(f"{stem}_n"), tab.has(f"{stem}_percent_bw")
     if has_n and has_pct:
         raise ValidationError(tab.name(f"{stem}_n"), tab.data[f"{stem}_n"], f"either {stem}_n or {stem}_percent_bw")
     if has_n:
-        return tab.get(f"{stem}_n", _in_range(0.0, 1e4, "N"))
+        return tab.get(f"{stem}_n", toml.number(0.0, 1e4, "N"))
     if has_pct:
-        pct = tab.get(f"{stem}_percent_bw", _in_range(0.0, 100.0, "%"))
+        pct = tab.get(f"{stem}_percent_bw", toml.number(0.0, 100.0, "%"))
         if body_weight is None:
             raise ValidationError(
                 tab.name(f"{stem}_percent_bw"), pct, f"{stem}_n, or a patient.body_mass for a percent of body weight"
@@ -756,35 +713,43 @@ def _force(tab: _Table, stem: str, body_weight: float | None, default: float | N
     return default
 
 
-def _parse_motion(tab: _Table, base_dir: Path) -> tuple[Motion, float]:
-    alpha = deg(tab.get("alpha_deg", _in_range(0.0, 90.0, "deg")))
-    kind = tab.get("type", _choice(("pendulum", "min_jerk", "csv")))
-    if kind == "pendulum":
-        amplitude = deg(tab.get("amplitude_deg", _in_range(0.0, 90.0, "deg", low_open=True)))
-        period = tab.get("period_s", _in_range(0.1, 3600.0, "s"))
-        fade = tab.get("fade_in_s", _in_range(0.0, 3600.0, "s"), period)
-        motion: Motion = Pendulum(amplitude=amplitude, period=period, fade_in=fade)
-    elif kind == "min_jerk":
+def _read_pendulum(tab: Table, base_dir: Path) -> Motion:
+    amplitude = tab.angle("amplitude_deg", toml.number(0.0, 90.0, "deg", low_open=True))
+    period = tab.get("period_s", toml.number(0.1, 3600.0, "s"))
+    fade = tab.get("fade_in_s", toml.number(0.0, 3600.0, "s"), period)
+    return Pendulum(amplitude=amplitude, period=period, fade_in=fade)
 
-        def points(name: str, value: Any) -> list[tuple[float, float]]:
-            if not isinstance(value, list) or not 2 <= len(value) <= 10_000:
-                raise ValidationError(name, value, "a list of 2 to 10000 waypoints [t_s, gamma_deg]")
-            return [_pair(-1e5, 1e5)(f"{name}[{i}]", p) for i, p in enumerate(value)]
 
-        pts = tab.get("waypoints", points)
-        for i, (_, g) in enumerate(pts):
-            if abs(g) > 90.0:
-                raise ValidationError(f"motion.waypoints[{i}][1]", g, "an angle in [-90, 90] deg")
-        motion = MinimumJerk(times=tuple(p[0] for p in pts), angles=tuple(deg(p[1]) for p in pts))
-    else:
-        name = tab.get("file", _string)
-        p = Path(name)
-        motion = CsvTrajectory.read(p if p.is_absolute() else base_dir / p)
+def _read_min_jerk(tab: Table, base_dir: Path) -> Motion:
+    pts = tab.get("waypoints", toml.pairs(-1e5, 1e5, min_len=2, what="[t_s, gamma_deg]"))
+    for i, (_, g) in enumerate(pts):
+        if abs(g) > 90.0:
+            raise ValidationError(f"motion.waypoints[{i}][1]", g, "an angle in [-90, 90] deg")
+    return MinimumJerk(times=tuple(p[0] for p in pts), angles=tuple(deg(p[1]) for p in pts))
+
+
+def _read_csv_motion(tab: Table, base_dir: Path) -> Motion:
+    p = Path(tab.get("file", toml.text(what="a non-empty file name")))
+    return CsvTrajectory.read(p if p.is_absolute() else base_dir / p)
+
+
+#: How each kind of motion is read.
+_MOTION_READERS: dict[MotionType, Callable[[Table, Path], Motion]] = {
+    MotionType.PENDULUM: _read_pendulum,
+    MotionType.MIN_JERK: _read_min_jerk,
+    MotionType.CSV: _read_csv_motion,
+}
+
+
+def _parse_motion(tab: Table, base_dir: Path) -> tuple[Motion, float]:
+    alpha = tab.angle("alpha_deg", toml.number(0.0, 90.0, "deg"))
+    kind = tab.get("type", toml.choice(MotionType))
+    motion = _MOTION_READERS[kind](tab, base_dir)
     tab.done()
     return motion, alpha
 
 
-def _parse_traction(tab: _Table, body_mass: float | None) -> TractionPrescription:
+def _parse_traction(tab: Table, body_mass: float | None) -> TractionPrescription:
     if "body_mass" in tab.data:
         raise ValidationError(
             "traction.body_mass",
@@ -801,8 +766,80 @@ def _parse_traction(tab: _Table, body_mass: float | None) -> TractionPrescriptio
     if not isinstance(mode, str):
         raise ValidationError("traction.mode", mode, f"one of {sorted(TRACTION_MODES)}")
     profile = traction_profile_from_dict(data, body_mass=body_mass, where="traction")
-    assert maximum is not None
+    assert maximum is not None  # _force without a default returns a force or raises
     return TractionPrescription(profile=profile, maximum=maximum, rate_max=rate)
+
+
+def _parse_session(ses: Table) -> SessionPlan:
+    session = SessionPlan(
+        trials=ses.get("trials", v.integer),
+        trial_duration=ses.get("trial_duration_s", v.real),
+        dt=ses.get("dt_s", v.real, 0.005),
+    )
+    ses.done()
+    return session
+
+
+def _parse_gains(gt: Table) -> CILCGains:
+    base = CILCGains()
+    return CILCGains(**{name: gt.get(name, check, getattr(base, name)) for name, check in GAIN_CHECKS.items()})
+
+
+def _parse_safety(st: Table) -> SafetySettings:
+    base = SafetySettings()
+    return SafetySettings(
+        stop_ramp=st.get("stop_ramp_s", v.real, base.stop_ramp),
+        stale=st.get("stale_s", v.real, base.stale),
+        jump=st.angle("jump_deg", v.real, to_deg(base.jump)),
+        length_tolerance=1e-3 * st.get("length_tolerance_mm", v.real, 1e3 * base.length_tolerance),
+        tension_min=st.get("tension_min_n", v.real, None),
+        tension_max=st.get("tension_max_n", v.real, None),
+    )
+
+
+def _parse_simulation(sm: Table) -> SimulationSettings:
+    base = SimulationSettings()
+    dist = base.disturbance
+    dt_tab = sm.table("disturbance")
+    if dt_tab is not None:
+        kw = {k: dt_tab.get(k, toml.number(-1e3, 1e3)) for k in _DISTURBANCE_KEYS if dt_tab.has(k)}
+        dt_tab.done()
+        dist = _with_prefix("simulation.disturbance", lambda: Disturbance(**kw))
+    return SimulationSettings(
+        seed=sm.get("seed", v.integer, base.seed),
+        gamma_noise=sm.angle("gamma_noise_deg", v.nonnegative, to_deg(base.gamma_noise)),
+        initial_error=sm.angle("initial_error_deg", v.nonnegative, to_deg(base.initial_error)),
+        disturbance=dist,
+    )
+
+
+def _parse_device(dev: Table) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    return dev.get("anchor_1", _point, PAPER_ANCHOR_1), dev.get("anchor_2", _point, PAPER_ANCHOR_2)
+
+
+def _optional(top: Table, key: str, parse: Callable[[Table], Any], default: Any) -> Any:
+    """``parse`` of the optional table ``key`` (strictly: its unknown keys refused), or ``default``."""
+    tab = top.table(key, renamed=RENAMED_KEYS.get(key))
+    if tab is None:
+        return default
+    out = parse(tab)
+    tab.done()
+    return out
+
+
+def _device_robot(leg: Leg, anchors: tuple[Any, Any], safety: SafetySettings) -> Robot:
+    """The device with this patient's leg, its brace at the ankle, and the prescription's tension limits."""
+    robot_kw: dict[str, Any] = {"leg": leg, "brace": (0.0, leg.length, 0.0)}
+    if safety.tension_min is not None:
+        robot_kw["tension_min"] = safety.tension_min
+    if safety.tension_max is not None:
+        robot_kw["tension_max"] = safety.tension_max
+    robot = _with_prefix("device", lambda: Robot(anchor_1=anchors[0], anchor_2=anchors[1], **robot_kw))
+    if robot.tension_max > DEVICE_TENSION_MAX * (1 + 1e-12):
+        raise ValidationError(
+            "safety.tension_max_n", robot.tension_max, f"at most the device's {DEVICE_TENSION_MAX:g} N"
+        )
+    return robot
 
 
 def parse_prescription(data: Any, *, base_dir: str | os.PathLike[str] = ".", source: str = "") -> Prescription:
@@ -824,117 +861,32 @@ def parse_prescription(data: Any, *, base_dir: str | os.PathLike[str] = ".", sou
     """
     if not isinstance(data, dict):
         raise ValidationError("prescription", data, "a TOML document of tables")
-    top = _Table(data, "")
-
-    leg, body_mass, age = _parse_patient(top.table("patient", required=True))  # type: ignore[arg-type]
-    lim = top.table("limits", required=True)
-    assert lim is not None
-    limits = PatientLimits(
-        side_bending=deg(lim.get("side_bending_deg", v.real)),
-        extension=deg(lim.get("extension_deg", v.real)),
-        velocity=deg(lim.get("velocity_deg_s", v.real, to_deg(DEVICE_VELOCITY) / 2)),
-        acceleration=deg(lim.get("acceleration_deg_s2", v.real, to_deg(DEVICE_ACCELERATION) / 2)),
-        tracking_error=deg(lim.get("tracking_error_deg", v.real, 3.0)),
-    )
-    lim.done()
-
-    motion, alpha = _parse_motion(top.table("motion", required=True), Path(base_dir))  # type: ignore[arg-type]
-    traction = _parse_traction(top.table("traction", required=True), body_mass)  # type: ignore[arg-type]
-
-    ses = top.table("session", required=True)
-    assert ses is not None
-    session = SessionPlan(
-        trials=ses.get("trials", v.integer),
-        trial_duration=ses.get("trial_duration_s", v.real),
-        dt=ses.get("dt_s", v.real, 0.005),
-    )
-    ses.done()
-
-    gains = CilcGains()
-    gt = top.table("gains")
-    if gt is not None:
-        gains = CilcGains(
-            L=gt.get("L", lambda n, x: x, gains.L),
-            lam=gt.get("lam", lambda n, x: x, gains.lam),
-            L2=gt.get("L2", lambda n, x: x, gains.L2),
-            L3=gt.get("L3", lambda n, x: x, gains.L3),
-            decay=gt.get("decay", lambda n, x: x, gains.decay),
-        )
-        gt.done()
-
-    safety = SafetySettings()
-    st = top.table("safety")
-    if st is not None:
-        safety = SafetySettings(
-            stop_ramp=st.get("stop_ramp_s", v.real, safety.stop_ramp),
-            stale=st.get("stale_s", v.real, safety.stale),
-            jump=deg(st.get("jump_deg", v.real, to_deg(safety.jump))),
-            length_tolerance=1e-3 * st.get("length_tolerance_mm", v.real, 1e3 * safety.length_tolerance),
-            tension_min=st.get("tension_min_n", v.real, None),
-            tension_max=st.get("tension_max_n", v.real, None),
-        )
-        st.done()
-
-    sim = SimulationSettings()
-    sm = top.table("simulation")
-    if sm is not None:
-        dist = sim.disturbance
-        dt_tab = sm.table("disturbance")
-        if dt_tab is not None:
-            kw = {k: dt_tab.get(k, _in_range(-1e3, 1e3, "")) for k in list(dt_tab.data) if k in _DISTURBANCE_KEYS}
-            dt_tab.known.extend(_DISTURBANCE_KEYS)
-            dt_tab.done()
-            dist = _with_prefix("simulation.disturbance", lambda: Disturbance(**kw))
-        sim = SimulationSettings(
-            seed=sm.get("seed", v.integer, sim.seed),
-            gamma_noise=deg(sm.get("gamma_noise_deg", v.nonnegative, to_deg(sim.gamma_noise))),
-            initial_error=deg(sm.get("initial_error_deg", v.nonnegative, to_deg(sim.initial_error))),
-            disturbance=dist,
-        )
-        sm.done()
-
-    robot_kw: dict[str, Any] = {"leg": leg, "brace": (0.0, leg.length, 0.0)}
-    dev = top.table("device")
-    anchors = (PAPER_ANCHOR_1, PAPER_ANCHOR_2)
-    if dev is not None:
-        anchors = (dev.get("anchor_1", _point, PAPER_ANCHOR_1), dev.get("anchor_2", _point, PAPER_ANCHOR_2))
-        dev.done()
-    if safety.tension_min is not None:
-        robot_kw["tension_min"] = safety.tension_min
-    if safety.tension_max is not None:
-        robot_kw["tension_max"] = safety.tension_max
+    toml.check_integers(data)
+    top = Table(data)
+    leg, body_mass, age = _parse_patient(top.required_table("patient"))
+    limits = _parse_limits(top.required_table("limits"))
+    motion, alpha = _parse_motion(top.required_table("motion"), Path(base_dir))
+    traction = _parse_traction(top.required_table("traction"), body_mass)
+    session = _parse_session(top.required_table("session"))
+    gains = _optional(top, "gains", _parse_gains, CILCGains())
+    safety = _optional(top, "safety", _parse_safety, SafetySettings())
+    simulation = _optional(top, "simulation", _parse_simulation, SimulationSettings())
+    anchors = _optional(top, "device", _parse_device, (PAPER_ANCHOR_1, PAPER_ANCHOR_2))
     top.done()
-    robot = _with_prefix("device", lambda: Robot(anchor_1=anchors[0], anchor_2=anchors[1], **robot_kw))
-    if robot.tension_max > DEVICE_TENSION_MAX * (1 + 1e-12):
-        raise ValidationError(
-            "safety.tension_max_n",
-            robot.tension_max,
-            f"at most the device's {DEVICE_TENSION_MAX:g} N",
-        )
     return Prescription(
-        robot=robot,
-        body_mass=body_mass,
-        age=age,
-        limits=limits,
-        alpha=alpha,
-        motion=motion,
-        traction=traction,
-        session=session,
-        gains=gains,
-        safety=safety,
-        simulation=sim,
+        robot=_device_robot(leg, anchors, safety), body_mass=body_mass, age=age, limits=limits, alpha=alpha,
+        motion=motion, traction=traction, session=session, gains=gains, safety=safety, simulation=simulation,
         source=source,
-    )
+    )  # fmt: skip
 
 
 _DISTURBANCE_KEYS = ["viscous", "coulomb", "coulomb_velocity", "bias", "amplitude", "frequency", "phase"]
 
 
 def load_prescription(path: str | os.PathLike[str]) -> Prescription:
-    """Read and validate a prescription TOML file (a relative CSV path is next to it)."""
+    """Read and validate a prescription TOML file (a relative CSV path is next to it).
+
+    The file must be a regular, readable UTF-8 TOML file (:func:`tractionlab.core.files.read_toml`).
+    """
     p = Path(path)
-    try:
-        data = read_toml(p)
-    except OSError as err:  # e.g. permission denied (read_toml handles missing files and folders)
-        raise ValidationError("file", str(p), f"a readable TOML file ({err.strerror or type(err).__name__})") from None
-    return parse_prescription(data, base_dir=p.parent, source=str(p))
+    return parse_prescription(read_toml(p), base_dir=p.parent, source=str(p))

@@ -568,7 +568,7 @@ class SessionRecord:
 
 def _controller(p: Prescription) -> CILC:
     g = p.gains
-    return CILC.paper(p.session.dt, L=g.L, lam=g.lam, L2=g.L2, L3=g.L3, rate=g.decay)
+    return CILC.paper(p.session.dt, L=g.L, lam=g.lam, L2=g.L2, L3=g.L3, rate=g.rate)
 
 
 @dataclass

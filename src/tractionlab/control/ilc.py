@@ -56,6 +56,7 @@ from __future__ import annotations
 
 import math
 import os
+import warnings
 import zipfile
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, replace
@@ -71,6 +72,7 @@ from tractionlab.core.validation import ValidationError
 __all__ = [
     "CILC",
     "PID",
+    "CILCGains",
     "ControlStep",
     "Controller",
     "Feedback",
@@ -245,11 +247,12 @@ class LearningMemory:
     e_prev: np.ndarray
     u_b_prev: np.ndarray
     trial: int = 0
-    best_u_f: np.ndarray | None = None
-    best_score: np.ndarray | None = None
-    last_score: np.ndarray | None = None
-    growth: np.ndarray | None = None
-    stopped: np.ndarray | None = None
+    # None when built means the default (u_f, inf, inf, 0, False): never None afterwards.
+    best_u_f: np.ndarray = None  # type: ignore[assignment]
+    best_score: np.ndarray = None  # type: ignore[assignment]
+    last_score: np.ndarray = None  # type: ignore[assignment]
+    growth: np.ndarray = None  # type: ignore[assignment]
+    stopped: np.ndarray = None  # type: ignore[assignment]
 
     def __post_init__(self) -> None:
         u_f = v.finite_array("memory.u_f", self.u_f)
@@ -737,6 +740,60 @@ def _feedback_or_none(feedback: Any) -> Any:
     return feedback
 
 
+def _gain_pair(name: str, value: Any) -> tuple[float, float]:
+    x = v.vector(name, value, 2)
+    return (x[0], x[1])
+
+
+@dataclass(frozen=True)
+class CILCGains:
+    """The gains of the paper's CILC (section IV, eq. 17 and 50) as plain data; defaults the paper's.
+
+    ``L(k) = (1 - exp(-rate k dt)) L``, ``lam(k) = (1 - exp(-rate k dt)) lam``;
+    ``Z(k+1) = L3 e(k)``, ``u_b(k) = Z(k) + L2 e(k)``, ``e = (e_gamma, e_gamma_dot)``.
+    Scenario files (``[cilc]``) and prescriptions (``[gains]``) hold these;
+    :meth:`CILC.from_gains` builds the controller.
+
+    Parameters
+    ----------
+    L : tuple of 2 floats
+        Learning gain vector ``[l1, l2]``, N m/rad and N m s/rad.
+    lam : float
+        Weight of the last trial's feedback ``u_b`` in the update (dimensionless).
+    L2, L3 : tuple of 2 floats
+        Feedback gains of eq. (50): ``u_b(k) = Z(k) + L2 e(k)``, ``Z(k+1) = L3 e(k)``.
+    rate : float
+        Ramp rate of ``L(k)`` and ``lam(k)`` from zero, 1/s, > 0 (the paper's 0.5).
+    """
+
+    L: tuple[float, float] = (100.0, 70.0)
+    lam: float = 0.4
+    L2: tuple[float, float] = (300.0, 120.0)
+    L3: tuple[float, float] = (60.0, 24.0)
+    rate: float = 0.5
+
+    def __post_init__(self) -> None:
+        for name in ("L", "L2", "L3"):
+            object.__setattr__(self, name, _gain_pair(f"cilc.{name}", getattr(self, name)))
+        object.__setattr__(self, "lam", v.real("cilc.lam", self.lam))
+        object.__setattr__(self, "rate", v.positive("cilc.rate", self.rate))
+
+    @property
+    def rise(self) -> float:
+        """Deprecated name of :attr:`rate` (scenario files called it ``rise``)."""
+        warnings.warn("CILCGains.rise is now CILCGains.rate", DeprecationWarning, stacklevel=2)
+        return self.rate
+
+    @property
+    def decay(self) -> float:
+        """Deprecated name of :attr:`rate` (prescription files called it ``decay``)."""
+        warnings.warn("CILCGains.decay is now CILCGains.rate", DeprecationWarning, stacklevel=2)
+        return self.rate
+
+
+_PAPER_GAINS = CILCGains()
+
+
 @dataclass(frozen=True, eq=False)
 class CILC:
     """Current-iteration iterative learning control, eq. (17) with a feedback of form (18).
@@ -781,11 +838,11 @@ class CILC:
         cls,
         dt: float = 0.005,
         *,
-        L: Any = (100.0, 70.0),
-        lam: float = 0.4,
-        L2: Any = (300.0, 120.0),
-        L3: Any = (60.0, 24.0),
-        rate: float = 0.5,
+        L: Any = _PAPER_GAINS.L,
+        lam: float = _PAPER_GAINS.lam,
+        L2: Any = _PAPER_GAINS.L2,
+        L3: Any = _PAPER_GAINS.L3,
+        rate: float = _PAPER_GAINS.rate,
         scale: float = 1.0,
         guard: LearningGuard | None = None,
     ) -> CILC:
@@ -804,6 +861,13 @@ class CILC:
             feedback=LinearFeedback(L2, L3),
             guard=guard,
         )
+
+    @classmethod
+    def from_gains(cls, gains: CILCGains, dt: float, *, guard: LearningGuard | None = None) -> CILC:
+        """The paper's CILC (:meth:`paper`) with the gains of a scenario or a prescription."""
+        if not isinstance(gains, CILCGains):
+            raise ValidationError("gains", gains, "a tractionlab.CILCGains")
+        return cls.paper(dt, L=gains.L, lam=gains.lam, L2=gains.L2, L3=gains.L3, rate=gains.rate, guard=guard)
 
     @classmethod
     def feedback_only(cls, feedback: Any) -> CILC:
@@ -915,6 +979,59 @@ def _next_memory(
     )
 
 
+def _weights(Q: Any, R: Any, m: int, r: int) -> tuple[np.ndarray, np.ndarray]:
+    """The error weight ``(m, m)`` (PSD; default ``I_m``) and the input-change weight ``(r, r)`` (PD)."""
+    Qa = v.finite_array("Q", np.ones(m) if Q is None else Q)
+    Qw = Qa * np.eye(m) if Qa.ndim == 0 else (np.diag(Qa) if Qa.ndim == 1 else Qa)
+    if Qw.shape != (m, m):
+        raise ValidationError("Q", Q, f"{m} weights (one per output), a scalar or an ({m}, {m}) matrix")
+    Rw = v.finite_array("R", R)
+    Rw = Rw * np.eye(r) if Rw.ndim == 0 else (np.diag(Rw) if Rw.ndim == 1 else Rw)
+    if Rw.shape != (r, r) or np.any(np.linalg.eigvalsh(0.5 * (Rw + Rw.T)) <= 0):
+        raise ValidationError("R", R, f"a positive definite ({r}, {r}) weight (or a scalar > 0)")
+    if np.any(np.linalg.eigvalsh(0.5 * (Qw + Qw.T)) < 0):
+        raise ValidationError("Q", Q, "a positive semi-definite weight")
+    return Qw, Rw
+
+
+def _closed_loop(
+    A: np.ndarray, B: np.ndarray, C: np.ndarray, fl: FeedbackLinearization
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The linearised closed loop ``xi = (dX, Z)``: ``A_cl (N, n, n)``, ``B_cl (N, n, r)``, ``C_cl (m, n)``."""
+    N, p, r = B.shape
+    m, nz = C.shape[0], fl.P.shape[0]
+    n = p + nz
+    A_cl = np.zeros((N, n, n))
+    A_cl[:, :p, :p] = A - np.einsum("kpr,rm,mq->kpq", B, fl.S, C)
+    A_cl[:, :p, p:] = np.einsum("kpr,rz->kpz", B, fl.R)
+    A_cl[:, p:, :p] = -fl.Q @ C
+    A_cl[:, p:, p:] = fl.P
+    B_cl = np.zeros((N, n, r))
+    B_cl[:, :p, :] = B
+    return A_cl, B_cl, np.hstack([C, np.zeros((m, nz))])
+
+
+def _lq_tracking_gains(
+    A_cl: np.ndarray, B_cl: np.ndarray, CtQC: np.ndarray, Rw: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The backward Riccati recursion of the LQ tracking problem: ``K_x``, ``K_g``, ``A_s``."""
+    N, n, r = B_cl.shape
+    K_x = np.empty((N, r, n))
+    K_g = np.empty((N, r, n))
+    A_s = np.empty((N, n, n))
+    P = np.zeros((n, n))
+    for k in range(N - 1, -1, -1):
+        M = CtQC + P
+        Ak, Bk = A_cl[k], B_cl[k]
+        G = np.linalg.inv(Rw + Bk.T @ M @ Bk)
+        K_g[k] = G @ Bk.T
+        K_x[k] = K_g[k] @ M @ Ak
+        A_s[k] = Ak - Bk @ K_x[k]
+        P = Ak.T @ M @ A_s[k]
+        P = 0.5 * (P + P.T)
+    return K_x, K_g, A_s
+
+
 @dataclass(frozen=True, eq=False)
 class NormOptimalILC:
     """Norm-optimal ILC (Amann, Owens & Rogers 1996) on the lifted closed-loop model.
@@ -996,45 +1113,12 @@ class NormOptimalILC:
 
         lin = linearize(model, reference, X_d=X_d, u_d=u_d)
         fb = _feedback_or_none(feedback)
-        N, p, r = lin.B.shape
+        r = lin.B.shape[2]
         m = lin.C.shape[0]
-        fl = fb.linearization(m, r)
-        nz = fl.P.shape[0]
-        Qa = v.finite_array("Q", np.ones(m) if Q is None else Q)
-        Qw = Qa * np.eye(m) if Qa.ndim == 0 else (np.diag(Qa) if Qa.ndim == 1 else Qa)
-        if Qw.shape != (m, m):
-            raise ValidationError("Q", Q, f"{m} weights (one per output), a scalar or an ({m}, {m}) matrix")
-        Rw = v.finite_array("R", R)
-        Rw = Rw * np.eye(r) if Rw.ndim == 0 else (np.diag(Rw) if Rw.ndim == 1 else Rw)
-        if Rw.shape != (r, r) or np.any(np.linalg.eigvalsh(0.5 * (Rw + Rw.T)) <= 0):
-            raise ValidationError("R", R, f"a positive definite ({r}, {r}) weight (or a scalar > 0)")
-        if np.any(np.linalg.eigvalsh(0.5 * (Qw + Qw.T)) < 0):
-            raise ValidationError("Q", Q, "a positive semi-definite weight")
-        n = p + nz
-        C = lin.C
-        A_cl = np.zeros((N, n, n))
-        A_cl[:, :p, :p] = lin.A - np.einsum("kpr,rm,mq->kpq", lin.B, fl.S, C)
-        A_cl[:, :p, p:] = np.einsum("kpr,rz->kpz", lin.B, fl.R)
-        A_cl[:, p:, :p] = -fl.Q @ C
-        A_cl[:, p:, p:] = fl.P
-        B_cl = np.zeros((N, n, r))
-        B_cl[:, :p, :] = lin.B
-        C_cl = np.hstack([C, np.zeros((m, nz))])
+        Qw, Rw = _weights(Q, R, m, r)
+        A_cl, B_cl, C_cl = _closed_loop(lin.A, lin.B, lin.C, fb.linearization(m, r))
         CtQ = C_cl.T @ Qw
-        CtQC = CtQ @ C_cl
-        K_x = np.empty((N, r, n))
-        K_g = np.empty((N, r, n))
-        A_s = np.empty((N, n, n))
-        P = np.zeros((n, n))
-        for k in range(N - 1, -1, -1):
-            M = CtQC + P
-            Ak, Bk = A_cl[k], B_cl[k]
-            G = np.linalg.inv(Rw + Bk.T @ M @ Bk)
-            K_g[k] = G @ Bk.T
-            K_x[k] = K_g[k] @ M @ Ak
-            A_s[k] = Ak - Bk @ K_x[k]
-            P = Ak.T @ M @ A_s[k]
-            P = 0.5 * (P + P.T)
+        K_x, K_g, A_s = _lq_tracking_gains(A_cl, B_cl, CtQ @ C_cl, Rw)
         out = cls(feedback=fb, A_cl=A_cl, B_cl=B_cl, C_cl=C_cl, K_x=K_x, K_g=K_g, A_s=A_s, CtQ=CtQ, guard=guard)
         for name in ("A_cl", "B_cl", "C_cl", "K_x", "K_g", "A_s", "CtQ"):
             getattr(out, name).flags.writeable = False

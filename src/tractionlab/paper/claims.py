@@ -181,7 +181,7 @@ def _rho_below_one(results: Mapping[str, Any]) -> Claim:
         "rho_below_one",
         "The paper's learning gain meets the convergence condition (19): ||I - L C B|| < 1 (eq. 49).",
         "rho_max, the largest rho(k) = ||I - L(k) C B|| over the samples where the gains are not zero (a "
-        "ramped gain (1 - exp(-rise k dt)) L makes L(0) = 0: u(0) never learns) and over a band of states "
+        "ramped gain (1 - exp(-rate k dt)) L makes L(0) = 0: u(0) never learns) and over a band of states "
         "around the reference, below 1.",
         rho < 1.0,
         f"rho_max = {rho:.4f}",

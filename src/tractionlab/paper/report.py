@@ -47,25 +47,7 @@ def _mse_table(study: Mapping[str, Any], output: str) -> list[str]:
     return rows
 
 
-def render_report(
-    results: Mapping[str, Any],
-    claims: Sequence[Claim],
-    figures: Mapping[str, str],
-    *,
-    choices: Sequence[str],
-    warnings: Sequence[str] = (),
-) -> str:
-    """The Markdown report of a reproduction.
-
-    Parameters
-    ----------
-    results : the ``results.json`` dictionary.
-    claims : the checked claims.
-    figures : figure key -> relative path of its PNG (``"fig6"`` ... ``"fig10"``).
-    choices : the scenario's choices where the paper is silent, one line each.
-    warnings : warnings raised on the way (an implausible leg model, ...).
-    """
-    ca = results["convergence_analysis"]
+def _header(results: Mapping[str, Any], claims: Sequence[Claim], beyond_device: Sequence[str]) -> list[str]:
     sim = results["scenario"]["simulation"]
     lines = [
         "# tractionlab: reproduction of the paper's simulation studies",
@@ -74,6 +56,15 @@ def render_report(
         f"{sim['duration']:g} s at dt = {sim['dt']:g} s, extension alpha = {sim['alpha_deg']:g} deg, "
         f"plant: {sim['plant']}. Wall time {results.get('wall_time_s', float('nan')):.2f} s.",
         "",
+    ]
+    if beyond_device:
+        lines += [
+            "> **BEYOND THE DEVICE'S BOUNDS.** This scenario studies values the device cannot reach "
+            "(`beyond_device_bounds = true`); these results are not those of the device:",
+            *(f"> - {text}" for text in beyond_device),
+            "",
+        ]
+    lines += [
         "## The paper's claims, checked against these data",
         "",
         "| claim | criterion | verdict | evidence |",
@@ -81,12 +72,17 @@ def render_report(
     ]
     for c in claims:
         lines.append(f"| {_cell(c.statement)} | {_cell(c.criterion)} | **{c.verdict}** | {_cell(c.evidence)} |")
-    lines += [
+    return lines
+
+
+def _convergence(ca: Mapping[str, Any]) -> list[str]:
+    rho = float("inf") if ca["rho_max"] is None else ca["rho_max"]
+    lines = [
         "",
         "## Convergence analysis (before any trial runs)",
         "",
         f"- rho(k) = ||I - L(k) C B(X, k)|| of eq. (19) along the reference and over a band around it: "
-        f"max {float('inf') if ca['rho_max'] is None else ca['rho_max']:.4f} over the samples that learn "
+        f"max {rho:.4f} over the samples that learn "
         "(for the robot rho(k) = |1 - l2(k) dt / I| with the "
         "ramped gain l2(k); eq. 49's 0.907 for the paper's numbers is its value once the gain has ramped in).",
     ]
@@ -101,15 +97,22 @@ def render_report(
         lines.append(f"- verdict: **{ca['verdict']}**")
     if ca.get("notes"):
         lines.append(f"- {ca['notes']}")
-    lines += ["", "## Figures", ""]
-    captions = {
-        "fig6": "Figure 6: tracking error and MSE of x1 (side bending) over the trials, full CILC.",
-        "fig7": "Figure 7: tracking error and MSE of x2 (side-bending rate) over the trials, full CILC.",
-        "fig8": "Figure 8: MSE of x1 per trial for the CILC structures.",
-        "fig9": "Figure 9: MSE of x1 per trial for the learning gains L(k).",
-        "fig10": "Figure 10: MSE of x1 per trial, CILC against PID.",
-    }
-    for key, caption in captions.items():
+    return lines
+
+
+#: Captions of the figures, by key.
+CAPTIONS = {
+    "fig6": "Figure 6: tracking error and MSE of x1 (side bending) over the trials, full CILC.",
+    "fig7": "Figure 7: tracking error and MSE of x2 (side-bending rate) over the trials, full CILC.",
+    "fig8": "Figure 8: MSE of x1 per trial for the CILC structures.",
+    "fig9": "Figure 9: MSE of x1 per trial for the learning gains L(k).",
+    "fig10": "Figure 10: MSE of x1 per trial, CILC against PID.",
+}
+
+
+def _figures_and_tables(results: Mapping[str, Any], figures: Mapping[str, str]) -> list[str]:
+    lines = ["", "## Figures", ""]
+    for key, caption in CAPTIONS.items():
         if key in figures:
             lines += [f"![{caption}]({figures[key]})", "", f"*{caption}*", ""]
     lines += ["## Per-trial MSE of every variant", ""]
@@ -117,6 +120,32 @@ def render_report(
         lines += [f"### {STUDY_TITLES.get(study_key, study_key)}", ""]
         for output, unit in (("mse_x1", "rad^2"), ("mse_x2", "(rad/s)^2")):
             lines += [f"MSE of {output[-2:]} [{unit}]:", "", *_mse_table(study, output), ""]
+    return lines
+
+
+def render_report(
+    results: Mapping[str, Any],
+    claims: Sequence[Claim],
+    figures: Mapping[str, str],
+    *,
+    choices: Sequence[str],
+    warnings: Sequence[str] = (),
+    beyond_device: Sequence[str] = (),
+) -> str:
+    """The Markdown report of a reproduction.
+
+    Parameters
+    ----------
+    results : the ``results.json`` dictionary.
+    claims : the checked claims.
+    figures : figure key -> relative path of its PNG (``"fig6"`` ... ``"fig10"``).
+    choices : the scenario's choices where the paper is silent, one line each.
+    warnings : warnings raised on the way (an implausible leg model, ...).
+    beyond_device : the scenario's values beyond the device's bounds, one line each: marked at the top.
+    """
+    lines = _header(results, claims, beyond_device)
+    lines += _convergence(results["convergence_analysis"])
+    lines += _figures_and_tables(results, figures)
     lines += ["## Choices where the paper is silent", ""]
     lines += [f"- {c}" for c in choices]
     if warnings:

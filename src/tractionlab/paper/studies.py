@@ -7,25 +7,35 @@ claims of the paper checked against the data, ``results.json`` and ``report.md``
 Every variant of every study is one run of the same plant with the same seed, so all variants
 see the same initial-state errors, the same disturbance and the same noise draws (the paper: "for
 a better comparison, initial condition error and disturbance are the same in all simulations").
-The MSE reported per trial is that of the tracking error ``y_d - C X`` (the true state, without
-the measurement noise that the controller sees), for x1 and x2.
+The MSE reported per trial (``mse_x1``, ``mse_x2`` of results.json) is that of the tracking error
+``y_d - C X`` (the true state, without the measurement noise that the controller sees): the
+``tracking_mse`` of a :class:`VariantRun`, whose ``mse`` is, as everywhere in tractionlab, the MSE
+of the measured error ``y_d - y`` (``mse_measured_x1``, ``mse_measured_x2``).
+
+Before any simulation, the output folder is checked (:func:`tractionlab.core.files.check_output_folder`)
+and the memory the run needs is estimated (:func:`memory_estimate`): a run that would not fit
+in this machine's memory is refused with the figure.
 """
 
 from __future__ import annotations
 
+import enum
 import json
+import os
 import time
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 
 from tractionlab.control.convergence import ConvergenceReport, analyze_convergence
 from tractionlab.control.ilc import CILC, PID
-from tractionlab.core.files import write_npz_atomic, write_text_atomic
+from tractionlab.control.traction import TractionProfile
+from tractionlab.core import toml
+from tractionlab.core.files import check_output_folder, write_npz_atomic, write_text_atomic
 from tractionlab.core.units import to_deg
 from tractionlab.core.validation import ValidationError
 from tractionlab.core.version import __version__
@@ -36,15 +46,17 @@ from tractionlab.paper.claims import Claim, check_claims
 from tractionlab.paper.report import render_report
 from tractionlab.paper.scenario import PIDGains, Scenario
 from tractionlab.sim.traction import TractionRun, simulate_traction
-from tractionlab.sim.trials import run_trials
+from tractionlab.sim.trials import TrialResults, run_trials
 
 __all__ = [
+    "Backend",
     "PIDTuning",
     "Reproduction",
     "Simulation",
     "StudySetup",
     "VariantRun",
     "analyze",
+    "memory_estimate",
     "reproduce",
     "run_variants",
     "setup",
@@ -54,7 +66,18 @@ __all__ = [
     "variants",
 ]
 
-Backend = Literal["auto", "fast", "reference"]
+
+class Backend(enum.StrEnum):
+    """The simulation core: compiled (``fast``), plain numpy (``reference``), or fast where it applies (``auto``)."""
+
+    AUTO = "auto"
+    FAST = "fast"
+    REFERENCE = "reference"
+
+
+def _backend(value: Any) -> Backend:
+    return toml.choice(Backend)("backend", value)
+
 
 #: The study each variant of results.json belongs to, in report order.
 STUDY_VARIANTS: dict[str, tuple[str, ...]] = {
@@ -83,7 +106,7 @@ class StudySetup:
 def setup(scenario: Scenario) -> StudySetup:
     """Build the plant (``scenario.plant`` integrator), the Euler model (eq. 48) and the reference."""
     leg = LegPlant(scenario.robot, alpha=scenario.alpha, disturbance=scenario.disturbance)
-    plant = RobotPlant(leg, dt=scenario.dt, method=scenario.plant, substeps=scenario.substeps)
+    plant = RobotPlant(leg, dt=scenario.dt, method=scenario.plant_method, substeps=scenario.substeps)
     model = robot_system(scenario.robot, alpha=scenario.alpha, dt=scenario.dt, disturbance=scenario.disturbance)
     reference = sine_reference(scenario.amplitude, scenario.period, dt=scenario.dt, n_steps=scenario.n_steps)
     return StudySetup(scenario=scenario, plant=plant, model=model, reference=reference)
@@ -102,8 +125,7 @@ def variants(scenario: Scenario) -> dict[str, CILC]:
     g = scenario.cilc
 
     def cilc(**changes: Any) -> CILC:
-        kw = {"L": g.L, "lam": g.lam, "L2": g.L2, "L3": g.L3, "rate": g.rise, **changes}
-        return CILC.paper(scenario.dt, **kw)
+        return CILC.from_gains(replace(g, **changes), scenario.dt)
 
     out = {
         "cilc": cilc(),
@@ -128,12 +150,15 @@ def _pid(p: Any, dt: float) -> PID:
 class VariantRun:
     """Per-trial results of one variant.
 
+    The names are those of :class:`tractionlab.TrialResults`: ``mse`` is the measured error's,
+    ``tracking_mse`` the true state's (what results.json reports as ``mse_x1``, ``mse_x2``).
+
     Attributes
     ----------
     mse : numpy.ndarray
-        MSE of the tracking error ``y_d - C X`` per trial and output, ``(trials, 2)``.
-    mse_measured : numpy.ndarray
-        MSE of the measured error ``y_d - y`` (noise included), ``(trials, 2)``.
+        MSE of the measured error ``y_d - y`` (noise included) per trial and output, ``(trials, 2)``.
+    tracking_mse : numpy.ndarray
+        MSE of the tracking error ``y_d - C X`` (without the noise), ``(trials, 2)``.
     max_error : numpy.ndarray
         Largest measured error per trial and output, ``(trials, 2)``.
     tracking_errors : numpy.ndarray or None
@@ -141,90 +166,112 @@ class VariantRun:
     """
 
     mse: np.ndarray
-    mse_measured: np.ndarray
+    tracking_mse: np.ndarray
     max_error: np.ndarray
     tracking_errors: np.ndarray | None = None
 
 
+def _bounds(s: Scenario) -> dict[str, Any]:
+    """The scenario's bounds of the initial-state error and of the output noise, as the simulators take them."""
+    return {"x0_bound": np.asarray(s.initial_error), "noise_bound": np.asarray(s.noise)}
+
+
 def run_variants(
     setup_: StudySetup,
-    controllers: dict[str, CILC],
+    controllers: dict[Any, CILC],
     *,
-    backend: Backend = "auto",
-    keep_errors: tuple[str, ...] = ("cilc",),
+    backend: Backend | str = Backend.AUTO,
+    keep_errors: tuple[Any, ...] = ("cilc",),
     progress: Callable[[str], None] | None = None,
-) -> tuple[dict[str, VariantRun], str]:
+) -> tuple[dict[Any, VariantRun], Backend]:
     """Run every controller for ``scenario.trials`` trials with the scenario's seed.
 
     ``backend="fast"`` runs the batch on the compiled core (:func:`tractionlab.sim.fast.run_batch`),
     ``"reference"`` on :func:`tractionlab.run_trials`, ``"auto"`` the fast core where it covers
-    the configuration and the reference otherwise. Returns the runs and the backend used.
+    the configuration and the reference otherwise. A controller given under several names runs
+    once. Returns the runs by name and the backend used.
     """
-    s = setup_.scenario
-    kw = {
-        "x0_bound": np.asarray(s.initial_error),
-        "noise_bound": np.asarray(s.noise),
-    }
-    names = list(dict.fromkeys(controllers))
-    distinct: dict[int, str] = {}
-    for name in names:
+    backend = _backend(backend)
+    distinct: dict[int, Any] = {}
+    for name in controllers:
         distinct.setdefault(id(controllers[name]), name)
-    unique = list(distinct.values())
-    runs: dict[str, VariantRun] = {}
-    used = backend
-    if backend in ("auto", "fast"):
+    unique = {name: controllers[name] for name in distinct.values()}
+    runs: dict[Any, VariantRun] | None = None
+    used = Backend.REFERENCE
+    if backend in (Backend.AUTO, Backend.FAST):
         from tractionlab.sim import fast
 
         try:
-            batch = fast.run_batch(
-                setup_.plant, [controllers[n] for n in unique], setup_.reference, s.trials, seeds=s.seed,
-                keep="full", **kw,
-            )  # fmt: skip
-            used = "fast"
-            y_d = setup_.reference.y_d
-            for b, name in enumerate(unique):
-                errors = y_d - batch.x[b]
-                runs[name] = VariantRun(
-                    mse=batch.tracking_mse[b],
-                    mse_measured=batch.mse[b],
-                    max_error=batch.max_error[b],
-                    tracking_errors=errors if name in keep_errors else None,
-                )
+            runs, used = _run_fast(setup_, unique, keep_errors), Backend.FAST
         except fast.NotCoveredError:
-            if backend == "fast":
+            if backend == Backend.FAST:
                 raise
-            used = "reference"
-    if used == "reference":
-        for name in unique:
-            if progress is not None:
-                progress(name)
-            res = run_trials(setup_.plant, controllers[name], setup_.reference, s.trials, seed=s.seed, **kw)
-            runs[name] = VariantRun(
-                mse=res.tracking_mse,
-                mse_measured=res.mse,
-                max_error=res.max_error,
-                tracking_errors=res.tracking_errors if name in keep_errors else None,
-            )
-    return {name: runs[distinct[id(controllers[name])]] for name in names}, used
+    if runs is None:
+        runs = _run_reference(setup_, unique, keep_errors, progress)
+    return {name: runs[distinct[id(ctrl)]] for name, ctrl in controllers.items()}, used
 
 
-def _run_trials(backend: Backend, *args: Any, **kwargs: Any) -> tuple[Any, str]:
+def _run_fast(setup_: StudySetup, controllers: dict[Any, CILC], keep_errors: tuple[Any, ...]) -> dict[Any, VariantRun]:
+    """The runs as one batch on the compiled core (raises NotCoveredError where it does not apply)."""
+    from tractionlab.sim import fast
+
+    s = setup_.scenario
+    batch = fast.run_batch(
+        setup_.plant, list(controllers.values()), setup_.reference, s.trials, seeds=s.seed, keep="full", **_bounds(s)
+    )
+    assert batch.x is not None  # keep="full"
+    y_d = setup_.reference.y_d
+    return {
+        name: VariantRun(
+            mse=batch.mse[b],
+            tracking_mse=batch.tracking_mse[b],
+            max_error=batch.max_error[b],
+            tracking_errors=y_d - batch.x[b] if name in keep_errors else None,
+        )
+        for b, name in enumerate(controllers)
+    }
+
+
+def _run_reference(
+    setup_: StudySetup,
+    controllers: dict[Any, CILC],
+    keep_errors: tuple[Any, ...],
+    progress: Callable[[str], None] | None,
+) -> dict[Any, VariantRun]:
+    """The runs one by one on :func:`tractionlab.run_trials`."""
+    s = setup_.scenario
+    runs = {}
+    for name, ctrl in controllers.items():
+        if progress is not None:
+            progress(str(name))
+        res = run_trials(setup_.plant, ctrl, setup_.reference, s.trials, seed=s.seed, **_bounds(s))
+        runs[name] = VariantRun(
+            mse=res.mse,
+            tracking_mse=res.tracking_mse,
+            max_error=res.max_error,
+            tracking_errors=res.tracking_errors if name in keep_errors else None,
+        )
+    return runs
+
+
+def _run_trials(backend: Backend | str, *args: Any, **kwargs: Any) -> tuple[TrialResults, Backend]:
     """:func:`run_trials` on the fast core where it covers the run (``"auto"``), or as told.
 
     Returns the :class:`tractionlab.TrialResults` and the backend used (the same numbers either way).
     """
-    if backend in ("auto", "fast"):
+    backend = _backend(backend)
+    if backend in (Backend.AUTO, Backend.FAST):
         from tractionlab.sim import fast
 
         try:
-            return fast.run_trials_fast(*args, **kwargs), "fast"
+            return fast.run_trials_fast(*args, **kwargs), Backend.FAST
         except fast.NotCoveredError:
-            if backend == "fast":
+            if backend == Backend.FAST:
                 raise
-    return run_trials(*args, **kwargs), "reference"
+    return run_trials(*args, **kwargs), Backend.REFERENCE
 
 
-def learned_floor(setup_: StudySetup, controller: CILC, *, backend: Backend = "auto") -> VariantRun:
+def learned_floor(setup_: StudySetup, controller: CILC, *, backend: Backend | str = Backend.AUTO) -> VariantRun:
     """The MSE floor of each trial: the final learned feedforward, frozen, with that trial's draws.
 
     ``controller`` runs the scenario's trials (learning); then the same trials are run again, with
@@ -234,12 +281,12 @@ def learned_floor(setup_: StudySetup, controller: CILC, *, backend: Backend = "a
     learning removes, because it does not repeat.
     """
     s = setup_.scenario
-    kw = {"x0_bound": np.asarray(s.initial_error), "noise_bound": np.asarray(s.noise), "seed": s.seed}
+    kw: dict[str, Any] = {**_bounds(s), "seed": s.seed}
     frozen = CILC(L=0.0, lam=0.0, feedback=controller.feedback)
     learned, used = _run_trials(backend, setup_.plant, controller, setup_.reference, s.trials, **kw)
     memory = replace(learned.memory, trial=0)  # the draws of trials 1, 2, ... again
     held, _ = _run_trials(used, setup_.plant, frozen, setup_.reference, s.trials, memory=memory, **kw)
-    return VariantRun(mse=held.tracking_mse, mse_measured=held.mse, max_error=held.max_error)
+    return VariantRun(mse=held.mse, tracking_mse=held.tracking_mse, max_error=held.max_error)
 
 
 def analysis(setup_: StudySetup, controller: CILC) -> ConvergenceReport:
@@ -272,7 +319,9 @@ class PIDTuning:
     stable: dict[float, bool]
 
 
-def tune_pid(scenario: Scenario, ki_grid: tuple[float, ...] = KI_GRID, *, backend: Backend = "auto") -> PIDTuning:
+def tune_pid(
+    scenario: Scenario, ki_grid: tuple[float, ...] = KI_GRID, *, backend: Backend | str = Backend.AUTO
+) -> PIDTuning:
     """Pick the PID baseline's integral gain fairly: the best one-trial MSE of x1 with a margin.
 
     kp and kd stay those of the scenario (the CILC feedback's low-frequency gains, L2 + L3). Over
@@ -288,7 +337,7 @@ def tune_pid(scenario: Scenario, ki_grid: tuple[float, ...] = KI_GRID, *, backen
     p = scenario.pid
     ctrls = {ki: CILC.feedback_only(PID.robot(p.kp, ki, p.kd, scenario.dt, u_max=p.u_max)) for ki in grid}
     runs, _ = run_variants(st, ctrls, backend=backend, keep_errors=())
-    mse = {ki: float(runs[ki].mse[0, 0]) for ki in grid}
+    mse = {ki: float(runs[ki].tracking_mse[0, 0]) for ki in grid}
     stable = {ki: bool(np.isfinite(mse[ki]) and runs[ki].max_error[0, 0] < scenario.amplitude) for ki in grid}
     valid = [ki for ki in grid if stable[ki] and ((2 * ki in stable and stable[2 * ki]) or ki == 0.0)]
     if not valid:
@@ -312,8 +361,8 @@ class Reproduction:
         The :class:`VariantRun` of each variant.
     files : list of Path
         Every file written.
-    backend : str
-        ``"fast"`` or ``"reference"``.
+    backend : Backend
+        The core that ran the studies, ``fast`` or ``reference``.
     wall_time : float
         Seconds.
     """
@@ -323,7 +372,7 @@ class Reproduction:
     analysis: ConvergenceReport
     runs: dict[str, VariantRun]
     files: list[Path] = field(default_factory=list)
-    backend: str = "fast"
+    backend: Backend = Backend.FAST
     wall_time: float = 0.0
 
 
@@ -373,24 +422,24 @@ def _json_number(x: float) -> float | None:
     return float(x) if np.isfinite(x) else None
 
 
-def _results(s: Scenario, runs: dict[str, VariantRun], rep: ConvergenceReport, wall: float, backend: str) -> dict:
+def _results(s: Scenario, runs: dict[str, VariantRun], rep: ConvergenceReport, wall: float, backend: Backend) -> dict:
     study_variants = dict(STUDY_VARIANTS)
     study_variants["learning_gains"] = tuple(gain_name(L) for L in s.learning_gains)
     studies: dict[str, dict[str, Any]] = {}
     for study, names in study_variants.items():
         studies[study] = {
             name: {
-                "mse_x1": runs[name].mse[:, 0].tolist(),
-                "mse_x2": runs[name].mse[:, 1].tolist(),
-                "mse_measured_x1": runs[name].mse_measured[:, 0].tolist(),
-                "mse_measured_x2": runs[name].mse_measured[:, 1].tolist(),
+                "mse_x1": runs[name].tracking_mse[:, 0].tolist(),
+                "mse_x2": runs[name].tracking_mse[:, 1].tolist(),
+                "mse_measured_x1": runs[name].mse[:, 0].tolist(),
+                "mse_measured_x2": runs[name].mse[:, 1].tolist(),
                 "max_error_x1": runs[name].max_error[:, 0].tolist(),
             }
             for name in names
         }
     return {
         "version": __version__,
-        "backend": backend,
+        "backend": backend.value,
         "wall_time_s": wall,
         "scenario": s.to_dict(),
         "studies": studies,
@@ -407,11 +456,131 @@ def _results(s: Scenario, runs: dict[str, VariantRun], rep: ConvergenceReport, w
     }
 
 
+# ---------------------------------------------------------------------------------------------
+# Memory, estimated before any simulation
+# ---------------------------------------------------------------------------------------------
+#: Bytes per sample and trial that one controller of a batch keeps (5 float64 trajectories:
+#: x (2), u, u_f, u_b) plus its draws and error arrays (the fast core and the reference alike).
+_BYTES_PER_RUN_SAMPLE = 13 * 8
+#: Bytes per sample of a run whatever the trials (the reference, the model, the analysis' band).
+_BYTES_PER_SAMPLE = 8 * 1024
+
+
+def _variant_count(scenario: Scenario, what: str) -> int:
+    """How many controllers' trials are held at once: every distinct variant, plus the floor's two runs."""
+    if what == "simulate":
+        return 1
+    return len({id(c) for c in variants(scenario).values()}) + 2
+
+
+def memory_estimate(scenario: Scenario, what: str = "reproduce") -> int:
+    """The memory a ``reproduce`` (or ``simulate``) of ``scenario`` needs, bytes (an estimate from above).
+
+    The arrays kept grow as ``controllers x trials x samples``: ``13 x 8`` bytes per sample and
+    trial of each controller held at once, plus about 8 KiB per sample for the reference, the
+    model and the convergence analysis. For the paper's scenario (8 controllers, 10 trials,
+    6001 samples) it is about 110 MB.
+    """
+    n = scenario.n_steps + 1
+    return n * (_variant_count(scenario, what) * scenario.trials * _BYTES_PER_RUN_SAMPLE + _BYTES_PER_SAMPLE)
+
+
+def _physical_memory() -> int | None:
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):  # pragma: no cover - not a POSIX system
+        return None
+
+
+def check_memory(scenario: Scenario, what: str = "reproduce", available: int | None = None) -> int:
+    """Refuse a run whose arrays would not fit in memory (``available`` bytes, default this machine's RAM).
+
+    Returns the estimate (bytes, :func:`memory_estimate`).
+    """
+    need = memory_estimate(scenario, what)
+    have = _physical_memory() if available is None else int(available)
+    if have is not None and need > have:
+        gib = 2.0**30
+        raise ValidationError(
+            "scenario",
+            f"{scenario.trials} trials of {scenario.n_steps} samples",
+            f"a run that fits in memory: it needs about {need / gib:.3g} GiB and this machine has "
+            f"{have / gib:.3g} GiB (fewer simulation.trials or a shorter simulation.duration)",
+        )
+    return need
+
+
+# ---------------------------------------------------------------------------------------------
+# The reproduction
+# ---------------------------------------------------------------------------------------------
+#: Figure 8-10 labels of the variants.
+_FIGURE_LABELS = {
+    "feedback_only": "feedback only", "paper_L0": "L = 0, L3 = 0", "no_lambda": "lambda = 0, L3 = 0",
+    "no_previous_error": "L3 = 0", "cilc": "full CILC", "pid": "PID",
+}  # fmt: skip
+
+
+def _figures(s: Scenario, st: StudySetup, runs: dict[str, VariantRun], out: Path) -> tuple[dict[str, str], list[Path]]:
+    """Figures 6-10 into ``out``: the figure keys with their PNG names, and every file written."""
+    from tractionlab.viz import plotting
+
+    figs: dict[str, str] = {}
+    files: list[Path] = []
+    full = runs["cilc"]
+    assert full.tracking_errors is not None  # kept for "cilc"
+    for key, j, label, unit in (("fig6", 0, "x1 (gamma)", "rad"), ("fig7", 1, "x2 (gamma_dot)", "rad/s")):
+        paths = plotting.plot_tracking(
+            st.reference.t, full.tracking_errors[..., j], full.tracking_mse[:, j], output=label, unit=unit,
+            title=f"Full CILC: tracking error of {label}", stem=out / key,
+        )  # fmt: skip
+        files += paths
+        figs[key] = paths[0].name
+    groups = {
+        "fig8": ("CILC structures", STUDY_VARIANTS["structures"]),
+        "fig9": ("Learning gains L(k)", tuple(gain_name(L) for L in s.learning_gains)),
+        "fig10": ("CILC against PID", STUDY_VARIANTS["pid"]),
+    }
+    for key, (title, names) in groups.items():
+        series = {_FIGURE_LABELS.get(n, n): runs[n].tracking_mse[:, 0] for n in names}
+        paths = plotting.plot_mse_variants(series, output="x1", unit="rad", title=title, stem=out / key)
+        files += paths
+        figs[key] = paths[0].name
+    return figs, files
+
+
+def _scenario_and_notes(scenario: Scenario | None) -> tuple[Scenario, list[str]]:
+    """The scenario (default the paper's) and its warnings, those raised while reading it included."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", AnthropometryWarning)
+        s = Scenario.paper() if scenario is None else scenario
+    if not isinstance(s, Scenario):
+        raise ValidationError("scenario", s, "a tractionlab.Scenario")
+    return s, list(s.warnings) + [str(w.message) for w in caught if str(w.message) not in s.warnings]
+
+
+def _claims_and_report(
+    s: Scenario, results: dict[str, Any], floor: VariantRun, figs: dict[str, str], notes: list[str]
+) -> tuple[list[Claim], str]:
+    """Complete ``results`` (floor, claims, warnings) and render the report."""
+    results["noise_floor"] = {
+        "mse_x1": floor.tracking_mse[:, 0].tolist(),
+        "mse_x2": floor.tracking_mse[:, 1].tolist(),
+    }
+    claims = check_claims(results)
+    results["claims"] = [
+        {"key": c.key, "statement": c.statement, "criterion": c.criterion, "verdict": c.verdict, "evidence": c.evidence}
+        for c in claims
+    ]
+    results["warnings"] = notes
+    beyond = [text for _, text in s.device_excess()]
+    return claims, render_report(results, claims, figs, choices=_choices(s), warnings=notes, beyond_device=beyond)
+
+
 def reproduce(
     scenario: Scenario | None = None,
     out: str | Path = "results",
     *,
-    backend: Backend = "auto",
+    backend: Backend | str = Backend.AUTO,
     progress: bool = False,
 ) -> Reproduction:
     """Run the paper's three studies and the PID comparison; write figures, data and report.
@@ -421,25 +590,20 @@ def reproduce(
     scenario : Scenario, optional
         Default :meth:`Scenario.paper`.
     out : path
-        Output folder: ``fig6..fig10`` (PNG and SVG), ``results.json``, ``report.md``.
-    backend : {"auto", "fast", "reference"}
+        Output folder: ``fig6..fig10`` (PNG and SVG), ``results.json``, ``report.md``. Checked
+        (writable, not a file) before anything runs.
+    backend : Backend
         Simulation core (see :func:`run_variants`).
     progress : bool
         Show a progress bar on stderr.
     """
     from tqdm import tqdm
 
-    from tractionlab.viz import plotting
-
     t0 = time.perf_counter()
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", AnthropometryWarning)
-        s = Scenario.paper() if scenario is None else scenario
-    if not isinstance(s, Scenario):
-        raise ValidationError("scenario", s, "a tractionlab.Scenario")
-    notes = list(s.warnings) + [str(w.message) for w in caught if str(w.message) not in s.warnings]
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    backend = _backend(backend)
+    out = check_output_folder(out, field="out")
+    s, notes = _scenario_and_notes(scenario)
+    check_memory(s, "reproduce")
     bar = tqdm(total=4, desc="reproduce", unit="step", disable=not progress, leave=False)
     bar.set_postfix_str("simulating")
     st = setup(s)
@@ -451,49 +615,13 @@ def reproduce(
     rep = analysis(st, ctrls["cilc"])
     bar.update()
     bar.set_postfix_str("figures")
-    t = st.reference.t
-    figs: dict[str, str] = {}
-    files: list[Path] = []
-    full = runs["cilc"]
-    assert full.tracking_errors is not None
-    for key, j, label, unit in (("fig6", 0, "x1 (gamma)", "rad"), ("fig7", 1, "x2 (gamma_dot)", "rad/s")):
-        paths = plotting.plot_tracking(
-            t, full.tracking_errors[..., j], full.mse[:, j], output=label, unit=unit,
-            title=f"Full CILC: tracking error of {label}", stem=out / key,
-        )  # fmt: skip
-        files += paths
-        figs[key] = paths[0].name
-    labels = {
-        "feedback_only": "feedback only", "paper_L0": "L = 0, L3 = 0", "no_lambda": "lambda = 0, L3 = 0",
-        "no_previous_error": "L3 = 0", "cilc": "full CILC", "pid": "PID",
-    }  # fmt: skip
-    groups = {
-        "fig8": ("CILC structures", STUDY_VARIANTS["structures"]),
-        "fig9": ("Learning gains L(k)", tuple(gain_name(L) for L in s.learning_gains)),
-        "fig10": ("CILC against PID", STUDY_VARIANTS["pid"]),
-    }
-    for key, (title, names) in groups.items():
-        paths = plotting.plot_mse_variants(
-            {labels.get(n, n): runs[n].mse[:, 0] for n in names}, output="x1", unit="rad", title=title, stem=out / key
-        )
-        files += paths
-        figs[key] = paths[0].name
+    out.mkdir(parents=True, exist_ok=True)
+    figs, files = _figures(s, st, runs, out)
     bar.update()
     bar.set_postfix_str("report")
-    wall = time.perf_counter() - t0
-    results = _results(s, runs, rep, wall, used)
-    results["noise_floor"] = {
-        "mse_x1": floor.mse[:, 0].tolist(),
-        "mse_x2": floor.mse[:, 1].tolist(),
-    }
-    claims = check_claims(results)
-    results["claims"] = [
-        {"key": c.key, "statement": c.statement, "criterion": c.criterion, "verdict": c.verdict, "evidence": c.evidence}
-        for c in claims
-    ]
-    results["warnings"] = notes
+    results = _results(s, runs, rep, time.perf_counter() - t0, used)
+    claims, report = _claims_and_report(s, results, floor, figs, notes)
     files.append(write_text_atomic(out / "results.json", json.dumps(results, indent=1) + "\n"))
-    report = render_report(results, claims, figs, choices=_choices(s), warnings=notes)
     files.append(write_text_atomic(out / "report.md", report))
     bar.update()
     bar.close()
@@ -533,53 +661,79 @@ def _controller(scenario: Scenario, name: str) -> CILC:
     return known[name]
 
 
+@dataclass(frozen=True, eq=False)
+class _RunOutput:
+    """What one run of :func:`simulate` gives to the writer: the run, summary numbers, arrays, files."""
+
+    run: Any
+    summary: dict[str, Any]
+    arrays: dict[str, np.ndarray]
+    files: list[Path]
+
+
+def _motion_run(scenario: Scenario, st: StudySetup, ctrl: CILC) -> _RunOutput:
+    run, _ = _run_trials(Backend.AUTO, st.plant, ctrl, st.reference, scenario.trials, seed=scenario.seed,
+                         **_bounds(scenario))  # fmt: skip
+    summary = {
+        "mse_x1": run.tracking_mse[:, 0].tolist(),
+        "mse_x2": run.tracking_mse[:, 1].tolist(),
+        "mse_measured_x1": run.mse[:, 0].tolist(),
+        "mse_measured_x2": run.mse[:, 1].tolist(),
+    }
+    arrays = {"t": run.t, "x": run.x, "y": run.y, "u": run.u, "u_f": run.u_f, "u_b": run.u_b}
+    return _RunOutput(run, summary, arrays, [])
+
+
+def _traction_run(scenario: Scenario, profile: TractionProfile, ctrl: CILC, out: Path) -> _RunOutput:
+    from tractionlab.viz import plotting
+
+    run = simulate_scenario_traction(scenario, profile, controller=ctrl)
+    summary = {
+        "mse_x1": run.tracking_mse[:, 0].tolist(),
+        "mse_x2": run.tracking_mse[:, 1].tolist(),
+        "traction": _plain(run.summary()),
+    }
+    arrays = {
+        "t": run.t, "x": run.x, "u": run.u, "u_f": run.u_f, "u_b": run.u_b, "tensions": run.tensions,
+        "traction_set": run.traction_set, "traction_spine": run.traction_spine,
+        "traction_measured": run.traction_measured, "margin": run.margin,
+    }  # fmt: skip
+    return _RunOutput(run, summary, arrays, plotting.plot_traction_run(run, out / "traction"))
+
+
 def simulate(scenario: Scenario, out: str | Path = "results/simulation", *, controller: str = "cilc") -> Simulation:
     """Run one controller of the studies on the scenario: its plots and data.
 
     With a ``[traction]`` table in the scenario the traction-force loop runs together with the
     motion loop (:func:`tractionlab.simulate_traction`), and the tensions, the traction force
-    against its profile and the margins are reported and plotted.
+    against its profile and the margins are reported and plotted. The output folder and the
+    memory the run needs are checked before it starts.
     """
     from tractionlab.viz import plotting
 
+    out = check_output_folder(out, field="out")
+    if not isinstance(scenario, Scenario):
+        raise ValidationError("scenario", scenario, "a tractionlab.Scenario")
     ctrl = _controller(scenario, controller)
+    check_memory(scenario, "simulate")
     st = setup(scenario)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    files: list[Path] = []
-    kw = {"x0_bound": np.asarray(scenario.initial_error), "noise_bound": np.asarray(scenario.noise)}
-    summary: dict[str, Any] = {"version": __version__, "controller": controller, "scenario": scenario.to_dict()}
     profile = scenario.traction_profile
-    if profile is None:
-        run, _ = _run_trials("auto", st.plant, ctrl, st.reference, scenario.trials, seed=scenario.seed, **kw)
-        tracking = run.tracking_errors
-        mse = run.tracking_mse
-        summary["mse_x1"] = mse[:, 0].tolist()
-        summary["mse_x2"] = mse[:, 1].tolist()
-        summary["mse_measured_x1"] = run.mse[:, 0].tolist()
-        summary["mse_measured_x2"] = run.mse[:, 1].tolist()
-        arrays = {"t": run.t, "x": run.x, "y": run.y, "u": run.u, "u_f": run.u_f, "u_b": run.u_b}
-    else:
-        run = simulate_scenario_traction(scenario, profile, controller=ctrl)
-        tracking = run.tracking_errors
-        mse = run.tracking_mse
-        summary["mse_x1"] = mse[:, 0].tolist()
-        summary["mse_x2"] = mse[:, 1].tolist()
-        summary["traction"] = _plain(run.summary())
-        arrays = {
-            "t": run.t, "x": run.x, "u": run.u, "u_f": run.u_f, "u_b": run.u_b, "tensions": run.tensions,
-            "traction_set": run.traction_set, "traction_spine": run.traction_spine,
-            "traction_measured": run.traction_measured, "margin": run.margin,
-        }  # fmt: skip
-        files += plotting.plot_traction_run(run, out / "traction")
+    out.mkdir(parents=True, exist_ok=True)
+    res = _motion_run(scenario, st, ctrl) if profile is None else _traction_run(scenario, profile, ctrl, out)
+    summary: dict[str, Any] = {"version": __version__, "controller": controller, "scenario": scenario.to_dict()}
+    summary.update(res.summary)
+    if scenario.warnings:
+        summary["warnings"] = list(scenario.warnings)
+    files = list(res.files)
+    tracking, mse = res.run.tracking_errors, res.run.tracking_mse
     for key, j, label, unit in (("tracking_x1", 0, "x1 (gamma)", "rad"), ("tracking_x2", 1, "x2 (gamma_dot)", "rad/s")):
         files += plotting.plot_tracking(
             st.reference.t, tracking[..., j], mse[:, j], output=label, unit=unit,
             title=f"{controller}: tracking error of {label}", stem=out / key,
         )  # fmt: skip
-    files.append(write_npz_atomic(out / "trials.npz", arrays))
+    files.append(write_npz_atomic(out / "trials.npz", res.arrays))
     files.append(write_text_atomic(out / "simulation.json", json.dumps(summary, indent=1) + "\n"))
-    return Simulation(summary=summary, run=run, files=files)
+    return Simulation(summary=summary, run=res.run, files=files)
 
 
 def _plain(value: Any) -> Any:
@@ -636,7 +790,7 @@ def simulate_scenario_traction(
         "disturbance": sc.disturbance,
         "x0_bound": sc.initial_error,
         "noise_bound": sc.noise,
-        "method": sc.plant,
+        "method": sc.plant_method,
         "substeps": sc.substeps,
         "seed": sc.seed,
     }
