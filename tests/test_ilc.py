@@ -295,3 +295,129 @@ def test_more_bad_inputs_name_their_field(make, field):
     with pytest.raises(tl.ValidationError) as info:
         make()
     assert info.value.field == field
+
+
+# ---------------------------------------------------------------- hostile memory files
+def _memory_arrays() -> dict[str, np.ndarray]:
+    from tractionlab.control.ilc import LearningMemory
+
+    mem = LearningMemory.zeros(10, 2, 1)
+    return {
+        "format": np.array(1), "u_f": mem.u_f, "e_prev": mem.e_prev, "u_b_prev": mem.u_b_prev,
+        "trial": np.array(3), "best_u_f": mem.best_u_f, "best_score": mem.best_score,
+        "last_score": mem.last_score, "growth": mem.growth, "stopped": mem.stopped,
+    }  # fmt: skip
+
+
+def _crafted_header(tmp_path, name: str, shapes: dict[str, tuple[int, ...]]):
+    """A memory file whose headers claim ``shapes`` (of any size) over a few bytes of data each."""
+    import io
+    import zipfile
+
+    good = tmp_path / "good.npz"
+    np.savez(good, **_memory_arrays())
+    out = tmp_path / name
+    with zipfile.ZipFile(good) as src, zipfile.ZipFile(out, "w") as dst:
+        for info in src.infolist():
+            data = src.read(info)
+            key = info.filename.removesuffix(".npy")
+            if key in shapes:
+                head = io.BytesIO()
+                np.lib.format.write_array_header_1_0(
+                    head, {"descr": "<f8", "fortran_order": False, "shape": shapes[key]}
+                )
+                data = head.getvalue() + b"\0" * 64
+            dst.writestr(info.filename, data)
+    return out
+
+
+@pytest.mark.parametrize(
+    ("change", "field"),
+    [
+        (lambda a: a.update(u_f=np.full((10, 1), 1e300)), "memory.u_f"),
+        (lambda a: a.update(u_f=np.zeros((10, 1)) + 1j), "memory.u_f"),
+        (lambda a: a.update(e_prev=np.full((11, 2), np.nan)), "memory.e_prev"),
+        (lambda a: a.update(u_b_prev=np.full((10, 1), -np.inf)), "memory.u_b_prev"),
+        (lambda a: a.update(trial=np.array(2**62)), "memory.trial"),
+        (lambda a: a.update(trial=np.array(-1)), "memory.trial"),
+        (lambda a: a.update(trial=np.array(2.5)), "memory.trial"),
+        (lambda a: a.update(stopped=np.array("yes")), "memory.stopped"),
+        (lambda a: a.update(stopped=np.array(1)), "memory.stopped"),
+        (lambda a: a.update(growth=np.array(7)), "memory.growth"),  # more growing trials than trials
+        (lambda a: a.update(growth=np.array(-1)), "memory.growth"),
+        (lambda a: a.update(best_score=np.array(-1.0)), "memory.best_score"),
+        (lambda a: a.update(last_score=np.array(np.nan)), "memory.last_score"),
+        (lambda a: a.update(format=np.array(2)), "memory.format"),
+        (lambda a: a.update(u_f=np.zeros((10,))), "memory.u_f"),
+        (lambda a: a.update(u_f=np.zeros((10, 0))), "memory.u_f"),
+        (lambda a: a.update(e_prev=np.zeros((10, 2))), "memory.e_prev"),
+        (lambda a: a.update(best_u_f=np.zeros((9, 1))), "memory.best_u_f"),
+        (lambda a: a.update(best_score=np.zeros(3)), "memory.best_score"),
+        (lambda a: a.update(u_f=np.zeros((10, 1), dtype=np.float32)), "memory.u_f"),
+        (lambda a: a.pop("growth"), "file"),
+        (lambda a: a.update(extra=np.zeros(1)), "file"),
+    ],
+)
+def test_a_hostile_memory_file_is_refused_naming_the_field(tmp_path, change, field):
+    from tractionlab.control.ilc import LearningMemory
+
+    arrays = _memory_arrays()
+    change(arrays)
+    path = tmp_path / "memory.npz"
+    np.savez(path, **arrays)
+    with pytest.raises(tl.ValidationError) as info:
+        LearningMemory.load(path)
+    assert info.value.field == field, str(info.value)
+    assert "\n" not in str(info.value) and len(str(info.value)) < 400
+
+
+def test_a_memory_file_that_is_empty_crafted_or_not_a_file_is_refused(tmp_path):
+    import os
+
+    from tractionlab.control.ilc import LearningMemory
+
+    (tmp_path / "empty.npz").write_bytes(b"")
+    fifo = tmp_path / "pipe.npz"
+    os.mkfifo(fifo)
+    cases = {
+        tmp_path / "empty.npz": "readable",
+        # Consistent headers claiming N = 2^40 samples (tens of TB): refused before any allocation.
+        _crafted_header(
+            tmp_path,
+            "huge.npz",
+            {"u_f": (2**40, 1), "e_prev": (2**40 + 1, 2), "u_b_prev": (2**40, 1), "best_u_f": (2**40, 1)},
+        ): "at most",
+        _crafted_header(tmp_path, "odd.npz", {"u_f": (10, 1, 3)}): "an array of shape",
+        # Headers that promise more data than the file holds.
+        _crafted_header(
+            tmp_path, "short.npz", {"u_f": (20, 1), "e_prev": (21, 2), "u_b_prev": (20, 1), "best_u_f": (20, 1)}
+        ): "bytes of data",
+        fifo: "regular",
+        "/dev/zero": "regular",
+        tmp_path: "not a folder",
+        tmp_path / "missing.npz": "an existing",
+    }
+    for path, words in cases.items():
+        with pytest.raises(tl.ValidationError) as info:
+            LearningMemory.load(path)
+        assert words in str(info.value), (path, str(info.value))
+
+
+def test_a_saved_memory_loads_equal_and_a_fortran_ordered_one_too(tmp_path):
+    from tractionlab.control.ilc import LearningMemory
+
+    rng = np.random.default_rng(5)
+    mem = LearningMemory(
+        u_f=rng.normal(size=(2, 10, 1)), e_prev=rng.normal(size=(2, 11, 2)), u_b_prev=rng.normal(size=(2, 10, 1)),
+        trial=4, best_score=np.array([0.5, np.inf]), last_score=np.array([0.7, 0.1]), growth=np.array([1, 0]),
+        stopped=np.array([True, False]),
+    )  # fmt: skip
+    back = LearningMemory.load(mem.save(tmp_path / "m.npz"))
+    for name in ("u_f", "e_prev", "u_b_prev", "best_u_f", "best_score", "last_score", "growth", "stopped"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(mem, name))
+    assert back.trial == 4
+    arrays = {k: np.asfortranarray(v) if v.ndim >= 2 else v for k, v in _memory_arrays().items()}
+    arrays["e_prev"] = np.asfortranarray(rng.normal(size=(11, 2)))
+    assert arrays["e_prev"].flags.f_contiguous and not arrays["e_prev"].flags.c_contiguous
+    np.savez_compressed(tmp_path / "f.npz", **arrays)
+    np.testing.assert_array_equal(LearningMemory.load(tmp_path / "f.npz").e_prev, arrays["e_prev"])

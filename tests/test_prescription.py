@@ -337,7 +337,44 @@ KEYS = [(t, k) for t, table in VALID.items() for k in table] + [
     ("device", "anchor_2"),
     ("patient", "leg"),
 ]
-mutation = st.tuples(st.sampled_from(KEYS), st.one_of(st.just(_DELETE), toml_value))
+#: Values each key may validly take with the rest of VALID (so that a mutated prescription is
+#: accepted often enough for the accepted branch of the properties to be exercised).
+VALID_VALUES = {
+    ("patient", "body_mass"): st.floats(40.0, 150.0),
+    ("patient", "height"): st.floats(1.4, 2.0),
+    ("patient", "sex"): st.sampled_from(["male", "female"]),
+    ("patient", "age"): st.floats(0.0, 120.0),
+    ("limits", "side_bending_deg"): st.floats(0.1, 15.0),
+    ("limits", "extension_deg"): st.floats(20.0, 50.0),
+    ("limits", "velocity_deg_s"): st.floats(1.0, 45.0),
+    ("limits", "acceleration_deg_s2"): st.floats(1.0, 180.0),
+    ("limits", "tracking_error_deg"): st.floats(0.1, 10.0),
+    ("motion", "alpha_deg"): st.floats(0.0, 20.0),
+    ("motion", "amplitude_deg"): st.floats(0.1, 90.0),
+    ("motion", "period_s"): st.floats(0.1, 3600.0),
+    ("motion", "fade_in_s"): st.floats(0.0, 3600.0),
+    ("traction", "set_force_percent_bw"): st.floats(0.0, 25.0),
+    ("traction", "max_percent_bw"): st.floats(20.0, 100.0),
+    ("traction", "ramp_up"): st.floats(0.0, 1.0),
+    ("traction", "ramp_down"): st.floats(0.0, 1.0),
+    ("traction", "rate_n_s"): st.floats(1.0, 1e5),
+    ("session", "trials"): st.integers(1, 100),
+    ("session", "trial_duration_s"): st.floats(4.0, 20.0),
+    ("session", "dt_s"): st.floats(1e-4, 0.05),
+    ("gains", "L"): st.lists(st.floats(0.0, 1e5), min_size=2, max_size=2),
+    ("gains", "lam"): st.floats(0.0, 10.0),
+    ("gains", "rate"): st.floats(0.01, 1e3),
+    ("gains", "decay"): st.floats(0.01, 1e3),
+    ("safety", "jump_deg"): st.floats(0.01, 2.0),
+    ("safety", "tension_min_n"): st.floats(0.1, 500.0),
+    ("simulation", "gamma_noise_deg"): st.floats(0.0, 2.0),
+    ("device", "anchor_2"): st.sampled_from([[0.6, 1.3, 0.0], [0.7, 1.4, 0.0]]),
+}
+#: One change of VALID: a valid value for a key, or anything at all (a deletion included).
+mutation = st.one_of(
+    st.sampled_from(sorted(VALID_VALUES)).flatmap(lambda key: st.tuples(st.just(key), VALID_VALUES[key])),
+    st.tuples(st.sampled_from(KEYS), st.one_of(st.just(_DELETE), toml_value)),
+)
 
 
 def _mutated(mutations) -> dict:
@@ -358,38 +395,56 @@ def _accepted_is_sane(p) -> None:
     assert 0.0 <= p.alpha <= p.limits.extension <= DEVICE_EXTENSION * (1 + 1e-12)
     assert p.traction.profile.peak <= p.traction.maximum * (1 + 1e-12) <= DEVICE_TRACTION_MAX * (1 + 1e-9)
     assert 1 <= p.session.trials and p.session.n_steps >= 10
+    assert 0.0 < p.gains.rate <= 1e3 and 0.0 <= p.gains.lam <= 10.0
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(st.lists(mutation, min_size=1, max_size=4))
-def test_parser_accepts_or_refuses_clearly(mutations):
-    d = _mutated(mutations)
-    try:
-        p = parse_prescription(d)
-    except ValidationError as err:
-        assert str(err) and "\n" not in str(err)
-        assert err.field
-    else:
-        _accepted_is_sane(p)
+def test_parser_accepts_or_refuses_clearly():
+    outcomes: list[bool] = []
+
+    @settings(max_examples=300, deadline=None, database=None, derandomize=True,
+              suppress_health_check=[HealthCheck.too_slow])  # fmt: skip
+    @given(st.lists(mutation, min_size=1, max_size=3))
+    def check(mutations):
+        d = _mutated(mutations)
+        try:
+            p = parse_prescription(d)
+        except ValidationError as err:
+            assert str(err) and "\n" not in str(err)
+            assert err.field
+            outcomes.append(False)
+        else:
+            _accepted_is_sane(p)
+            outcomes.append(True)
+
+    check()
+    accepted = sum(outcomes) / len(outcomes)
+    assert 0.2 < accepted < 0.9, accepted  # both branches are exercised
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(st.lists(mutation, min_size=0, max_size=3))
-def test_cli_check_exits_0_1_or_2_with_one_line(mutations):
-    d = _mutated(mutations)
-    # Keep the plans short: the property is about input handling, not long simulations.
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "p.toml"
-        path.write_bytes(tomli_w.dumps(d).encode())
-        err, out = io.StringIO(), io.StringIO()
-        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
-            status = cli.main(["check", str(path)])
-    assert status in (0, 1, 2)
-    if status == 2:
-        lines = err.getvalue().strip().splitlines()
-        assert len(lines) == 1 and lines[0].startswith("tractionlab check: error: ")
-    else:
-        assert "verdict:" in out.getvalue()
+def test_cli_check_exits_0_1_or_2_with_one_line():
+    statuses: list[int] = []
+
+    @settings(max_examples=40, deadline=None, database=None, derandomize=True,
+              suppress_health_check=[HealthCheck.too_slow])  # fmt: skip
+    @given(st.lists(mutation, min_size=0, max_size=2))
+    def check(mutations):
+        d = _mutated(mutations)
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "p.toml"
+            path.write_bytes(tomli_w.dumps(d).encode())
+            err, out = io.StringIO(), io.StringIO()
+            with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
+                status = cli.main(["check", str(path)])
+        assert status in (0, 1, 2)
+        if status == 2:
+            lines = err.getvalue().strip().splitlines()
+            assert len(lines) == 1 and lines[0].startswith("tractionlab check: error: ")
+        else:
+            assert "verdict:" in out.getvalue()
+        statuses.append(status)
+
+    check()
+    assert sum(s != 2 for s in statuses) >= len(statuses) // 5, statuses  # plans get checked, not only refused
 
 
 @settings(max_examples=60, deadline=None)

@@ -1,8 +1,10 @@
 """The ``tractionlab`` command: a thin layer over the library.
 
 Every command calls library functions that a notebook can call too. A bad input (a
-:class:`~tractionlab.ValidationError`) ends the command with one clear line on stderr and
-exit status 2, never a traceback.
+:class:`~tractionlab.ValidationError`: a bad file, field or flag, an output folder that cannot be
+written, a run too large for the memory) ends the command with one clear line on stderr and
+exit status 2, never a traceback; output folders are checked before anything runs. An error of
+the system (a full disk, no memory left) ends it the same way.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from tractionlab.core.files import check_output_file, check_output_folder
 from tractionlab.core.validation import InfeasibleError, KinematicsError, ValidationError
 from tractionlab.core.version import __version__
 
@@ -25,7 +28,7 @@ __all__ = ["main"]
 def _cmd_demo(args: argparse.Namespace) -> int:
     from tractionlab.app.demo import model_demo
 
-    print(model_demo(Path(args.out)))
+    print(model_demo(check_output_folder(args.out)))
     return 0
 
 
@@ -49,6 +52,7 @@ def _print_warnings(notes: Sequence[str]) -> None:
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from tractionlab.paper.studies import reproduce
 
+    check_output_folder(args.out)
     scenario = _scenario(args)
     _print_warnings(scenario.warnings)
     result = reproduce(scenario, Path(args.out), backend=args.backend, progress=sys.stderr.isatty())
@@ -66,6 +70,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from tractionlab.paper.studies import simulate
 
+    check_output_folder(args.out)
     scenario = _scenario(args)
     _print_warnings(scenario.warnings)
     sim = simulate(scenario, Path(args.out), controller=args.controller)
@@ -102,9 +107,7 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
     if args.out is None:
         sys.stdout.write(text)
     else:
-        path = Path(args.out)
-        if path.exists() and not args.force:
-            raise ValidationError("--out", str(path), "a file that does not exist yet (or --force to overwrite)")
+        path = check_output_file(args.out, overwrite=args.force)
         write_text_atomic(path, text)
         print(f"wrote {path}")
     return 0
@@ -123,16 +126,17 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from tractionlab.clinic.prescription import load_prescription
     from tractionlab.clinic.session import check_prescription, run_session
 
+    check_output_folder(args.out)
     prescription = load_prescription(args.prescription)
+    if args.trials is not None and not 1 <= args.trials <= prescription.session.trials:
+        raise ValidationError(
+            "--trials", args.trials, f"a number of trials in [1, {prescription.session.trials}] (the prescription's)"
+        )
     report = check_prescription(prescription)
     print(report.text())
     if not report.ok:
         print("tractionlab run: the plan fails its check; nothing was run", file=sys.stderr)
         return 1
-    if args.trials is not None and not 1 <= args.trials <= prescription.session.trials:
-        raise ValidationError(
-            "--trials", args.trials, f"a number of trials in [1, {prescription.session.trials}] (the prescription's)"
-        )
     record = run_session(prescription, trials=args.trials)
     paths = record.write(Path(args.out))  # summary.toml last: present means complete
     print(record.summary())
@@ -289,6 +293,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         return run(args)
     except (ValidationError, KinematicsError, InfeasibleError) as err:
         print(f"tractionlab {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:  # the system's: a full disk, a folder removed while writing
+        where = f" ({err.filename})" if err.filename else ""
+        print(f"tractionlab {args.command}: error: {err.strerror or err}{where}", file=sys.stderr)
+        return 2
+    except MemoryError:
+        print(f"tractionlab {args.command}: error: out of memory (fewer trials or shorter trials)", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"tractionlab {args.command}: interrupted", file=sys.stderr)

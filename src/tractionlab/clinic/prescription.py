@@ -888,5 +888,6 @@ def load_prescription(path: str | os.PathLike[str]) -> Prescription:
 
     The file must be a regular, readable UTF-8 TOML file (:func:`tractionlab.core.files.read_toml`).
     """
+    data = read_toml(path)  # before Path(path): Path("") would be the current folder
     p = Path(path)
-    return parse_prescription(read_toml(p), base_dir=p.parent, source=str(p))
+    return parse_prescription(data, base_dir=p.parent, source=str(p))

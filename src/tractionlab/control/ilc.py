@@ -66,11 +66,14 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from tractionlab.core import validation as v
-from tractionlab.core.files import write_npz_atomic
+from tractionlab.core.files import open_input, write_npz_atomic
 from tractionlab.core.validation import ValidationError
 
 __all__ = [
     "CILC",
+    "MAX_MEMORY_BYTES",
+    "MAX_TRIALS_LEARNED",
+    "MEMORY_VALUE_BOUND",
     "PID",
     "CILCGains",
     "ControlStep",
@@ -355,37 +358,140 @@ class LearningMemory:
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> LearningMemory:
-        """Read a memory written by :meth:`save`; a missing or foreign file raises ValidationError."""
-        p = Path(path)
+        """Read a memory written by :meth:`save`, validating it before any data is read.
+
+        The file must be a regular ``.npz`` file holding exactly the arrays :meth:`save` writes.
+        Their dtypes (float64, whole numbers, booleans) and shapes (consistent with each other,
+        at most :data:`MAX_MEMORY_BYTES` in all) are checked from the headers first; then the
+        values: finite, inputs and errors within +-:data:`MEMORY_VALUE_BOUND`, scores >= 0,
+        ``trial`` in ``[0, MAX_TRIALS_LEARNED]``, ``growth`` in ``[0, trial]``. Anything else
+        raises one :class:`ValidationError` naming the file or the field (``memory.trial``).
+        """
+        source = os.fspath(path)
+        limit = MAX_MEMORY_BYTES + 2**20
         try:
-            with np.load(p, allow_pickle=False) as data:
-                keys = set(data.files)
-                need = {"format", "u_f", "e_prev", "u_b_prev", "trial", "best_u_f", "best_score",
-                        "last_score", "growth", "stopped"}  # fmt: skip
-                if not need <= keys:
-                    raise ValidationError("file", str(p), f"a LearningMemory file with keys {sorted(need)}")
-                for key in ("format", "trial"):
-                    if data[key].shape != () or data[key].dtype.kind not in "iu":
-                        raise ValidationError("file", str(p), f"a LearningMemory file whose {key} is a whole number")
-                if int(data["format"]) != _MEMORY_FORMAT:
-                    raise ValidationError("file", str(p), f"a LearningMemory file of format {_MEMORY_FORMAT}")
-                return cls(
-                    u_f=data["u_f"],
-                    e_prev=data["e_prev"],
-                    u_b_prev=data["u_b_prev"],
-                    trial=int(data["trial"]),
-                    best_u_f=data["best_u_f"],
-                    best_score=data["best_score"],
-                    last_score=data["last_score"],
-                    growth=data["growth"],
-                    stopped=data["stopped"],
-                )
-        except FileNotFoundError:
-            raise ValidationError("file", str(p), "an existing .npz file") from None
-        except (OSError, ValueError, TypeError, KeyError, zipfile.BadZipFile) as err:
-            if isinstance(err, ValidationError):
-                raise
-            raise ValidationError("file", str(p), f"a readable .npz LearningMemory file ({err})") from None
+            with open_input(source, limit=limit, field="file", what="LearningMemory .npz file") as fh:
+                arrays = _read_memory_arrays(fh, source)
+        except ValidationError:
+            raise
+        except (OSError, EOFError, ValueError, zipfile.BadZipFile, zipfile.LargeZipFile) as err:
+            raise ValidationError("file", source, f"a readable .npz LearningMemory file ({err})") from None
+        return _memory_from_arrays(cls, arrays, source)
+
+
+# ---------------------------------------------------------------------------------------------
+# Reading a memory file
+# ---------------------------------------------------------------------------------------------
+#: The arrays of a memory file, in the order :meth:`LearningMemory.save` writes them.
+_MEMORY_KEYS = ("format", "u_f", "e_prev", "u_b_prev", "trial", "best_u_f", "best_score", "last_score", "growth",
+                "stopped")  # fmt: skip
+#: Largest memory file that :meth:`LearningMemory.load` reads, bytes of array data (2 GiB).
+MAX_MEMORY_BYTES = 2**31
+#: Largest magnitude of a loaded feedforward, error or feedback value: no learned value of a
+#: real system comes near it, and its square stays far from overflow.
+MEMORY_VALUE_BOUND = 1e9
+#: Largest trial count of a loaded memory.
+MAX_TRIALS_LEARNED = 10**9
+#: The dtype kinds of each array: float, whole number, boolean.
+_MEMORY_KINDS = {"format": "iu", "trial": "iu", "growth": "iu", "stopped": "b"}
+
+
+@dataclass(frozen=True)
+class _NpyHeader:
+    shape: tuple[int, ...]
+    fortran: bool
+    dtype: np.dtype[Any]
+    offset: int
+
+
+def _npy_header(zf: zipfile.ZipFile, info: zipfile.ZipInfo, key: str, source: str) -> _NpyHeader:
+    with zf.open(info) as f:
+        version = np.lib.format.read_magic(f)
+        if version == (1, 0):
+            shape, fortran, dtype = np.lib.format.read_array_header_1_0(f)
+        elif version == (2, 0):
+            shape, fortran, dtype = np.lib.format.read_array_header_2_0(f)
+        else:
+            raise ValidationError(f"memory.{key}", version, f"an .npy array of format 1.0 or 2.0 (in {source})")
+        return _NpyHeader(tuple(int(n) for n in shape), bool(fortran), dtype, f.tell())
+
+
+def _check_memory_layout(headers: dict[str, _NpyHeader], source: str) -> None:
+    """Dtypes and shapes of every array, consistent with each other, before any data is read."""
+    where = f" (in {source})"
+    for key, h in headers.items():
+        kinds = _MEMORY_KINDS.get(key, "f")
+        if h.dtype.kind not in kinds or h.dtype.hasobject or (kinds == "f" and h.dtype.itemsize != 8):
+            what = {"iu": "whole numbers", "b": "booleans", "f": "float64 numbers"}[kinds]
+            raise ValidationError(f"memory.{key}", str(h.dtype), what + where)
+    for key in ("format", "trial"):
+        if headers[key].shape != ():
+            raise ValidationError(f"memory.{key}", headers[key].shape, "a single whole number" + where)
+    u_f = headers["u_f"].shape
+    if len(u_f) < 2 or min(u_f) < 1:
+        raise ValidationError("memory.u_f", u_f, "an array of shape (..., N, r) with N, r >= 1" + where)
+    batch, n = u_f[:-2], u_f[-2]
+    e_prev = headers["e_prev"].shape
+    if len(e_prev) < 2 or e_prev[:-2] != batch or e_prev[-2] != n + 1 or e_prev[-1] < 1:
+        raise ValidationError("memory.e_prev", e_prev, f"an array of shape {(*batch, n + 1, 'm')}" + where)
+    expected = {"u_b_prev": u_f, "best_u_f": u_f, "best_score": batch, "last_score": batch, "growth": batch,
+                "stopped": batch}  # fmt: skip
+    for key, shape in expected.items():
+        if headers[key].shape != shape:
+            raise ValidationError(f"memory.{key}", headers[key].shape, f"an array of shape {shape}" + where)
+    total = sum(math.prod(h.shape) * h.dtype.itemsize for h in headers.values())
+    if total > MAX_MEMORY_BYTES:
+        raise ValidationError("file", source, f"a LearningMemory of at most {MAX_MEMORY_BYTES} bytes (it has {total})")
+
+
+def _npy_data(zf: zipfile.ZipFile, info: zipfile.ZipInfo, h: _NpyHeader, key: str, source: str) -> np.ndarray:
+    nbytes = math.prod(h.shape) * h.dtype.itemsize
+    with zf.open(info) as f:
+        f.read(h.offset)
+        data = f.read(nbytes)
+    if len(data) != nbytes:
+        raise ValidationError(f"memory.{key}", len(data), f"{nbytes} bytes of data, as its header says (in {source})")
+    if h.dtype.kind == "b" and any(byte > 1 for byte in data):
+        raise ValidationError(f"memory.{key}", "bytes other than 0 and 1", f"booleans (in {source})")
+    arr = np.frombuffer(data, dtype=h.dtype).reshape(h.shape, order="F" if h.fortran else "C")
+    return arr.astype(h.dtype.newbyteorder("="), copy=True)
+
+
+def _read_memory_arrays(fh: Any, source: str) -> dict[str, np.ndarray]:
+    with zipfile.ZipFile(fh) as zf:
+        infos = {info.filename.removesuffix(".npy"): info for info in zf.infolist()}
+        if sorted(infos) != sorted(_MEMORY_KEYS) or len(infos) != len(zf.infolist()):
+            raise ValidationError("file", source, f"a LearningMemory file with exactly the arrays {list(_MEMORY_KEYS)}")
+        headers = {key: _npy_header(zf, infos[key], key, source) for key in _MEMORY_KEYS}
+        _check_memory_layout(headers, source)
+        return {key: _npy_data(zf, infos[key], headers[key], key, source) for key in _MEMORY_KEYS}
+
+
+def _memory_from_arrays(cls: type[LearningMemory], arrays: dict[str, np.ndarray], source: str) -> LearningMemory:
+    """The memory, its values checked: finite, bounded, counts in range."""
+    where = f" (in {source})"
+    if int(arrays["format"]) != _MEMORY_FORMAT:
+        raise ValidationError("memory.format", int(arrays["format"]), f"format {_MEMORY_FORMAT}" + where)
+    bound = f"finite numbers within +-{MEMORY_VALUE_BOUND:g}" + where
+    for key in ("u_f", "e_prev", "u_b_prev", "best_u_f"):
+        a = arrays[key]
+        if not np.all(np.isfinite(a)) or np.any(np.abs(a) > MEMORY_VALUE_BOUND):
+            raise ValidationError(f"memory.{key}", a, bound)
+    for key in ("best_score", "last_score"):
+        a = arrays[key]
+        if np.any(np.isnan(a)) or np.any(a < 0.0) or np.any(np.isfinite(a) & (a > MEMORY_VALUE_BOUND)):
+            raise ValidationError(f"memory.{key}", a, f"scores in [0, {MEMORY_VALUE_BOUND:g}] or inf" + where)
+    trial = int(arrays["trial"])
+    if not 0 <= trial <= MAX_TRIALS_LEARNED:
+        raise ValidationError("memory.trial", trial, f"a trial count in [0, {MAX_TRIALS_LEARNED}]" + where)
+    growth = arrays["growth"]
+    if np.any(growth < 0) or np.any(growth > trial):
+        raise ValidationError("memory.growth", growth, f"counts in [0, trial = {trial}]" + where)
+    return cls(
+        u_f=arrays["u_f"], e_prev=arrays["e_prev"], u_b_prev=arrays["u_b_prev"], trial=trial,
+        best_u_f=arrays["best_u_f"], best_score=arrays["best_score"], last_score=arrays["last_score"],
+        growth=growth.astype(np.int64), stopped=arrays["stopped"],
+    )  # fmt: skip
 
 
 @dataclass(frozen=True)

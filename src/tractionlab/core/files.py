@@ -176,6 +176,8 @@ def read_toml(path: str | os.PathLike[str], *, field: str = "file") -> dict[str,
         raise ValidationError(field, name, "a UTF-8 text TOML file") from None
     except ValueError as err:  # TOMLDecodeError, or an integer of more than 4300 digits
         raise ValidationError(field, name, f"valid TOML ({err})") from None
+    except RecursionError:
+        raise ValidationError(field, name, "valid TOML nested at most a few hundred levels deep") from None
     check_integers(doc)
     return doc
 
@@ -183,19 +185,22 @@ def read_toml(path: str | os.PathLike[str], *, field: str = "file") -> dict[str,
 # ---------------------------------------------------------------------------------------------
 # Outputs, checked before any work
 # ---------------------------------------------------------------------------------------------
-def _existing_ancestor(field: str, p: Path) -> Path:
-    """The nearest existing folder at or above ``p`` (whose parents must all be folders)."""
+def _existing_ancestor(field: str, p: Path, shown: Path) -> Path:
+    """The nearest existing folder at or above ``p`` (whose parents must all be folders).
+
+    ``shown`` is the output named in messages: ``p`` itself (a folder) or a file in ``p``.
+    """
     for candidate in (p, *p.parents):
         try:
             info = os.stat(candidate)
         except FileNotFoundError:
             continue
         except OSError as err:
-            raise _open_error(field, str(p), err) from None
+            raise _open_error(field, str(shown), err) from None
         if not stat.S_ISDIR(info.st_mode):
-            if candidate == p:
-                raise ValidationError(field, str(p), "a folder (it is a file; choose another name)")
-            raise ValidationError(field, str(p), f"a path whose parents are folders ({candidate} is a file)")
+            if candidate == shown:
+                raise ValidationError(field, str(shown), "a folder (it is a file; choose another name)")
+            raise ValidationError(field, str(shown), f"a path whose parents are folders ({candidate} is a file)")
         return candidate
     return Path(".")  # pragma: no cover - a relative path always has "." above it
 
@@ -219,7 +224,7 @@ def check_output_folder(path: str | os.PathLike[str], *, field: str = "--out") -
     if not name.strip() or "\x00" in name:
         raise ValidationError(field, name, "a folder name (an empty one would write into the current folder)")
     p = Path(name)
-    _probe_writable(field, _existing_ancestor(field, p), p)
+    _probe_writable(field, _existing_ancestor(field, p, p), p)
     return p
 
 
@@ -233,5 +238,5 @@ def check_output_file(path: str | os.PathLike[str], *, field: str = "--out", ove
         raise ValidationError(field, name, "a file name (it is a folder)")
     if p.exists() and not overwrite:
         raise ValidationError(field, name, "a file that does not exist yet (or --force to overwrite)")
-    _probe_writable(field, _existing_ancestor(field, p.parent), p)
+    _probe_writable(field, _existing_ancestor(field, p.parent, p), p)
     return p

@@ -72,16 +72,20 @@ def _dotted(where: str, key: str) -> str:
 
 
 def check_integers(data: Any, where: str = "") -> None:
-    """Refuse integers outside the 64-bit range of TOML anywhere in ``data`` (naming the field)."""
-    if isinstance(data, dict):
-        for key, value in data.items():
-            check_integers(value, _dotted(where, str(key)))
-    elif isinstance(data, list):
-        for i, value in enumerate(data):
-            check_integers(value, f"{where}[{i}]")
-    elif isinstance(data, int) and not isinstance(data, bool) and not INT64_MIN <= data <= INT64_MAX:
-        digits = len(str(abs(data))) if data.bit_length() < 14000 else "thousands of"
-        raise ValidationError(where or "document", f"an integer of {digits} digits", "a 64-bit integer (TOML)")
+    """Refuse integers outside the 64-bit range of TOML anywhere in ``data`` (naming the field).
+
+    Iterative, so that a deeply nested document cannot exhaust the stack.
+    """
+    stack: list[tuple[str, Any]] = [(where, data)]
+    while stack:
+        name, value = stack.pop()
+        if isinstance(value, dict):
+            stack.extend((_dotted(name, str(k)), x) for k, x in reversed(list(value.items())))
+        elif isinstance(value, list):
+            stack.extend((f"{name}[{i}]", x) for i, x in reversed(list(enumerate(value))))
+        elif isinstance(value, int) and not isinstance(value, bool) and not INT64_MIN <= value <= INT64_MAX:
+            digits = len(str(abs(value))) if value.bit_length() < 14000 else "thousands of"
+            raise ValidationError(name or "document", f"an integer of {digits} digits", "a 64-bit integer (TOML)")
 
 
 class Table:

@@ -29,7 +29,7 @@ from tractionlab.core.files import read_toml, write_toml_atomic
 from tractionlab.core.toml import Table
 from tractionlab.core.units import deg, to_deg
 from tractionlab.core.validation import ValidationError
-from tractionlab.model.device import DEVICE_EXTENSION, DEVICE_SIDE_BENDING, DEVICE_TENSION_MAX, DEVICE_TRACTION_MAX
+from tractionlab.model.device import DEVICE_EXTENSION, DEVICE_SIDE_BENDING, DEVICE_TENSION_MAX
 from tractionlab.model.dynamics import Disturbance
 from tractionlab.model.robot import AnthropometryWarning, Robot
 
@@ -124,8 +124,8 @@ class Scenario:
     traction : dict or None
         A ``[traction]`` table (a traction profile), kept as given for the traction loop.
     beyond_device_bounds : bool
-        True to study a robot or a traction beyond the device's physical bounds (side bending,
-        extension, cable tension, traction force); refused otherwise. Every warning says so.
+        True to study a robot beyond the device's physical bounds (side bending, extension,
+        cable tension); refused otherwise. Every warning says so.
     """
 
     robot: Robot
@@ -212,7 +212,10 @@ class Scenario:
         return [("initial_error", ie), ("noise", noise), ("learning_gains", gains), ("seed", seed)]
 
     def device_excess(self) -> tuple[tuple[str, str], ...]:
-        """Each value beyond the device's physical bounds, as ``(file key, what and by how much)``."""
+        """Each value beyond the device's physical bounds, as ``(file key, what and by how much)``.
+
+        (A ``[traction]`` force beyond the device's 900 N is refused by the traction profile itself.)
+        """
         r, out = self.robot, []
         lo, hi = r.gamma_limits
         if max(-lo, hi) > DEVICE_SIDE_BENDING * _SLACK:
@@ -224,10 +227,6 @@ class Scenario:
         if r.tension_max > DEVICE_TENSION_MAX * _SLACK:
             out.append(("robot.tension_max", f"cable tensions to {r.tension_max:g} N, beyond the device's "
                         f"{DEVICE_TENSION_MAX:g} N"))  # fmt: skip
-        profile = self.traction_profile
-        if profile is not None and profile.peak > DEVICE_TRACTION_MAX * _SLACK:
-            out.append(("traction", f"a traction force of {profile.peak:g} N, beyond the device's "
-                        f"{DEVICE_TRACTION_MAX:g} N"))  # fmt: skip
         return tuple(out)
 
     @property

@@ -50,12 +50,14 @@ from tractionlab.sim.trials import TrialResults, run_trials
 
 __all__ = [
     "Backend",
+    "Job",
     "PIDTuning",
     "Reproduction",
     "Simulation",
     "StudySetup",
     "VariantRun",
     "analyze",
+    "check_memory",
     "memory_estimate",
     "reproduce",
     "run_variants",
@@ -459,30 +461,46 @@ def _results(s: Scenario, runs: dict[str, VariantRun], rep: ConvergenceReport, w
 # ---------------------------------------------------------------------------------------------
 # Memory, estimated before any simulation
 # ---------------------------------------------------------------------------------------------
-#: Bytes per sample and trial that one controller of a batch keeps (5 float64 trajectories:
-#: x (2), u, u_f, u_b) plus its draws and error arrays (the fast core and the reference alike).
+class Job(enum.StrEnum):
+    """What a memory estimate is for: the whole reproduction, one controller's run, or the analysis alone."""
+
+    REPRODUCE = "reproduce"
+    SIMULATE = "simulate"
+    ANALYZE = "analyze"
+
+
+#: Bytes per sample and trial of each controller's run held at once (13 float64 trajectories of
+#: the trial results: states, outputs, errors, inputs, draws).
 _BYTES_PER_RUN_SAMPLE = 13 * 8
-#: Bytes per sample of a run whatever the trials (the reference, the model, the analysis' band).
-_BYTES_PER_SAMPLE = 8 * 1024
+#: Bytes per sample and trial whatever the controllers (the figures' lines, the summaries).
+_BYTES_PER_TRIAL_SAMPLE = 4 * 8 * 13
+#: Bytes per sample of a run (the reference, the model, the convergence analysis' band).
+_BYTES_PER_SAMPLE = 16 * 1024
+#: Bytes of the interpreter, numpy, numba and matplotlib themselves.
+_BYTES_BASE = 256 * 2**20
 
 
-def _variant_count(scenario: Scenario, what: str) -> int:
-    """How many controllers' trials are held at once: every distinct variant, plus the floor's two runs."""
-    if what == "simulate":
-        return 1
-    return len({id(c) for c in variants(scenario).values()}) + 2
+def _runs_held(scenario: Scenario, job: Job) -> int:
+    """How many controllers' trials are held at once: every distinct variant and the floor's two runs."""
+    if job == Job.REPRODUCE:
+        return len({id(c) for c in variants(scenario).values()}) + 2
+    return 1 if job == Job.SIMULATE else 0
 
 
-def memory_estimate(scenario: Scenario, what: str = "reproduce") -> int:
-    """The memory a ``reproduce`` (or ``simulate``) of ``scenario`` needs, bytes (an estimate from above).
+def memory_estimate(scenario: Scenario, job: Job | str = Job.REPRODUCE) -> int:
+    """The memory that ``job`` on ``scenario`` needs, bytes: an estimate from above.
 
-    The arrays kept grow as ``controllers x trials x samples``: ``13 x 8`` bytes per sample and
-    trial of each controller held at once, plus about 8 KiB per sample for the reference, the
-    model and the convergence analysis. For the paper's scenario (8 controllers, 10 trials,
-    6001 samples) it is about 110 MB.
+    It grows as ``samples x (trials x (runs x 104 + 416) + 16 KiB)`` plus 256 MiB for the
+    interpreter and its libraries, with ``runs`` the controllers whose trials are held at once
+    (10 for the paper's reproduction, 1 for ``simulate``, 0 for ``analyze``). Measured peaks (resident
+    memory) are 1.8 to 3 times lower: 0.24 GB for the paper's reproduction (estimate 0.45 GB),
+    0.48 GB for 40 trials of 60 s (estimate 1.2 GB).
     """
+    job = toml.choice(Job)("job", job)
     n = scenario.n_steps + 1
-    return n * (_variant_count(scenario, what) * scenario.trials * _BYTES_PER_RUN_SAMPLE + _BYTES_PER_SAMPLE)
+    per_trial = _runs_held(scenario, job) * _BYTES_PER_RUN_SAMPLE + _BYTES_PER_TRIAL_SAMPLE
+    trials = scenario.trials if job != Job.ANALYZE else 0
+    return _BYTES_BASE + n * (trials * per_trial + _BYTES_PER_SAMPLE)
 
 
 def _physical_memory() -> int | None:
@@ -492,12 +510,12 @@ def _physical_memory() -> int | None:
         return None
 
 
-def check_memory(scenario: Scenario, what: str = "reproduce", available: int | None = None) -> int:
-    """Refuse a run whose arrays would not fit in memory (``available`` bytes, default this machine's RAM).
+def check_memory(scenario: Scenario, job: Job | str = Job.REPRODUCE, available: int | None = None) -> int:
+    """Refuse a job whose arrays would not fit in memory (``available`` bytes, default this machine's RAM).
 
     Returns the estimate (bytes, :func:`memory_estimate`).
     """
-    need = memory_estimate(scenario, what)
+    need = memory_estimate(scenario, job)
     have = _physical_memory() if available is None else int(available)
     if have is not None and need > have:
         gib = 2.0**30
@@ -603,7 +621,7 @@ def reproduce(
     backend = _backend(backend)
     out = check_output_folder(out, field="out")
     s, notes = _scenario_and_notes(scenario)
-    check_memory(s, "reproduce")
+    check_memory(s, Job.REPRODUCE)
     bar = tqdm(total=4, desc="reproduce", unit="step", disable=not progress, leave=False)
     bar.set_postfix_str("simulating")
     st = setup(s)
@@ -715,7 +733,7 @@ def simulate(scenario: Scenario, out: str | Path = "results/simulation", *, cont
     if not isinstance(scenario, Scenario):
         raise ValidationError("scenario", scenario, "a tractionlab.Scenario")
     ctrl = _controller(scenario, controller)
-    check_memory(scenario, "simulate")
+    check_memory(scenario, Job.SIMULATE)
     st = setup(scenario)
     profile = scenario.traction_profile
     out.mkdir(parents=True, exist_ok=True)
@@ -753,8 +771,12 @@ def analyze(scenario: Scenario, *, controller: str = "cilc") -> ConvergenceRepor
     """The convergence analysis of one of the studies' controllers (default the full CILC).
 
     A controller that does not learn (feedback only, PID) gets the verdict ``"no_learning"``.
+    The memory the analysis needs is checked first.
     """
+    if not isinstance(scenario, Scenario):
+        raise ValidationError("scenario", scenario, "a tractionlab.Scenario")
     ctrl = _controller(scenario, controller)
+    check_memory(scenario, Job.ANALYZE)
     return analysis(setup(scenario), ctrl)
 
 
