@@ -30,7 +30,7 @@ EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "prescription.toml"
 #: Commands that read one input file, and how to call them on a path.
 READERS = {
     "analyze": lambda path: ["analyze", path],
-    "simulate": lambda path: ["simulate", path, "--out", os.devnull + "-unused"],
+    "simulate": lambda path: ["simulate", path],
     "reproduce": lambda path: ["reproduce", "--scenario", path],
     "check": lambda path: ["check", path],
     "run": lambda path: ["run", path],
@@ -268,7 +268,7 @@ def test_checking_an_output_creates_nothing(tmp_path):
 # Runs too large for the memory
 # ---------------------------------------------------------------------------------------------
 def test_a_run_too_large_for_the_memory_is_refused_with_the_figure(tmp_path, capsys, no_simulation, monkeypatch):
-    monkeypatch.setattr(studies, "_physical_memory", lambda: 8 * 2**30)
+    monkeypatch.setattr(studies, "_physical_memory", lambda: 2 * 2**30)
     text = (
         default_scenario_text()
         .replace("trials = 10 ", "trials = 10000 ")
@@ -279,7 +279,7 @@ def test_a_run_too_large_for_the_memory_is_refused_with_the_figure(tmp_path, cap
     for argv in (["reproduce", "--scenario", str(path), "--out", str(tmp_path / "o")],
                  ["simulate", str(path), "--out", str(tmp_path / "o")], ["analyze", str(path)]):  # fmt: skip
         line = _refused(capsys, argv, field="scenario", contains="GiB")
-        assert "this machine has 8 GiB" in line
+        assert "this machine has 2 GiB" in line
     assert not (tmp_path / "o").exists()
 
 

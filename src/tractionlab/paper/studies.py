@@ -474,8 +474,10 @@ class Job(enum.StrEnum):
 _BYTES_PER_RUN_SAMPLE = 13 * 8
 #: Bytes per sample and trial whatever the controllers (the figures' lines, the summaries).
 _BYTES_PER_TRIAL_SAMPLE = 4 * 8 * 13
-#: Bytes per sample of a run (the reference, the model, the convergence analysis' band).
+#: Bytes per sample of a run (the reference, the model, the convergence analysis' band, the
+#: figures), and of the analysis alone (measured: 12.7 KB and 0.26 KB).
 _BYTES_PER_SAMPLE = 16 * 1024
+_BYTES_PER_SAMPLE_ANALYSIS = 2 * 1024
 #: Bytes of the interpreter, numpy, numba and matplotlib themselves.
 _BYTES_BASE = 256 * 2**20
 
@@ -484,7 +486,7 @@ def _runs_held(scenario: Scenario, job: Job) -> int:
     """How many controllers' trials are held at once: every distinct variant and the floor's two runs."""
     if job == Job.REPRODUCE:
         return len({id(c) for c in variants(scenario).values()}) + 2
-    return 1 if job == Job.SIMULATE else 0
+    return 1
 
 
 def memory_estimate(scenario: Scenario, job: Job | str = Job.REPRODUCE) -> int:
@@ -492,15 +494,17 @@ def memory_estimate(scenario: Scenario, job: Job | str = Job.REPRODUCE) -> int:
 
     It grows as ``samples x (trials x (runs x 104 + 416) + 16 KiB)`` plus 256 MiB for the
     interpreter and its libraries, with ``runs`` the controllers whose trials are held at once
-    (10 for the paper's reproduction, 1 for ``simulate``, 0 for ``analyze``). Measured peaks (resident
-    memory) are 1.8 to 3 times lower: 0.24 GB for the paper's reproduction (estimate 0.45 GB),
-    0.48 GB for 40 trials of 60 s (estimate 1.2 GB).
+    (10 for the paper's reproduction, 1 for ``simulate``); the analysis alone needs
+    ``samples x 2 KiB``. Measured peaks (resident memory) are 1.8 to 3 times lower: 0.24 GB for
+    the paper's reproduction (estimate 0.45 GB), 0.48 GB for 40 trials of 60 s (estimate 1.2 GB),
+    0.32 GB for ``simulate`` of 10 trials of 240 s (estimate 1.3 GB).
     """
     job = toml.choice(Job)("job", job)
     n = scenario.n_steps + 1
+    if job == Job.ANALYZE:
+        return _BYTES_BASE + n * _BYTES_PER_SAMPLE_ANALYSIS
     per_trial = _runs_held(scenario, job) * _BYTES_PER_RUN_SAMPLE + _BYTES_PER_TRIAL_SAMPLE
-    trials = scenario.trials if job != Job.ANALYZE else 0
-    return _BYTES_BASE + n * (trials * per_trial + _BYTES_PER_SAMPLE)
+    return _BYTES_BASE + n * (scenario.trials * per_trial + _BYTES_PER_SAMPLE)
 
 
 def _physical_memory() -> int | None:
