@@ -56,6 +56,7 @@ from __future__ import annotations
 
 import math
 import os
+import warnings
 import zipfile
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, replace
@@ -65,12 +66,16 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from tractionlab.core import validation as v
-from tractionlab.core.files import write_npz_atomic
+from tractionlab.core.files import open_input, write_npz_atomic
 from tractionlab.core.validation import ValidationError
 
 __all__ = [
     "CILC",
+    "MAX_MEMORY_BYTES",
+    "MAX_TRIALS_LEARNED",
+    "MEMORY_VALUE_BOUND",
     "PID",
+    "CILCGains",
     "ControlStep",
     "Controller",
     "Feedback",
@@ -245,11 +250,12 @@ class LearningMemory:
     e_prev: np.ndarray
     u_b_prev: np.ndarray
     trial: int = 0
-    best_u_f: np.ndarray | None = None
-    best_score: np.ndarray | None = None
-    last_score: np.ndarray | None = None
-    growth: np.ndarray | None = None
-    stopped: np.ndarray | None = None
+    # None when built means the default (u_f, inf, inf, 0, False): never None afterwards.
+    best_u_f: np.ndarray = None  # type: ignore[assignment]
+    best_score: np.ndarray = None  # type: ignore[assignment]
+    last_score: np.ndarray = None  # type: ignore[assignment]
+    growth: np.ndarray = None  # type: ignore[assignment]
+    stopped: np.ndarray = None  # type: ignore[assignment]
 
     def __post_init__(self) -> None:
         u_f = v.finite_array("memory.u_f", self.u_f)
@@ -352,37 +358,140 @@ class LearningMemory:
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> LearningMemory:
-        """Read a memory written by :meth:`save`; a missing or foreign file raises ValidationError."""
-        p = Path(path)
+        """Read a memory written by :meth:`save`, validating it before any data is read.
+
+        The file must be a regular ``.npz`` file holding exactly the arrays :meth:`save` writes.
+        Their dtypes (float64, whole numbers, booleans) and shapes (consistent with each other,
+        at most :data:`MAX_MEMORY_BYTES` in all) are checked from the headers first; then the
+        values: finite, inputs and errors within +-:data:`MEMORY_VALUE_BOUND`, scores >= 0,
+        ``trial`` in ``[0, MAX_TRIALS_LEARNED]``, ``growth`` in ``[0, trial]``. Anything else
+        raises one :class:`ValidationError` naming the file or the field (``memory.trial``).
+        """
+        source = os.fspath(path)
+        limit = MAX_MEMORY_BYTES + 2**20
         try:
-            with np.load(p, allow_pickle=False) as data:
-                keys = set(data.files)
-                need = {"format", "u_f", "e_prev", "u_b_prev", "trial", "best_u_f", "best_score",
-                        "last_score", "growth", "stopped"}  # fmt: skip
-                if not need <= keys:
-                    raise ValidationError("file", str(p), f"a LearningMemory file with keys {sorted(need)}")
-                for key in ("format", "trial"):
-                    if data[key].shape != () or data[key].dtype.kind not in "iu":
-                        raise ValidationError("file", str(p), f"a LearningMemory file whose {key} is a whole number")
-                if int(data["format"]) != _MEMORY_FORMAT:
-                    raise ValidationError("file", str(p), f"a LearningMemory file of format {_MEMORY_FORMAT}")
-                return cls(
-                    u_f=data["u_f"],
-                    e_prev=data["e_prev"],
-                    u_b_prev=data["u_b_prev"],
-                    trial=int(data["trial"]),
-                    best_u_f=data["best_u_f"],
-                    best_score=data["best_score"],
-                    last_score=data["last_score"],
-                    growth=data["growth"],
-                    stopped=data["stopped"],
-                )
-        except FileNotFoundError:
-            raise ValidationError("file", str(p), "an existing .npz file") from None
-        except (OSError, ValueError, TypeError, KeyError, zipfile.BadZipFile) as err:
-            if isinstance(err, ValidationError):
-                raise
-            raise ValidationError("file", str(p), f"a readable .npz LearningMemory file ({err})") from None
+            with open_input(source, limit=limit, field="file", what="LearningMemory .npz file") as fh:
+                arrays = _read_memory_arrays(fh, source)
+        except ValidationError:
+            raise
+        except (OSError, EOFError, ValueError, zipfile.BadZipFile, zipfile.LargeZipFile) as err:
+            raise ValidationError("file", source, f"a readable .npz LearningMemory file ({err})") from None
+        return _memory_from_arrays(cls, arrays, source)
+
+
+# ---------------------------------------------------------------------------------------------
+# Reading a memory file
+# ---------------------------------------------------------------------------------------------
+#: The arrays of a memory file, in the order :meth:`LearningMemory.save` writes them.
+_MEMORY_KEYS = ("format", "u_f", "e_prev", "u_b_prev", "trial", "best_u_f", "best_score", "last_score", "growth",
+                "stopped")  # fmt: skip
+#: Largest memory file that :meth:`LearningMemory.load` reads, bytes of array data (2 GiB).
+MAX_MEMORY_BYTES = 2**31
+#: Largest magnitude of a loaded feedforward, error or feedback value: no learned value of a
+#: real system comes near it, and its square stays far from overflow.
+MEMORY_VALUE_BOUND = 1e9
+#: Largest trial count of a loaded memory.
+MAX_TRIALS_LEARNED = 10**9
+#: The dtype kinds of each array: float, whole number, boolean.
+_MEMORY_KINDS = {"format": "iu", "trial": "iu", "growth": "iu", "stopped": "b"}
+
+
+@dataclass(frozen=True)
+class _NpyHeader:
+    shape: tuple[int, ...]
+    fortran: bool
+    dtype: np.dtype[Any]
+    offset: int
+
+
+def _npy_header(zf: zipfile.ZipFile, info: zipfile.ZipInfo, key: str, source: str) -> _NpyHeader:
+    with zf.open(info) as f:
+        version = np.lib.format.read_magic(f)
+        if version == (1, 0):
+            shape, fortran, dtype = np.lib.format.read_array_header_1_0(f)
+        elif version == (2, 0):
+            shape, fortran, dtype = np.lib.format.read_array_header_2_0(f)
+        else:
+            raise ValidationError(f"memory.{key}", version, f"an .npy array of format 1.0 or 2.0 (in {source})")
+        return _NpyHeader(tuple(int(n) for n in shape), bool(fortran), dtype, f.tell())
+
+
+def _check_memory_layout(headers: dict[str, _NpyHeader], source: str) -> None:
+    """Dtypes and shapes of every array, consistent with each other, before any data is read."""
+    where = f" (in {source})"
+    for key, h in headers.items():
+        kinds = _MEMORY_KINDS.get(key, "f")
+        if h.dtype.kind not in kinds or h.dtype.hasobject or (kinds == "f" and h.dtype.itemsize != 8):
+            what = {"iu": "whole numbers", "b": "booleans", "f": "float64 numbers"}[kinds]
+            raise ValidationError(f"memory.{key}", str(h.dtype), what + where)
+    for key in ("format", "trial"):
+        if headers[key].shape != ():
+            raise ValidationError(f"memory.{key}", headers[key].shape, "a single whole number" + where)
+    u_f = headers["u_f"].shape
+    if len(u_f) < 2 or min(u_f) < 1:
+        raise ValidationError("memory.u_f", u_f, "an array of shape (..., N, r) with N, r >= 1" + where)
+    batch, n = u_f[:-2], u_f[-2]
+    e_prev = headers["e_prev"].shape
+    if len(e_prev) < 2 or e_prev[:-2] != batch or e_prev[-2] != n + 1 or e_prev[-1] < 1:
+        raise ValidationError("memory.e_prev", e_prev, f"an array of shape {(*batch, n + 1, 'm')}" + where)
+    expected = {"u_b_prev": u_f, "best_u_f": u_f, "best_score": batch, "last_score": batch, "growth": batch,
+                "stopped": batch}  # fmt: skip
+    for key, shape in expected.items():
+        if headers[key].shape != shape:
+            raise ValidationError(f"memory.{key}", headers[key].shape, f"an array of shape {shape}" + where)
+    total = sum(math.prod(h.shape) * h.dtype.itemsize for h in headers.values())
+    if total > MAX_MEMORY_BYTES:
+        raise ValidationError("file", source, f"a LearningMemory of at most {MAX_MEMORY_BYTES} bytes (it has {total})")
+
+
+def _npy_data(zf: zipfile.ZipFile, info: zipfile.ZipInfo, h: _NpyHeader, key: str, source: str) -> np.ndarray:
+    nbytes = math.prod(h.shape) * h.dtype.itemsize
+    with zf.open(info) as f:
+        f.read(h.offset)
+        data = f.read(nbytes)
+    if len(data) != nbytes:
+        raise ValidationError(f"memory.{key}", len(data), f"{nbytes} bytes of data, as its header says (in {source})")
+    if h.dtype.kind == "b" and any(byte > 1 for byte in data):
+        raise ValidationError(f"memory.{key}", "bytes other than 0 and 1", f"booleans (in {source})")
+    arr = np.frombuffer(data, dtype=h.dtype).reshape(h.shape, order="F" if h.fortran else "C")
+    return arr.astype(h.dtype.newbyteorder("="), copy=True)
+
+
+def _read_memory_arrays(fh: Any, source: str) -> dict[str, np.ndarray]:
+    with zipfile.ZipFile(fh) as zf:
+        infos = {info.filename.removesuffix(".npy"): info for info in zf.infolist()}
+        if sorted(infos) != sorted(_MEMORY_KEYS) or len(infos) != len(zf.infolist()):
+            raise ValidationError("file", source, f"a LearningMemory file with exactly the arrays {list(_MEMORY_KEYS)}")
+        headers = {key: _npy_header(zf, infos[key], key, source) for key in _MEMORY_KEYS}
+        _check_memory_layout(headers, source)
+        return {key: _npy_data(zf, infos[key], headers[key], key, source) for key in _MEMORY_KEYS}
+
+
+def _memory_from_arrays(cls: type[LearningMemory], arrays: dict[str, np.ndarray], source: str) -> LearningMemory:
+    """The memory, its values checked: finite, bounded, counts in range."""
+    where = f" (in {source})"
+    if int(arrays["format"]) != _MEMORY_FORMAT:
+        raise ValidationError("memory.format", int(arrays["format"]), f"format {_MEMORY_FORMAT}" + where)
+    bound = f"finite numbers within +-{MEMORY_VALUE_BOUND:g}" + where
+    for key in ("u_f", "e_prev", "u_b_prev", "best_u_f"):
+        a = arrays[key]
+        if not np.all(np.isfinite(a)) or np.any(np.abs(a) > MEMORY_VALUE_BOUND):
+            raise ValidationError(f"memory.{key}", a, bound)
+    for key in ("best_score", "last_score"):
+        a = arrays[key]
+        if np.any(np.isnan(a)) or np.any(a < 0.0) or np.any(np.isfinite(a) & (a > MEMORY_VALUE_BOUND)):
+            raise ValidationError(f"memory.{key}", a, f"scores in [0, {MEMORY_VALUE_BOUND:g}] or inf" + where)
+    trial = int(arrays["trial"])
+    if not 0 <= trial <= MAX_TRIALS_LEARNED:
+        raise ValidationError("memory.trial", trial, f"a trial count in [0, {MAX_TRIALS_LEARNED}]" + where)
+    growth = arrays["growth"]
+    if np.any(growth < 0) or np.any(growth > trial):
+        raise ValidationError("memory.growth", growth, f"counts in [0, trial = {trial}]" + where)
+    return cls(
+        u_f=arrays["u_f"], e_prev=arrays["e_prev"], u_b_prev=arrays["u_b_prev"], trial=trial,
+        best_u_f=arrays["best_u_f"], best_score=arrays["best_score"], last_score=arrays["last_score"],
+        growth=growth.astype(np.int64), stopped=arrays["stopped"],
+    )  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -737,6 +846,60 @@ def _feedback_or_none(feedback: Any) -> Any:
     return feedback
 
 
+def _gain_pair(name: str, value: Any) -> tuple[float, float]:
+    x = v.vector(name, value, 2)
+    return (x[0], x[1])
+
+
+@dataclass(frozen=True)
+class CILCGains:
+    """The gains of the paper's CILC (section IV, eq. 17 and 50) as plain data; defaults the paper's.
+
+    ``L(k) = (1 - exp(-rate k dt)) L``, ``lam(k) = (1 - exp(-rate k dt)) lam``;
+    ``Z(k+1) = L3 e(k)``, ``u_b(k) = Z(k) + L2 e(k)``, ``e = (e_gamma, e_gamma_dot)``.
+    Scenario files (``[cilc]``) and prescriptions (``[gains]``) hold these;
+    :meth:`CILC.from_gains` builds the controller.
+
+    Parameters
+    ----------
+    L : tuple of 2 floats
+        Learning gain vector ``[l1, l2]``, N m/rad and N m s/rad.
+    lam : float
+        Weight of the last trial's feedback ``u_b`` in the update (dimensionless).
+    L2, L3 : tuple of 2 floats
+        Feedback gains of eq. (50): ``u_b(k) = Z(k) + L2 e(k)``, ``Z(k+1) = L3 e(k)``.
+    rate : float
+        Ramp rate of ``L(k)`` and ``lam(k)`` from zero, 1/s, > 0 (the paper's 0.5).
+    """
+
+    L: tuple[float, float] = (100.0, 70.0)
+    lam: float = 0.4
+    L2: tuple[float, float] = (300.0, 120.0)
+    L3: tuple[float, float] = (60.0, 24.0)
+    rate: float = 0.5
+
+    def __post_init__(self) -> None:
+        for name in ("L", "L2", "L3"):
+            object.__setattr__(self, name, _gain_pair(f"cilc.{name}", getattr(self, name)))
+        object.__setattr__(self, "lam", v.real("cilc.lam", self.lam))
+        object.__setattr__(self, "rate", v.positive("cilc.rate", self.rate))
+
+    @property
+    def rise(self) -> float:
+        """Deprecated name of :attr:`rate` (scenario files called it ``rise``)."""
+        warnings.warn("CILCGains.rise is now CILCGains.rate", DeprecationWarning, stacklevel=2)
+        return self.rate
+
+    @property
+    def decay(self) -> float:
+        """Deprecated name of :attr:`rate` (prescription files called it ``decay``)."""
+        warnings.warn("CILCGains.decay is now CILCGains.rate", DeprecationWarning, stacklevel=2)
+        return self.rate
+
+
+_PAPER_GAINS = CILCGains()
+
+
 @dataclass(frozen=True, eq=False)
 class CILC:
     """Current-iteration iterative learning control, eq. (17) with a feedback of form (18).
@@ -781,11 +944,11 @@ class CILC:
         cls,
         dt: float = 0.005,
         *,
-        L: Any = (100.0, 70.0),
-        lam: float = 0.4,
-        L2: Any = (300.0, 120.0),
-        L3: Any = (60.0, 24.0),
-        rate: float = 0.5,
+        L: Any = _PAPER_GAINS.L,
+        lam: float = _PAPER_GAINS.lam,
+        L2: Any = _PAPER_GAINS.L2,
+        L3: Any = _PAPER_GAINS.L3,
+        rate: float = _PAPER_GAINS.rate,
         scale: float = 1.0,
         guard: LearningGuard | None = None,
     ) -> CILC:
@@ -804,6 +967,13 @@ class CILC:
             feedback=LinearFeedback(L2, L3),
             guard=guard,
         )
+
+    @classmethod
+    def from_gains(cls, gains: CILCGains, dt: float, *, guard: LearningGuard | None = None) -> CILC:
+        """The paper's CILC (:meth:`paper`) with the gains of a scenario or a prescription."""
+        if not isinstance(gains, CILCGains):
+            raise ValidationError("gains", gains, "a tractionlab.CILCGains")
+        return cls.paper(dt, L=gains.L, lam=gains.lam, L2=gains.L2, L3=gains.L3, rate=gains.rate, guard=guard)
 
     @classmethod
     def feedback_only(cls, feedback: Any) -> CILC:
@@ -915,6 +1085,59 @@ def _next_memory(
     )
 
 
+def _weights(Q: Any, R: Any, m: int, r: int) -> tuple[np.ndarray, np.ndarray]:
+    """The error weight ``(m, m)`` (PSD; default ``I_m``) and the input-change weight ``(r, r)`` (PD)."""
+    Qa = v.finite_array("Q", np.ones(m) if Q is None else Q)
+    Qw = Qa * np.eye(m) if Qa.ndim == 0 else (np.diag(Qa) if Qa.ndim == 1 else Qa)
+    if Qw.shape != (m, m):
+        raise ValidationError("Q", Q, f"{m} weights (one per output), a scalar or an ({m}, {m}) matrix")
+    Rw = v.finite_array("R", R)
+    Rw = Rw * np.eye(r) if Rw.ndim == 0 else (np.diag(Rw) if Rw.ndim == 1 else Rw)
+    if Rw.shape != (r, r) or np.any(np.linalg.eigvalsh(0.5 * (Rw + Rw.T)) <= 0):
+        raise ValidationError("R", R, f"a positive definite ({r}, {r}) weight (or a scalar > 0)")
+    if np.any(np.linalg.eigvalsh(0.5 * (Qw + Qw.T)) < 0):
+        raise ValidationError("Q", Q, "a positive semi-definite weight")
+    return Qw, Rw
+
+
+def _closed_loop(
+    A: np.ndarray, B: np.ndarray, C: np.ndarray, fl: FeedbackLinearization
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The linearised closed loop ``xi = (dX, Z)``: ``A_cl (N, n, n)``, ``B_cl (N, n, r)``, ``C_cl (m, n)``."""
+    N, p, r = B.shape
+    m, nz = C.shape[0], fl.P.shape[0]
+    n = p + nz
+    A_cl = np.zeros((N, n, n))
+    A_cl[:, :p, :p] = A - np.einsum("kpr,rm,mq->kpq", B, fl.S, C)
+    A_cl[:, :p, p:] = np.einsum("kpr,rz->kpz", B, fl.R)
+    A_cl[:, p:, :p] = -fl.Q @ C
+    A_cl[:, p:, p:] = fl.P
+    B_cl = np.zeros((N, n, r))
+    B_cl[:, :p, :] = B
+    return A_cl, B_cl, np.hstack([C, np.zeros((m, nz))])
+
+
+def _lq_tracking_gains(
+    A_cl: np.ndarray, B_cl: np.ndarray, CtQC: np.ndarray, Rw: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The backward Riccati recursion of the LQ tracking problem: ``K_x``, ``K_g``, ``A_s``."""
+    N, n, r = B_cl.shape
+    K_x = np.empty((N, r, n))
+    K_g = np.empty((N, r, n))
+    A_s = np.empty((N, n, n))
+    P = np.zeros((n, n))
+    for k in range(N - 1, -1, -1):
+        M = CtQC + P
+        Ak, Bk = A_cl[k], B_cl[k]
+        G = np.linalg.inv(Rw + Bk.T @ M @ Bk)
+        K_g[k] = G @ Bk.T
+        K_x[k] = K_g[k] @ M @ Ak
+        A_s[k] = Ak - Bk @ K_x[k]
+        P = Ak.T @ M @ A_s[k]
+        P = 0.5 * (P + P.T)
+    return K_x, K_g, A_s
+
+
 @dataclass(frozen=True, eq=False)
 class NormOptimalILC:
     """Norm-optimal ILC (Amann, Owens & Rogers 1996) on the lifted closed-loop model.
@@ -996,45 +1219,12 @@ class NormOptimalILC:
 
         lin = linearize(model, reference, X_d=X_d, u_d=u_d)
         fb = _feedback_or_none(feedback)
-        N, p, r = lin.B.shape
+        r = lin.B.shape[2]
         m = lin.C.shape[0]
-        fl = fb.linearization(m, r)
-        nz = fl.P.shape[0]
-        Qa = v.finite_array("Q", np.ones(m) if Q is None else Q)
-        Qw = Qa * np.eye(m) if Qa.ndim == 0 else (np.diag(Qa) if Qa.ndim == 1 else Qa)
-        if Qw.shape != (m, m):
-            raise ValidationError("Q", Q, f"{m} weights (one per output), a scalar or an ({m}, {m}) matrix")
-        Rw = v.finite_array("R", R)
-        Rw = Rw * np.eye(r) if Rw.ndim == 0 else (np.diag(Rw) if Rw.ndim == 1 else Rw)
-        if Rw.shape != (r, r) or np.any(np.linalg.eigvalsh(0.5 * (Rw + Rw.T)) <= 0):
-            raise ValidationError("R", R, f"a positive definite ({r}, {r}) weight (or a scalar > 0)")
-        if np.any(np.linalg.eigvalsh(0.5 * (Qw + Qw.T)) < 0):
-            raise ValidationError("Q", Q, "a positive semi-definite weight")
-        n = p + nz
-        C = lin.C
-        A_cl = np.zeros((N, n, n))
-        A_cl[:, :p, :p] = lin.A - np.einsum("kpr,rm,mq->kpq", lin.B, fl.S, C)
-        A_cl[:, :p, p:] = np.einsum("kpr,rz->kpz", lin.B, fl.R)
-        A_cl[:, p:, :p] = -fl.Q @ C
-        A_cl[:, p:, p:] = fl.P
-        B_cl = np.zeros((N, n, r))
-        B_cl[:, :p, :] = lin.B
-        C_cl = np.hstack([C, np.zeros((m, nz))])
+        Qw, Rw = _weights(Q, R, m, r)
+        A_cl, B_cl, C_cl = _closed_loop(lin.A, lin.B, lin.C, fb.linearization(m, r))
         CtQ = C_cl.T @ Qw
-        CtQC = CtQ @ C_cl
-        K_x = np.empty((N, r, n))
-        K_g = np.empty((N, r, n))
-        A_s = np.empty((N, n, n))
-        P = np.zeros((n, n))
-        for k in range(N - 1, -1, -1):
-            M = CtQC + P
-            Ak, Bk = A_cl[k], B_cl[k]
-            G = np.linalg.inv(Rw + Bk.T @ M @ Bk)
-            K_g[k] = G @ Bk.T
-            K_x[k] = K_g[k] @ M @ Ak
-            A_s[k] = Ak - Bk @ K_x[k]
-            P = Ak.T @ M @ A_s[k]
-            P = 0.5 * (P + P.T)
+        K_x, K_g, A_s = _lq_tracking_gains(A_cl, B_cl, CtQ @ C_cl, Rw)
         out = cls(feedback=fb, A_cl=A_cl, B_cl=B_cl, C_cl=C_cl, K_x=K_x, K_g=K_g, A_s=A_s, CtQ=CtQ, guard=guard)
         for name in ("A_cl", "B_cl", "C_cl", "K_x", "K_g", "A_s", "CtQ"):
             getattr(out, name).flags.writeable = False
