@@ -25,6 +25,7 @@ from tractionlab.control.force import ForceController
 from tractionlab.control.ilc import (
     CILC,
     PID,
+    CILCGains,
     Controller,
     ControlStep,
     Feedback,
@@ -116,6 +117,7 @@ __all__ = [
     "AnthropometryWarning",
     "BatchResult",
     "Binding",
+    "CILCGains",
     "CheckReport",
     "Command",
     "ConstantTraction",

@@ -38,7 +38,7 @@ import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 
@@ -61,7 +61,7 @@ from tractionlab.model.device import (
     DEVICE_VELOCITY,
 )
 from tractionlab.model.dynamics import Disturbance
-from tractionlab.model.patient import Patient
+from tractionlab.model.patient import Patient, Sex
 from tractionlab.model.robot import PAPER_ANCHOR_1, PAPER_ANCHOR_2, STANDARD_GRAVITY, Leg, Robot
 
 __all__ = [
@@ -96,16 +96,6 @@ class MotionType(enum.StrEnum):
     PENDULUM = "pendulum"
     MIN_JERK = "min_jerk"
     CSV = "csv"
-
-
-class Sex(enum.StrEnum):
-    """``patient.sex``: selects the de Leva (1996) tables of :class:`tractionlab.Patient`."""
-
-    MALE = "male"
-    FEMALE = "female"
-
-
-_SEX: dict[Sex, Literal["male", "female"]] = {Sex.MALE: "male", Sex.FEMALE: "female"}
 
 
 def _scaled(name: str, value: Any, scale: float, low: float, high: float, unit: str, low_open: bool = True) -> float:
@@ -670,7 +660,7 @@ def _parse_patient(tab: Table) -> tuple[Leg, float | None, float | None]:
     sex = tab.get("sex", toml.choice(Sex))
     age = tab.get("age", v.real, None)
     tab.done()
-    patient = Patient(body_mass=body_mass, height=height, sex=_SEX[sex], age=age)
+    patient = Patient(body_mass=body_mass, height=height, sex=sex, age=age)
     return patient.leg, patient.body_mass, patient.age
 
 

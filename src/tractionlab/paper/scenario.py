@@ -12,14 +12,13 @@ file says so with ``beyond_device_bounds = true``; then every warning and the re
 
 from __future__ import annotations
 
-import enum
 import os
 import tomllib
 import warnings
 from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 from tractionlab.control.ilc import CILCGains
 from tractionlab.control.traction import TractionProfile, traction_profile_from_dict
@@ -30,10 +29,10 @@ from tractionlab.core.toml import Table
 from tractionlab.core.units import deg, to_deg
 from tractionlab.core.validation import ValidationError
 from tractionlab.model.device import DEVICE_EXTENSION, DEVICE_SIDE_BENDING, DEVICE_TENSION_MAX
-from tractionlab.model.dynamics import Disturbance
+from tractionlab.model.dynamics import Disturbance, Integrator
 from tractionlab.model.robot import AnthropometryWarning, Robot
 
-__all__ = ["Integrator", "PIDGains", "Scenario", "default_scenario_text"]
+__all__ = ["PIDGains", "Scenario", "default_scenario_text"]
 
 
 _DEFAULT_INITIAL_ERROR = (deg(0.5), deg(1.0))  # rad, rad/s
@@ -49,16 +48,6 @@ _SLACK = 1.0 + 1e-12
 DEFAULT_DISTURBANCE = Disturbance(
     viscous=0.5, coulomb=0.3, coulomb_velocity=0.05, bias=0.2, amplitude=0.5, frequency=0.15, phase=0.0
 )
-
-
-class Integrator(enum.StrEnum):
-    """How the simulated ("true") plant is integrated: RK4 substeps, or the Euler model itself (eq. 48)."""
-
-    RK4 = "rk4"
-    EULER = "euler"
-
-
-_METHOD: dict[Integrator, Literal["rk4", "euler"]] = {Integrator.RK4: "rk4", Integrator.EULER: "euler"}
 
 
 def default_scenario_text() -> str:
@@ -253,9 +242,9 @@ class Scenario:
         return round(self.duration / self.dt)
 
     @property
-    def plant_method(self) -> Literal["rk4", "euler"]:
+    def plant_method(self) -> Integrator:
         """The integration method of the simulated plant, as :class:`tractionlab.RobotPlant` takes it."""
-        return _METHOD[self.plant]
+        return self.plant
 
     def replace(self, **changes: Any) -> Scenario:
         """A copy with some fields changed (validated again)."""
