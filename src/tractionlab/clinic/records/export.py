@@ -206,11 +206,19 @@ def fhir_bundle(store: Store, pid: str, *, traces: bool = True) -> Any:
     return Bundle.model_validate({"resourceType": "Bundle", "type": "collection", "entry": entries})
 
 
+def _private(out: str | Path) -> Path:
+    """The export folder, created owner-only if new (exports are health records)."""
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True, mode=0o700)
+    return folder
+
+
 def export_fhir(store: Store, pid: str, out: str | Path, *, traces: bool = True) -> list[Path]:
-    """Write ``<out>/<pid>.fhir.json`` (a Bundle); returns the files written."""
+    """Write ``<out>/<pid>.fhir.json`` (a Bundle, readable by its owner only); returns the files written."""
     bundle = fhir_bundle(store, pid, traces=traces)
-    path = Path(out) / f"{pid}.fhir.json"
-    return [write_text_atomic(path, bundle.model_dump_json(indent=1))]
+    path = write_text_atomic(_private(out) / f"{pid}.fhir.json", bundle.model_dump_json(indent=1))
+    path.chmod(0o600)
+    return [path]
 
 
 @dataclass(frozen=True)
@@ -355,19 +363,21 @@ def _feedforward_frame(store: Store, history: History) -> Any:
 
 
 def export_tables(store: Store, pid: str, out: str | Path, fmt: ExportFormat | str = ExportFormat.CSV) -> list[Path]:
-    """Write the patient's tables as ``<out>/<pid>_<table>.csv`` or ``.parquet``; returns the files."""
+    """Write the patient's tables as ``<out>/<pid>_<table>.csv`` or ``.parquet`` (owner-only); returns the files."""
     fmt = ExportFormat(fmt) if fmt in EXPORT_FORMATS else fmt
     if fmt not in (ExportFormat.CSV, ExportFormat.PARQUET):
         raise ValidationError("--format", fmt, "csv or parquet for tables")
     paths = []
+    folder = _private(out)
     for name, frame in _frames(store, pid).items():
-        path = Path(out) / f"{pid}_{name}.{fmt}"
+        path = folder / f"{pid}_{name}.{fmt}"
         if fmt is ExportFormat.CSV:
             with atomic_open(path, "w", newline="", encoding="utf-8") as fh:
                 frame.to_csv(fh, index=False)
         else:
             with atomic_open(path, "wb") as fh:
                 frame.to_parquet(fh, index=False)
+        path.chmod(0o600)
         paths.append(path)
     return paths
 
