@@ -55,7 +55,7 @@ from tractionlab.core.validation import ValidationError
 if TYPE_CHECKING:
     from tractionlab.clinic.records.history import History
 
-__all__ = ["MIGRATIONS", "Store", "array_from_bytes", "array_to_bytes"]
+__all__ = ["MIGRATIONS", "Store", "array_from_bytes", "array_to_bytes", "make_engine", "migrate"]
 
 #: The folder of the Alembic migrations (package data).
 MIGRATIONS = Path(__file__).resolve().parent / "migrations"
@@ -131,17 +131,10 @@ class Store:
     def open(cls, db_name: str | None = None, *, env: Mapping[str, str] | None = None) -> Store:
         """Open (creating and migrating as needed) the database that ``db_name``, ``TRACTIONLAB_DB`` or the default names."""
         location = resolve_location(db_name, env=env)
-        warnings: tuple[str, ...] = ()
-        if location.backend == "sqlite":
-            assert location.path is not None
-            warnings = prepare_sqlite_file(location.path)
-            engine = sa.create_engine(location.url, hide_parameters=True)
-            _sqlite_events(engine)
-        else:
-            engine = sa.create_engine(location.url, hide_parameters=True, pool_pre_ping=True)
-        store = cls(engine, location, warnings)
+        warnings = prepare_sqlite_file(location.path) if location.path is not None else ()
+        engine = make_engine(location)
         try:
-            store._migrate()
+            migrate(engine, shown=location.shown)
         except sa.exc.OperationalError as err:
             engine.dispose()
             reason = str(err.orig).strip().splitlines()[0] if err.orig is not None else type(err).__name__
@@ -149,32 +142,7 @@ class Store:
         except BaseException:
             engine.dispose()
             raise
-        return store
-
-    def _migrate(self) -> None:
-        from alembic import command
-        from alembic.config import Config
-        from alembic.runtime.migration import MigrationContext
-        from alembic.script import ScriptDirectory
-
-        cfg = Config()
-        cfg.set_main_option("script_location", str(MIGRATIONS))
-        script = ScriptDirectory.from_config(cfg)
-        head = script.get_current_head()
-        with self.engine.begin() as conn:
-            if conn.dialect.name == "postgresql":
-                conn.execute(sa.text("SELECT pg_advisory_xact_lock(:k)"), {"k": _PG_MIGRATION_LOCK})
-            current = MigrationContext.configure(conn, opts={"version_table": db.VERSION_TABLE}).get_current_revision()
-            known = {rev.revision for rev in script.walk_revisions()}
-            if current is not None and current not in known:
-                raise ValidationError(
-                    "db", self.location.shown,
-                    f"a record store of schema revision {sorted(known)} (this one is {current!r}: "
-                    "a newer tractionlab wrote it; use that version)",
-                )  # fmt: skip
-            if current != head:
-                cfg.attributes["connection"] = conn
-                command.upgrade(cfg, "head")
+        return cls(engine, location, warnings)
 
     def revision(self) -> str | None:
         """The database's schema revision (``"0002"`` today)."""
@@ -405,6 +373,47 @@ class Store:
         with self.engine.connect() as conn:
             problems, n_trials, n_ff = integrity_problems(conn, deep=deep)
         return IntegrityReport(problems=tuple(problems), trials=n_trials, feedforwards=n_ff)
+
+
+# ---------------------------------------------------------------------------- engine and migrations
+def make_engine(location: Location) -> Engine:
+    """The engine of a resolved database (SQLite: WAL, FULL sync, foreign keys, BEGIN IMMEDIATE)."""
+    if location.backend == "sqlite":
+        engine = sa.create_engine(location.url, hide_parameters=True)
+        _sqlite_events(engine)
+        return engine
+    return sa.create_engine(location.url, hide_parameters=True, pool_pre_ping=True)
+
+
+def migrate(engine: Engine, *, target: str = "head", scripts: Path = MIGRATIONS, shown: str = "") -> str | None:
+    """Bring the database to revision ``target`` in one transaction; returns the revision it was at.
+
+    A revision the scripts do not know (a newer tractionlab wrote the database) is refused.
+    """
+    from alembic import command
+    from alembic.config import Config
+    from alembic.runtime.migration import MigrationContext
+    from alembic.script import ScriptDirectory
+
+    cfg = Config()
+    cfg.set_main_option("script_location", str(scripts))
+    script = ScriptDirectory.from_config(cfg)
+    with engine.begin() as conn:
+        if conn.dialect.name == "postgresql":
+            conn.execute(sa.text("SELECT pg_advisory_xact_lock(:k)"), {"k": _PG_MIGRATION_LOCK})
+        current = MigrationContext.configure(conn, opts={"version_table": db.VERSION_TABLE}).get_current_revision()
+        known = {rev.revision for rev in script.walk_revisions()}
+        if current is not None and current not in known:
+            raise ValidationError(
+                "db", shown or engine.url.render_as_string(hide_password=True),
+                f"a record store of a schema revision in {sorted(known)} (it is {current!r}: a newer tractionlab "
+                "wrote it; open it with that version)",
+            )  # fmt: skip
+        wanted = script.get_current_head() if target == "head" else target
+        if current != wanted:
+            cfg.attributes["connection"] = conn
+            command.upgrade(cfg, target)
+    return current
 
 
 # ---------------------------------------------------------------------------- helpers (one connection)
