@@ -64,7 +64,7 @@ def test_patients_are_added_listed_and_shown(store):
     p = store.patient("P-001")
     assert (p.sex, p.body_mass, p.height, p.notes) == (Sex.MALE, 70.0, 1.70, "knee surgery 2019")
     assert p.created_at is not None and p.created_at.utcoffset().total_seconds() == 0
-    with pytest.raises(ValidationError, match="patient.id: expected an id not yet in the store"):
+    with pytest.raises(ValidationError, match=r"patient\.id: expected an id not yet in the store"):
         store.add_patient(PatientInfo("P-001"))
     with pytest.raises(ValidationError, match="patient_id: expected the id of a patient in the store"):
         store.patient("nobody")
@@ -135,7 +135,9 @@ def test_events_of_a_stopped_trial_are_stored_and_the_session_is_stopped(store, 
     tr = with_stop.trials[1]
     assert stopped.outcome is TrialOutcome.STOPPED and stopped.mse_gamma is None and stopped.mse_gamma_dot is None
     assert stopped.stop_time == tr.t[tr.stop_index]
-    assert [(ev.time, ev.kind, ev.message) for ev in stopped.events] == [(ev.time, ev.kind, ev.message) for ev in tr.events]
+    assert [(ev.time, ev.kind, ev.message) for ev in stopped.events] == [
+        (ev.time, ev.kind, ev.message) for ev in tr.events
+    ]
     for got, want in zip(stopped.events, tr.events, strict=True):
         assert got.values.keys() == want.values.keys()
         assert all(np.isclose(got.values[k], want.values[k], rtol=0, atol=0, equal_nan=True) for k in want.values)
@@ -187,7 +189,7 @@ def test_a_stopped_trial_never_becomes_the_latest_feedforward(store, with_stop):
     changed = replace(with_stop.memories[2], u_f=with_stop.memories[2].u_f + 1.0)
     recorder.on_trial(replace(with_stop.trials[1], index=0), changed)
     assert store.starting_point("P-001", exercise_of(P)).feedforward.version == 1
-    with pytest.raises(ValidationError, match="trial.memory"):
+    with pytest.raises(ValidationError, match=r"trial\.memory"):
         replace(trial_data(P, with_stop.trials[1], changed, start_time=0.0), memory=changed)
     # and the database itself refuses one, whatever the SQL
     stopped_id = store.sessions("P-001")[0].trials[1].id
@@ -205,9 +207,9 @@ def test_a_stopped_trial_never_becomes_the_latest_feedforward(store, with_stop):
 def test_trials_are_written_in_order_and_never_after_the_end(store, clean):
     recorder = SessionRecorder.begin(store, "P-001", P, text=TEXT)
     data = trial_data(P, clean.trials[1], clean.memories[2], start_time=3.0)
-    with pytest.raises(ValidationError, match="trial.index: expected the next trial of session 1, 0"):
+    with pytest.raises(ValidationError, match=r"trial\.index: expected the next trial of session 1, 0"):
         store.record_trial(recorder.session_id, data)
-    with pytest.raises(ValidationError, match="trial.index"):
+    with pytest.raises(ValidationError, match=r"trial\.index"):
         recorder.on_trial(clean.trials[1], clean.memories[2])
     recorder.on_trial(clean.trials[0], clean.memories[1])
     recorder.finish()
@@ -219,9 +221,9 @@ def test_trials_are_written_in_order_and_never_after_the_end(store, clean):
 def test_trial_data_requires_a_memory_exactly_when_the_trial_learned(clean):
     data = trial_data(P, clean.trials[0], clean.memories[1], start_time=0.0)
     assert data.outcome is TrialOutcome.LEARNED and data.memory is clean.memories[1]
-    with pytest.raises(ValidationError, match="trial.memory"):
+    with pytest.raises(ValidationError, match=r"trial\.memory"):
         TrialData(**{**data.__dict__, "memory": None})
-    with pytest.raises(ValidationError, match="trial.traces"):
+    with pytest.raises(ValidationError, match=r"trial\.traces"):
         TrialData(**{**data.__dict__, "traces": {}})
     no_learning = replace(clean.trials[0], learned=False)
     assert trial_data(P, no_learning, clean.memories[1], start_time=0.0).memory is None
@@ -233,7 +235,9 @@ def test_integrity_finds_an_incomplete_trial(store, with_stop):
     stopped = store.sessions("P-001")[0].trials[1]
     with store.engine.begin() as conn:
         conn.execute(db.traces.delete().where(db.traces.c.trial_id == stopped.id, db.traces.c.name == "u"))
-        conn.execute(db.safety_events.delete().where(db.safety_events.c.trial_id == stopped.id, db.safety_events.c.seq == 0))
+        conn.execute(
+            db.safety_events.delete().where(db.safety_events.c.trial_id == stopped.id, db.safety_events.c.seq == 0)
+        )
     problems = store.integrity().problems
     assert f"trial {stopped.id}: {len(TRACE_NAMES) - 1} traces stored, {len(TRACE_NAMES)} expected" in problems
     assert f"trial {stopped.id}: {len(stopped.events) - 1} events stored, {len(stopped.events)} expected" in problems

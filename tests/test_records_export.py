@@ -43,7 +43,11 @@ def test_the_fhir_bundle_validates_and_reads_back(store, tmp_path):
         for t in s.trials:
             assert back.metrics[(s.id, t.index, "outcome")] == t.outcome.value
             for code, (attribute, _unit, _display) in FHIR_METRICS.items():
-                want = t.max_tensions[int(attribute[-1])] if attribute.startswith("max_tensions") else getattr(t, attribute)
+                want = (
+                    t.max_tensions[int(attribute[-1])]
+                    if attribute.startswith("max_tensions")
+                    else getattr(t, attribute)
+                )
                 got = back.metrics[(s.id, t.index, code)]
                 assert (got is None) if want is None else got == pytest.approx(want, rel=1e-15), code
                 n_checked += 1

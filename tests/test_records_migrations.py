@@ -1,4 +1,4 @@
-"""The store's Alembic migrations, on SQLite and PostgreSQL: from nothing, from the first schema, refusals, one transaction."""
+"""The store's Alembic migrations on SQLite and PostgreSQL: from nothing, from the first schema, refusals, atomicity."""
 
 from __future__ import annotations
 
@@ -21,6 +21,7 @@ from tractionlab.core.validation import ValidationError
 P, TEXT = plan()
 OTHER, _ = plan(session__dt_s=0.01)
 NOW = datetime(2024, 5, 1, 9, 30, tzinfo=UTC)
+LONG = ("t", "x", "y", "gamma_d")  # the traces with a sample more than the periods run
 
 
 @pytest.fixture(params=BACKENDS)
@@ -70,11 +71,11 @@ def _first_version_records(engine, memory: LearningMemory) -> dict[str, int]:
                 max_traction=160.0, outcome=outcome, stop_time=1.5 if outcome == "stopped" else None,
                 n_events=1 if outcome == "stopped" else 0, n_traces=len(TRACE_NAMES),
             ).returning(t["trials"].c.id)).scalar_one())  # fmt: skip
-            conn.execute(t["traces"].insert(), [{"trial_id": ids[-1], "name": name,
-                                                 "data": array_to_bytes(np.zeros(601 if name in ("t", "x", "y", "gamma_d") else 600))}
-                                                for name in TRACE_NAMES])  # fmt: skip
-        conn.execute(t["safety_events"].insert().values(trial_id=ids[1], seq=0, time=4.5, kind="tension",
-                                                        message="cable 1 over its limit", event_values="{}"))  # fmt: skip
+            rows = [{"trial_id": ids[-1], "name": name, "data": array_to_bytes(np.zeros(601 if name in LONG else 600))}
+                    for name in TRACE_NAMES]  # fmt: skip
+            conn.execute(t["traces"].insert(), rows)
+        event = {"trial_id": ids[1], "seq": 0, "time": 4.5, "kind": "tension", "message": "over", "event_values": "{}"}
+        conn.execute(t["safety_events"].insert().values(**event))
         conn.execute(t["feedforwards"].insert().values(
             patient_id="OLD-1", exercise_key=key, version=1, trial_id=ids[0], trial_outcome="learned",
             memory=_memory_to_bytes(memory), created_at=NOW,
@@ -93,7 +94,9 @@ def test_a_first_version_database_upgrades_with_its_records(url):
         assert store.revision() == "0002"
         (ses,) = store.sessions("OLD-1")
         assert ses.exercise_key == exercise_of(P).key and ses.start_feedforward_id is None  # backfilled
-        assert [t.outcome.value for t in ses.trials] == ["learned", "stopped"] and ses.trials[1].events[0].kind == "tension"
+        assert [t.outcome.value for t in ses.trials] == ["learned", "stopped"] and ses.trials[1].events[
+            0
+        ].kind == "tension"
         assert [t.feedforward_version for t in ses.trials] == [1, None]
         start = store.starting_point("OLD-1", exercise_of(P))
         assert np.array_equal(start.memory.u_f, memory.u_f) and start.feedforward.trial_id == ids["learned"]

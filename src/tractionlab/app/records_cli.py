@@ -161,19 +161,20 @@ def add_patient_options(run_parser: argparse.ArgumentParser) -> None:
 
 
 def open_patient_session(
-    db: str | None, patient_id: str, prescription: Prescription, *, trials: int | None = None
+    db: str | None, patient_id: str, prescription: Prescription, *, trials: int | None = None, text: str | None = None
 ) -> tuple[Store, StartingPoint, SessionRecorder]:
     """Open the store, find where the patient's learning starts, and open a recorded session.
 
     Returns the store (close it after the run), the starting point (its ``memory`` goes to
     ``run_session``, its ``reason`` to the operator) and the recorder (its ``on_trial`` is called
     after each trial; ``finish`` at the end, ``close(SessionOutcome.INTERRUPTED)`` if the run raises).
+    ``text`` is the prescription's TOML (default: its source file's).
     """
     records = _records()
     store = records.Store.open(db)
     try:
         start = store.starting_point(patient_id, records.exercise_of(prescription))
-        recorder = records.SessionRecorder.begin(store, patient_id, prescription, start=start, trials=trials)
+        recorder = records.SessionRecorder.begin(store, patient_id, prescription, start=start, trials=trials, text=text)
     except BaseException:
         store.close()
         raise

@@ -63,7 +63,9 @@ def _deep_problems(conn: Connection) -> list[str]:
     from tractionlab.clinic.records.store import _memory_from_bytes, array_from_bytes
 
     problems: list[str] = []
-    samples = dict(conn.execute(sa.select(db.trials.c.id, db.trials.c.n_samples)).all())
+    samples: dict[int, int] = {
+        int(i): int(n) for i, n in conn.execute(sa.select(db.trials.c.id, db.trials.c.n_samples))
+    }
     for tid, name, data in conn.execute(sa.select(db.traces.c.trial_id, db.traces.c.name, db.traces.c.data)):
         try:
             arr = array_from_bytes(data)

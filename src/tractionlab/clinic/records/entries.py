@@ -217,7 +217,9 @@ class TrialData:
             raise ValidationError("trial.stop_time", self.stop_time, "a time exactly when the trial stopped")
         if (self.memory is not None) != (outcome is TrialOutcome.LEARNED):
             raise ValidationError(
-                "trial.memory", self.memory, "a learning memory exactly when the trial learned (a stopped trial never teaches)"
+                "trial.memory",
+                self.memory,
+                "a learning memory exactly when the trial learned (a stopped trial never teaches)",
             )
         if self.memory is not None and not isinstance(self.memory, LearningMemory):
             raise ValidationError("trial.memory", self.memory, "a tractionlab LearningMemory")

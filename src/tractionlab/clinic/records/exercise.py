@@ -83,7 +83,9 @@ class Exercise:
         if not math.isclose(self.dt, other.dt, rel_tol=0.0, abs_tol=10.0**-_DECIMALS):
             found.append(f"sample time ({other.dt:g} s there, {self.dt:g} s here)")
         if self.reference_sha256 != other.reference_sha256:
-            detail = f"{other.n_steps} steps there, {self.n_steps} here" if other.n_steps != self.n_steps else "same length"
+            detail = (
+                f"{other.n_steps} steps there, {self.n_steps} here" if other.n_steps != self.n_steps else "same length"
+            )
             found.append(f"reference trajectory ({detail})")
         if self.geometry_sha256 != other.geometry_sha256:
             names = sorted(k for k in self.geometry if self.geometry.get(k) != other.geometry.get(k))
@@ -109,9 +111,7 @@ def exercise_of(prescription: Prescription) -> Exercise:
         "alpha": _rounded(p.alpha)[0],
     }
     geometry_hash = _digest({"format": EXERCISE_FORMAT, **geometry})
-    key = _digest(
-        {"format": EXERCISE_FORMAT, "dt": _rounded(dt)[0], "reference": reference, "geometry": geometry_hash}
-    )
+    key = _digest({"format": EXERCISE_FORMAT, "dt": _rounded(dt)[0], "reference": reference, "geometry": geometry_hash})
     return Exercise(
         key=key,
         dt=dt,

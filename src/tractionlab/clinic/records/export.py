@@ -256,7 +256,7 @@ def read_fhir(path: str | Path) -> FhirRecords:
     bundle = Bundle.model_validate_json(Path(path).read_text(encoding="utf-8"))
     patient, procedures, metrics, traces = None, {}, {}, {}
     for entry in bundle.entry or []:
-        res = entry.resource
+        res: Any = entry.resource
         kind = res.get_resource_type()
         if kind == "Patient":
             patient = res
@@ -279,12 +279,13 @@ def read_fhir(path: str | Path) -> FhirRecords:
 
 # ---------------------------------------------------------------------------- tables
 def _frames(store: Store, pid: str) -> dict[str, Any]:
-    import pandas as pd
+    import pandas as pd  # type: ignore[import-untyped]
 
     history = store.history(pid)
     p = history.patient
-    frames = {"patient": pd.DataFrame([{"id": p.id, "sex": p.sex.value, "body_mass_kg": p.body_mass,
-                                        "height_m": p.height, "notes": p.notes, "created_at": p.created_at}])}  # fmt: skip
+    patient = {"id": p.id, "sex": p.sex.value, "body_mass_kg": p.body_mass, "height_m": p.height, "notes": p.notes,
+               "created_at": p.created_at}  # fmt: skip
+    frames = {"patient": pd.DataFrame([patient])}
     frames["sessions"] = pd.DataFrame([{
         "session_id": s.id, "prescription_id": s.prescription_id, "prescription_version": s.prescription_version,
         "exercise_key": s.exercise_key, "device": s.device, "software_version": s.software_version,
@@ -327,7 +328,7 @@ def _trace_frame(store: Store, history: History) -> Any:
         a = store.traces(t.id)
         n = len(a["t"])
 
-        def col(x: np.ndarray) -> np.ndarray:
+        def col(x: np.ndarray, n: int = n) -> np.ndarray:
             out = np.full(n, np.nan)
             out[: len(x)] = x
             return out
@@ -392,4 +393,3 @@ def export(store: Store, pid: str, out: str | Path, fmt: ExportFormat | str) -> 
         ExportFormat.PARQUET: lambda: export_tables(store, pid, out, ExportFormat.PARQUET),
     }
     return writers[ExportFormat(fmt)]()
-

@@ -59,7 +59,9 @@ class History:
                         f"{'max traction [N]':>17}  outcome")  # fmt: skip
             for t in s.trials:
                 mse = "-" if t.mse_gamma is None else f"{t.mse_gamma:.3e}"
-                outcome = t.outcome.value + (f" -> feedforward v{t.feedforward_version}" if t.feedforward_version else "")
+                outcome = t.outcome.value + (
+                    f" -> feedforward v{t.feedforward_version}" if t.feedforward_version else ""
+                )
                 if t.outcome is TrialOutcome.STOPPED:
                     outcome += f" at {t.stop_time:.3f} s"
                 kinds = sorted({ev.kind for ev in t.events})

@@ -75,7 +75,7 @@ def default_path() -> Path:
 
 
 def resolve_location(db: str | os.PathLike[str] | None = None, *, env: Mapping[str, str] | None = None) -> Location:
-    """Resolve the database from ``db``, then ``TRACTIONLAB_DB`` in ``env`` (default ``os.environ``), then the default."""
+    """The database ``db`` names, else ``TRACTIONLAB_DB`` of ``env`` (default ``os.environ``), else the default."""
     env = os.environ if env is None else env
     if db is not None:
         text, origin = os.fspath(db), "--db"
@@ -100,7 +100,9 @@ def resolve_location(db: str | os.PathLike[str] | None = None, *, env: Mapping[s
     url = url.set(drivername=_BACKENDS[backend])
     if backend == "sqlite":
         if not url.database or url.database == ":memory:":
-            raise ValidationError(field, url.render_as_string(), "a SQLite file (sqlite:///path), not a memory database")
+            raise ValidationError(
+                field, url.render_as_string(), "a SQLite file (sqlite:///path), not a memory database"
+            )
         path = Path(url.database).expanduser().absolute()
         return Location(url=url.set(database=str(path)), origin=origin, path=path)
     if url.password is not None and origin == "--db":

@@ -39,7 +39,9 @@ __all__ = ["SIMULATED_DEVICE", "SessionRecorder", "prescription_text", "record_s
 SIMULATED_DEVICE = "simulation: LegPlant (RK4), ideal actuators, simulated sensors"
 
 
-def trial_data(prescription: Prescription, trial: TrialRecord, memory: LearningMemory, *, start_time: float) -> TrialData:
+def trial_data(
+    prescription: Prescription, trial: TrialRecord, memory: LearningMemory, *, start_time: float
+) -> TrialData:
     """The metrics, events, traces and (if it learned) memory of one trial, ready for the store.
 
     Errors are of the true side bending ``gamma_d - gamma``; RMS and maximum run up to a stop
@@ -203,8 +205,8 @@ def record_session(
     if start is None:
         first = record.memories[0]
         fresh = first.trial == 0 and not np.any(first.u_f)
-        start = StartingPoint(None, None, "fresh start" if fresh else
-                              f"from a learning memory of {first.trial} trials that did not come from this store")  # fmt: skip
+        note = "fresh start" if fresh else f"from a learning memory of {first.trial} trials not from this store"
+        start = StartingPoint(None, None, note)
     recorder = SessionRecorder.begin(
         store, patient_id, prescription, start=start, text=text, device=device, trials=record.trials_requested or None
     )

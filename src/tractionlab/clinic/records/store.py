@@ -20,8 +20,10 @@ from __future__ import annotations
 
 import io
 import json
+import os
 import zlib
 from collections.abc import Mapping
+from dataclasses import replace
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -67,11 +69,17 @@ def _now() -> datetime:
     return datetime.now(UTC)
 
 
-def _utc(value: datetime | None) -> datetime | None:
+def _utc(value: datetime) -> datetime:
     """SQLite hands back naive datetimes: they were written in UTC."""
-    if value is None or value.tzinfo is not None:
-        return value
-    return value.replace(tzinfo=UTC)
+    return value if value.tzinfo is not None else value.replace(tzinfo=UTC)
+
+
+def _utc_or_none(value: datetime | None) -> datetime | None:
+    return None if value is None else _utc(value)
+
+
+#: A row as SQLAlchemy hands it back (``.mappings()``).
+Row = Mapping[Any, Any]
 
 
 def array_to_bytes(array: np.ndarray) -> bytes:
@@ -86,13 +94,13 @@ def array_from_bytes(data: bytes) -> np.ndarray:
     return np.load(io.BytesIO(zlib.decompress(data)), allow_pickle=False)
 
 
+_MEMORY_ARRAYS = ("u_f", "e_prev", "u_b_prev", "best_u_f", "best_score", "last_score", "growth", "stopped")
+
+
 def _memory_to_bytes(memory: LearningMemory) -> bytes:
+    arrays: dict[str, Any] = {name: np.asarray(getattr(memory, name)) for name in _MEMORY_ARRAYS}
     buf = io.BytesIO()
-    np.savez_compressed(
-        buf, format=np.array(_MEMORY_FORMAT), u_f=memory.u_f, e_prev=memory.e_prev, u_b_prev=memory.u_b_prev,
-        trial=np.array(memory.trial), best_u_f=memory.best_u_f, best_score=memory.best_score,
-        last_score=memory.last_score, growth=memory.growth, stopped=memory.stopped,
-    )  # fmt: skip
+    np.savez_compressed(buf, format=np.array(_MEMORY_FORMAT), trial=np.array(memory.trial), **arrays)
     return buf.getvalue()
 
 
@@ -128,14 +136,14 @@ class Store:
 
     # ------------------------------------------------------------------ opening
     @classmethod
-    def open(cls, db_name: str | None = None, *, env: Mapping[str, str] | None = None) -> Store:
-        """Open (creating and migrating as needed) the database that ``db_name``, ``TRACTIONLAB_DB`` or the default names."""
+    def open(cls, db_name: str | os.PathLike[str] | None = None, *, env: Mapping[str, str] | None = None) -> Store:
+        """Open the database ``db_name``, ``TRACTIONLAB_DB`` or the default names (created and migrated as needed)."""
         location = resolve_location(db_name, env=env)
         warnings = prepare_sqlite_file(location.path) if location.path is not None else ()
         engine = make_engine(location)
         try:
             migrate(engine, shown=location.shown)
-        except sa.exc.OperationalError as err:
+        except sa.exc.DBAPIError as err:  # cannot connect, not a database, no permission, ...
             engine.dispose()
             reason = str(err.orig).strip().splitlines()[0] if err.orig is not None else type(err).__name__
             raise ValidationError("db", location.shown, f"a database that can be opened ({reason})") from None
@@ -166,15 +174,16 @@ class Store:
         """Add a patient; an id already in the store is refused."""
         if not isinstance(patient, PatientInfo):
             raise ValidationError("patient", patient, "a PatientInfo")
+        added = replace(patient, created_at=_now())
         row = {
-            "id": patient.id, "sex": patient.sex.value, "body_mass": patient.body_mass, "height": patient.height,
-            "notes": patient.notes, "created_at": _now(),
+            "id": added.id, "sex": added.sex.value, "body_mass": added.body_mass, "height": added.height,
+            "notes": added.notes, "created_at": added.created_at,
         }  # fmt: skip
         with self.engine.begin() as conn:
             if conn.execute(sa.select(db.patients.c.id).where(db.patients.c.id == patient.id)).first():
                 raise ValidationError("patient.id", patient.id, "an id not yet in the store (it is taken)")
             conn.execute(db.patients.insert().values(**row))
-        return PatientInfo(**row)
+        return added
 
     def patient(self, pid: str) -> PatientInfo:
         """The patient ``pid`` (ValidationError if unknown)."""
@@ -197,7 +206,9 @@ class Store:
         p = db.prescriptions
         with self.engine.begin() as conn:
             _patient(conn, pid, lock=True)
-            found = conn.execute(sa.select(p).where(p.c.patient_id == pid, p.c.sha256 == digest)).mappings().first()
+            found: Row | None = (
+                conn.execute(sa.select(p).where(p.c.patient_id == pid, p.c.sha256 == digest)).mappings().first()
+            )
             if found is None:
                 last = conn.execute(sa.select(sa.func.max(p.c.version)).where(p.c.patient_id == pid)).scalar()
                 row = {
@@ -239,7 +250,8 @@ class Store:
                 .values(
                     patient_id=pid, prescription_id=prescription_id, exercise_key=exercise.key, device=device,
                     software_version=software_version, trials_planned=int(trials_planned), start_note=start.reason,
-                    start_feedforward_id=None if ff is None else ff.id, started_at=_now(), ended_at=None, outcome=SessionOutcome.RUNNING.value,
+                    start_feedforward_id=None if ff is None else ff.id, started_at=_now(), ended_at=None,
+                    outcome=SessionOutcome.RUNNING.value,
                 )
                 .returning(db.sessions.c.id)
             ).scalar_one()  # fmt: skip
@@ -256,10 +268,14 @@ class Store:
             ).scalar_one()
             if trial.index != done:
                 raise ValidationError("trial.index", trial.index, f"the next trial of session {session_id}, {done}")
-            trial_id = conn.execute(db.trials.insert().values(**_trial_row(session_id, trial)).returning(db.trials.c.id))
+            trial_id = conn.execute(
+                db.trials.insert().values(**_trial_row(session_id, trial)).returning(db.trials.c.id)
+            )
             trial_id = trial_id.scalar_one()
             if trial.events:
-                conn.execute(db.safety_events.insert(), [_event_row(trial_id, i, ev) for i, ev in enumerate(trial.events)])
+                conn.execute(
+                    db.safety_events.insert(), [_event_row(trial_id, i, ev) for i, ev in enumerate(trial.events)]
+                )
             conn.execute(
                 db.traces.insert(),
                 [{"trial_id": trial_id, "name": name, "data": array_to_bytes(np.asarray(trial.traces[name]))}
@@ -271,15 +287,13 @@ class Store:
 
     def end_session(self, session_id: int, outcome: SessionOutcome | str) -> None:
         """Close a running session with its outcome."""
-        outcome = parse_enum(SessionOutcome, "outcome", outcome)
-        if outcome is SessionOutcome.RUNNING:
-            raise ValidationError("outcome", outcome.value, "how the session ended (not running)")
+        ending: SessionOutcome = parse_enum(SessionOutcome, "outcome", outcome)
+        if ending is SessionOutcome.RUNNING:
+            raise ValidationError("outcome", ending.value, "how the session ended (not running)")
         with self.engine.begin() as conn:
             _open_session(conn, session_id)
             conn.execute(
-                db.sessions.update()
-                .where(db.sessions.c.id == session_id)
-                .values(ended_at=_now(), outcome=outcome.value)
+                db.sessions.update().where(db.sessions.c.id == session_id).values(ended_at=_now(), outcome=ending.value)
             )
 
     # ------------------------------------------------------------------ learning across sessions
@@ -291,28 +305,23 @@ class Store:
             _patient(conn, pid)
             same = _latest_feedforward(conn, pid, exercise.key)
             if same is not None:
-                info, blob = same
-                memory = _memory_from_bytes(blob)
-                if memory.n_steps != exercise.n_steps or memory.u_f.shape != (exercise.n_steps, 1):
-                    return StartingPoint(None, None, f"fresh start: the stored feedforward v{info.version} has shape "
-                                         f"{memory.u_f.shape}, this exercise needs ({exercise.n_steps}, 1)")  # fmt: skip
-                return StartingPoint(memory, info, f"starting from feedforward v{info.version} of this exercise "
-                                     f"(session {info.session_id}, trial {info.trial_index + 1}, "
-                                     f"{info.created_at:%Y-%m-%d %H:%M} UTC)")  # fmt: skip
+                return _start_from(*same, exercise)
             other = _latest_feedforward(conn, pid, None)
             if other is None:
                 return StartingPoint(None, None, f"fresh start: no learned feedforward recorded for patient {pid}")
             info = other[0]
             stored = _exercise(conn, info.exercise_key)
-            why = (
-                "its exercise was recorded before schema revision 0002, without its components"
-                if stored is None
-                else "it differs in " + "; ".join(exercise.differences(stored))
-            )
+        why = (
+            "its exercise was recorded before schema revision 0002, without its components"
+            if stored is None
+            else "it differs in " + "; ".join(exercise.differences(stored))
+        )
         return StartingPoint(
-            None, None, f"fresh start: patient {pid}'s last feedforward (v{info.version}, session "
-            f"{info.session_id}) was learned for another exercise: {why}",
-        )  # fmt: skip
+            None,
+            None,
+            f"fresh start: patient {pid}'s last feedforward (v{info.version}, session {info.session_id}) was "
+            f"learned for another exercise: {why}",
+        )
 
     def feedforward(self, feedforward_id: int) -> LearningMemory:
         """The learning memory stored as feedforward ``feedforward_id``."""
@@ -445,10 +454,10 @@ def _user() -> str:
         return "unknown"
 
 
-def _patient_from(row: Mapping[str, Any]) -> PatientInfo:
+def _patient_from(row: Row) -> PatientInfo:
     return PatientInfo(
         id=row["id"], sex=row["sex"], body_mass=row["body_mass"], height=row["height"], notes=row["notes"],
-        created_at=_utc(row["created_at"]),
+        created_at=_utc_or_none(row["created_at"]),
     )  # fmt: skip
 
 
@@ -461,11 +470,11 @@ def _patient(conn: Connection, pid: str, *, lock: bool = False) -> PatientInfo:
     return _patient_from(row)
 
 
-def _prescription_from(row: Mapping[str, Any]) -> PrescriptionInfo:
+def _prescription_from(row: Row) -> PrescriptionInfo:
     return PrescriptionInfo(
         id=int(row["id"]), patient_id=row["patient_id"], version=int(row["version"]), sha256=row["sha256"],
         toml=row["toml"], source=row["source"], created_by=row["created_by"], created_at=_utc(row["created_at"]),
-    )  # type: ignore[arg-type]  # fmt: skip
+    )  # fmt: skip
 
 
 def _put_exercise(conn: Connection, exercise: Exercise) -> None:
@@ -491,7 +500,7 @@ def _exercise(conn: Connection, key: str) -> Exercise | None:
     )  # fmt: skip
 
 
-def _open_session(conn: Connection, session_id: int) -> Mapping[str, Any]:
+def _open_session(conn: Connection, session_id: int) -> Row:
     row = conn.execute(sa.select(db.sessions).where(db.sessions.c.id == session_id)).mappings().first()
     if row is None:
         raise ValidationError("session_id", session_id, "the id of a session in the store")
@@ -519,14 +528,16 @@ def _event_row(trial_id: int, seq: int, event: Any) -> dict[str, Any]:
     }  # fmt: skip
 
 
-def _put_feedforward(conn: Connection, ses: Mapping[str, Any], trial_id: int, memory: LearningMemory) -> None:
+def _put_feedforward(conn: Connection, ses: Row, trial_id: int, memory: LearningMemory) -> None:
     f = db.feedforwards
-    n_steps = conn.execute(sa.select(db.exercises.c.n_steps).where(db.exercises.c.key == ses["exercise_key"]))
-    n_steps = n_steps.scalar()
+    query = sa.select(db.exercises.c.n_steps).where(db.exercises.c.key == ses["exercise_key"])
+    n_steps = conn.execute(query).scalar()
     if n_steps is not None and memory.u_f.shape != (n_steps, 1):
         raise ValidationError("trial.memory", memory.u_f.shape, f"a memory of shape ({n_steps}, 1) (the exercise's)")
     last = conn.execute(
-        sa.select(sa.func.max(f.c.version)).where(f.c.patient_id == ses["patient_id"], f.c.exercise_key == ses["exercise_key"])
+        sa.select(sa.func.max(f.c.version)).where(
+            f.c.patient_id == ses["patient_id"], f.c.exercise_key == ses["exercise_key"]
+        )
     ).scalar()
     conn.execute(
         f.insert().values(
@@ -552,8 +563,21 @@ def _latest_feedforward(conn: Connection, pid: str, key: str | None) -> tuple[Fe
         id=row["id"], patient_id=row["patient_id"], exercise_key=row["exercise_key"], version=row["version"],
         trial_id=row["trial_id"], session_id=row["session_id"], trial_index=row["trial_index"],
         created_at=_utc(row["created_at"]),
-    )  # type: ignore[arg-type]  # fmt: skip
+    )  # fmt: skip
     return info, row["memory"]
+
+
+def _start_from(info: FeedforwardInfo, blob: bytes, exercise: Exercise) -> StartingPoint:
+    memory = _memory_from_bytes(blob)
+    if memory.u_f.shape != (exercise.n_steps, 1):
+        why = f"the stored feedforward v{info.version} has shape {memory.u_f.shape}, not ({exercise.n_steps}, 1)"
+        return StartingPoint(None, None, f"fresh start: {why}")
+    return StartingPoint(
+        memory,
+        info,
+        f"starting from feedforward v{info.version} of this exercise (session {info.session_id}, trial "
+        f"{info.trial_index + 1}, {info.created_at:%Y-%m-%d %H:%M} UTC)",
+    )
 
 
 def _trials_of(conn: Connection, session_ids: list[int]) -> dict[int, tuple[TrialInfo, ...]]:
@@ -602,11 +626,12 @@ def _sessions(conn: Connection, pid: str) -> tuple[SessionInfo, ...]:
     return tuple(_session_from(r, trials.get(r["id"], ())) for r in rows)
 
 
-def _session_from(row: Mapping[str, Any], trials: tuple[TrialInfo, ...]) -> SessionInfo:
+def _session_from(row: Row, trials: tuple[TrialInfo, ...]) -> SessionInfo:
     return SessionInfo(
         id=row["id"], patient_id=row["patient_id"], prescription_id=row["prescription_id"],
         prescription_version=row["prescription_version"], exercise_key=row["exercise_key"], device=row["device"],
         software_version=row["software_version"], trials_planned=row["trials_planned"],
-        start_note=row["start_note"], start_feedforward_id=row["start_feedforward_id"], started_at=_utc(row["started_at"]), ended_at=_utc(row["ended_at"]),
+        start_note=row["start_note"], start_feedforward_id=row["start_feedforward_id"],
+        started_at=_utc(row["started_at"]), ended_at=_utc_or_none(row["ended_at"]),
         outcome=SessionOutcome(row["outcome"]), trials=trials,
-    )  # type: ignore[arg-type]  # fmt: skip
+    )  # fmt: skip

@@ -57,9 +57,7 @@ def upgrade() -> None:
         sa.PrimaryKeyConstraint("id", name="pk_sessions"),
         sa.ForeignKeyConstraint(["patient_id"], ["patients.id"], name="fk_sessions_patient_id"),
         sa.ForeignKeyConstraint(["prescription_id"], ["prescriptions.id"], name="fk_sessions_prescription_id"),
-        sa.CheckConstraint(
-            "outcome IN ('running', 'completed', 'stopped', 'interrupted')", name="ck_sessions_outcome"
-        ),
+        sa.CheckConstraint("outcome IN ('running', 'completed', 'stopped', 'interrupted')", name="ck_sessions_outcome"),
     )
     op.create_table(
         "trials",

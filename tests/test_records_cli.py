@@ -1,0 +1,97 @@
+"""The record store's commands end to end: patients, history (table and figure), export; errors in one line."""
+
+from __future__ import annotations
+
+import pytest
+
+from records_common import plan
+from tractionlab.app import cli
+from tractionlab.app.records_cli import open_patient_session
+from tractionlab.clinic.records import SessionOutcome, Store
+from tractionlab.clinic.session import run_session
+
+P, TEXT = plan(session__trials=1)
+
+
+def run(capsys, *args):
+    status = cli.main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return status, out, err
+
+
+@pytest.fixture
+def db(tmp_path):
+    return tmp_path / "records.sqlite"
+
+
+def test_patients_add_list_show(capsys, db):
+    assert run(capsys, "patients", "add", "P-3", "--sex", "female", "--body-mass", 58, "--height", 1.6,
+               "--notes", "prefers mornings", "--db", db)[0] == 0  # fmt: skip
+    status, out, _ = run(capsys, "patients", "list", "--db", db)
+    assert status == 0 and "1 patients" in out and "P-3" in out and "female" in out and "58" in out
+    status, out, _ = run(capsys, "patients", "show", "P-3", "--db", db)
+    assert status == 0 and "prefers mornings" in out and "0 sessions" in out
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["patients", "add", "Jane Doe"], "patient.id: expected a pseudonymous id"),
+        (
+            ["patients", "add", "P-3", "--sex", "m"],
+            "patient.sex: expected one of ['female', 'male', 'other', 'unknown']",
+        ),
+        (["patients", "show", "P-404"], "patient_id: expected the id of a patient in the store"),
+        (["history", "P-404"], "patient_id: expected the id of a patient in the store"),
+        (["export", "P-404", "--format", "csv"], "patient_id: expected the id of a patient in the store"),
+    ],
+)
+def test_bad_input_is_one_line_and_status_2(capsys, db, args, message):
+    status, _, err = run(capsys, *args, "--db", db)
+    assert status == 2 and message in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_password_in_db_is_refused(capsys):
+    status, _, err = run(capsys, "patients", "list", "--db", "postgresql://t:hunter2@db.clinic/records")
+    assert status == 2 and "hunter2" not in err and "PGPASSWORD" in err
+
+
+def test_a_recorded_run_then_history_and_exports(capsys, db, tmp_path):
+    assert run(capsys, "patients", "add", "P-5", "--sex", "male", "--db", db)[0] == 0
+    for session in range(2):  # what `tractionlab run --patient P-5` does, today with the memory handed over
+        # (the prescription of this test has no file: its text is handed over)
+        store, start, recorder = open_patient_session(str(db), "P-5", P, text=TEXT)
+        assert start.fresh == (session == 0)
+        record = run_session(P, memory=start.memory)
+        for trial, memory in zip(record.trials, record.memories[1:], strict=True):
+            recorder.on_trial(trial, memory)
+        assert recorder.finish(record) is SessionOutcome.COMPLETED
+        store.close()
+    status, out, _ = run(capsys, "history", "P-5", "--db", db, "--out", tmp_path / "fig")
+    assert status == 0 and "2 sessions, 2 trials" in out and "feedforward v1" in out
+    png = tmp_path / "fig" / "P-5_history.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+    for fmt, name in (("fhir", "P-5.fhir.json"), ("csv", "P-5_trials.csv"), ("parquet", "P-5_traces.parquet")):
+        status, out, _ = run(capsys, "export", "P-5", "--format", fmt, "--db", db, "--out", tmp_path / "x")
+        assert status == 0 and (tmp_path / "x" / name).stat().st_size > 0, fmt
+
+
+def test_open_patient_session_reads_the_prescription_file(tmp_path):
+    path = tmp_path / "plan.toml"
+    path.write_text(TEXT)
+    from tractionlab.clinic.prescription import load_prescription
+    from tractionlab.clinic.records import PatientInfo
+
+    prescription = load_prescription(path)
+    with Store.open(tmp_path / "r.sqlite") as store:
+        store.add_patient(PatientInfo("P-6"))
+    store, start, recorder = open_patient_session(str(tmp_path / "r.sqlite"), "P-6", prescription, trials=1)
+    try:
+        assert start.fresh and recorder.recorded == 0
+        (ses,) = store.sessions("P-6")
+        assert ses.trials_planned == 1 and ses.outcome is SessionOutcome.RUNNING
+        assert store.prescription(ses.prescription_id).source == str(path)
+        recorder.close(SessionOutcome.INTERRUPTED)
+        assert store.sessions("P-6")[0].outcome is SessionOutcome.INTERRUPTED
+    finally:
+        store.close()
