@@ -14,7 +14,8 @@ from alembic.runtime.migration import MigrationContext
 from records_common import BACKENDS, database, plan
 from tractionlab.clinic.records import TRACE_NAMES, Store, exercise_of, resolve_location
 from tractionlab.clinic.records import schema as db
-from tractionlab.clinic.records.store import MIGRATIONS, _memory_to_bytes, array_to_bytes, make_engine, migrate
+from tractionlab.clinic.records.codec import array_to_bytes, memory_to_bytes
+from tractionlab.clinic.records.store import MIGRATIONS, make_engine, migrate
 from tractionlab.control.ilc import LearningMemory
 from tractionlab.core.validation import ValidationError
 
@@ -78,7 +79,7 @@ def _first_version_records(engine, memory: LearningMemory) -> dict[str, int]:
         conn.execute(t["safety_events"].insert().values(**event))
         conn.execute(t["feedforwards"].insert().values(
             patient_id="OLD-1", exercise_key=key, version=1, trial_id=ids[0], trial_outcome="learned",
-            memory=_memory_to_bytes(memory), created_at=NOW,
+            memory=memory_to_bytes(memory), created_at=NOW,
         ))  # fmt: skip
     return {"session": sid, "learned": ids[0], "stopped": ids[1]}
 

@@ -60,7 +60,7 @@ def _gap_problems(conn: Connection) -> list[str]:
 
 
 def _deep_problems(conn: Connection) -> list[str]:
-    from tractionlab.clinic.records.store import _memory_from_bytes, array_from_bytes
+    from tractionlab.clinic.records.codec import array_from_bytes, memory_from_bytes
 
     problems: list[str] = []
     samples: dict[int, int] = {
@@ -77,7 +77,7 @@ def _deep_problems(conn: Connection) -> list[str]:
             problems.append(f"trial {tid}: trace {name} has {arr.shape[0]} samples, {expected} expected")
     for fid, data in conn.execute(sa.select(db.feedforwards.c.id, db.feedforwards.c.memory)):
         try:
-            _memory_from_bytes(data)
+            memory_from_bytes(data)
         except Exception as err:
             problems.append(f"feedforward {fid} cannot be read ({type(err).__name__})")
     return problems

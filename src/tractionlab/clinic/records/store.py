@@ -18,10 +18,8 @@ holds an advisory lock.
 
 from __future__ import annotations
 
-import io
 import json
 import os
-import zlib
 from collections.abc import Mapping
 from dataclasses import replace
 from datetime import UTC, datetime
@@ -33,6 +31,7 @@ import sqlalchemy as sa
 from sqlalchemy.engine import Connection, Engine
 
 from tractionlab.clinic.records import schema as db
+from tractionlab.clinic.records.codec import array_from_bytes, array_to_bytes, memory_from_bytes, memory_to_bytes
 from tractionlab.clinic.records.entries import (
     TRACE_NAMES,
     EventInfo,
@@ -57,11 +56,10 @@ from tractionlab.core.validation import ValidationError
 if TYPE_CHECKING:
     from tractionlab.clinic.records.history import History
 
-__all__ = ["MIGRATIONS", "Store", "array_from_bytes", "array_to_bytes", "make_engine", "migrate"]
+__all__ = ["MIGRATIONS", "Store", "make_engine", "migrate"]
 
 #: The folder of the Alembic migrations (package data).
 MIGRATIONS = Path(__file__).resolve().parent / "migrations"
-_MEMORY_FORMAT = 1
 _PG_MIGRATION_LOCK = 0x7472_6C62  # advisory lock id of the migration ("trlb")
 
 
@@ -80,38 +78,6 @@ def _utc_or_none(value: datetime | None) -> datetime | None:
 
 #: A row as SQLAlchemy hands it back (``.mappings()``).
 Row = Mapping[Any, Any]
-
-
-def array_to_bytes(array: np.ndarray) -> bytes:
-    """An array as zlib-compressed ``.npy`` bytes (dtype and shape kept; no pickles)."""
-    buf = io.BytesIO()
-    np.save(buf, np.ascontiguousarray(array), allow_pickle=False)
-    return zlib.compress(buf.getvalue(), 6)
-
-
-def array_from_bytes(data: bytes) -> np.ndarray:
-    """The array of :func:`array_to_bytes`."""
-    return np.load(io.BytesIO(zlib.decompress(data)), allow_pickle=False)
-
-
-_MEMORY_ARRAYS = ("u_f", "e_prev", "u_b_prev", "best_u_f", "best_score", "last_score", "growth", "stopped")
-
-
-def _memory_to_bytes(memory: LearningMemory) -> bytes:
-    arrays: dict[str, Any] = {name: np.asarray(getattr(memory, name)) for name in _MEMORY_ARRAYS}
-    buf = io.BytesIO()
-    np.savez_compressed(buf, format=np.array(_MEMORY_FORMAT), trial=np.array(memory.trial), **arrays)
-    return buf.getvalue()
-
-
-def _memory_from_bytes(data: bytes) -> LearningMemory:
-    with np.load(io.BytesIO(data), allow_pickle=False) as z:
-        if int(z["format"]) != _MEMORY_FORMAT:
-            raise ValidationError("feedforward.memory", int(z["format"]), f"a stored memory of format {_MEMORY_FORMAT}")
-        return LearningMemory(
-            u_f=z["u_f"], e_prev=z["e_prev"], u_b_prev=z["u_b_prev"], trial=int(z["trial"]), best_u_f=z["best_u_f"],
-            best_score=z["best_score"], last_score=z["last_score"], growth=z["growth"], stopped=z["stopped"],
-        )  # fmt: skip
 
 
 def _optional(value: float | None) -> float | None:
@@ -330,7 +296,7 @@ class Store:
             data = blob.scalar()
         if data is None:
             raise ValidationError("feedforward_id", feedforward_id, "the id of a stored feedforward")
-        return _memory_from_bytes(data)
+        return memory_from_bytes(data)
 
     def feedforward_of_trial(self, trial_id: int) -> LearningMemory:
         """The learning memory a learned trial produced."""
@@ -339,7 +305,7 @@ class Store:
             blob = data.scalar()
         if blob is None:
             raise ValidationError("trial_id", trial_id, "the id of a stored trial that learned")
-        return _memory_from_bytes(blob)
+        return memory_from_bytes(blob)
 
     # ------------------------------------------------------------------ reading
     def sessions(self, pid: str) -> tuple[SessionInfo, ...]:
@@ -542,7 +508,7 @@ def _put_feedforward(conn: Connection, ses: Row, trial_id: int, memory: Learning
     conn.execute(
         f.insert().values(
             patient_id=ses["patient_id"], exercise_key=ses["exercise_key"], version=(last or 0) + 1, trial_id=trial_id,
-            trial_outcome=TrialOutcome.LEARNED.value, memory=_memory_to_bytes(memory), created_at=_now(),
+            trial_outcome=TrialOutcome.LEARNED.value, memory=memory_to_bytes(memory), created_at=_now(),
         )
     )  # fmt: skip
 
@@ -568,7 +534,7 @@ def _latest_feedforward(conn: Connection, pid: str, key: str | None) -> tuple[Fe
 
 
 def _start_from(info: FeedforwardInfo, blob: bytes, exercise: Exercise) -> StartingPoint:
-    memory = _memory_from_bytes(blob)
+    memory = memory_from_bytes(blob)
     if memory.u_f.shape != (exercise.n_steps, 1):
         why = f"the stored feedforward v{info.version} has shape {memory.u_f.shape}, not ({exercise.n_steps}, 1)"
         return StartingPoint(None, None, f"fresh start: {why}")
