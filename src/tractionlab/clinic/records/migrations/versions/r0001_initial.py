@@ -16,6 +16,16 @@ _TIME = sa.DateTime(timezone=True)
 
 
 def upgrade() -> None:
+    _patients()
+    _prescriptions()
+    _sessions()
+    _trials()
+    _safety_events()
+    _traces()
+    _feedforwards()
+
+
+def _patients() -> None:
     op.create_table(
         "patients",
         sa.Column("id", sa.String(64), nullable=False),
@@ -27,6 +37,9 @@ def upgrade() -> None:
         sa.PrimaryKeyConstraint("id", name="pk_patients"),
         sa.CheckConstraint("sex IN ('female', 'male', 'other', 'unknown')", name="ck_patients_sex"),
     )
+
+
+def _prescriptions() -> None:
     op.create_table(
         "prescriptions",
         sa.Column("id", sa.Integer, autoincrement=True, nullable=False),
@@ -42,6 +55,9 @@ def upgrade() -> None:
         sa.UniqueConstraint("patient_id", "sha256", name="uq_prescriptions_patient_id_sha256"),
         sa.UniqueConstraint("patient_id", "version", name="uq_prescriptions_patient_id_version"),
     )
+
+
+def _sessions() -> None:
     op.create_table(
         "sessions",
         sa.Column("id", sa.Integer, autoincrement=True, nullable=False),
@@ -59,6 +75,9 @@ def upgrade() -> None:
         sa.ForeignKeyConstraint(["prescription_id"], ["prescriptions.id"], name="fk_sessions_prescription_id"),
         sa.CheckConstraint("outcome IN ('running', 'completed', 'stopped', 'interrupted')", name="ck_sessions_outcome"),
     )
+
+
+def _trials() -> None:
     op.create_table(
         "trials",
         sa.Column("id", sa.Integer, autoincrement=True, nullable=False),
@@ -84,6 +103,9 @@ def upgrade() -> None:
         sa.UniqueConstraint("session_id", "trial_index", name="uq_trials_session_id_trial_index"),
         sa.UniqueConstraint("id", "outcome", name="uq_trials_id_outcome"),
     )
+
+
+def _safety_events() -> None:
     op.create_table(
         "safety_events",
         sa.Column("id", sa.Integer, autoincrement=True, nullable=False),
@@ -97,6 +119,9 @@ def upgrade() -> None:
         sa.ForeignKeyConstraint(["trial_id"], ["trials.id"], name="fk_safety_events_trial_id"),
         sa.UniqueConstraint("trial_id", "seq", name="uq_safety_events_trial_id_seq"),
     )
+
+
+def _traces() -> None:
     op.create_table(
         "traces",
         sa.Column("trial_id", sa.Integer, nullable=False),
@@ -105,6 +130,9 @@ def upgrade() -> None:
         sa.PrimaryKeyConstraint("trial_id", "name", name="pk_traces"),
         sa.ForeignKeyConstraint(["trial_id"], ["trials.id"], name="fk_traces_trial_id"),
     )
+
+
+def _feedforwards() -> None:
     op.create_table(
         "feedforwards",
         sa.Column("id", sa.Integer, autoincrement=True, nullable=False),
