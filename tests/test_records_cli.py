@@ -95,3 +95,15 @@ def test_open_patient_session_reads_the_prescription_file(tmp_path):
         assert store.sessions("P-6")[0].outcome is SessionOutcome.INTERRUPTED
     finally:
         store.close()
+
+
+def test_run_gets_patient_and_db_options():
+    import argparse
+
+    from tractionlab.app.records_cli import add_patient_options
+
+    parser = argparse.ArgumentParser()
+    add_patient_options(parser)
+    args = parser.parse_args(["--patient", "P-1", "--db", "x.sqlite"])
+    assert (args.patient, args.db) == ("P-1", "x.sqlite")
+    assert parser.parse_args([]).patient is None
