@@ -281,6 +281,10 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for add in _COMMANDS:
         add(sub)
+
+    from tractionlab.app.records_cli import add_commands  # records (issue 14): patients, history, export
+
+    add_commands(sub)
     return parser
 
 
