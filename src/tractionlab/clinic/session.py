@@ -41,51 +41,174 @@ import csv
 import json
 import math
 import os
-from dataclasses import dataclass, field, replace
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from enum import StrEnum
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from tractionlab.clinic.prescription import Prescription
 from tractionlab.control.convergence import ConvergenceReport, analyze_convergence
 from tractionlab.control.ilc import CILC, LearningMemory
-from tractionlab.control.safety import Command, Measurement, SafetyEvent
+from tractionlab.control.safety import (
+    Command,
+    Measurement,
+    SafetyEvent,
+    SupervisorBlock,
+    SupervisorOutput,
+    SupervisorState,
+)
 from tractionlab.core import validation as v
+from tractionlab.core.blocks import SimulatedClock, Tick
 from tractionlab.core.files import atomic_open, write_npz_atomic, write_toml_atomic
 from tractionlab.core.units import deg, to_deg
 from tractionlab.core.validation import ValidationError
 from tractionlab.model.dynamics import LegPlant, leg_axial_load
 from tractionlab.model.systems import Reference, robot_system
+from tractionlab.sim.blocks import CableOutput, CablePlant, CableState, IdealActuators, LearningBlock, LearningState
+from tractionlab.sim.engine import Decision, Engine, LoopState, Period, SupervisedHorizon, run_horizon
 
 __all__ = [
+    "FAULT_INJECTORS",
     "FAULT_KINDS",
     "CheckItem",
     "CheckReport",
     "Fault",
+    "FaultInjector",
+    "FaultKind",
+    "FaultSite",
     "SensorNoise",
+    "SessionCommand",
+    "SessionControl",
+    "SessionDemand",
+    "SessionMotion",
     "SessionRecord",
+    "SessionSensorState",
+    "SessionSensors",
+    "SpasmPlant",
+    "TrialFaults",
     "TrialRecord",
     "check_prescription",
+    "fault_injector",
     "run_session",
 ]
 
-#: Faults :func:`run_session` can inject, each named after the supervisor event it should cause,
-#: with its default magnitude and where it enters the loop.
-FAULT_KINDS: dict[str, tuple[float, str]] = {
-    "non_finite": (math.nan, "the side-bending sensor reads NaN"),
-    "stale": (0.0, "the sensor sample stops updating (time stamp and values frozen)"),
-    "out_of_range": (-500.0, "the load cell reads this many newtons (a cable cannot push)"),
-    "jump": (deg(4.0), "the side-bending sensor jumps by this many radians"),
-    "length_mismatch": (0.010, "cable 2's length sensor is off by this many metres (slack cable)"),
-    "tension": (2000.0, "the tension distribution adds this many newtons to cable 1's command"),
-    "traction": (60.0, "the traction demand drifts up at this many N/s (a faulty force controller)"),
-    "traction_rate": (40.0, "the traction demand steps up by this many newtons"),
-    "velocity": (150.0, "a spasm: a torque on the leg rising at this many N m/s (+ pushes gamma up)"),
-    "acceleration": (60.0, "the controller's torque command steps by this many N m"),
-    "side_bending": (20.0, "a spasm: a torque on the leg rising at this many N m/s (+ pushes gamma up)"),
-    "tracking_error": (20.0, "a spasm: a torque on the leg rising at this many N m/s (+ pushes gamma up)"),
+class FaultKind(StrEnum):
+    """The faults :func:`run_session` can inject, each named after the supervisor event it should cause.
+
+    Where each enters the loop and its default magnitude: :data:`FAULT_INJECTORS`.
+    """
+
+    NON_FINITE = "non_finite"
+    STALE = "stale"
+    OUT_OF_RANGE = "out_of_range"
+    JUMP = "jump"
+    LENGTH_MISMATCH = "length_mismatch"
+    TENSION = "tension"
+    TRACTION = "traction"
+    TRACTION_RATE = "traction_rate"
+    VELOCITY = "velocity"
+    ACCELERATION = "acceleration"
+    SIDE_BENDING = "side_bending"
+    TRACKING_ERROR = "tracking_error"
+
+
+class FaultSite(StrEnum):
+    """Where a fault enters the loop of :func:`run_session`."""
+
+    SENSORS = "sensors"  # what the sensors report
+    TORQUE = "torque"  # the motion controller's torque command
+    DEMAND = "demand"  # the spine traction demanded of the tension distribution
+    TENSIONS = "tensions"  # the tensions the distribution commands
+    LEG = "leg"  # a torque on the leg itself (a spasm)
+
+
+class _Reading(NamedTuple):
+    """A sensor sample before its time stamp: what the sensor faults change."""
+
+    gamma: float
+    gamma_dot: float
+    lengths: np.ndarray
+    traction: float
+
+
+@dataclass(frozen=True)
+class FaultInjector:
+    """How one kind of fault enters the loop.
+
+    Parameters
+    ----------
+    site : FaultSite
+        Where it enters.
+    default : float
+        Its default magnitude (the unit of the quantity it changes; see ``description``).
+    description : str
+        What it does, for a person.
+    inject : callable
+        ``inject(value, magnitude, elapsed) -> value``: the quantity at ``site`` with the fault,
+        ``elapsed`` seconds after its onset (a :class:`_Reading` for the sensors). ``stale`` leaves
+        the reading as it is: the sensors then repeat their last sample (:class:`SessionSensors`).
+    """
+
+    site: FaultSite
+    default: float
+    description: str
+    inject: Callable[[Any, float, float], Any]
+
+
+_SPASM = "a spasm: a torque on the leg rising at this many N m/s (+ pushes gamma up)"
+
+#: Every fault kind and its injector (an explicit mapping; :class:`Fault` refuses other kinds).
+FAULT_INJECTORS: dict[FaultKind, FaultInjector] = {
+    FaultKind.NON_FINITE: FaultInjector(
+        FaultSite.SENSORS, math.nan, "the side-bending sensor reads NaN", lambda r, m, s: r._replace(gamma=m)
+    ),
+    FaultKind.STALE: FaultInjector(
+        FaultSite.SENSORS, 0.0, "the sensor sample stops updating (time stamp and values frozen)", lambda r, m, s: r
+    ),
+    FaultKind.OUT_OF_RANGE: FaultInjector(
+        FaultSite.SENSORS, -500.0, "the load cell reads this many newtons (a cable cannot push)",
+        lambda r, m, s: r._replace(traction=m),
+    ),  # fmt: skip
+    FaultKind.JUMP: FaultInjector(
+        FaultSite.SENSORS, deg(4.0), "the side-bending sensor jumps by this many radians",
+        lambda r, m, s: r._replace(gamma=r.gamma + m),
+    ),  # fmt: skip
+    FaultKind.LENGTH_MISMATCH: FaultInjector(
+        FaultSite.SENSORS, 0.010, "cable 2's length sensor is off by this many metres (slack cable)",
+        lambda r, m, s: r._replace(lengths=r.lengths + np.array([0.0, m])),
+    ),  # fmt: skip
+    FaultKind.TENSION: FaultInjector(
+        FaultSite.TENSIONS, 2000.0, "the tension distribution adds this many newtons to cable 1's command",
+        lambda tau, m, s: tau + np.array([m, 0.0]),
+    ),  # fmt: skip
+    FaultKind.TRACTION: FaultInjector(
+        FaultSite.DEMAND, 60.0, "the traction demand drifts up at this many N/s (a faulty force controller)",
+        lambda f, m, s: f + m * s,
+    ),  # fmt: skip
+    FaultKind.TRACTION_RATE: FaultInjector(
+        FaultSite.DEMAND, 40.0, "the traction demand steps up by this many newtons", lambda f, m, s: f + m
+    ),
+    FaultKind.VELOCITY: FaultInjector(FaultSite.LEG, 150.0, _SPASM, lambda u, m, s: u + m * s),
+    FaultKind.ACCELERATION: FaultInjector(
+        FaultSite.TORQUE, 60.0, "the controller's torque command steps by this many N m", lambda u, m, s: u + m
+    ),
+    FaultKind.SIDE_BENDING: FaultInjector(FaultSite.LEG, 20.0, _SPASM, lambda u, m, s: u + m * s),
+    FaultKind.TRACKING_ERROR: FaultInjector(FaultSite.LEG, 20.0, _SPASM, lambda u, m, s: u + m * s),
 }
+
+#: Faults :func:`run_session` can inject: kind -> (default magnitude, what it does) (from :data:`FAULT_INJECTORS`).
+FAULT_KINDS: dict[str, tuple[float, str]] = {k: (f.default, f.description) for k, f in FAULT_INJECTORS.items()}
+
+
+def fault_injector(kind: Any) -> FaultInjector:
+    """The injector of ``kind``; a ValidationError that lists the known kinds for any other."""
+    try:
+        return FAULT_INJECTORS[FaultKind(kind)]
+    except (ValueError, TypeError):
+        raise ValidationError("fault.kind", kind, f"one of {sorted(FAULT_INJECTORS)}") from None
 
 
 @dataclass(frozen=True)
@@ -94,24 +217,24 @@ class Fault:
 
     Parameters
     ----------
-    kind : str
-        A key of :data:`FAULT_KINDS`.
+    kind : FaultKind or str
+        One of :class:`FaultKind` (:data:`FAULT_INJECTORS` says where it enters the loop).
     trial : int
         The trial it happens in, 0-based.
     time : float
         Onset, s from the start of that trial.
     magnitude : float or None
-        None takes the default of :data:`FAULT_KINDS`.
+        None takes the default of :data:`FAULT_INJECTORS`.
     """
 
-    kind: str
+    kind: FaultKind
     trial: int
     time: float
     magnitude: float | None = None
 
     def __post_init__(self) -> None:
-        if self.kind not in FAULT_KINDS:
-            raise ValidationError("fault.kind", self.kind, f"one of {sorted(FAULT_KINDS)}")
+        fault_injector(self.kind)
+        object.__setattr__(self, "kind", FaultKind(self.kind))
         v.integer("fault.trial", self.trial, minimum=0)
         object.__setattr__(self, "time", v.nonnegative("fault.time", self.time))
         if self.magnitude is not None:
@@ -120,7 +243,12 @@ class Fault:
     @property
     def value(self) -> float:
         """The magnitude in use."""
-        return FAULT_KINDS[self.kind][0] if self.magnitude is None else float(self.magnitude)
+        return FAULT_INJECTORS[self.kind].default if self.magnitude is None else float(self.magnitude)
+
+    @property
+    def injector(self) -> FaultInjector:
+        """Where and how it enters the loop."""
+        return FAULT_INJECTORS[self.kind]
 
 
 @dataclass(frozen=True)
@@ -571,48 +699,397 @@ def _controller(p: Prescription) -> CILC:
     return CILC.paper(p.session.dt, L=g.L, lam=g.lam, L2=g.L2, L3=g.L3, rate=g.decay)
 
 
-@dataclass
-class _Sensors:
-    """The simulated sensors of one trial, with the faults of that trial (loop-local helper)."""
+# ---------------------------------------------------------------------------- the loop's blocks
+@dataclass(frozen=True)
+class TrialFaults:
+    """The faults of one trial, and how they change the loop at a time ``t`` of the trial.
 
-    plant_robot: Any
-    noise: SensorNoise
-    rng: np.random.Generator
-    faults: list[Fault] = field(default_factory=list)
-    frozen: Measurement | None = None
-    last: Measurement | None = None
+    A fault acts from its onset (``t >= time``, to 1e-12 s) to the end of the trial. At the
+    sensors every active fault acts, in the order given; at the other sites the first active
+    fault of each kind acts, the kinds in the order of :class:`FaultKind`.
 
-    def read(self, ts: float, t: float, x: np.ndarray, tau_prev: np.ndarray) -> Measurement:
-        n, rng, robot = self.noise, self.rng, self.plant_robot
-        gamma = float(x[0]) + rng.uniform(-n.gamma, n.gamma)
-        gdot = float(x[1]) + rng.uniform(-n.gamma_dot, n.gamma_dot)
-        lengths = robot.cable_lengths(float(x[0])) + rng.uniform(-n.length, n.length, 2)
-        load = float(robot.traction_force(tau_prev, float(x[0]))) + rng.uniform(-n.traction, n.traction)
+    Parameters
+    ----------
+    faults : tuple of Fault
+    """
+
+    faults: tuple[Fault, ...] = ()
+
+    def active(self, kind: FaultKind, t: float) -> Fault | None:
+        """The first fault of ``kind`` active at ``t``."""
         for f in self.faults:
-            if t < f.time - 1e-12:
+            if f.kind == kind and t >= f.time - 1e-12:
+                return f
+        return None
+
+    def inject(self, site: FaultSite, value: Any, t: float) -> Any:
+        """``value`` at ``site`` (not the sensors) with the faults active at ``t``."""
+        for kind in _SITE_KINDS[site]:
+            if (f := self.active(kind, t)) is not None:
+                value = f.injector.inject(value, f.value, t - f.time)
+        return value
+
+    def sensors(self, reading: _Reading, t: float) -> tuple[_Reading, bool]:
+        """The reading with the sensor faults active at ``t``, and whether the sample is stale."""
+        for f in self.faults:
+            if t < f.time - 1e-12 or f.injector.site != FaultSite.SENSORS:
                 continue
-            if f.kind == "non_finite":
-                gamma = f.value
-            elif f.kind == "out_of_range":
-                load = f.value
-            elif f.kind == "jump":
-                gamma += f.value
-            elif f.kind == "length_mismatch":
-                lengths = lengths + np.array([0.0, f.value])
-            elif f.kind == "stale":
-                if self.frozen is None:
-                    self.frozen = self.last or Measurement(ts, gamma, gdot, (lengths[0], lengths[1]), load)
-                return self.frozen
-        m = Measurement(ts, gamma, gdot, (float(lengths[0]), float(lengths[1])), load)
-        self.last = m
-        return m
+            if f.kind == FaultKind.STALE:
+                return reading, True
+            reading = f.injector.inject(reading, f.value, t - f.time)
+        return reading, False
 
 
-def _active(faults: list[Fault], kind: str, t: float) -> Fault | None:
+#: The fault kinds of each site, in the order they act.
+_SITE_KINDS = {site: tuple(k for k in FaultKind if FAULT_INJECTORS[k].site == site) for site in FaultSite}
+
+
+class SessionSensorState(NamedTuple):
+    """The state of :class:`SessionSensors`.
+
+    Attributes
+    ----------
+    noise : numpy.ndarray
+        The trial's sensor noise, drawn beforehand: ``(gamma, gamma_dot, L_1, L_2, traction)``
+        per sample, ``(samples, 5)``.
+    last : Measurement or None
+        The last sample reported.
+    frozen : Measurement or None
+        The sample a stale sensor repeats.
+    """
+
+    noise: np.ndarray
+    last: Measurement | None = None
+    frozen: Measurement | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class SessionSensors:
+    """The session's sensors: side bending and its rate, cable lengths, load cell, with faults.
+
+    Input: the plant's :class:`~tractionlab.sim.blocks.CableState`. Output: the
+    :class:`~tractionlab.control.safety.Measurement` time-stamped ``tick.now``.
+
+    Parameters
+    ----------
+    robot : Robot
+        The true robot (cable lengths, cable traction).
+    noise : SensorNoise
+    faults : TrialFaults
+    """
+
+    robot: Any
+    noise: SensorNoise
+    faults: TrialFaults = TrialFaults()
+
+    def init_state(self, rng: np.random.Generator, samples: int) -> SessionSensorState:
+        """Draw the noise of ``samples`` samples from ``rng`` (five uniform draws a sample, in order)."""
+        n = self.noise
+        bound = np.array([n.gamma, n.gamma_dot, n.length, n.length, n.traction])
+        table = rng.uniform(-bound, bound, size=(samples, 5))
+        table.flags.writeable = False
+        return SessionSensorState(table)
+
+    def step(self, state: SessionSensorState, tick: Tick, plant: CableState) -> tuple[Measurement, SessionSensorState]:
+        """The sample of this period (a stale sensor repeats the last one it gave)."""
+        g, row = float(plant.x[0]), state.noise[tick.k]
+        reading = _Reading(
+            g + float(row[0]),
+            float(plant.x[1]) + float(row[1]),
+            self.robot.cable_lengths(g) + row[2:4],
+            float(self.robot.traction_force(plant.tensions, g)) + float(row[4]),
+        )
+        reading, stale = self.faults.sensors(reading, tick.t)
+        if stale:
+            frozen = state.frozen
+            if frozen is None:
+                lengths = reading.lengths
+                frozen = state.last or Measurement(
+                    tick.now, reading.gamma, reading.gamma_dot, (lengths[0], lengths[1]), reading.traction
+                )
+            return frozen, SessionSensorState(state.noise, state.last, frozen)
+        lengths = reading.lengths
+        m = Measurement(tick.now, reading.gamma, reading.gamma_dot, (float(lengths[0]), float(lengths[1])), reading.traction)
+        return m, SessionSensorState(state.noise, m, state.frozen)
+
+
+class SessionControl(NamedTuple):
+    """One sample of the session's motion controller: measured ``y``, error ``e``, torque ``u`` and its ``u_b`` (NaN if none)."""
+
+    y: np.ndarray
+    e: np.ndarray
+    u: float
+    u_b: float
+
+
+@dataclass(frozen=True, eq=False)
+class SessionMotion:
+    """The session's CILC: no command after the horizon, during a stop, or from a non-finite error.
+
+    Parameters
+    ----------
+    learner : LearningBlock
+        The CILC and the reference ``(gamma_d, gamma_dot_d)``.
+    """
+
+    learner: LearningBlock
+
+    def init_state(self, memory: LearningMemory) -> LearningState:
+        """:meth:`LearningBlock.init_state`."""
+        return self.learner.init_state(memory)
+
+    def step(
+        self, state: LearningState, tick: Tick, measurement: Measurement, enabled: bool
+    ) -> tuple[SessionControl, LearningState]:
+        """``e(k)`` against the reference (held at ``y_d(N)`` after the horizon) and ``u(k)``."""
+        k, n = tick.k, self.learner.n_steps
+        y = measurement.y
+        e = self.learner.error(min(k, n), y)
+        if enabled and k < n and np.all(np.isfinite(e)):
+            out, state = self.learner.command(state, k, e)
+            return SessionControl(y, e, float(out.u[0]), float(out.u_b[0])), state
+        return SessionControl(y, e, math.nan, math.nan), state
+
+
+class SessionDemand(NamedTuple):
+    """One sample of :class:`SessionCommand`.
+
+    Attributes
+    ----------
+    u : float
+        The torque asked of the distribution, N m (faults included).
+    demand : float
+        The spine traction demanded, N (faults included).
+    tensions : numpy.ndarray
+        The tensions commanded, N, ``(2,)`` (NaN when nothing sensible could be commanded).
+    command : Command
+        What the supervisor checks: those tensions and ``gamma_d``.
+    """
+
+    u: float
+    demand: float
+    tensions: np.ndarray
+    command: Command
+
+
+@dataclass(frozen=True, eq=False)
+class SessionCommand:
+    """The traction demand and the tension distribution of a session (no state).
+
+    The cables are asked for the profile's spine traction plus the leg's axial load at the
+    measured pose; the distribution (:meth:`Robot.tensions`) works at the measured pose. At the
+    end of the horizon (``k = N``, no stop) the last tensions stay. Faults at the torque, the
+    demand and the tensions enter here.
+
+    Parameters
+    ----------
+    robot : Robot
+        The controller's model.
+    alpha : float
+        Extension, rad.
+    demand : numpy.ndarray
+        The spine traction ``F(k)``, N, ``(N + 1,)``.
+    gamma_d : numpy.ndarray
+        ``gamma_d(k)``, rad, ``(N + 1,)``.
+    faults : TrialFaults
+    """
+
+    robot: Any
+    alpha: float
+    demand: np.ndarray
+    gamma_d: np.ndarray
+    faults: TrialFaults = TrialFaults()
+
+    def step(
+        self, state: None, tick: Tick, m: Measurement, control: SessionControl, enabled: bool, actuation: np.ndarray
+    ) -> tuple[SessionDemand, None]:
+        """The command of this sample (``actuation``: the tensions of the last period)."""
+        k, t, faults = tick.k, tick.t, self.faults
+        kr = min(k, self.demand.shape[0] - 1)
+        u = faults.inject(FaultSite.TORQUE, control.u, t)
+        f_d = faults.inject(FaultSite.DEMAND, float(self.demand[kr]), t)  # the spine's traction
+        pose_ok = math.isfinite(m.gamma) and math.isfinite(m.gamma_dot) and abs(m.gamma) < math.pi / 2
+        if k == self.demand.shape[0] - 1 and enabled:
+            tau = np.asarray(actuation, dtype=float)  # the trial is over: the last tensions stay
+        elif math.isfinite(u) and pose_ok:
+            f_c = f_d + float(leg_axial_load(self.robot, m.gamma, self.alpha, m.gamma_dot))  # cable traction
+            tau = self.robot.tensions(u, f_c, m.gamma).tensions
+        else:
+            tau = np.full(2, math.nan)  # nothing sensible to command: the supervisor decides
+        tau = faults.inject(FaultSite.TENSIONS, tau, t)
+        command = Command((float(tau[0]), float(tau[1])), float(self.gamma_d[kr]))
+        return SessionDemand(u, f_d, tau, command), None
+
+
+@dataclass(frozen=True, eq=False)
+class SpasmPlant:
+    """A :class:`~tractionlab.sim.blocks.CablePlant` with the leg faults (a spasm's torque) of a trial.
+
+    Parameters
+    ----------
+    cables : CablePlant
+    faults : TrialFaults
+    """
+
+    cables: CablePlant
+    faults: TrialFaults = TrialFaults()
+
+    def step(self, state: CableState, tick: Tick, tensions: np.ndarray) -> tuple[CableOutput, CableState]:
+        """One period under ``tensions`` and the spasm torque active now."""
+        spasm = self.faults.inject(FaultSite.LEG, 0.0, tick.t)
+        return self.cables.period(state, tick, tensions, spasm)
+
+
+# ---------------------------------------------------------------------------- the run
+@dataclass(frozen=True, eq=False)
+class _Session:
+    """What :func:`run_session` validated and built before the first trial."""
+
+    prescription: Prescription
+    check: CheckReport
+    faults: tuple[Fault, ...]
+    n_trials: int
+    memory: LearningMemory
+    reference: Any
+    demand: np.ndarray
+    learner: LearningBlock
+    supervisor: SupervisorBlock
+    cables: CablePlant
+    pre_tensions: np.ndarray
+    pre_traction: float
+    extra: int
+
+    def engine(self, faults: TrialFaults) -> Engine:
+        """The session's loop for a trial with ``faults``."""
+        p = self.prescription
+        command = SessionCommand(p.robot, p.alpha, self.demand, self.reference.gamma, faults)
+        return Engine(
+            sensors=SessionSensors(p.robot, _noise(p), faults),
+            controller=SessionMotion(self.learner),
+            command=command,
+            supervisor=self.supervisor,
+            actuators=IdealActuators(),
+            plant=SpasmPlant(self.cables, faults),
+        )
+
+
+def _session(
+    p: Prescription, faults: Any, trials: int | None, memory: LearningMemory | None, require_check: bool
+) -> _Session:
+    """Validate the arguments of :func:`run_session` and build what every trial shares."""
+    check = check_prescription(p)
+    if require_check and not check.ok:
+        failed = [it.name for it in check.items if not it.ok]
+        raise ValidationError(
+            "prescription", p.source or "(in memory)", "a plan that passes its check; failed: " + ", ".join(failed)
+        )
+    faults = tuple(faults)
     for f in faults:
-        if f.kind == kind and t >= f.time - 1e-12:
-            return f
-    return None
+        if not isinstance(f, Fault):
+            raise ValidationError("faults", f, "tractionlab Fault objects")
+    n_trials = p.session.trials if trials is None else v.integer("trials", trials, minimum=1)
+    if n_trials > p.session.trials:
+        raise ValidationError("trials", n_trials, f"at most the prescription's {p.session.trials} trials")
+    robot, dt, n = p.robot, p.session.dt, p.session.n_steps
+    supervisor = p.supervisor()
+    controller = _controller(p)
+    if memory is not None and not isinstance(memory, LearningMemory):
+        raise ValidationError("memory", memory, "a tractionlab LearningMemory or None")
+    mem = controller.init_memory(n, 2, 1) if memory is None else memory
+    if mem.n_steps != n or mem.u_f.shape[-1] != 1 or mem.batch_shape != ():
+        raise ValidationError("memory", mem.u_f.shape, f"a learning memory of shape ({n}, 1)")
+    ref = p.reference()
+    g0 = float(ref.gamma[0])
+    pre = _pre_trial(p, g0)  # the pre-trial hold: leg load taken up, no spine traction
+    pre_tensions = np.clip(pre.tensions, robot.tension_min, robot.tension_max)
+    return _Session(
+        prescription=p, check=check, faults=faults, n_trials=n_trials, memory=mem, reference=ref,
+        demand=p.traction_profile(), learner=LearningBlock(controller, np.stack([ref.gamma, ref.gamma_dot], axis=-1)),
+        supervisor=SupervisorBlock(supervisor),
+        cables=CablePlant(LegPlant(robot, p.alpha, p.simulation.disturbance), dt, "rk4", 2),
+        pre_tensions=pre_tensions, pre_traction=float(robot.traction_force(pre_tensions, g0)),
+        extra=math.ceil(supervisor.limits.stop_ramp / dt) + 1,
+    )  # fmt: skip
+
+
+class _TrialLog:
+    """What one supervised trial records, sample by sample (the observer of :func:`run_horizon`)."""
+
+    def __init__(self, x0: np.ndarray, n: int, dt: float) -> None:
+        self.n, self.dt = n, dt
+        self.xs, self.ys, self.us, self.ubs = [x0.copy()], [], [], []
+        self.tcs, self.tas, self.fds, self.frs, self.fss, self.modes = [], [], [], [], [], []
+        self.errors = np.zeros((n + 1, 2))
+        self.stop_index: int | None = None
+        self.last: SupervisorOutput | None = None
+
+    def __call__(self, tick: Tick, before: LoopState, decision: Decision, period: Period | None, after: LoopState) -> None:
+        k = tick.k
+        ctl, cmd, out = decision.control, decision.command, decision.applied
+        self.ys.append(ctl.y)
+        if k <= self.n:
+            self.errors[k] = ctl.e
+        self.last = out
+        if self.stop_index is None and after.supervisor.stopped:
+            self.stop_index = k
+        if period is None:
+            return  # e(N) passed the checks: the trial ends (no period is run after it)
+        self.us.append(cmd.u)
+        self.ubs.append(ctl.u_b)
+        self.tcs.append(np.asarray(cmd.tensions, dtype=float))
+        self.tas.append(period.actuation)
+        self.fds.append(cmd.demand)
+        self.frs.append(period.plant.traction)
+        self.fss.append(out.traction)
+        self.modes.append(out.mode)
+        self.xs.append(after.plant.x.copy())
+
+    def record(self, index: int, n_run: int, ref: Any, learned: bool, events: tuple[SafetyEvent, ...]) -> TrialRecord:
+        """The :class:`TrialRecord` of the trial, ``n_run`` periods long."""
+        n = self.n
+        if self.stop_index is not None:
+            self.ys.append(np.full(2, np.nan))
+        x_arr = np.asarray(self.xs)
+        true_e = ref.gamma - x_arr[: n + 1, 0] if len(self.xs) >= n + 1 else None
+        mse = float(np.mean(true_e**2)) if (true_e is not None and self.stop_index is None) else math.nan
+        return TrialRecord(
+            index=index, t=self.dt * np.arange(n_run + 1), x=x_arr, y=np.asarray(self.ys), gamma_d=ref.gamma[np.minimum(np.arange(n_run + 1), n)],
+            u=np.asarray(self.us), u_b=np.asarray(self.ubs), tensions_command=np.asarray(self.tcs),
+            tensions=np.asarray(self.tas), traction_demand=np.asarray(self.fds), traction=np.asarray(self.frs),
+            traction_supervisor=np.asarray(self.fss), mode=np.asarray(self.modes), stop_index=self.stop_index,
+            learned=learned, mse=mse, events=events,
+        )  # fmt: skip
+
+
+def _trial(
+    s: _Session, i: int, memory: LearningMemory, state: SupervisorState, t0: float
+) -> tuple[TrialRecord, LearningMemory, SupervisorState, int]:
+    """Trial ``i`` from session time ``t0``: its record, the memory after it, the supervisor's state, its periods."""
+    p, ref = s.prescription, s.reference
+    n, dt = p.session.n_steps, p.session.dt
+    faults = TrialFaults(tuple(f for f in s.faults if f.trial == i))
+    engine = s.engine(faults)
+    rng = np.random.default_rng([p.simulation.seed, i])
+    e0 = rng.uniform(-p.simulation.initial_error, p.simulation.initial_error)
+    x = np.array([ref.gamma[0] + e0, 0.0])  # the leg starts at rest (the check requires the plan to)
+    assert isinstance(engine.sensors, SessionSensors) and isinstance(engine.controller, SessionMotion)
+    tau = s.pre_tensions.copy()
+    loop = engine.state(
+        sensors=engine.sensors.init_state(rng, n + s.extra),
+        controller=engine.controller.init_state(memory),
+        supervisor=state,
+        plant=s.cables.init_state(x, tau),
+        actuation=tau,
+    )
+    log = _TrialLog(x, n, dt)
+    n_events = len(state.events)
+    end = run_horizon(engine, loop, SimulatedClock(dt, t0), SupervisedHorizon(n, s.extra), log)
+    state = end.state.supervisor
+    assert log.last is not None
+    learned = log.stop_index is None and log.last.learning_allowed and bool(np.all(np.isfinite(log.errors)))
+    if learned:
+        memory = s.learner.learn(memory, log.errors, np.asarray(log.ubs[:n]).reshape(n, 1))
+    return log.record(i, end.periods, ref, learned, state.events[n_events:]), memory, state, end.periods
 
 
 def run_session(
@@ -623,6 +1100,7 @@ def run_session(
     trials: int | None = None,
     memory: LearningMemory | None = None,
     require_check: bool = True,
+    on_trial: Callable[[TrialRecord, LearningMemory], None] | None = None,
 ) -> SessionRecord:
     """Simulate a prescribed session (see the module docstring for the loop).
 
@@ -638,177 +1116,45 @@ def run_session(
     trials : int, optional
         Run only this many trials, in ``[1, prescription.session.trials]`` (default: all).
     memory : LearningMemory, optional
-        Start from a saved memory (default: a fresh one, ``u_f = 0``).
+        The learned feedforward to start from, e.g. the last session's ``record.memory`` (or a
+        :meth:`LearningMemory.load`-ed file) for the same patient and plan: ``(N, 1)`` for this
+        prescription's ``N``. Default: a fresh memory, ``u_f = 0``.
     require_check : bool
         Refuse (ValidationError) to run a plan whose :func:`check_prescription` fails.
+    on_trial : callable, optional
+        ``on_trial(record, memory)`` after each trial, with the trial's :class:`TrialRecord` and
+        the learning memory after it (the next trial's, unchanged by a trial that stopped): for
+        example to persist the trial and its memory together, in one transaction, as the
+        session goes. An exception it raises ends the session and propagates.
 
     Returns
     -------
     SessionRecord
     """
-    p = prescription
-    check = check_prescription(p)
-    if require_check and not check.ok:
-        failed = [it.name for it in check.items if not it.ok]
-        raise ValidationError(
-            "prescription", p.source or "(in memory)", "a plan that passes its check; failed: " + ", ".join(failed)
-        )
-    faults = tuple(faults)
-    for f in faults:
-        if not isinstance(f, Fault):
-            raise ValidationError("faults", f, "tractionlab Fault objects")
-    n_trials = p.session.trials if trials is None else v.integer("trials", trials, minimum=1)
-    if n_trials > p.session.trials:
-        raise ValidationError("trials", n_trials, f"at most the prescription's {p.session.trials} trials")
-    robot, dt, n = p.robot, p.session.dt, p.session.n_steps
-    plant = LegPlant(robot, p.alpha, p.simulation.disturbance)
-    supervisor = p.supervisor()
-    controller = _controller(p)
-    if memory is not None and not isinstance(memory, LearningMemory):
-        raise ValidationError("memory", memory, "a tractionlab LearningMemory or None")
-    mem = controller.init_memory(n, 2, 1) if memory is None else memory
-    if mem.n_steps != n or mem.u_f.shape[-1] != 1 or mem.batch_shape != ():
-        raise ValidationError("memory", mem.u_f.shape, f"a learning memory of shape ({n}, 1)")
-    ref = p.reference()
-    demand = p.traction_profile()
-    noise = _noise(p)
-    n_ramp = math.ceil(supervisor.limits.stop_ramp / dt) + 1
-
-    memories = [mem]
-    records: list[TrialRecord] = []
-    starts: list[float] = []
-    g0 = float(ref.gamma[0])
-    pre = _pre_trial(p, g0)  # the pre-trial hold: leg load taken up, no spine traction
-    pre_tensions = np.clip(pre.tensions, robot.tension_min, robot.tension_max)
-    pre_traction = float(robot.traction_force(pre_tensions, g0))
-    state = supervisor.init_state(traction=pre_traction)
+    s = _session(prescription, faults, trials, memory, require_check)
+    mem = s.memory
+    memories, records, starts = [mem], [], []
+    pre = s.pre_traction
+    state = s.supervisor.init_state(traction=pre)
     t0 = 0.0
-    for i in range(n_trials):
-        rng = np.random.default_rng([p.simulation.seed, i])
-        trial_faults = [f for f in faults if f.trial == i]
-        sensors = _Sensors(robot, noise, rng, trial_faults)
-        e0 = rng.uniform(-p.simulation.initial_error, p.simulation.initial_error)
-        x = np.array([ref.gamma[0] + e0, 0.0])  # the leg starts at rest (the check requires the plan to)
-        ctrl = controller.start_trial(mem)
-        n_events = len(state.events)
-        tau_prev = pre_tensions.copy()
-        xs, ys, us, ubs, tcs, tas, fds, frs, fss, modes = [x.copy()], [], [], [], [], [], [], [], [], []
-        errors = np.zeros((n + 1, 2))
-        stop_index: int | None = None
-        k = 0
-        # Run the horizon; after a stop, run until its ramp-down has ended (then the trial ends:
-        # a real device brakes the winches there), at most n_ramp periods past the horizon.
-        # The sample k = N (e(N)) is checked by the supervisor too, with the last applied tensions
-        # as the command: if it passes, the trial ends there; a violation is a stop.
-        while (k <= n or state.mode == "stopping") and state.mode != "stopped" and k < n + n_ramp:
-            t = k * dt
-            kr = min(k, n)
-            final = k == n and not state.stopped
-            m = sensors.read(t0 + t, t, x, tau_prev)
-            y = np.array([m.gamma, m.gamma_dot], dtype=float)
-            ys.append(y)
-            e_k = np.array([ref.gamma[kr], ref.gamma_dot[kr]]) - y
-            if k <= n:
-                errors[k] = e_k
-            if not state.stopped and k < n and np.all(np.isfinite(e_k)):
-                u_k, _, u_b_k, ctrl = controller.step(k, e_k, mem, ctrl)
-                u, u_b = float(u_k[0]), float(u_b_k[0])
-            else:
-                u, u_b = math.nan, math.nan
-            f_acc = _active(trial_faults, "acceleration", t)
-            if f_acc is not None:
-                u += f_acc.value
-            f_d = float(demand[kr])  # the spine's traction
-            if (fd := _active(trial_faults, "traction", t)) is not None:
-                f_d += fd.value * (t - fd.time)
-            if (fd := _active(trial_faults, "traction_rate", t)) is not None:
-                f_d += fd.value
-            pose_ok = math.isfinite(m.gamma) and math.isfinite(m.gamma_dot) and abs(m.gamma) < math.pi / 2
-            if final:
-                tau_cmd = np.asarray(tau_prev, dtype=float)  # the trial is over: the last tensions stay
-            elif math.isfinite(u) and pose_ok:
-                f_c = f_d + float(leg_axial_load(robot, m.gamma, p.alpha, m.gamma_dot))  # cable traction
-                tau_cmd = robot.tensions(u, f_c, m.gamma).tensions
-            else:
-                tau_cmd = np.full(2, math.nan)  # nothing sensible to command: the supervisor decides
-            if (ft := _active(trial_faults, "tension", t)) is not None:
-                tau_cmd = tau_cmd + np.array([ft.value, 0.0])
-            out = supervisor.step(
-                state, t0 + t, m, Command((float(tau_cmd[0]), float(tau_cmd[1])), float(ref.gamma[kr]))
-            )
-            state = out.state
-            if stop_index is None and state.stopped:
-                stop_index = k
-            if final and not state.stopped:
-                break  # e(N) passed the checks: the trial ends (no period is run after it)
-            tau = out.tensions
-            # --- actuators (ideal) and plant: only the supervisor's tensions reach the leg
-            torque = float(robot.generalized_torque(tau, x[0]))
-            spasm = 0.0
-            for kind in ("velocity", "side_bending", "tracking_error"):
-                if (fs := _active(trial_faults, kind, t)) is not None:
-                    spasm += fs.value * (t - fs.time)
-            x = plant.rk4_step(t, x, torque + spasm, dt, 2)
-            tau_prev = tau
-            us.append(u)
-            ubs.append(u_b)
-            tcs.append(np.asarray(tau_cmd, dtype=float))
-            tas.append(tau)
-            fds.append(f_d)
-            frs.append(float(robot.traction_force(tau, xs[-1][0])))
-            fss.append(out.traction)
-            modes.append(out.mode)
-            xs.append(x.copy())
-            k += 1
-        if stop_index is not None:
-            ys.append(np.full(2, np.nan))
-        learned = stop_index is None and out.learning_allowed and bool(np.all(np.isfinite(errors)))
-        x_arr = np.asarray(xs)
-        true_e = ref.gamma - x_arr[: n + 1, 0] if len(xs) >= n + 1 else None
-        mse = float(np.mean(true_e**2)) if (true_e is not None and stop_index is None) else math.nan
-        if learned:
-            mem = controller.learn(mem, errors, np.asarray(ubs[:n]).reshape(n, 1))
-        n_run = k
-        records.append(
-            TrialRecord(
-                index=i,
-                t=dt * np.arange(n_run + 1),
-                x=x_arr,
-                y=np.asarray(ys),
-                gamma_d=ref.gamma[np.minimum(np.arange(n_run + 1), n)],
-                u=np.asarray(us),
-                u_b=np.asarray(ubs),
-                tensions_command=np.asarray(tcs),
-                tensions=np.asarray(tas),
-                traction_demand=np.asarray(fds),
-                traction=np.asarray(frs),
-                traction_supervisor=np.asarray(fss),
-                mode=np.asarray(modes),
-                stop_index=stop_index,
-                learned=learned,
-                mse=mse,
-                events=state.events[n_events:],
-            )
-        )
+    for i in range(s.n_trials):
+        record, mem, state, n_run = _trial(s, i, mem, state, t0)
+        records.append(record)
         starts.append(t0)
         memories.append(mem)
-        t0 += (n_run + 1) * dt
-        if stop_index is not None:
-            if not reset_after_stop or i == n_trials - 1:
+        if on_trial is not None:
+            on_trial(record, mem)
+        t0 += (n_run + 1) * prescription.session.dt
+        if record.stopped:
+            if not reset_after_stop or i == s.n_trials - 1:
                 break
-            state = supervisor.reset(state, t0)
+            state = s.supervisor.supervisor.reset(state, t0)
             # Before the next trial the device takes up the leg's load again (the pre-trial hold).
-            state = replace(state, last_traction=pre_traction, traction_reference=pre_traction)
+            state = replace(state, last_traction=pre, traction_reference=pre)
         else:
             # Between trials the device returns to the pre-trial hold; the log is kept.
-            state = replace(supervisor.init_state(traction=pre_traction), events=state.events)
+            state = replace(s.supervisor.init_state(traction=pre), events=state.events)
     return SessionRecord(
-        prescription=p,
-        check=check,
-        trials=tuple(records),
-        memories=tuple(memories),
-        events=state.events,
-        trial_starts=tuple(starts),
-        faults=faults,
-        trials_requested=n_trials,
-    )
+        prescription=prescription, check=s.check, trials=tuple(records), memories=tuple(memories),
+        events=state.events, trial_starts=tuple(starts), faults=s.faults, trials_requested=s.n_trials,
+    )  # fmt: skip

@@ -53,11 +53,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
-from typing import Any, Literal
+from enum import StrEnum
+from typing import Any
 
 import numpy as np
 
 from tractionlab.core import validation as v
+from tractionlab.core.blocks import Tick
 from tractionlab.core.units import deg, to_deg
 from tractionlab.core.validation import KinematicsError, ValidationError
 from tractionlab.model.device import (
@@ -73,27 +75,84 @@ from tractionlab.model.robot import Robot
 __all__ = [
     "EVENT_KINDS",
     "LIMIT_KINDS",
+    "OPERATOR_KINDS",
     "SENSOR_KINDS",
     "Command",
+    "EventKind",
     "Measurement",
+    "Mode",
+    "Request",
     "SafetyEvent",
     "SafetyLimits",
     "Supervisor",
+    "SupervisorBlock",
     "SupervisorOutput",
     "SupervisorState",
 ]
 
+
+class EventKind(StrEnum):
+    """The kinds of event in the supervisor's log (they compare equal to their old string values)."""
+
+    SIDE_BENDING = "side_bending"
+    VELOCITY = "velocity"
+    ACCELERATION = "acceleration"
+    TENSION = "tension"
+    TRACTION = "traction"
+    TRACTION_RATE = "traction_rate"
+    TRACKING_ERROR = "tracking_error"
+    NON_FINITE = "non_finite"
+    STALE = "stale"
+    OUT_OF_RANGE = "out_of_range"
+    JUMP = "jump"
+    LENGTH_MISMATCH = "length_mismatch"
+    EMERGENCY_STOP = "emergency_stop"
+    PAUSE = "pause"
+    RESUME = "resume"
+    RESET = "reset"
+
+
+_K = EventKind
 #: Limit violations.
-LIMIT_KINDS = ("side_bending", "velocity", "acceleration", "tension", "traction", "traction_rate", "tracking_error")
+LIMIT_KINDS = (_K.SIDE_BENDING, _K.VELOCITY, _K.ACCELERATION, _K.TENSION, _K.TRACTION, _K.TRACTION_RATE,
+               _K.TRACKING_ERROR)  # fmt: skip
 #: Sensor faults.
-SENSOR_KINDS = ("non_finite", "stale", "out_of_range", "jump", "length_mismatch")
+SENSOR_KINDS = (_K.NON_FINITE, _K.STALE, _K.OUT_OF_RANGE, _K.JUMP, _K.LENGTH_MISMATCH)
 #: Operator actions (logged too).
-OPERATOR_KINDS = ("emergency_stop", "pause", "resume", "reset")
+OPERATOR_KINDS = (_K.EMERGENCY_STOP, _K.PAUSE, _K.RESUME, _K.RESET)
 #: Every kind of event in the log.
 EVENT_KINDS = LIMIT_KINDS + SENSOR_KINDS + OPERATOR_KINDS
 
-Mode = Literal["run", "pause", "stopping", "stopped"]
-Request = Literal["pause", "resume", "stop"]
+
+class Mode(StrEnum):
+    """The supervisor's mode (the outcome of every sample)."""
+
+    RUN = "run"
+    PAUSE = "pause"
+    STOPPING = "stopping"  # a protective stop: the traction ramps down
+    STOPPED = "stopped"  # the ramp has ended; only a reset returns to RUN
+
+
+class Request(StrEnum):
+    """An operator's or patient's request at one sample (``STOP``: the emergency switch)."""
+
+    PAUSE = "pause"
+    RESUME = "resume"
+    STOP = "stop"
+
+
+def _request(request: Any) -> Request | None:
+    """The request as a :class:`Request` (None for none); anything else is a ValidationError."""
+    if request is None:
+        return None
+    try:
+        return Request(request)
+    except (ValueError, TypeError):
+        raise ValidationError("request", request, 'None, "pause", "resume" or "stop"') from None
+
+
+#: A problem found at one sample: its kind, the values that triggered it, a message for a person.
+Problem = tuple[EventKind, dict[str, float], str]
 
 
 @dataclass(frozen=True)
@@ -224,6 +283,11 @@ class Measurement:
     lengths: tuple[float, float]
     traction: float
 
+    @property
+    def y(self) -> np.ndarray:
+        """The motion outputs ``(gamma, gamma_dot)`` a motion controller sees, ``(2,)``."""
+        return np.array([self.gamma, self.gamma_dot], dtype=float)
+
 
 @dataclass(frozen=True)
 class Command:
@@ -249,8 +313,8 @@ class SafetyEvent:
     ----------
     time : float
         Control time of the sample, s.
-    kind : str
-        One of :data:`EVENT_KINDS`.
+    kind : EventKind
+        One of :data:`EVENT_KINDS` (a string enum).
     values : dict
         The values that triggered it (name -> float), SI units.
     message : str
@@ -258,7 +322,7 @@ class SafetyEvent:
     """
 
     time: float
-    kind: str
+    kind: EventKind
     values: dict[str, float] = field(default_factory=dict)
     message: str = ""
 
@@ -269,7 +333,8 @@ class SupervisorState:
 
     Attributes
     ----------
-    mode : {"run", "pause", "stopping", "stopped"}
+    mode : Mode
+        ``run``, ``pause``, ``stopping`` or ``stopped``.
     stopped_at : float
         Time the protective stop started, s (NaN if none).
     ramp_from : float
@@ -304,7 +369,7 @@ class SupervisorState:
         The log, oldest first.
     """
 
-    mode: Mode = "run"
+    mode: Mode = Mode.RUN
     stopped_at: float = math.nan
     ramp_from: float = 0.0
     ramp_to: float = 0.0
@@ -324,7 +389,7 @@ class SupervisorState:
     @property
     def stopped(self) -> bool:
         """True during and after a protective stop (until :meth:`Supervisor.reset`)."""
-        return self.mode in ("stopping", "stopped")
+        return self.mode in (Mode.STOPPING, Mode.STOPPED)
 
 
 @dataclass(frozen=True)
@@ -339,7 +404,7 @@ class SupervisorOutput:
         Their traction force at the pose used, N (never above ``traction_max``).
     torque : float
         Their generalised torque ``u = -J^T tau``, N m.
-    mode : str
+    mode : Mode
         The mode after this sample.
     events : tuple of SafetyEvent
         Events logged at this sample.
@@ -352,7 +417,7 @@ class SupervisorOutput:
     tensions: np.ndarray
     traction: float
     torque: float
-    mode: str
+    mode: Mode
     events: tuple[SafetyEvent, ...]
     learning_allowed: bool
     state: SupervisorState
@@ -365,6 +430,19 @@ def _finite(x: Any) -> bool:
         return bool(np.all(np.isfinite(np.asarray(x, dtype=float))))
     except (TypeError, ValueError):
         return False
+
+
+def _sensor_values(m: Measurement) -> tuple[np.ndarray, list[str]]:
+    """The measured cable lengths ``(2,)`` and the names of the non-finite readings."""
+    fields_ = {"time": m.time, "gamma": m.gamma, "gamma_dot": m.gamma_dot, "traction": m.traction}
+    bad = [name for name, x in fields_.items() if not _finite(x)]
+    try:
+        lengths = np.asarray(m.lengths, dtype=float).reshape(2)
+    except (TypeError, ValueError):
+        lengths = np.full(2, np.nan)
+    if not _finite(lengths):
+        bad.append("lengths")
+    return lengths, bad
 
 
 @dataclass(frozen=True)
@@ -448,13 +526,13 @@ class Supervisor:
         The event log is kept and the reset logged. Raises :class:`ValidationError` while the
         ramp-down is still running (mode ``"stopping"``).
         """
-        if state.mode == "stopping":
+        if state.mode == Mode.STOPPING:
             raise ValidationError(
                 "supervisor.reset",
                 state.mode,
                 f"a completed stop (the ramp-down ends at t = {state.stopped_at + self.limits.stop_ramp:.4g} s)",
             )
-        event = SafetyEvent(float(t), "reset", {}, "operator reset; normal operation may restart")
+        event = SafetyEvent(float(t), EventKind.RESET, {}, "operator reset; normal operation may restart")
         rest = self.rest_traction
         return SupervisorState(events=(*state.events, event), last_traction=rest, traction_reference=rest)
 
@@ -464,7 +542,7 @@ class Supervisor:
         t: float,
         measurement: Measurement,
         command: Command,
-        request: Request | None = None,
+        request: Request | str | None = None,
     ) -> SupervisorOutput:
         """Check one sample and give the actuators their tensions (see the module docstring).
 
@@ -478,102 +556,121 @@ class Supervisor:
         command : Command
             The controllers' tensions and the prescribed ``gamma_d``.
         request : {None, "pause", "resume", "stop"}
-            Operator or patient request (``"stop"``: the emergency switch).
+            Operator or patient request (:class:`Request`; ``"stop"``: the emergency switch).
         """
-        if request not in (None, "pause", "resume", "stop"):
-            raise ValidationError("request", request, 'None, "pause", "resume" or "stop"')
+        request = _request(request)
         t = float(t)
         if state.stopped:
             return self._hold(state, t, measurement, (), stopping=True)
-
         problems, trusted = self._check_sensors(state, t, measurement)
         if trusted:
             problems += self._check_pose(state, measurement, command)
-        paused = (state.mode == "pause" and request != "resume") or request == "pause"
+        paused = (state.mode == Mode.PAUSE and request != Request.RESUME) or request == Request.PAUSE
         if not paused:
             problems += self._check_command(state, measurement, command, trusted)
-        if request == "stop":
-            problems.append(("emergency_stop", {}, "stop requested (emergency switch)"))
+        if request == Request.STOP:
+            problems.append((EventKind.EMERGENCY_STOP, {}, "stop requested (emergency switch)"))
         new_last = self._remember(state, measurement, trusted)
-
         if problems:
-            events = tuple(SafetyEvent(t, kind, values, msg) for kind, values, msg in problems)
-            hold = measurement.gamma if trusted else (state.last_gamma if state.trusted else state.hold_gamma)
-            if not math.isfinite(hold):
-                hold = 0.0 if not math.isfinite(state.hold_gamma) else state.hold_gamma
-            ramp_from = min(state.last_traction, self.limits.traction_max)
-            if abs(hold) < math.pi / 2:
-                g_hold = float(self.robot.gravity_torque(hold, self.alpha))
-                ramp_to = float(self.robot.tensions(g_hold, 0.0, hold).traction_range[0])
-            else:
-                ramp_to = 0.0
-            stop = replace(
-                new_last,
-                mode="stopping",
-                stopped_at=t,
-                ramp_from=ramp_from,
-                ramp_to=min(ramp_from, ramp_to) if math.isfinite(ramp_to) else 0.0,
-                hold_gamma=float(hold),
-                trusted=trusted and state.trusted,
-                events=(*state.events, *events),
-            )
-            return self._hold(stop, t, measurement, events, stopping=True)
-
+            return self._stop(state, new_last, t, measurement, problems, trusted)
         if paused:
-            events: tuple[SafetyEvent, ...] = ()
-            if state.mode != "pause":
-                events = (SafetyEvent(t, "pause", {"traction": state.last_traction}, "pause: force and leg held"),)
-                new_last = replace(
-                    new_last,
-                    mode="pause",
-                    hold_gamma=float(measurement.gamma),
-                    hold_traction=min(state.last_traction, self.limits.traction_max),
-                )
-            new_last = replace(new_last, events=(*state.events, *events))
-            return self._hold(new_last, t, measurement, events, stopping=False)
+            return self._pause(state, new_last, t, measurement)
+        return self._run(state, new_last, t, measurement, command)
 
-        events = ()
-        if state.mode == "pause":  # resumed
-            events = (SafetyEvent(t, "resume", {}, "resume after a pause"),)
+    def _stop(
+        self, state: SupervisorState, new_last: SupervisorState, t: float, m: Measurement, problems: list[Problem],
+        trusted: bool,
+    ) -> SupervisorOutput:  # fmt: skip
+        """Start a protective stop at this sample: log the problems, latch, hold where the leg was."""
+        events = tuple(SafetyEvent(t, kind, values, msg) for kind, values, msg in problems)
+        hold = m.gamma if trusted else (state.last_gamma if state.trusted else state.hold_gamma)
+        if not math.isfinite(hold):
+            hold = 0.0 if not math.isfinite(state.hold_gamma) else state.hold_gamma
+        ramp_from = min(state.last_traction, self.limits.traction_max)
+        if abs(hold) < math.pi / 2:
+            g_hold = float(self.robot.gravity_torque(hold, self.alpha))
+            ramp_to = float(self.robot.tensions(g_hold, 0.0, hold).traction_range[0])
+        else:
+            ramp_to = 0.0
+        stop = replace(
+            new_last,
+            mode=Mode.STOPPING,
+            stopped_at=t,
+            ramp_from=ramp_from,
+            ramp_to=min(ramp_from, ramp_to) if math.isfinite(ramp_to) else 0.0,
+            hold_gamma=float(hold),
+            trusted=trusted and state.trusted,
+            events=(*state.events, *events),
+        )
+        return self._hold(stop, t, m, events, stopping=True)
+
+    def _pause(self, state: SupervisorState, new_last: SupervisorState, t: float, m: Measurement) -> SupervisorOutput:
+        """Hold the force and the leg (a pause starts at the first paused sample, logged)."""
+        events: tuple[SafetyEvent, ...] = ()
+        if state.mode != Mode.PAUSE:
+            events = (SafetyEvent(t, EventKind.PAUSE, {"traction": state.last_traction}, "pause: force and leg held"),)
+            new_last = replace(
+                new_last,
+                mode=Mode.PAUSE,
+                hold_gamma=float(m.gamma),
+                hold_traction=min(state.last_traction, self.limits.traction_max),
+            )
+        new_last = replace(new_last, events=(*state.events, *events))
+        return self._hold(new_last, t, m, events, stopping=False)
+
+    def _run(
+        self, state: SupervisorState, new_last: SupervisorState, t: float, m: Measurement, command: Command
+    ) -> SupervisorOutput:
+        """Normal operation: the commanded tensions pass (a resume after a pause is logged)."""
+        events: tuple[SafetyEvent, ...] = ()
+        if state.mode == Mode.PAUSE:  # resumed
+            events = (SafetyEvent(t, EventKind.RESUME, {}, "resume after a pause"),)
         tau = np.asarray(command.tensions, dtype=float)
-        traction = float(self.robot.traction_force(tau, measurement.gamma))
-        torque = float(self.robot.generalized_torque(tau, measurement.gamma))
+        traction = float(self.robot.traction_force(tau, m.gamma))
+        torque = float(self.robot.generalized_torque(tau, m.gamma))
         out_state = replace(
             new_last,
-            mode="run",
+            mode=Mode.RUN,
             last_traction=traction,
             traction_reference=self._next_reference(state, traction),
             events=(*state.events, *events),
         )
-        return SupervisorOutput(tau.copy(), traction, torque, "run", events, True, out_state)
+        return SupervisorOutput(tau.copy(), traction, torque, Mode.RUN, events, True, out_state)
 
     # ------------------------------------------------------------------ checks
-    def _check_sensors(
-        self, state: SupervisorState, t: float, m: Measurement
-    ) -> tuple[list[tuple[str, dict[str, float], str]], bool]:
-        lim = self.limits
-        out: list[tuple[str, dict[str, float], str]] = []
-        fields_ = {"time": m.time, "gamma": m.gamma, "gamma_dot": m.gamma_dot, "traction": m.traction}
-        bad = [name for name, x in fields_.items() if not _finite(x)]
-        try:
-            lengths = np.asarray(m.lengths, dtype=float).reshape(2)
-        except (TypeError, ValueError):
-            lengths = np.full(2, np.nan)
-        if not _finite(lengths):
-            bad.append("lengths")
+    def _check_sensors(self, state: SupervisorState, t: float, m: Measurement) -> tuple[list[Problem], bool]:
+        """The sensor checks of one sample, and whether the sample can be trusted (no problem at all).
+
+        A non-finite value ends the checks (nothing else can be judged); otherwise the time
+        stamp, the sensors' ranges, the jumps since the last trusted sample, and (when every
+        reading is in range) the cable lengths against the pose.
+        """
+        lengths, bad = _sensor_values(m)
         if bad:
-            out.append(("non_finite", {name: math.nan for name in bad}, "non-finite sensor value: " + ", ".join(bad)))
-            return out, False
-        ts, gamma, gdot, load = float(m.time), float(m.gamma), float(m.gamma_dot), float(m.traction)
-        if ts <= state.last_sample_time or t - ts > lim.stale or ts > t:
+            return [(EventKind.NON_FINITE, {name: math.nan for name in bad}, "non-finite sensor value: " + ", ".join(bad))], False
+        ts, gamma, load = float(m.time), float(m.gamma), float(m.traction)
+        out = [p for p in (self._stale(state, t, ts), self._out_of_range(gamma, float(m.gamma_dot), lengths, load)) if p]
+        in_range = not any(kind == EventKind.OUT_OF_RANGE for kind, _, _ in out)
+        if state.trusted and math.isfinite(state.last_gamma):
+            out += self._jumps(state, gamma, lengths)
+        if in_range:
+            out += self._length_mismatch(gamma, lengths)
+        return out, not out
+
+    def _stale(self, state: SupervisorState, t: float, ts: float) -> Problem | None:
+        """A time stamp that does not advance, is older than ``stale`` or lies in the future."""
+        if ts <= state.last_sample_time or t - ts > self.limits.stale or ts > t:
             why = "in the future" if ts > t else "stale"
-            out.append(
-                (
-                    "stale",
-                    {"sample_time": ts, "last_sample_time": state.last_sample_time, "age": t - ts},
-                    f"{why} sample: time stamp {ts:.4f} s at t = {t:.4f} s",
-                )
+            return (
+                EventKind.STALE,
+                {"sample_time": ts, "last_sample_time": state.last_sample_time, "age": t - ts},
+                f"{why} sample: time stamp {ts:.4f} s at t = {t:.4f} s",
             )
+        return None
+
+    def _out_of_range(self, gamma: float, gdot: float, lengths: np.ndarray, load: float) -> Problem | None:
+        """Readings outside the sensors' ranges (side bending, its rate, cable lengths, load cell)."""
+        lim = self.limits
         lo, hi = self._length_range
         ranges = []
         if abs(gamma) > lim.sensor_gamma:
@@ -585,45 +682,48 @@ class Supervisor:
                 ranges.append((f"length_{i + 1}", float(lengths[i])))
         if not lim.load_cell[0] <= load <= lim.load_cell[1]:
             ranges.append(("traction", load))
-        if ranges:
-            out.append(
-                ("out_of_range", dict(ranges), "sensor reading out of range: " + ", ".join(n for n, _ in ranges))
-            )
-        if state.trusted and math.isfinite(state.last_gamma):
-            jumps = {}
-            if abs(gamma - state.last_gamma) > lim.jump:
-                jumps["gamma_change"] = gamma - state.last_gamma
-            dl = lengths - np.asarray(state.last_lengths)
-            for i in (0, 1):
-                if abs(dl[i]) > lim.length_jump:
-                    jumps[f"length_{i + 1}_change"] = float(dl[i])
-            if jumps:
-                out.append(("jump", jumps, "implausible jump: " + ", ".join(jumps)))
         if not ranges:
-            residual = lengths - self.robot.cable_lengths(gamma)
-            worst = float(np.max(np.abs(residual)))
-            if worst > lim.length_tolerance:
-                out.append(
-                    (
-                        "length_mismatch",
-                        {"residual_1": float(residual[0]), "residual_2": float(residual[1])},
-                        f"cable lengths disagree with the pose by {worst * 1e3:.3g} mm",
-                    )
-                )
-        return out, not out
+            return None
+        return EventKind.OUT_OF_RANGE, dict(ranges), "sensor reading out of range: " + ", ".join(n for n, _ in ranges)
+
+    def _jumps(self, state: SupervisorState, gamma: float, lengths: np.ndarray) -> list[Problem]:
+        """Implausible changes of the side bending or of a cable length since the last trusted sample."""
+        lim = self.limits
+        jumps = {}
+        if abs(gamma - state.last_gamma) > lim.jump:
+            jumps["gamma_change"] = gamma - state.last_gamma
+        dl = lengths - np.asarray(state.last_lengths)
+        for i in (0, 1):
+            if abs(dl[i]) > lim.length_jump:
+                jumps[f"length_{i + 1}_change"] = float(dl[i])
+        return [(EventKind.JUMP, jumps, "implausible jump: " + ", ".join(jumps))] if jumps else []
+
+    def _length_mismatch(self, gamma: float, lengths: np.ndarray) -> list[Problem]:
+        """Cable lengths that disagree with the measured pose (eq. 3) by more than ``length_tolerance``."""
+        residual = lengths - self.robot.cable_lengths(gamma)
+        worst = float(np.max(np.abs(residual)))
+        if worst <= self.limits.length_tolerance:
+            return []
+        return [
+            (
+                EventKind.LENGTH_MISMATCH,
+                {"residual_1": float(residual[0]), "residual_2": float(residual[1])},
+                f"cable lengths disagree with the pose by {worst * 1e3:.3g} mm",
+            )
+        ]
 
     def _check_pose(
         self, state: SupervisorState, m: Measurement, c: Command
-    ) -> list[tuple[str, dict[str, float], str]]:
+    ) -> list[Problem]:
         lim = self.limits
-        out: list[tuple[str, dict[str, float], str]] = []
+        out: list[Problem] = []
         gamma, gdot = float(m.gamma), float(m.gamma_dot)
         if state.trusted and math.isfinite(state.last_gamma_dot):
             accel = (gdot - state.last_gamma_dot) / self.dt
             if abs(accel) > lim.acceleration:
                 out.append(
                     (
-                        "acceleration",
+                        EventKind.ACCELERATION,
                         {"acceleration": accel, "limit": lim.acceleration},
                         f"side-bending acceleration {to_deg(accel):.4g} deg/s^2 "
                         f"beyond {to_deg(lim.acceleration):.4g} deg/s^2",
@@ -632,7 +732,7 @@ class Supervisor:
         if abs(gamma) > lim.side_bending:
             out.append(
                 (
-                    "side_bending",
+                    EventKind.SIDE_BENDING,
                     {"gamma": gamma, "limit": lim.side_bending},
                     f"side bending {to_deg(gamma):.3g} deg beyond +-{to_deg(lim.side_bending):.3g} deg",
                 )
@@ -640,7 +740,7 @@ class Supervisor:
         if abs(gdot) > lim.velocity:
             out.append(
                 (
-                    "velocity",
+                    EventKind.VELOCITY,
                     {"gamma_dot": gdot, "limit": lim.velocity},
                     f"side-bending rate {to_deg(gdot):.3g} deg/s beyond {to_deg(lim.velocity):.3g} deg/s",
                 )
@@ -648,7 +748,7 @@ class Supervisor:
         if float(m.traction) > lim.traction_max:
             out.append(
                 (
-                    "traction",
+                    EventKind.TRACTION,
                     {"measured": float(m.traction), "limit": lim.traction_max},
                     f"measured traction {float(m.traction):.4g} N above {lim.traction_max:.4g} N",
                 )
@@ -657,7 +757,7 @@ class Supervisor:
         if not abs(e) <= lim.tracking_error:
             out.append(
                 (
-                    "tracking_error",
+                    EventKind.TRACKING_ERROR,
                     {"error": e, "limit": lim.tracking_error},
                     f"tracking error {to_deg(e):.3g} deg beyond {to_deg(lim.tracking_error):.3g} deg",
                 )
@@ -666,9 +766,9 @@ class Supervisor:
 
     def _check_command(
         self, state: SupervisorState, m: Measurement, c: Command, trusted: bool
-    ) -> list[tuple[str, dict[str, float], str]]:
+    ) -> list[Problem]:
         lim, robot = self.limits, self.robot
-        out: list[tuple[str, dict[str, float], str]] = []
+        out: list[Problem] = []
         try:
             tau = np.asarray(c.tensions, dtype=float).reshape(2)
         except (TypeError, ValueError):
@@ -676,7 +776,7 @@ class Supervisor:
         eps = 1e-9 * robot.tension_max
         if not _finite(tau) or np.any(tau < robot.tension_min - eps) or np.any(tau > robot.tension_max + eps):
             out.append((
-                "tension",
+                EventKind.TENSION,
                 {"tension_1": float(tau[0]), "tension_2": float(tau[1]), "min": robot.tension_min,
                  "max": robot.tension_max},
                 f"commanded tensions {tau[0]:.4g}, {tau[1]:.4g} N outside "
@@ -688,7 +788,7 @@ class Supervisor:
         if traction > lim.traction_max * (1 + 1e-9):
             out.append(
                 (
-                    "traction",
+                    EventKind.TRACTION,
                     {"commanded": traction, "limit": lim.traction_max},
                     f"commanded traction {traction:.4g} N above {lim.traction_max:.4g} N",
                 )
@@ -700,7 +800,7 @@ class Supervisor:
             rate = change / self.dt
             out.append(
                 (
-                    "traction_rate",
+                    EventKind.TRACTION_RATE,
                     {"rate": rate, "change": change, "reference": reference, "ahead": ahead,
                      "limit": lim.traction_rate, "step": lim.traction_step},
                     f"traction {traction:.4g} N is {ahead:+.4g} N from its rate-limited reference {reference:.4g} N "
@@ -775,8 +875,8 @@ class Supervisor:
         if stopping:
             frac = max(0.0, 1.0 - (t - state.stopped_at) / lim.stop_ramp)
             target = state.ramp_to + (state.ramp_from - state.ramp_to) * frac
-            if frac == 0.0 and state.mode == "stopping":
-                state = replace(state, mode="stopped")
+            if frac == 0.0 and state.mode == Mode.STOPPING:
+                state = replace(state, mode=Mode.STOPPED)
         else:
             target = state.hold_traction
         gamma, gdot, state = self._hold_pose(state, m)
@@ -823,3 +923,38 @@ class Supervisor:
             return u0, u0
         torques = [float(b @ c) for c in vertices]
         return min(torques), max(torques)
+
+
+@dataclass(frozen=True)
+class SupervisorBlock:
+    """A :class:`Supervisor` as the supervisor stage of :class:`tractionlab.sim.engine.Engine`.
+
+    ``step(state, tick, measurement, command)`` is :meth:`Supervisor.step` at the clock time
+    ``tick.now`` with ``command.command`` (a :class:`Command`); its output is the
+    :class:`SupervisorOutput` (the tensions the actuators get: ``output.tensions``) and its state
+    the :class:`SupervisorState`. The controllers are enabled while no protective stop runs.
+
+    Parameters
+    ----------
+    supervisor : Supervisor
+    """
+
+    supervisor: Supervisor
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.supervisor, Supervisor):
+            raise ValidationError("supervisor", self.supervisor, "a tractionlab.Supervisor")
+
+    def init_state(self, traction: float | None = None) -> SupervisorState:
+        """:meth:`Supervisor.init_state`."""
+        return self.supervisor.init_state(traction)
+
+    def enabled(self, state: SupervisorState) -> bool:
+        """False during and after a protective stop."""
+        return not state.stopped
+
+    def step(self, state: SupervisorState, tick: Tick, measurement: Measurement, command: Any) -> tuple[SupervisorOutput, SupervisorState]:
+        """Check the sample and give the actuators their tensions."""
+        out = self.supervisor.step(state, tick.now, measurement, command.command)
+        return out, out.state
+

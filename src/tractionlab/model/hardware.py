@@ -1,14 +1,31 @@
-"""The device's cable actuators and load cell (see :mod:`tractionlab.sim.traction`)."""
+"""The device's cable actuators and load cell (see :mod:`tractionlab.sim.traction`).
+
+Both are blocks of the simulated loop (protocol :mod:`tractionlab.core.blocks`): the
+:class:`LoadCell` itself (its state is the noise of a trial, drawn beforehand), and the
+actuators through :meth:`Actuators.discretize` (:class:`DiscreteActuators`, state the tensions).
+"""
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
 
 from tractionlab.core import validation as v
+from tractionlab.core.blocks import Tick
 from tractionlab.core.validation import ValidationError
 
-__all__ = ["Actuators", "LoadCell"]
+__all__ = ["Actuators", "DiscreteActuators", "LoadCell"]
+
+
+def _gains(gain: Any) -> tuple[float, float]:
+    g = v.vector("actuators.gain", gain, 2)
+    for i, x in enumerate(g):
+        if x <= 0.0:
+            raise ValidationError(f"actuators.gain[{i}]", x, "a gain > 0")
+    return (g[0], g[1])
 
 
 @dataclass(frozen=True)
@@ -32,15 +49,56 @@ class Actuators:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "time_constant", v.nonnegative("actuators.time_constant", self.time_constant))
-        g = v.vector("actuators.gain", self.gain, 2)
-        for i, x in enumerate(g):
-            if x <= 0.0:
-                raise ValidationError(f"actuators.gain[{i}]", x, "a gain > 0")
-        object.__setattr__(self, "gain", g)
+        object.__setattr__(self, "gain", _gains(self.gain))
 
     def pole(self, dt: float) -> float:
         """``a = exp(-dt / time_constant)`` (0 for an instantaneous actuator)."""
         return 0.0 if self.time_constant == 0.0 else math.exp(-dt / self.time_constant)
+
+    def discretize(self, dt: float) -> DiscreteActuators:
+        """The block of these actuators sampled at ``dt`` (s)."""
+        return DiscreteActuators(self.pole(v.positive("dt", dt)), self.gain)
+
+
+@dataclass(frozen=True)
+class DiscreteActuators:
+    """The actuators as a block: ``tau(k) = a tau(k-1) + (1 - a) max(gain * tau_cmd(k), 0)``.
+
+    State: the tensions ``tau`` in the cables, N, ``(2,)``. Input: a command with ``tensions``
+    (``tau_cmd``, N). Output: the new tensions, held over the period. Build it with
+    :meth:`Actuators.discretize`.
+
+    Parameters
+    ----------
+    pole : float
+        ``a``, in [0, 1).
+    gain : tuple of 2 floats
+        Actual over commanded tension (> 0).
+    """
+
+    pole: float
+    gain: tuple[float, float]
+    _gain: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        a = v.real("actuators.pole", self.pole)
+        if not 0.0 <= a < 1.0:
+            raise ValidationError("actuators.pole", a, "a discrete pole in [0, 1)")
+        object.__setattr__(self, "pole", a)
+        object.__setattr__(self, "gain", _gains(self.gain))
+        gain = np.array(self.gain)
+        gain.flags.writeable = False
+        object.__setattr__(self, "_gain", gain)
+
+    def init_state(self, command: Any) -> np.ndarray:
+        """The steady tensions under a command held for long, ``max(gain * command, 0)``, N."""
+        return np.clip(self._gain * np.asarray(command, dtype=float), 0.0, None)
+
+    def step(self, state: np.ndarray, tick: Tick, command: Any) -> tuple[np.ndarray, np.ndarray]:
+        """The tensions over this period under ``command.tensions``."""
+        a = self.pole
+        tau = a * state + (1.0 - a) * np.maximum(self._gain * command.tensions, 0.0)
+        return tau, tau
 
 
 @dataclass(frozen=True)
@@ -63,3 +121,15 @@ class LoadCell:
     def __post_init__(self) -> None:
         object.__setattr__(self, "noise", v.nonnegative("load_cell.noise", self.noise))
         object.__setattr__(self, "bias", v.real("load_cell.bias", self.bias))
+
+    def init_state(self, rng: np.random.Generator, n_steps: int) -> np.ndarray:
+        """The noise of one trial, ``U(-noise, noise)`` at ``k = 0 .. n_steps - 1`` (one draw of ``rng``)."""
+        table = rng.uniform(-self.noise, self.noise, size=v.integer("n_steps", n_steps, minimum=0))
+        table.flags.writeable = False
+        return table
+
+    def step(self, state: np.ndarray, tick: Tick, traction: float) -> tuple[float, np.ndarray]:
+        """The reading ``F_c + bias + noise(k)`` of the true traction ``F_c`` (N); NaN past the noise table."""
+        if tick.k >= state.shape[0]:
+            return math.nan, state
+        return traction + self.bias + state[tick.k], state

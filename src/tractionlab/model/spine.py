@@ -1,4 +1,8 @@
-"""The lumbar spine along the leg's axis: a Kelvin-Voigt spring-damper (see :mod:`tractionlab.sim.traction`)."""
+"""The lumbar spine along the leg's axis: a Kelvin-Voigt spring-damper (see :mod:`tractionlab.sim.traction`).
+
+:class:`SpineModel` holds the parameters; :meth:`SpineModel.discretize` gives the block that a
+simulation steps (:class:`DiscreteSpine`, protocol :mod:`tractionlab.core.blocks`).
+"""
 
 from __future__ import annotations
 
@@ -9,8 +13,10 @@ import numpy as np
 from scipy.linalg import expm
 
 from tractionlab.core import validation as v
+from tractionlab.core.blocks import Tick
+from tractionlab.core.validation import ValidationError
 
-__all__ = ["SpineModel"]
+__all__ = ["DiscreteSpine", "SpineModel"]
 
 
 @dataclass(frozen=True)
@@ -57,3 +63,49 @@ class SpineModel:
         aug[1, 2] = 1.0 / m
         e = expm(aug * dt)
         return e[:2, :2], e[:2, 2]
+
+    def discretize(self, mass: float, dt: float) -> DiscreteSpine:
+        """The block of this spine loaded through the leg's axial ``mass`` (kg), sampled at ``dt`` (s)."""
+        ad, bd = self.discrete(mass, dt)
+        return DiscreteSpine(self.stiffness, self.damping, ad, bd)
+
+
+@dataclass(frozen=True, eq=False)
+class DiscreteSpine:
+    """The spine as a block: ``z(k+1) = Ad z(k) + Bd w(k)``, ``z = (s, s_dot)`` (m, m/s).
+
+    The input ``w`` is the net axial load on the leg's mass, N (the cable traction less the
+    leg's own axial load); the output of each period is the spine's traction at its start,
+    ``F_spine = k s + c s_dot``, N. Build it with :meth:`SpineModel.discretize`.
+
+    Parameters
+    ----------
+    stiffness, damping : float
+        ``k`` (N/m) and ``c`` (N s/m).
+    ad, bd : numpy.ndarray
+        The zero-order-hold model, ``(2, 2)`` and ``(2,)``.
+    """
+
+    stiffness: float
+    damping: float
+    ad: np.ndarray
+    bd: np.ndarray
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "stiffness", v.positive("spine.stiffness", self.stiffness))
+        object.__setattr__(self, "damping", v.positive("spine.damping", self.damping))
+        for name, shape in (("ad", (2, 2)), ("bd", (2,))):
+            arr = v.finite_array(f"spine.{name}", getattr(self, name))
+            if arr.shape != shape:
+                raise ValidationError(f"spine.{name}", arr, f"an array of shape {shape}")
+            arr = arr.view()  # a read-only view with the caller's strides (the arithmetic stays the same)
+            arr.flags.writeable = False
+            object.__setattr__(self, name, arr)
+
+    def init_state(self, force: float) -> np.ndarray:
+        """At rest under the traction ``force`` (N): ``z = (force / k, 0)``."""
+        return np.array([force / self.stiffness, 0.0])
+
+    def step(self, state: np.ndarray, tick: Tick, load: float) -> tuple[float, np.ndarray]:
+        """The traction ``k s + c s_dot`` now (N), and the state after the period under ``load``."""
+        return self.stiffness * state[0] + self.damping * state[1], self.ad @ state + self.bd * load

@@ -29,25 +29,45 @@ Along the leg axis (modelling choices, each a parameter):
   (conditional integration: no wind-up).
 
 :func:`simulate_traction` runs this loop together with the CILC motion loop (eq. 17, 50) of
-:mod:`tractionlab.control.ilc` over repeated trials.
+:mod:`tractionlab.control.ilc` over repeated trials: the engine of :mod:`tractionlab.sim.engine`
+with the blocks :class:`TractionSensors` (motion sensors and load cell), the CILC
+(:class:`~tractionlab.sim.blocks.LearningBlock`), :class:`TractionCommand` (force loop and tension
+distribution), the actuators (:class:`~tractionlab.model.hardware.DiscreteActuators`) and the
+true leg with the spine (:class:`~tractionlab.sim.blocks.CablePlant`); no supervisor.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
-from tractionlab.control.force import ForceController
+from tractionlab.control.force import ForceController, ForceLoop, ForceLoopState
+from tractionlab.control.ilc import LearningMemory
+from tractionlab.control.traction import TractionProfile
 from tractionlab.core import validation as v
+from tractionlab.core.blocks import SimulatedClock, Tick
 from tractionlab.core.validation import ValidationError
-from tractionlab.model.dynamics import leg_axial_load
-from tractionlab.model.hardware import Actuators, LoadCell
-from tractionlab.model.robot import Robot
+from tractionlab.model.dynamics import Disturbance, LegPlant, leg_axial_load
+from tractionlab.model.hardware import Actuators, DiscreteActuators, LoadCell
+from tractionlab.model.robot import Robot, TensionDistribution
 from tractionlab.model.spine import SpineModel
+from tractionlab.model.systems import Reference
+from tractionlab.sim.blocks import CablePlant, CableState, LearningBlock, LearningOutput
+from tractionlab.sim.engine import Decision, Engine, FixedHorizon, LoopState, Observer, Period, run_horizon
+from tractionlab.sim.trials import trial_draws
 
-__all__ = ["TractionRun", "simulate_traction"]
+__all__ = [
+    "TractionCommand",
+    "TractionCommandOutput",
+    "TractionCommandState",
+    "TractionMeasurement",
+    "TractionRun",
+    "TractionSensorState",
+    "TractionSensors",
+    "simulate_traction",
+]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -190,6 +210,300 @@ def _torque_box(robot: Robot, gamma: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return per.min(axis=-1).sum(axis=-1), per.max(axis=-1).sum(axis=-1)
 
 
+# ---------------------------------------------------------------------------------------------
+# The blocks of the traction loop
+# ---------------------------------------------------------------------------------------------
+class TractionMeasurement(NamedTuple):
+    """What the sensors of the traction loop read at one sample.
+
+    Attributes
+    ----------
+    y : numpy.ndarray
+        Measured ``(gamma, gamma_dot)`` (true state plus the motion noise), ``(2,)``.
+    traction : float
+        The load cell's reading of the cable traction, N (NaN at ``k = N``: the force loop has
+        stopped).
+    """
+
+    y: np.ndarray
+    traction: float
+
+
+class TractionSensorState(NamedTuple):
+    """The noise of one trial: motion ``v(0..N)`` ``(N + 1, 2)``, load cell ``(N,)``."""
+
+    noise: np.ndarray
+    load_cell: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class TractionSensors:
+    """The motion sensors (``y = x + v``) and the load cell in series with the brace.
+
+    Input: the plant's :class:`~tractionlab.sim.blocks.CableState` (true pose and the tensions in
+    the cables). Output: a :class:`TractionMeasurement`.
+
+    Parameters
+    ----------
+    robot : Robot
+        The true robot (the load cell measures the cable traction its tensions give).
+    load_cell : LoadCell
+    """
+
+    robot: Robot
+    load_cell: LoadCell
+
+    def init_state(self, noise: np.ndarray, load_cell: np.ndarray) -> TractionSensorState:
+        """The trial's motion noise ``(N + 1, 2)`` and load-cell noise (:meth:`LoadCell.init_state`)."""
+        return TractionSensorState(noise, load_cell)
+
+    def step(self, state: TractionSensorState, tick: Tick, plant: CableState) -> tuple[TractionMeasurement, Any]:
+        """Read the pose and the load cell."""
+        x = plant.x
+        y = x + state.noise[tick.k]
+        traction = float(self.robot.traction_force(plant.tensions, x[0]))
+        reading, _ = self.load_cell.step(state.load_cell, tick, traction)
+        return TractionMeasurement(y, reading), state
+
+
+class TractionCommandState(NamedTuple):
+    """The force loop's state and the cable traction the distribution achieved at the last sample (N)."""
+
+    force: ForceLoopState
+    achieved: float | None = None
+
+
+class TractionCommandOutput(NamedTuple):
+    """One sample of :class:`TractionCommand`.
+
+    Attributes
+    ----------
+    u : float
+        The motion controller's torque, N m.
+    demand : float
+        The cable traction demanded of the distribution (feedforward + feedback), N.
+    distribution : TensionDistribution
+        What :meth:`Robot.tensions` gave for both demands (motion first).
+    """
+
+    u: float
+    demand: float
+    distribution: TensionDistribution
+
+    @property
+    def tensions(self) -> np.ndarray:
+        """The commanded tensions, N, ``(2,)``."""
+        return self.distribution.tensions
+
+
+@dataclass(frozen=True, eq=False)
+class TractionCommand:
+    """The force loop and the tension distribution: from the torque ``u`` to the tension command.
+
+    The demanded cable traction comes from the :class:`~tractionlab.control.force.ForceLoop`; the
+    tension distribution of ``robot`` (the controller's model, at the measured pose) meets the
+    torque first. The traction the distribution achieved goes back to the force loop at the
+    next sample (its conditional integration).
+
+    Parameters
+    ----------
+    robot : Robot
+        The controller's model.
+    force : ForceLoop
+    """
+
+    robot: Robot
+    force: ForceLoop
+
+    def init_state(self) -> TractionCommandState:
+        """At the start of a trial."""
+        return TractionCommandState(self.force.init_state())
+
+    def step(
+        self,
+        state: TractionCommandState,
+        tick: Tick,
+        measurement: TractionMeasurement,
+        control: LearningOutput,
+        enabled: bool,
+        actuation: Any,
+    ) -> tuple[TractionCommandOutput | None, TractionCommandState]:
+        """The tension command of this sample (None when the motion controller gave no torque)."""
+        if control.u is None:
+            return None, state
+        u = float(np.asarray(control.u).reshape(-1)[0])
+        y = measurement.y
+        demand, force = self.force.step(state.force, tick, measurement.traction, y, state.achieved)
+        d = self.robot.tensions(u, demand.demand, y[0])
+        return TractionCommandOutput(u, demand.demand, d), TractionCommandState(force, float(d.traction))
+
+
+# ---------------------------------------------------------------------------------------------
+# The combined simulation
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class _Setup:
+    """Everything :func:`simulate_traction` validated and built before the first trial."""
+
+    robot: Robot
+    true_robot: Robot
+    plant: LegPlant
+    profile: TractionProfile
+    reference: Reference
+    trials: int
+    fc: ForceController
+    spine: SpineModel
+    actuators: Actuators
+    load_cell: LoadCell
+    method: str
+    substeps: int
+    seed: int
+    engine: Engine
+    learner: LearningBlock
+    command: TractionCommand
+    actuator_block: DiscreteActuators
+    cable: CablePlant
+    memory: LearningMemory
+    hold: np.ndarray
+    settings: dict[str, Any]
+
+
+def _parts(
+    force_controller: Any, spine: Any, actuators: Any, load_cell: Any
+) -> tuple[ForceController, SpineModel, Actuators, LoadCell]:
+    fc = ForceController() if force_controller is None else force_controller
+    spine = SpineModel() if spine is None else spine
+    act = Actuators() if actuators is None else actuators
+    cell = LoadCell() if load_cell is None else load_cell
+    for name, obj, cls in (
+        ("force_controller", fc, ForceController), ("spine", spine, SpineModel),
+        ("actuators", act, Actuators), ("load_cell", cell, LoadCell),
+    ):  # fmt: skip
+        if not isinstance(obj, cls):
+            raise ValidationError(name, obj, f"a tractionlab.{cls.__name__}")
+    return fc, spine, act, cell
+
+
+def _validated(robot: Any, profile: Any, reference: Any, true_robot: Any, method: Any) -> Robot:
+    if not isinstance(robot, Robot):
+        raise ValidationError("robot", robot, "a tractionlab.Robot")
+    true_robot = robot if true_robot is None else true_robot
+    if not isinstance(true_robot, Robot):
+        raise ValidationError("true_robot", true_robot, "a tractionlab.Robot")
+    if not isinstance(profile, TractionProfile):
+        raise ValidationError("profile", profile, "a traction profile (tractionlab.ConstantTraction, ...)")
+    if not isinstance(reference, Reference) or reference.m != 2:
+        raise ValidationError("reference", reference, "a tractionlab.Reference of (gamma, gamma_dot)")
+    n, dt = reference.n_steps, reference.dt
+    if profile.duration > n * dt + 1e-9:
+        raise ValidationError(
+            "traction.hold",
+            profile.hold,
+            f"a profile that fits in one trial ({n * dt:g} s; it lasts {profile.duration:g} s)",
+        )
+    if method not in ("rk4", "euler"):
+        raise ValidationError("method", method, '"rk4" or "euler"')
+    return true_robot
+
+
+def _setup(robot: Robot, alpha: Any, profile: Any, controller: Any, reference: Any, trials: Any, **kw: Any) -> _Setup:
+    """Validate the arguments of :func:`simulate_traction` and build the engine."""
+    true_robot = _validated(robot, profile, reference, kw["true_robot"], kw["method"])
+    trials = v.integer("trials", trials, minimum=1)
+    fc, spine, act, cell = _parts(kw["force_controller"], kw["spine"], kw["actuators"], kw["load_cell"])
+    dist_model = Disturbance() if kw["disturbance"] is None else kw["disturbance"]
+    plant = LegPlant(true_robot, v.real("alpha", alpha), dist_model)
+    alpha = plant.alpha
+    dt, n = reference.dt, reference.n_steps
+    substeps = v.integer("substeps", kw["substeps"], minimum=1)
+    learner = LearningBlock(controller, reference.y_d)
+    memory = kw["memory"]
+    if memory is None:
+        memory = controller.init_memory(n, 2, 1)
+    elif not isinstance(memory, LearningMemory):
+        raise ValidationError("memory", memory, "a tractionlab.LearningMemory or None")
+    force = fc.discretize(robot, alpha, profile, dt, n)
+    command, actuators = TractionCommand(robot, force), act.discretize(dt)
+    cable = CablePlant(plant, dt, kw["method"], substeps, spine.discretize(true_robot.leg.mass, dt))
+    engine = Engine(TractionSensors(true_robot, cell), learner, cable, command=command, actuators=actuators)
+    # The device holds the leg at the start pose with the profile's first force before each trial
+    # (steady tensions and spine): the tensions the distribution gives for that hold.
+    g0 = reference.y_d[0, 0]
+    hold = robot.tensions(
+        robot.gravity_torque(g0, alpha), force.set_force[0] + leg_axial_load(robot, g0, alpha), g0
+    ).tensions
+    settings = {"x0_bound": kw["x0_bound"], "noise_bound": kw["noise_bound"]}
+    return _Setup(
+        robot, true_robot, plant, profile, reference, trials, fc, spine, act, cell, kw["method"], substeps,
+        kw["seed"], engine, learner, command, actuators, cable, memory, hold, settings,
+    )  # fmt: skip
+
+
+class _Record:
+    """The arrays of a :class:`TractionRun`, filled sample by sample."""
+
+    def __init__(self, trials: int, n: int) -> None:
+        shape = (trials, n)
+        self.x = np.empty((trials, n + 1, 2))
+        self.errors = np.empty((trials, n + 1, 2))
+        self.rec = {k: np.empty(shape) for k in ("u", "u_f", "u_b", "torque", "spine", "cable", "meas", "cmd", "margin")}
+        self.tensions = np.empty((*shape, 2))
+        self.tensions_cmd = np.empty((*shape, 2))
+        self.feasible = np.empty(shape, dtype=bool)
+        self.torque_feasible = np.empty(shape, dtype=bool)
+        self.binding = np.empty(shape, dtype=object)
+        self.clipped = np.zeros(trials, dtype=int)
+
+    def observer(self, j: int) -> Observer:
+        """What records trial ``j``."""
+        rec = self.rec
+
+        def observe(tick: Tick, before: LoopState, decision: Decision, period: Period | None, after: LoopState) -> None:
+            k = tick.k
+            self.x[j, k] = before.plant.x
+            self.errors[j, k] = decision.control.e
+            if period is None:
+                return
+            ctl, cmd, out = decision.control, decision.command, period.plant
+            d = cmd.distribution
+            rec["u"][j, k], rec["u_f"][j, k], rec["u_b"][j, k] = cmd.u, float(ctl.u_f[0]), float(ctl.u_b[0])
+            rec["torque"][j, k], rec["cable"][j, k], rec["spine"][j, k] = out.torque, out.traction, out.spine
+            rec["meas"][j, k], rec["cmd"][j, k] = decision.measurement.traction, cmd.demand
+            rec["margin"][j, k] = float(d.margin)
+            self.tensions[j, k], self.tensions_cmd[j, k] = period.actuation, d.tensions
+            self.feasible[j, k], self.torque_feasible[j, k] = bool(d.feasible), bool(d.torque_feasible)
+            self.binding[j, k] = str(d.binding)
+
+        return observe
+
+
+def _trial(s: _Setup, j: int, memory: LearningMemory, draws: Any, cell_rng: np.random.Generator, rec: _Record) -> LearningMemory:
+    """Trial ``j``: from the pre-trial hold through the horizon, then the learning update and its clip."""
+    n, y_d = s.reference.n_steps, s.reference.y_d
+    x = y_d[0] + draws.x0_error[j]
+    tau = s.actuator_block.init_state(s.hold)
+    w0 = float(s.true_robot.traction_force(tau, x[0]) - leg_axial_load(s.true_robot, x[0], s.plant.alpha, x[1]))
+    assert s.cable.spine is not None
+    state = s.engine.state(
+        sensors=TractionSensorState(draws.noise[j], s.load_cell.init_state(cell_rng, n)),
+        controller=s.learner.init_state(memory),
+        command=s.command.init_state(),
+        actuators=tau,
+        plant=s.cable.init_state(x, tau, s.cable.spine.init_state(w0)),
+    )
+    run_horizon(s.engine, state, SimulatedClock(s.reference.dt), FixedHorizon(n), rec.observer(j))
+    memory = s.learner.learn(memory, rec.errors[j], rec.rec["u_b"][j][:, None])
+    # Anti-windup across trials: the learned feedforward never asks for more torque than the
+    # tension limits can give at the poses measured in this trial.
+    lo, hi = _torque_box(s.robot, y_d[:n, 0] - rec.errors[j, :n, 0])
+    u_f = memory.u_f[..., 0]
+    over = (u_f < lo) | (u_f > hi)
+    rec.clipped[j] = int(np.count_nonzero(over))
+    if rec.clipped[j]:
+        memory = replace(memory, u_f=np.clip(u_f, lo, hi)[:, None])
+    return memory
+
+
 def simulate_traction(
     robot: Robot,
     alpha: float,
@@ -260,188 +574,57 @@ def simulate_traction(
     -------
     TractionRun
     """
-    from tractionlab.control.ilc import LearningMemory
-    from tractionlab.control.traction import TractionProfile
-    from tractionlab.model.dynamics import Disturbance, LegPlant
-    from tractionlab.model.systems import Reference
-    from tractionlab.sim.trials import trial_draws
-
-    if not isinstance(robot, Robot):
-        raise ValidationError("robot", robot, "a tractionlab.Robot")
-    true_robot = robot if true_robot is None else true_robot
-    if not isinstance(true_robot, Robot):
-        raise ValidationError("true_robot", true_robot, "a tractionlab.Robot")
-    if not isinstance(profile, TractionProfile):
-        raise ValidationError("profile", profile, "a traction profile (tractionlab.ConstantTraction, ...)")
-    if not isinstance(reference, Reference) or reference.m != 2:
-        raise ValidationError("reference", reference, "a tractionlab.Reference of (gamma, gamma_dot)")
-    trials = v.integer("trials", trials, minimum=1)
-    fc = ForceController() if force_controller is None else force_controller
-    spine = SpineModel() if spine is None else spine
-    act = Actuators() if actuators is None else actuators
-    cell = LoadCell() if load_cell is None else load_cell
-    for name, obj, cls in (
-        ("force_controller", fc, ForceController), ("spine", spine, SpineModel),
-        ("actuators", act, Actuators), ("load_cell", cell, LoadCell),
-    ):  # fmt: skip
-        if not isinstance(obj, cls):
-            raise ValidationError(name, obj, f"a tractionlab.{cls.__name__}")
-    dist_model = Disturbance() if disturbance is None else disturbance
-    plant = LegPlant(true_robot, v.real("alpha", alpha), dist_model)
-    alpha = plant.alpha
-    dt, n = reference.dt, reference.n_steps
-    if profile.duration > n * dt + 1e-9:
-        raise ValidationError(
-            "traction.hold",
-            profile.hold,
-            f"a profile that fits in one trial ({n * dt:g} s; it lasts {profile.duration:g} s)",
-        )
-    if method not in ("rk4", "euler"):
-        raise ValidationError("method", method, '"rk4" or "euler"')
-    substeps = v.integer("substeps", substeps, minimum=1)
-    if memory is None:
-        memory = controller.init_memory(n, 2, 1)
-    elif not isinstance(memory, LearningMemory):
-        raise ValidationError("memory", memory, "a tractionlab.LearningMemory or None")
-    draws = trial_draws(seed, trials, 2, 2, n, x0_bound, noise_bound, start=memory.trial)
+    s = _setup(
+        robot, alpha, profile, controller, reference, trials, disturbance=disturbance, true_robot=true_robot,
+        force_controller=force_controller, spine=spine, actuators=actuators, load_cell=load_cell, x0_bound=x0_bound,
+        noise_bound=noise_bound, method=method, substeps=substeps, seed=seed, memory=memory,
+    )  # fmt: skip
+    n = s.reference.n_steps
+    draws = trial_draws(seed, s.trials, 2, 2, n, x0_bound, noise_bound, start=s.memory.trial)
     cell_rng = np.random.default_rng((v.integer("seed", seed, minimum=0), 1))
+    rec = _Record(s.trials, n)
+    memory = s.memory
+    for j in range(s.trials):
+        memory = _trial(s, j, memory, draws, cell_rng, rec)
+    return _result(s, rec, memory)
 
-    t = dt * np.arange(n)
-    f_set = profile.force(t)
-    f_ff = profile.force(t + fc.preview)
-    hold = profile.phase(t) == "hold"
-    y_d = reference.y_d
-    ad, bd = spine.discrete(true_robot.leg.mass, dt)
-    a_act = act.pole(dt)
-    gain = np.array(act.gain)
-    a_f = fc.filter_pole(dt)
-    lim = fc.feedback_limit
 
-    shape = (trials, n)
-    xs = np.empty((trials, n + 1, 2))
-    e_all = np.empty((trials, n + 1, 2))
-    rec = {k: np.empty(shape) for k in ("u", "u_f", "u_b", "torque", "spine", "cable", "meas", "cmd", "margin")}
-    tens = np.empty((*shape, 2))
-    tens_cmd = np.empty((*shape, 2))
-    feas = np.empty(shape, dtype=bool)
-    tfeas = np.empty(shape, dtype=bool)
-    binding = np.empty(shape, dtype=object)
-    clipped = np.zeros(trials, dtype=int)
-
-    for j in range(trials):
-        noise_j = draws.noise[j]
-        meas_noise = cell_rng.uniform(-cell.noise, cell.noise, size=n)
-        x = y_d[0] + draws.x0_error[j]
-        # The device holds the leg at the start pose with the profile's first force before the
-        # trial begins (steady tensions and spine); the initial-state error is the only offset.
-        hold0 = robot.tensions(
-            robot.gravity_torque(y_d[0, 0], alpha), f_set[0] + leg_axial_load(robot, y_d[0, 0], alpha), y_d[0, 0]
-        )
-        tau = np.clip(gain * hold0.tensions, 0.0, None)
-        w0 = float(true_robot.traction_force(tau, x[0]) - leg_axial_load(true_robot, x[0], alpha, x[1]))
-        z = np.array([w0 / spine.stiffness, 0.0])
-        f_filt: float | None = None
-        ref_filt = 0.0
-        integ = 0.0
-        state = controller.start_trial(memory)
-        for k in range(n):
-            xs[j, k] = x
-            y = x + noise_j[k]
-            e = y_d[k] - y
-            e_all[j, k] = e
-            out = controller.step(k, e, memory, state)
-            state = out.state
-            u_cmd = float(np.asarray(out.u).reshape(-1)[0])
-            # Force loop: filtered load cell, estimate of the spine traction, PI with bounded authority.
-            f_meas = float(true_robot.traction_force(tau, x[0])) + cell.bias + meas_noise[k]
-            load_hat = float(leg_axial_load(robot, y[0], alpha, y[1]))
-            if f_filt is None:
-                f_filt, ref_filt = f_meas, f_meas - load_hat
-            f_filt = a_f * f_filt + (1.0 - a_f) * f_meas
-            ref_filt = a_f * ref_filt + (1.0 - a_f) * f_set[k]
-            err_f = ref_filt - (f_filt - load_hat)
-            fb = min(max(fc.kp * err_f + integ, -lim), lim)
-            f_cmd = f_ff[k] + load_hat + fb
-            d = robot.tensions(u_cmd, f_cmd, y[0])
-            # Conditional integration: no integration while the limits cap the traction in the
-            # direction the error pushes (anti-windup), and never beyond the authority bound.
-            got = float(d.traction)
-            capped = (err_f > 0.0 and got < f_cmd - 1e-6) or (err_f < 0.0 and got > f_cmd + 1e-6)
-            if not capped:
-                integ = min(max(integ + fc.ki * dt * err_f, -lim), lim)
-            # Actuators, leg, spine.
-            tau = a_act * tau + (1.0 - a_act) * np.maximum(gain * d.tensions, 0.0)
-            torque = float(true_robot.generalized_torque(tau, x[0]))
-            cable = float(true_robot.traction_force(tau, x[0]))
-            rec["spine"][j, k] = spine.stiffness * z[0] + spine.damping * z[1]
-            z = ad @ z + bd * (cable - float(leg_axial_load(true_robot, x[0], alpha, x[1])))
-            x = plant.step(k * dt, x, torque, dt, method, substeps)
-            rec["u"][j, k], rec["u_f"][j, k], rec["u_b"][j, k] = u_cmd, float(out.u_f[0]), float(out.u_b[0])
-            rec["torque"][j, k], rec["cable"][j, k], rec["meas"][j, k], rec["cmd"][j, k] = torque, cable, f_meas, f_cmd
-            rec["margin"][j, k] = float(d.margin)
-            tens[j, k], tens_cmd[j, k] = tau, d.tensions
-            feas[j, k], tfeas[j, k], binding[j, k] = bool(d.feasible), bool(d.torque_feasible), str(d.binding)
-        xs[j, n] = x
-        e_all[j, n] = y_d[n] - (x + noise_j[n])
-        memory = controller.learn(memory, e_all[j], rec["u_b"][j][:, None])
-        # Anti-windup across trials: the learned feedforward never asks for more torque than
-        # the tension limits can give at the poses measured in this trial.
-        lo, hi = _torque_box(robot, y_d[:n, 0] - e_all[j, :n, 0])
-        u_f = memory.u_f[..., 0]
-        over = (u_f < lo) | (u_f > hi)
-        clipped[j] = int(np.count_nonzero(over))
-        if clipped[j]:
-            memory = replace(memory, u_f=np.clip(u_f, lo, hi)[:, None])
-
+def _result(s: _Setup, rec: _Record, memory: LearningMemory) -> TractionRun:
+    """The :class:`TractionRun` of the recorded trials."""
+    y_d, xs, e_all, r = s.reference.y_d, rec.x, rec.errors, rec.rec
+    force = s.command.force
+    t = s.reference.dt * np.arange(s.reference.n_steps)
     tracking = y_d - xs
     return TractionRun(
-        t=t,
-        reference=np.array(y_d),
-        x=xs,
-        errors=e_all,
-        tracking_errors=tracking,
-        mse=np.mean(e_all**2, axis=-2),
-        tracking_mse=np.mean(tracking**2, axis=-2),
-        u=rec["u"],
-        u_f=rec["u_f"],
-        u_b=rec["u_b"],
-        torque=rec["torque"],
-        tensions=tens,
-        tensions_cmd=tens_cmd,
-        traction_set=f_set,
-        traction_spine=rec["spine"],
-        traction_cable=rec["cable"],
-        traction_measured=rec["meas"],
-        traction_cmd=rec["cmd"],
-        traction_error=rec["spine"] - f_set,
-        hold=hold,
-        feasible=feas,
-        torque_feasible=tfeas,
-        binding=binding.astype(str),
-        margin=rec["margin"],
-        u_f_clipped=clipped,
-        memory=memory,
-        parameters={
-            "alpha": alpha,
-            "dt": dt,
-            "n_steps": n,
-            "trials": trials,
-            "seed": seed,
-            "method": method,
-            "substeps": substeps,
-            "profile": profile.to_dict(),
-            "force_controller": {
-                "kp": fc.kp,
-                "ki": fc.ki,
-                "cutoff": fc.cutoff,
-                "feedback_limit": fc.feedback_limit,
-                "preview": fc.preview,
-            },
-            "spine": {"stiffness": spine.stiffness, "damping": spine.damping},
-            "actuators": {"time_constant": act.time_constant, "gain": list(act.gain)},
-            "load_cell": {"noise": cell.noise, "bias": cell.bias},
-            "x0_bound": np.broadcast_to(np.asarray(x0_bound, dtype=float), (2,)).tolist(),
-            "noise_bound": np.broadcast_to(np.asarray(noise_bound, dtype=float), (2,)).tolist(),
-            "model_mismatch": true_robot != robot,
-        },
-    )
+        t=t, reference=np.array(y_d), x=xs, errors=e_all, tracking_errors=tracking,
+        mse=np.mean(e_all**2, axis=-2), tracking_mse=np.mean(tracking**2, axis=-2),
+        u=r["u"], u_f=r["u_f"], u_b=r["u_b"], torque=r["torque"], tensions=rec.tensions,
+        tensions_cmd=rec.tensions_cmd, traction_set=force.set_force, traction_spine=r["spine"],
+        traction_cable=r["cable"], traction_measured=r["meas"], traction_cmd=r["cmd"],
+        traction_error=r["spine"] - force.set_force, hold=s.profile.phase(t) == "hold", feasible=rec.feasible,
+        torque_feasible=rec.torque_feasible, binding=rec.binding.astype(str), margin=r["margin"],
+        u_f_clipped=rec.clipped, memory=memory, parameters=_parameters(s),
+    )  # fmt: skip
+
+
+def _parameters(s: _Setup) -> dict[str, Any]:
+    fc, spine, act, cell = s.fc, s.spine, s.actuators, s.load_cell
+    return {
+        "alpha": s.plant.alpha,
+        "dt": s.reference.dt,
+        "n_steps": s.reference.n_steps,
+        "trials": s.trials,
+        "seed": s.seed,
+        "method": s.method,
+        "substeps": s.substeps,
+        "profile": s.profile.to_dict(),
+        "force_controller": {
+            "kp": fc.kp, "ki": fc.ki, "cutoff": fc.cutoff, "feedback_limit": fc.feedback_limit, "preview": fc.preview,
+        },  # fmt: skip
+        "spine": {"stiffness": spine.stiffness, "damping": spine.damping},
+        "actuators": {"time_constant": act.time_constant, "gain": list(act.gain)},
+        "load_cell": {"noise": cell.noise, "bias": cell.bias},
+        "x0_bound": np.broadcast_to(np.asarray(s.settings["x0_bound"], dtype=float), (2,)).tolist(),
+        "noise_bound": np.broadcast_to(np.asarray(s.settings["noise_bound"], dtype=float), (2,)).tolist(),
+        "model_mismatch": s.true_robot != s.robot,
+    }

@@ -20,6 +20,11 @@ added to the plant's step: ``X(k+1) = plant.step(k, X(k), u(k)) + w(k)``. Output
 Arrays: for a single run, ``x`` is ``(trials, N + 1, p)``; a batch of runs (initial states with
 leading axes ``B``, ``x0`` of shape ``B + (p,)``) gives ``B + (trials, N + 1, p)``. The draws are
 the same for every batch element, so a batched run equals the single runs.
+
+:func:`run_trials` is the engine of :mod:`tractionlab.sim.engine` with three blocks: the sensor
+``y = C X + v`` (:class:`~tractionlab.sim.blocks.OutputSensor`), the learning controller
+(:class:`~tractionlab.sim.blocks.LearningBlock`) and the plant with ``w``
+(:class:`~tractionlab.sim.blocks.SystemPlant`); no command stage, supervisor or actuators.
 """
 
 from __future__ import annotations
@@ -31,8 +36,11 @@ import numpy as np
 
 from tractionlab.control.ilc import Controller, LearningMemory
 from tractionlab.core import validation as v
+from tractionlab.core.blocks import SimulatedClock, Tick
 from tractionlab.core.validation import ValidationError
 from tractionlab.model.systems import Plant, Reference
+from tractionlab.sim.blocks import LearningBlock, OutputSensor, SystemPlant
+from tractionlab.sim.engine import Decision, Engine, FixedHorizon, LoopState, Observer, Period, run_horizon
 
 __all__ = ["TrialDraws", "TrialResults", "run_trials", "trial_draws"]
 
@@ -258,6 +266,55 @@ def run_trials(
     -------
     TrialResults
     """
+    s = _setup(system, controller, reference, trials, x0, memory, disturbance if disturb else None)
+    bounds = state_bounds_array(state_bounds, s.p)
+    draws = trial_draws(seed, s.trials, s.p, s.m, s.n, x0_bound, noise_bound, start=s.memory.trial)
+    x0e = draws.x0_error if initial_error else np.zeros_like(draws.x0_error)
+    vnoise = draws.noise if noise else np.zeros_like(draws.noise)
+    rec = _Record(s)
+    memory = s.memory
+    for j in range(s.trials):
+        state = s.engine.state(sensors=vnoise[j], controller=s.learner.init_state(memory), plant=s.x_nom + x0e[j])
+        run_horizon(s.engine, state, SimulatedClock(reference.dt), FixedHorizon(s.n), rec.observer(j))
+        memory = s.learner.learn(memory, rec.e_all[j], rec.u_b[..., j, :, :])
+        rec.stopped[..., j] = memory.stopped
+    settings = {
+        "seed": seed, "trials": s.trials, "first_trial": s.memory.trial,
+        "x0_bound": np.broadcast_to(np.asarray(x0_bound, dtype=float), (s.p,)).tolist(),
+        "noise_bound": np.broadcast_to(np.asarray(noise_bound, dtype=float), (s.m,)).tolist(),
+        "initial_error": initial_error, "noise": noise, "disturb": disturb and s.w is not None,
+        "dt": reference.dt, "n_steps": s.n, "state_bounds": None if bounds is None else bounds.tolist(),
+    }  # fmt: skip
+    return _results(s, rec, vnoise, bounds, memory, draws, settings)
+
+
+@dataclass(frozen=True, eq=False)
+class _Setup:
+    """What :func:`run_trials` validated and built before the first trial."""
+
+    reference: Reference
+    C: np.ndarray
+    p: int
+    r: int
+    m: int
+    n: int
+    trials: int
+    x_nom: np.ndarray
+    memory: LearningMemory
+    w: np.ndarray | None
+    learner: LearningBlock
+    engine: Engine
+
+    @property
+    def batch(self) -> tuple[int, ...]:
+        """The batch axes ``B``."""
+        return self.x_nom.shape[:-1]
+
+
+def _setup(
+    system: Any, controller: Any, reference: Any, trials: Any, x0: Any, memory: Any, disturbance: Any
+) -> _Setup:
+    """Validate the arguments of :func:`run_trials` and build its engine."""
     trials = v.integer("trials", trials, minimum=1)
     if not all(hasattr(system, name) for name in ("step", "C", "p", "r")):
         raise ValidationError("system", system, "a plant with step(k, X, u), C, p and r (e.g. a DiscreteSystem)")
@@ -278,42 +335,48 @@ def run_trials(
         raise ValidationError("memory", memory, "a tractionlab.LearningMemory or None")
     if memory.batch_shape != batch or memory.u_f.shape[-2:] != (n, r) or memory.e_prev.shape[-1] != m:
         raise ValidationError("memory", memory.u_f.shape, f"a memory for {batch} runs of N = {n}, r = {r}, m = {m}")
-    w = _disturbance(disturbance, n, p) if disturb else None
-    bounds = state_bounds_array(state_bounds, p)
-    start = memory.trial
-    draws = trial_draws(seed, trials, p, m, n, x0_bound, noise_bound, start=start)
-    x0e = draws.x0_error if initial_error else np.zeros_like(draws.x0_error)
-    vnoise = draws.noise if noise else np.zeros_like(draws.noise)
-    y_d = reference.y_d
+    w = _disturbance(disturbance, n, p)
+    learner = LearningBlock(controller, reference.y_d)
+    engine = Engine(sensors=OutputSensor(C), controller=learner, plant=SystemPlant(system, w))
+    return _Setup(reference, C, p, r, m, n, trials, x_nom, memory, w, learner, engine)
 
-    xs = np.empty((*batch, trials, n + 1, p))
-    us = np.empty((*batch, trials, n, r))
-    ufs = np.empty_like(us)
-    ubs = np.empty_like(us)
-    stopped = np.zeros((*batch, trials), dtype=bool)
-    Ct = C.T
-    for j in range(trials):
-        X = x_nom + x0e[j]
-        noise_j = vnoise[j]
-        e_all = np.empty((*batch, n + 1, m))
-        state = controller.start_trial(memory)
-        for k in range(n):
-            xs[..., j, k, :] = X
-            e_k = y_d[k] - (X @ Ct + noise_j[k])
-            e_all[..., k, :] = e_k
-            out = controller.step(k, e_k, memory, state)
-            state = out.state
-            us[..., j, k, :] = out.u
-            ufs[..., j, k, :] = out.u_f
-            ubs[..., j, k, :] = out.u_b
-            X = system.step(k, X, out.u)
-            if w is not None:
-                X = X + w[k]
-        xs[..., j, n, :] = X
-        e_all[..., n, :] = y_d[n] - (X @ Ct + noise_j[n])
-        memory = controller.learn(memory, e_all, ubs[..., j, :, :])
-        stopped[..., j] = memory.stopped
-    y_true = xs @ Ct
+
+class _Record:
+    """The arrays of a run, filled sample by sample."""
+
+    def __init__(self, s: _Setup) -> None:
+        batch, trials, n = s.batch, s.trials, s.n
+        self.x = np.empty((*batch, trials, n + 1, s.p))
+        self.u = np.empty((*batch, trials, n, s.r))
+        self.u_f = np.empty_like(self.u)
+        self.u_b = np.empty_like(self.u)
+        self.e_all = np.empty((trials, *batch, n + 1, s.m))  # what each trial's learning update gets
+        self.stopped = np.zeros((*batch, trials), dtype=bool)
+
+    def observer(self, j: int) -> Observer:
+        """What records trial ``j``."""
+        xs, us, ufs, ubs, e_all = self.x, self.u, self.u_f, self.u_b, self.e_all[j]
+
+        def observe(tick: Tick, before: LoopState, decision: Decision, period: Period | None, after: LoopState) -> None:
+            k = tick.k
+            xs[..., j, k, :] = before.plant
+            out = decision.control
+            e_all[..., k, :] = out.e
+            if period is not None:
+                us[..., j, k, :] = out.u
+                ufs[..., j, k, :] = out.u_f
+                ubs[..., j, k, :] = out.u_b
+
+        return observe
+
+
+def _results(
+    s: _Setup, rec: _Record, vnoise: np.ndarray, bounds: np.ndarray | None, memory: LearningMemory,
+    draws: TrialDraws, settings: dict[str, Any],
+) -> TrialResults:  # fmt: skip
+    """The :class:`TrialResults` of the recorded trials."""
+    xs, y_d = rec.x, s.reference.y_d
+    y_true = xs @ s.C.T
     y = y_true + vnoise
     errors = y_d - y
     tracking = y_d - y_true
@@ -325,35 +388,8 @@ def run_trials(
     exceeded = np.any(outside, axis=-1)
     first = np.where(exceeded, np.argmax(outside, axis=-1), -1)
     return TrialResults(
-        t=reference.t.copy(),
-        x=xs,
-        y=y,
-        errors=errors,
-        tracking_errors=tracking,
-        u=us,
-        u_f=ufs,
-        u_b=ubs,
-        mse=mse,
-        rms=np.sqrt(mse),
-        max_error=np.max(np.abs(errors), axis=-2),
-        tracking_mse=np.mean(tracking**2, axis=-2),
-        learning_stopped=stopped,
-        bounds_exceeded=exceeded,
-        first_violation=first,
-        memory=memory,
-        draws=draws,
-        x0=x_nom,
-        parameters={
-            "seed": seed,
-            "trials": trials,
-            "first_trial": start,
-            "x0_bound": np.broadcast_to(np.asarray(x0_bound, dtype=float), (p,)).tolist(),
-            "noise_bound": np.broadcast_to(np.asarray(noise_bound, dtype=float), (m,)).tolist(),
-            "initial_error": initial_error,
-            "noise": noise,
-            "disturb": disturb and w is not None,
-            "dt": reference.dt,
-            "n_steps": n,
-            "state_bounds": None if bounds is None else bounds.tolist(),
-        },
-    )
+        t=s.reference.t.copy(), x=xs, y=y, errors=errors, tracking_errors=tracking, u=rec.u, u_f=rec.u_f,
+        u_b=rec.u_b, mse=mse, rms=np.sqrt(mse), max_error=np.max(np.abs(errors), axis=-2),
+        tracking_mse=np.mean(tracking**2, axis=-2), learning_stopped=rec.stopped, bounds_exceeded=exceeded,
+        first_violation=first, memory=memory, draws=draws, x0=s.x_nom, parameters=settings,
+    )  # fmt: skip
