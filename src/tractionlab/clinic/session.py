@@ -56,6 +56,7 @@ from tractionlab.control.safety import (
     Command,
     Measurement,
     SafetyEvent,
+    SafetyLimits,
     SupervisorBlock,
     SupervisorOutput,
     SupervisorState,
@@ -94,6 +95,7 @@ __all__ = [
     "fault_injector",
     "run_session",
 ]
+
 
 class FaultKind(StrEnum):
     """The faults :func:`run_session` can inject, each named after the supervisor event it should cause.
@@ -169,25 +171,35 @@ FAULT_INJECTORS: dict[FaultKind, FaultInjector] = {
         FaultSite.SENSORS, 0.0, "the sensor sample stops updating (time stamp and values frozen)", lambda r, m, s: r
     ),
     FaultKind.OUT_OF_RANGE: FaultInjector(
-        FaultSite.SENSORS, -500.0, "the load cell reads this many newtons (a cable cannot push)",
+        FaultSite.SENSORS,
+        -500.0,
+        "the load cell reads this many newtons (a cable cannot push)",
         lambda r, m, s: r._replace(traction=m),
-    ),  # fmt: skip
+    ),
     FaultKind.JUMP: FaultInjector(
-        FaultSite.SENSORS, deg(4.0), "the side-bending sensor jumps by this many radians",
+        FaultSite.SENSORS,
+        deg(4.0),
+        "the side-bending sensor jumps by this many radians",
         lambda r, m, s: r._replace(gamma=r.gamma + m),
-    ),  # fmt: skip
+    ),
     FaultKind.LENGTH_MISMATCH: FaultInjector(
-        FaultSite.SENSORS, 0.010, "cable 2's length sensor is off by this many metres (slack cable)",
+        FaultSite.SENSORS,
+        0.010,
+        "cable 2's length sensor is off by this many metres (slack cable)",
         lambda r, m, s: r._replace(lengths=r.lengths + np.array([0.0, m])),
-    ),  # fmt: skip
+    ),
     FaultKind.TENSION: FaultInjector(
-        FaultSite.TENSIONS, 2000.0, "the tension distribution adds this many newtons to cable 1's command",
+        FaultSite.TENSIONS,
+        2000.0,
+        "the tension distribution adds this many newtons to cable 1's command",
         lambda tau, m, s: tau + np.array([m, 0.0]),
-    ),  # fmt: skip
+    ),
     FaultKind.TRACTION: FaultInjector(
-        FaultSite.DEMAND, 60.0, "the traction demand drifts up at this many N/s (a faulty force controller)",
+        FaultSite.DEMAND,
+        60.0,
+        "the traction demand drifts up at this many N/s (a faulty force controller)",
         lambda f, m, s: f + m * s,
-    ),  # fmt: skip
+    ),
     FaultKind.TRACTION_RATE: FaultInjector(
         FaultSite.DEMAND, 40.0, "the traction demand steps up by this many newtons", lambda f, m, s: f + m
     ),
@@ -360,11 +372,23 @@ def check_prescription(prescription: Prescription) -> CheckReport:
     if not isinstance(p, Prescription):
         raise ValidationError("prescription", p, "a tractionlab Prescription")
     supervisor = p.supervisor()  # validates the safety limits together
-    lim, robot, dt = p.limits, p.robot, p.session.dt
     ref = p.reference()
-    force = p.traction_profile()
-    items: list[CheckItem] = []
+    items = _motion_items(p, ref) + _force_items(p, ref, supervisor.limits)
+    analysis = _convergence(p, ref)
+    items.append(
+        CheckItem(
+            "CILC convergence rho", analysis.condition_19 and analysis.code in ("monotonic", "transient"),
+            analysis.rho_band_max, 1.0, "", f"eq. (19) and the lifted map: {analysis.verdict}",
+        )
+    )  # fmt: skip
+    converges = analysis.code in ("monotonic", "transient")
+    return CheckReport(items=tuple(items), rho=analysis.rho_band_max, converges=converges, source=p.source)
 
+
+def _motion_items(p: Prescription, ref: Any) -> list[CheckItem]:
+    """Range of motion, extension, velocity and acceleration (with the noise the supervisor sees)."""
+    lim, dt = p.limits, p.session.dt
+    items: list[CheckItem] = []
     worst = float(np.max(np.abs(ref.gamma)))
     k = int(np.argmax(np.abs(ref.gamma)))
     items.append(
@@ -397,14 +421,19 @@ def check_prescription(prescription: Prescription) -> CheckReport:
             "planned acceleration plus the velocity noise the supervisor's estimate sees",
         )
     )  # fmt: skip
+    return items
 
+
+def _force_items(p: Prescription, ref: Any, limits: SafetyLimits) -> list[CheckItem]:
+    """Tensions along the plan, traction (with the load cell's noise), traction rate, stop ramp-down rate."""
+    robot, dt, noise = p.robot, p.session.dt, _noise(p)
     torque = (
         robot.inertia * ref.gamma_ddot
         + robot.gravity_torque(ref.gamma, p.alpha)
         + p.simulation.disturbance.torque(ref.t, ref.gamma_dot)
     )
     # The profile is the spine's traction; the cables also carry the leg's own axial load.
-    force = force + leg_axial_load(robot, ref.gamma, p.alpha, ref.gamma_dot)
+    force = p.traction_profile() + leg_axial_load(robot, ref.gamma, p.alpha, ref.gamma_dot)
     dist = robot.tensions(torque, force, ref.gamma, p.alpha)
     torque_ok = bool(np.all(dist.torque_feasible))
     floor_only = dist.feasible | (dist.torque_feasible & (force < dist.traction_range[..., 0]))
@@ -415,50 +444,38 @@ def check_prescription(prescription: Prescription) -> CheckReport:
         if bad.size == 0
         else f"first infeasible at t = {ref.t[bad[0]]:.3g} s ({dist.binding[bad[0]]})"
     )
-    items.append(
+    achieved = float(np.max(dist.traction))
+    items = [
         CheckItem(
             "tensions along the plan", bool(torque_ok and bad.size == 0),
             float(np.max(dist.tensions)), robot.tension_max, "N", detail,
-        )
-    )  # fmt: skip
-    achieved = float(np.max(dist.traction))
-    items.append(
+        ),
         CheckItem(
             "traction", achieved + noise.traction <= p.traction.maximum * (1 + 1e-9), achieved, p.traction.maximum,
             "N", f"plus the load cell's noise ({noise.traction:g} N) must stay below the maximum; floor "
             f"{float(np.min(dist.traction_range[..., 0])):.3g} N with both cables at tension_min",
-        )
-    )  # fmt: skip
+        ),
+    ]  # fmt: skip
     # From the pre-trial hold (leg load taken up, no spine traction), with the supervisor's own
     # test: within traction_step of a reference that moves at most rate * dt per period.
     start = pre_trial_traction(p)
     series = np.concatenate([[start], dist.traction])
     rate = float(np.max(np.abs(np.diff(series)))) / dt
     ahead, k_r = _rate_excess(series, p.traction.rate_max * dt)
-    step = supervisor.limits.traction_step
-    items.append(
+    step = limits.traction_step
+    ramp_rate = p.traction.maximum / limits.stop_ramp
+    return [
+        *items,
         CheckItem(
             "traction rate", ahead <= step + 1e-9 * max(1.0, p.traction.maximum), rate, p.traction.rate_max, "N/s",
             f"from the pre-trial {start:.4g} N: at most {ahead:.3g} N from the supervisor's rate-limited reference "
             f"(tolerance {step:g} N)" + ("" if ahead <= step else f", exceeded at t = {max(k_r - 1, 0) * dt:.3g} s"),
-        )
-    )  # fmt: skip
-    ramp_rate = p.traction.maximum / supervisor.limits.stop_ramp
-    items.append(
+        ),
         CheckItem(
-            "stop ramp-down rate", ramp_rate <= p.traction.rate_max * (1 + 1e-9), ramp_rate, p.traction.rate_max, "N/s",
-            f"max traction over stop_ramp_s = {supervisor.limits.stop_ramp:g} s",
-        )
-    )  # fmt: skip
-    analysis = _convergence(p, ref)
-    items.append(
-        CheckItem(
-            "CILC convergence rho", analysis.condition_19 and analysis.code in ("monotonic", "transient"),
-            analysis.rho_band_max, 1.0, "", f"eq. (19) and the lifted map: {analysis.verdict}",
-        )
-    )  # fmt: skip
-    converges = analysis.code in ("monotonic", "transient")
-    return CheckReport(items=tuple(items), rho=analysis.rho_band_max, converges=converges, source=p.source)
+            "stop ramp-down rate", ramp_rate <= p.traction.rate_max * (1 + 1e-9), ramp_rate, p.traction.rate_max,
+            "N/s", f"max traction over stop_ramp_s = {limits.stop_ramp:g} s",
+        ),
+    ]  # fmt: skip
 
 
 def pre_trial_traction(prescription: Prescription) -> float:
@@ -809,12 +826,14 @@ class SessionSensors:
                 )
             return frozen, SessionSensorState(state.noise, state.last, frozen)
         lengths = reading.lengths
-        m = Measurement(tick.now, reading.gamma, reading.gamma_dot, (float(lengths[0]), float(lengths[1])), reading.traction)
+        m = Measurement(
+            tick.now, reading.gamma, reading.gamma_dot, (float(lengths[0]), float(lengths[1])), reading.traction
+        )
         return m, SessionSensorState(state.noise, m, state.frozen)
 
 
 class SessionControl(NamedTuple):
-    """One sample of the session's motion controller: measured ``y``, error ``e``, torque ``u`` and its ``u_b`` (NaN if none)."""
+    """One sample of the session's motion controller: measured ``y``, error ``e``, ``u`` and ``u_b`` (NaN if none)."""
 
     y: np.ndarray
     e: np.ndarray
@@ -1017,13 +1036,23 @@ class _TrialLog:
 
     def __init__(self, x0: np.ndarray, n: int, dt: float) -> None:
         self.n, self.dt = n, dt
-        self.xs, self.ys, self.us, self.ubs = [x0.copy()], [], [], []
-        self.tcs, self.tas, self.fds, self.frs, self.fss, self.modes = [], [], [], [], [], []
+        self.xs: list[np.ndarray] = [x0.copy()]
+        self.ys: list[np.ndarray] = []
+        self.us: list[float] = []
+        self.ubs: list[float] = []
+        self.tcs: list[np.ndarray] = []
+        self.tas: list[np.ndarray] = []
+        self.fds: list[float] = []
+        self.frs: list[float] = []
+        self.fss: list[float] = []
+        self.modes: list[str] = []
         self.errors = np.zeros((n + 1, 2))
         self.stop_index: int | None = None
         self.last: SupervisorOutput | None = None
 
-    def __call__(self, tick: Tick, before: LoopState, decision: Decision, period: Period | None, after: LoopState) -> None:
+    def __call__(
+        self, tick: Tick, before: LoopState, decision: Decision, period: Period | None, after: LoopState
+    ) -> None:
         k = tick.k
         ctl, cmd, out = decision.control, decision.command, decision.applied
         self.ys.append(ctl.y)
@@ -1053,7 +1082,8 @@ class _TrialLog:
         true_e = ref.gamma - x_arr[: n + 1, 0] if len(self.xs) >= n + 1 else None
         mse = float(np.mean(true_e**2)) if (true_e is not None and self.stop_index is None) else math.nan
         return TrialRecord(
-            index=index, t=self.dt * np.arange(n_run + 1), x=x_arr, y=np.asarray(self.ys), gamma_d=ref.gamma[np.minimum(np.arange(n_run + 1), n)],
+            index=index, t=self.dt * np.arange(n_run + 1), x=x_arr, y=np.asarray(self.ys),
+            gamma_d=ref.gamma[np.minimum(np.arange(n_run + 1), n)],
             u=np.asarray(self.us), u_b=np.asarray(self.ubs), tensions_command=np.asarray(self.tcs),
             tensions=np.asarray(self.tas), traction_demand=np.asarray(self.fds), traction=np.asarray(self.frs),
             traction_supervisor=np.asarray(self.fss), mode=np.asarray(self.modes), stop_index=self.stop_index,

@@ -647,9 +647,13 @@ class Supervisor:
         """
         lengths, bad = _sensor_values(m)
         if bad:
-            return [(EventKind.NON_FINITE, {name: math.nan for name in bad}, "non-finite sensor value: " + ", ".join(bad))], False
+            return [
+                (EventKind.NON_FINITE, {name: math.nan for name in bad}, "non-finite sensor value: " + ", ".join(bad))
+            ], False
         ts, gamma, load = float(m.time), float(m.gamma), float(m.traction)
-        out = [p for p in (self._stale(state, t, ts), self._out_of_range(gamma, float(m.gamma_dot), lengths, load)) if p]
+        out = [
+            p for p in (self._stale(state, t, ts), self._out_of_range(gamma, float(m.gamma_dot), lengths, load)) if p
+        ]
         in_range = not any(kind == EventKind.OUT_OF_RANGE for kind, _, _ in out)
         if state.trusted and math.isfinite(state.last_gamma):
             out += self._jumps(state, gamma, lengths)
@@ -712,9 +716,7 @@ class Supervisor:
             )
         ]
 
-    def _check_pose(
-        self, state: SupervisorState, m: Measurement, c: Command
-    ) -> list[Problem]:
+    def _check_pose(self, state: SupervisorState, m: Measurement, c: Command) -> list[Problem]:
         lim = self.limits
         out: list[Problem] = []
         gamma, gdot = float(m.gamma), float(m.gamma_dot)
@@ -764,9 +766,7 @@ class Supervisor:
             )
         return out
 
-    def _check_command(
-        self, state: SupervisorState, m: Measurement, c: Command, trusted: bool
-    ) -> list[Problem]:
+    def _check_command(self, state: SupervisorState, m: Measurement, c: Command, trusted: bool) -> list[Problem]:
         lim, robot = self.limits, self.robot
         out: list[Problem] = []
         try:
@@ -953,8 +953,9 @@ class SupervisorBlock:
         """False during and after a protective stop."""
         return not state.stopped
 
-    def step(self, state: SupervisorState, tick: Tick, measurement: Measurement, command: Any) -> tuple[SupervisorOutput, SupervisorState]:
+    def step(
+        self, state: SupervisorState, tick: Tick, measurement: Measurement, command: Any
+    ) -> tuple[SupervisorOutput, SupervisorState]:
         """Check the sample and give the actuators their tensions."""
         out = self.supervisor.step(state, tick.now, measurement, command.command)
         return out, out.state
-

@@ -96,7 +96,9 @@ class LearningBlock:
 
     def __post_init__(self) -> None:
         if not isinstance(self.controller, Controller):
-            raise ValidationError("controller", self.controller, "a controller with init_memory, start_trial, step and learn")
+            raise ValidationError(
+                "controller", self.controller, "a controller with init_memory, start_trial, step and learn"
+            )
         y_d = np.asarray(self.y_d, dtype=float)
         if y_d.ndim != 2 or y_d.shape[0] < 2:
             raise ValidationError("y_d", y_d, "a reference of shape (N + 1, m)")
@@ -120,7 +122,9 @@ class LearningBlock:
         out = self.controller.step(k, e, state.memory, state.trial)
         return out, LearningState(state.memory, out.state)
 
-    def step(self, state: LearningState, tick: Tick, measurement: Any, enabled: bool) -> tuple[LearningOutput, LearningState]:
+    def step(
+        self, state: LearningState, tick: Tick, measurement: Any, enabled: bool
+    ) -> tuple[LearningOutput, LearningState]:
         """The error of sample ``k`` and, for ``k < N`` while enabled, the input ``u(k)``."""
         k = tick.k
         e = self.y_d[k] - measurement.y
@@ -152,7 +156,9 @@ class FeedbackBlock:
 
     def __post_init__(self) -> None:
         if isinstance(self.feedback, NoFeedback) or not hasattr(self.feedback, "state_size"):
-            raise ValidationError("feedback", self.feedback, "a feedback of form (18) with an output (LinearFeedback, PID, ...)")
+            raise ValidationError(
+                "feedback", self.feedback, "a feedback of form (18) with an output (LinearFeedback, PID, ...)"
+            )
         object.__setattr__(self, "m", v.integer("m", self.m, minimum=1))
         object.__setattr__(self, "r", v.integer("r", self.r, minimum=1))
         self.feedback.state_size(self.m, self.r)
@@ -324,8 +330,10 @@ class CablePlant:
         traction = float(robot.traction_force(tensions, x[0]))
         spine_force, spine = math.nan, state.spine
         if self.spine is not None:
+            if spine is None:
+                raise ValidationError("plant.spine", spine, "a spine state (init_state(x, tensions, spine))")
             load = traction - float(leg_axial_load(robot, x[0], self.leg.alpha, x[1]))
-            spine_force, spine = self.spine.step(state.spine, tick, load)
+            spine_force, spine = self.spine.step(spine, tick, load)
         u = torque if extra_torque is None else torque + extra_torque
         x_next = self.leg.step(tick.t, x, u, self.dt, self.method, self.substeps)
         return CableOutput(torque, traction, spine_force), CableState(x_next, tensions, spine)

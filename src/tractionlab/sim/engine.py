@@ -55,8 +55,8 @@ __all__ = [
     "Engine",
     "FixedHorizon",
     "Horizon",
-    "LoopState",
     "HorizonEnd",
+    "LoopState",
     "Observer",
     "Period",
     "PlantStage",
@@ -199,15 +199,15 @@ class Engine:
     actuators: ActuatorStage | None = None
 
     def __post_init__(self) -> None:
-        for name, role in (("sensors", SensorStage), ("controller", ControllerStage), ("plant", PlantStage)):
-            if not isinstance(getattr(self, name), role):
-                raise ValidationError(f"engine.{name}", getattr(self, name), f"a block with {role.__doc__}")
-        for name, role in (
-            ("command", CommandStage), ("supervisor", SupervisorStage), ("actuators", ActuatorStage)
-        ):  # fmt: skip
+        roles: tuple[tuple[str, type, bool], ...] = (
+            ("sensors", SensorStage, False), ("controller", ControllerStage, False), ("plant", PlantStage, False),
+            ("command", CommandStage, True), ("supervisor", SupervisorStage, True), ("actuators", ActuatorStage, True),
+        )  # fmt: skip
+        for name, role, optional in roles:
             block = getattr(self, name)
-            if block is not None and not isinstance(block, role):
-                raise ValidationError(f"engine.{name}", block, f"None or a block for the role {role.__name__}")
+            if not (isinstance(block, role) or (optional and block is None)):
+                what = "None or a block" if optional else "a block"
+                raise ValidationError(f"engine.{name}", block, f"{what} for the role {role.__name__}: {role.__doc__}")
 
     def state(
         self,
@@ -235,14 +235,14 @@ class Engine:
         if self.command is None:
             command, s_command = control, state.command
         else:
-            command, s_command = self.command.step(
-                state.command, tick, measurement, control, enabled, state.actuation
-            )
+            command, s_command = self.command.step(state.command, tick, measurement, control, enabled, state.actuation)
         if self.supervisor is None:
             applied, s_supervisor = command, state.supervisor
         else:
             applied, s_supervisor = self.supervisor.step(state.supervisor, tick, measurement, command)
-        after = _new(LoopState, (s_sensors, s_controller, s_command, s_supervisor, state.actuators, state.plant, state.actuation))
+        after = _new(
+            LoopState, (s_sensors, s_controller, s_command, s_supervisor, state.actuators, state.plant, state.actuation)
+        )
         return _new(Decision, (measurement, control, command, applied)), after
 
     def advance(self, state: LoopState, tick: Tick, decision: Decision) -> tuple[Period, LoopState]:
@@ -252,7 +252,10 @@ class Engine:
         else:
             actuation, s_actuators = self.actuators.step(state.actuators, tick, decision.applied)
         output, s_plant = self.plant.step(state.plant, tick, actuation)
-        after = _new(LoopState, (state.sensors, state.controller, state.command, state.supervisor, s_actuators, s_plant, actuation))
+        after = _new(
+            LoopState,
+            (state.sensors, state.controller, state.command, state.supervisor, s_actuators, s_plant, actuation),
+        )
         return _new(Period, (actuation, output)), after
 
     def step(self, state: LoopState, tick: Tick) -> tuple[Decision, Period, LoopState]:

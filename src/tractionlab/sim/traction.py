@@ -446,7 +446,9 @@ class _Record:
         shape = (trials, n)
         self.x = np.empty((trials, n + 1, 2))
         self.errors = np.empty((trials, n + 1, 2))
-        self.rec = {k: np.empty(shape) for k in ("u", "u_f", "u_b", "torque", "spine", "cable", "meas", "cmd", "margin")}
+        self.rec = {
+            k: np.empty(shape) for k in ("u", "u_f", "u_b", "torque", "spine", "cable", "meas", "cmd", "margin")
+        }
         self.tensions = np.empty((*shape, 2))
         self.tensions_cmd = np.empty((*shape, 2))
         self.feasible = np.empty(shape, dtype=bool)
@@ -477,7 +479,9 @@ class _Record:
         return observe
 
 
-def _trial(s: _Setup, j: int, memory: LearningMemory, draws: Any, cell_rng: np.random.Generator, rec: _Record) -> LearningMemory:
+def _trial(
+    s: _Setup, j: int, memory: LearningMemory, draws: Any, cell_rng: np.random.Generator, rec: _Record
+) -> LearningMemory:
     """Trial ``j``: from the pre-trial hold through the horizon, then the learning update and its clip."""
     n, y_d = s.reference.n_steps, s.reference.y_d
     x = y_d[0] + draws.x0_error[j]
@@ -527,16 +531,15 @@ def simulate_traction(
 ) -> TractionRun:
     """Run the traction-force loop and the CILC motion loop together, trial after trial.
 
-    Before each trial the device holds the leg at ``y_d(0)`` with the profile's first force
-    (steady tensions and spine); the trial then starts from ``y_d(0)`` plus the initial-state error.
-
-    Each sample ``k`` of a trial: the motion controller gives ``u(k)`` from the measured error
-    (eq. 17-18); the force controller gives the demanded cable traction; the tension
-    distribution of ``robot`` (the controller's model, motion first) turns both into tensions
-    inside the limits; the actuators, the true robot's leg (eq. 47, ``method``) and the spine
-    respond. After the trial the motion controller learns (eq. 17) and its feedforward is
-    clipped to the torque the tension limits allow at the trial's poses (anti-windup across
-    trials). The profile runs from ``t = 0`` of every trial (a repeated exercise, as ILC needs).
+    Before each trial the device holds the leg at ``y_d(0)`` with the profile's first force (steady
+    tensions and spine); the trial then starts from ``y_d(0)`` plus the initial-state error. Each
+    sample ``k``: the motion controller gives ``u(k)`` from the measured error (eq. 17-18); the force
+    controller gives the demanded cable traction; the tension distribution of ``robot`` (the
+    controller's model, motion first) turns both into tensions inside the limits; the actuators, the
+    true robot's leg (eq. 47, ``method``) and the spine respond. After the trial the motion
+    controller learns (eq. 17) and its feedforward is clipped to the torque the tension limits allow
+    at the trial's poses (anti-windup across trials). The profile runs from ``t = 0`` of every trial
+    (a repeated exercise, as ILC needs).
 
     Parameters
     ----------
@@ -547,8 +550,8 @@ def simulate_traction(
     profile : TractionProfile
         The traction on the spine to track; its duration must fit in a trial.
     controller : tractionlab.control.ilc.Controller
-        The motion controller (``CILC.paper(dt)`` for the paper's), outputs ``(gamma,
-        gamma_dot)``, one input.
+        The motion controller (``CILC.paper(dt)`` for the paper's), outputs ``(gamma, gamma_dot)``,
+        one input.
     reference : tractionlab.model.systems.Reference
         ``y_d (N + 1, 2)`` and ``dt``.
     trials : int
@@ -558,8 +561,7 @@ def simulate_traction(
     true_robot : Robot, optional
         The simulated robot (default ``robot``): model mismatch as a parameter.
     force_controller, spine, actuators, load_cell : optional
-        Defaults :class:`ForceController`, :class:`SpineModel`, :class:`Actuators`,
-        :class:`LoadCell`.
+        Defaults :class:`ForceController`, :class:`SpineModel`, :class:`Actuators`, :class:`LoadCell`.
     x0_bound, noise_bound : float or array_like
         Bounds of the initial-state error and of the motion output noise, as in
         :func:`tractionlab.run_trials` (the same draws from ``seed``).
@@ -579,8 +581,15 @@ def simulate_traction(
         force_controller=force_controller, spine=spine, actuators=actuators, load_cell=load_cell, x0_bound=x0_bound,
         noise_bound=noise_bound, method=method, substeps=substeps, seed=seed, memory=memory,
     )  # fmt: skip
-    n = s.reference.n_steps
-    draws = trial_draws(seed, s.trials, 2, 2, n, x0_bound, noise_bound, start=s.memory.trial)
+    return _run(s)
+
+
+def _run(s: _Setup) -> TractionRun:
+    """Every trial of a :func:`simulate_traction` run, from the first memory."""
+    n, seed = s.reference.n_steps, s.seed
+    draws = trial_draws(
+        seed, s.trials, 2, 2, n, s.settings["x0_bound"], s.settings["noise_bound"], start=s.memory.trial
+    )
     cell_rng = np.random.default_rng((v.integer("seed", seed, minimum=0), 1))
     rec = _Record(s.trials, n)
     memory = s.memory
@@ -619,8 +628,12 @@ def _parameters(s: _Setup) -> dict[str, Any]:
         "substeps": s.substeps,
         "profile": s.profile.to_dict(),
         "force_controller": {
-            "kp": fc.kp, "ki": fc.ki, "cutoff": fc.cutoff, "feedback_limit": fc.feedback_limit, "preview": fc.preview,
-        },  # fmt: skip
+            "kp": fc.kp,
+            "ki": fc.ki,
+            "cutoff": fc.cutoff,
+            "feedback_limit": fc.feedback_limit,
+            "preview": fc.preview,
+        },
         "spine": {"stiffness": spine.stiffness, "damping": spine.damping},
         "actuators": {"time_constant": act.time_constant, "gain": list(act.gain)},
         "load_cell": {"noise": cell.noise, "bias": cell.bias},

@@ -278,14 +278,20 @@ def run_trials(
         run_horizon(s.engine, state, SimulatedClock(reference.dt), FixedHorizon(s.n), rec.observer(j))
         memory = s.learner.learn(memory, rec.e_all[j], rec.u_b[..., j, :, :])
         rec.stopped[..., j] = memory.stopped
-    settings = {
+    flags = {"initial_error": initial_error, "noise": noise, "disturb": disturb and s.w is not None}
+    return _results(s, rec, vnoise, bounds, memory, draws, _parameters(s, seed, x0_bound, noise_bound, bounds, flags))
+
+
+def _parameters(
+    s: _Setup, seed: int, x0_bound: Any, noise_bound: Any, bounds: np.ndarray | None, flags: dict[str, bool]
+) -> dict[str, Any]:
+    """:attr:`TrialResults.parameters`."""
+    return {
         "seed": seed, "trials": s.trials, "first_trial": s.memory.trial,
         "x0_bound": np.broadcast_to(np.asarray(x0_bound, dtype=float), (s.p,)).tolist(),
         "noise_bound": np.broadcast_to(np.asarray(noise_bound, dtype=float), (s.m,)).tolist(),
-        "initial_error": initial_error, "noise": noise, "disturb": disturb and s.w is not None,
-        "dt": reference.dt, "n_steps": s.n, "state_bounds": None if bounds is None else bounds.tolist(),
+        **flags, "dt": s.reference.dt, "n_steps": s.n, "state_bounds": None if bounds is None else bounds.tolist(),
     }  # fmt: skip
-    return _results(s, rec, vnoise, bounds, memory, draws, settings)
 
 
 @dataclass(frozen=True, eq=False)
@@ -311,9 +317,7 @@ class _Setup:
         return self.x_nom.shape[:-1]
 
 
-def _setup(
-    system: Any, controller: Any, reference: Any, trials: Any, x0: Any, memory: Any, disturbance: Any
-) -> _Setup:
+def _setup(system: Any, controller: Any, reference: Any, trials: Any, x0: Any, memory: Any, disturbance: Any) -> _Setup:
     """Validate the arguments of :func:`run_trials` and build its engine."""
     trials = v.integer("trials", trials, minimum=1)
     if not all(hasattr(system, name) for name in ("step", "C", "p", "r")):
