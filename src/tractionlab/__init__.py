@@ -6,8 +6,12 @@ Conventions: SI units and radians inside, arrays time- or batch-leading.
 
 from tractionlab.clinic.prescription import Prescription, load_prescription, parse_prescription
 from tractionlab.clinic.session import (
+    FAULT_INJECTORS,
     CheckReport,
     Fault,
+    FaultInjector,
+    FaultKind,
+    FaultSite,
     SessionRecord,
     TrialRecord,
     check_prescription,
@@ -39,10 +43,14 @@ from tractionlab.control.ilc import (
 )
 from tractionlab.control.safety import (
     Command,
+    EventKind,
     Measurement,
+    Mode,
+    Request,
     SafetyEvent,
     SafetyLimits,
     Supervisor,
+    SupervisorBlock,
     SupervisorOutput,
     SupervisorState,
 )
@@ -66,6 +74,7 @@ from tractionlab.control.workspace import (
     symmetric_anchor_grid,
     wrench_workspace,
 )
+from tractionlab.core.blocks import Block, Clock, SimulatedClock, Tick
 from tractionlab.core.units import deg, to_deg
 from tractionlab.core.validation import InfeasibleError, KinematicsError, ValidationError
 from tractionlab.core.version import __version__
@@ -92,6 +101,8 @@ from tractionlab.model.systems import (
     sine_reference,
 )
 from tractionlab.paper.studies import simulate_scenario_traction
+from tractionlab.sim.blocks import CablePlant, FeedbackBlock, IdealActuators, LearningBlock, OutputSensor, SystemPlant
+from tractionlab.sim.engine import Engine, FixedHorizon, LoopState, SupervisedHorizon, run_horizon
 from tractionlab.sim.fast import (
     BatchResult,
     FastStep,
@@ -111,13 +122,17 @@ from tractionlab.sim.trials import (
 
 __all__ = [
     "CILC",
+    "FAULT_INJECTORS",
     "PID",
     "TRACTION_MODES",
     "Actuators",
     "AnchorRanking",
     "AnthropometryWarning",
     "BatchResult",
+    "Block",
+    "CablePlant",
     "CheckReport",
+    "Clock",
     "Command",
     "ConstantTraction",
     "ControlStep",
@@ -125,19 +140,28 @@ __all__ = [
     "ConvergenceReport",
     "DiscreteSystem",
     "Disturbance",
+    "Engine",
+    "EventKind",
     "FastStep",
     "FastStepper",
     "Fault",
+    "FaultInjector",
+    "FaultKind",
+    "FaultSite",
     "Feedback",
+    "FeedbackBlock",
     "FeedbackLinearization",
     "FeedbackStep",
+    "FixedHorizon",
     "ForceController",
     "ForwardKinematics",
     "GeneralFeedback",
     "HarmonicTraction",
+    "IdealActuators",
     "InfeasibleError",
     "IntermittentTraction",
     "KinematicsError",
+    "LearningBlock",
     "LearningGuard",
     "LearningMemory",
     "Leg",
@@ -146,10 +170,13 @@ __all__ = [
     "LinearFeedback",
     "LinearizedSystem",
     "LoadCell",
+    "LoopState",
     "Measurement",
+    "Mode",
     "NoFeedback",
     "NormOptimalILC",
     "NotCoveredError",
+    "OutputSensor",
     "Patient",
     "Plant",
     "PlantTrajectory",
@@ -157,18 +184,24 @@ __all__ = [
     "ProfileCheck",
     "RampGain",
     "Reference",
+    "Request",
     "Robot",
     "RobotPlant",
     "SafetyEvent",
     "SafetyLimits",
     "SessionRecord",
+    "SimulatedClock",
     "SingularityReport",
     "SpineModel",
     "StepTraction",
+    "SupervisedHorizon",
     "Supervisor",
+    "SupervisorBlock",
     "SupervisorOutput",
     "SupervisorState",
+    "SystemPlant",
     "TensionDistribution",
+    "Tick",
     "TractionProfile",
     "TractionRun",
     "TrialDraws",
@@ -193,6 +226,7 @@ __all__ = [
     "rank_anchor_placements",
     "robot_system",
     "run_batch",
+    "run_horizon",
     "run_session",
     "run_trials",
     "run_trials_fast",
