@@ -6,8 +6,12 @@ traction profile, traction rate, sensor noise against the supervisor's threshold
 convergence verdict of the CILC, eq. 19) and returns a :class:`CheckReport`.
 
 :func:`run_session` simulates the session and returns a :class:`SessionRecord`
-(:meth:`SessionRecord.write` puts it in a folder). Its loop keeps plant, controllers and
-supervisor apart; per control period ``k``::
+(:meth:`SessionRecord.write` puts it in a folder). Its loop is the engine of
+:mod:`tractionlab.sim.engine` with the blocks :class:`SessionSensors`, :class:`SessionMotion`,
+:class:`SessionCommand`, the supervisor (:class:`~tractionlab.control.safety.SupervisorBlock`),
+ideal actuators and :class:`SpasmPlant`, run under a
+:class:`~tractionlab.sim.engine.SupervisedHorizon`; plant, controllers and supervisor stay
+apart. Faults enter at the site their kind names (:data:`FAULT_INJECTORS`). Per control period ``k``::
 
     sensors (true state + bounded noise, faults injected here)
       -> CILC (eq. 17, feedback eq. 50): torque u(k) = u_f(k) + u_b(k)
@@ -358,6 +362,7 @@ class CheckReport:
 
 
 def _noise(p: Prescription) -> SensorNoise:
+    """The sensor noise of the prescription's simulation."""
     return SensorNoise(gamma=p.simulation.gamma_noise)
 
 
@@ -487,6 +492,7 @@ def pre_trial_traction(prescription: Prescription) -> float:
 
 
 def _pre_trial(p: Prescription, g0: float) -> Any:
+    """The tension distribution of the pre-trial hold at ``g0``: ``u = G``, the leg's axial load."""
     robot = p.robot
     return robot.tensions(float(robot.gravity_torque(g0, p.alpha)), float(leg_axial_load(robot, g0, p.alpha)), g0)
 
@@ -667,6 +673,7 @@ class SessionRecord:
         return paths
 
     def _summary_dict(self) -> dict[str, Any]:
+        """The contents of ``summary.toml``."""
         p = self.prescription
         return {
             "prescription": p.source,
@@ -694,6 +701,7 @@ class SessionRecord:
         }
 
     def _write_events(self, path: Path) -> Path:
+        """Write the event log as CSV (atomically)."""
         with atomic_open(path, "w", newline="", encoding="utf-8") as fh:
             w = csv.writer(fh)
             w.writerow(["time_s", "kind", "message", "values"])
@@ -703,6 +711,7 @@ class SessionRecord:
         return path
 
     def _write_trials(self, path: Path) -> Path:
+        """Write every trial's arrays as ``.npz`` (atomically)."""
         arrays: dict[str, np.ndarray] = {}
         for tr in self.trials:
             for name in ("t", "x", "y", "gamma_d", "u", "u_b", "tensions_command", "tensions", "traction_demand",
@@ -712,6 +721,7 @@ class SessionRecord:
 
 
 def _controller(p: Prescription) -> CILC:
+    """The prescription's CILC (eq. 17, 50)."""
     g = p.gains
     return CILC.paper(p.session.dt, L=g.L, lam=g.lam, L2=g.L2, L3=g.L3, rate=g.decay)
 

@@ -424,6 +424,7 @@ class SupervisorOutput:
 
 
 def _finite(x: Any) -> bool:
+    """True when ``x`` is a number or an array of numbers, all finite."""
     if isinstance(x, float | int) and not isinstance(x, bool):
         return math.isfinite(x)
     try:
@@ -717,6 +718,7 @@ class Supervisor:
         ]
 
     def _check_pose(self, state: SupervisorState, m: Measurement, c: Command) -> list[Problem]:
+        """The limits on the measured pose: acceleration, side bending, velocity, measured traction, tracking error."""
         lim = self.limits
         out: list[Problem] = []
         gamma, gdot = float(m.gamma), float(m.gamma_dot)
@@ -767,6 +769,7 @@ class Supervisor:
         return out
 
     def _check_command(self, state: SupervisorState, m: Measurement, c: Command, trusted: bool) -> list[Problem]:
+        """The limits on the commanded tensions: their range, their traction and its rate."""
         lim, robot = self.limits, self.robot
         out: list[Problem] = []
         try:
@@ -816,6 +819,7 @@ class Supervisor:
         return ref + min(max(traction - ref, -step), step)
 
     def _remember(self, state: SupervisorState, m: Measurement, trusted: bool) -> SupervisorState:
+        """The state with this sample remembered (only its time stamp if it is not trusted)."""
         ts = float(m.time) if _finite(m.time) else state.last_sample_time
         if not trusted:
             return replace(state, last_sample_time=max(ts, state.last_sample_time), trusted=False)

@@ -21,6 +21,7 @@ __all__ = ["Actuators", "DiscreteActuators", "LoadCell"]
 
 
 def _gains(gain: Any) -> tuple[float, float]:
+    """Two actuator gains > 0 (``actuators.gain[i]`` names the one refused)."""
     g = v.vector("actuators.gain", gain, 2)
     for i, x in enumerate(g):
         if x <= 0.0:

@@ -365,14 +365,15 @@ def run_horizon(engine: Engine, state: LoopState, clock: Clock, horizon: Horizon
     HorizonEnd
         The state after the last sample and the number of periods run.
     """
+    runs, applies, tick_of, control, advance = horizon.runs, horizon.applies, clock.tick, engine.control, engine.advance
     k = 0
-    while horizon.runs(k, state):
-        tick = clock.tick(k)
-        decision, after = engine.control(state, tick)
-        if not horizon.applies(k, state, after):
+    while runs(k, state):
+        tick = tick_of(k)
+        decision, after = control(state, tick)
+        if not applies(k, state, after):
             observe(tick, state, decision, None, after)
             return HorizonEnd(after, k)
-        period, after = engine.advance(after, tick, decision)
+        period, after = advance(after, tick, decision)
         observe(tick, state, decision, period, after)
         state = after
         k += 1

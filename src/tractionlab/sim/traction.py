@@ -174,6 +174,7 @@ class TractionRun:
         return np.max(np.abs(self.traction_error[:, sel]), axis=-1)
 
     def _phase(self, phase: str) -> np.ndarray:
+        """The samples of ``phase`` (``"hold"`` or ``"all"``)."""
         if phase == "hold":
             return self.hold
         if phase == "all":
@@ -371,6 +372,7 @@ class _Setup:
 def _parts(
     force_controller: Any, spine: Any, actuators: Any, load_cell: Any
 ) -> tuple[ForceController, SpineModel, Actuators, LoadCell]:
+    """The force controller, spine, actuators and load cell (their defaults for None), validated."""
     fc = ForceController() if force_controller is None else force_controller
     spine = SpineModel() if spine is None else spine
     act = Actuators() if actuators is None else actuators
@@ -385,6 +387,7 @@ def _parts(
 
 
 def _validated(robot: Any, profile: Any, reference: Any, true_robot: Any, method: Any) -> Robot:
+    """Check the models, the profile (it must fit in a trial) and the integrator; the true robot."""
     if not isinstance(robot, Robot):
         raise ValidationError("robot", robot, "a tractionlab.Robot")
     true_robot = robot if true_robot is None else true_robot
@@ -461,6 +464,7 @@ class _Record:
         rec = self.rec
 
         def observe(tick: Tick, before: LoopState, decision: Decision, period: Period | None, after: LoopState) -> None:
+            """Record sample ``k`` of trial ``j``."""
             k = tick.k
             self.x[j, k] = before.plant.x
             self.errors[j, k] = decision.control.e
@@ -617,6 +621,7 @@ def _result(s: _Setup, rec: _Record, memory: LearningMemory) -> TractionRun:
 
 
 def _parameters(s: _Setup) -> dict[str, Any]:
+    """:attr:`TractionRun.parameters`: every setting of the run, as plain data."""
     fc, spine, act, cell = s.fc, s.spine, s.actuators, s.load_cell
     return {
         "alpha": s.plant.alpha,

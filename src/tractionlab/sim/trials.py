@@ -99,6 +99,7 @@ def trial_draws(
 
 
 def _bound(name: str, value: Any, size: int) -> np.ndarray:
+    """A bound >= 0, scalar or per component, as a ``(size,)`` array."""
     arr = v.finite_array(name, value)
     if arr.ndim > 1 or (arr.ndim == 1 and arr.shape[0] != size) or np.any(arr < 0):
         raise ValidationError(name, arr, f"a bound >= 0, a scalar or one per component ({size},)")
@@ -201,6 +202,7 @@ def state_bounds_array(state_bounds: Any, p: int) -> np.ndarray | None:
 
 
 def _disturbance(w: Any, n: int, p: int) -> np.ndarray | None:
+    """``w(0..N-1)`` as an ``(N, p)`` array (from an array or a function of ``k``), or None."""
     if w is None:
         return None
     if callable(w):
@@ -362,6 +364,7 @@ class _Record:
         xs, us, ufs, ubs, e_all = self.x, self.u, self.u_f, self.u_b, self.e_all[j]
 
         def observe(tick: Tick, before: LoopState, decision: Decision, period: Period | None, after: LoopState) -> None:
+            """Record sample ``k`` of trial ``j``."""
             k = tick.k
             xs[..., j, k, :] = before.plant
             out = decision.control
