@@ -53,7 +53,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from tractionlab.clinic.prescription import Prescription
+from tractionlab.clinic.prescription import Prescription, SampledTrajectory
 from tractionlab.control.convergence import ConvergenceReport, analyze_convergence
 from tractionlab.control.ilc import CILC, LearningMemory
 from tractionlab.control.safety import (
@@ -71,6 +71,7 @@ from tractionlab.core.files import atomic_open, write_npz_atomic, write_toml_ato
 from tractionlab.core.units import deg, to_deg
 from tractionlab.core.validation import ValidationError
 from tractionlab.model.dynamics import LegPlant, leg_axial_load
+from tractionlab.model.robot import Robot
 from tractionlab.model.systems import Reference, robot_system
 from tractionlab.sim.blocks import CableOutput, CablePlant, CableState, IdealActuators, LearningBlock, LearningState
 from tractionlab.sim.engine import Decision, Engine, LoopState, Period, SupervisedHorizon, run_horizon
@@ -805,7 +806,7 @@ class SessionSensors:
     faults : TrialFaults
     """
 
-    robot: Any
+    robot: Robot
     noise: SensorNoise
     faults: TrialFaults = TrialFaults()
 
@@ -923,7 +924,7 @@ class SessionCommand:
     faults : TrialFaults
     """
 
-    robot: Any
+    robot: Robot
     alpha: float
     demand: np.ndarray
     gamma_d: np.ndarray
@@ -979,7 +980,7 @@ class _Session:
     faults: tuple[Fault, ...]
     n_trials: int
     memory: LearningMemory
-    reference: Any
+    reference: SampledTrajectory
     demand: np.ndarray
     learner: LearningBlock
     supervisor: SupervisorBlock
@@ -1083,7 +1084,9 @@ class _TrialLog:
         self.modes.append(out.mode)
         self.xs.append(after.plant.x.copy())
 
-    def record(self, index: int, n_run: int, ref: Any, learned: bool, events: tuple[SafetyEvent, ...]) -> TrialRecord:
+    def record(
+        self, index: int, n_run: int, ref: SampledTrajectory, learned: bool, events: tuple[SafetyEvent, ...]
+    ) -> TrialRecord:
         """The :class:`TrialRecord` of the trial, ``n_run`` periods long."""
         n = self.n
         if self.stop_index is not None:
