@@ -182,11 +182,17 @@ _new = tuple.__new__
 class Engine:
     """The closed loop of the module docstring, composed from its stages.
 
+    The engine holds only its blocks; the loop's state is a :class:`LoopState` that
+    :meth:`control`, :meth:`advance` and :meth:`step` take and return.
+
     Parameters
     ----------
     sensors : SensorStage
+        What reads the plant's state.
     controller : ControllerStage
+        The motion controller (e.g. :class:`~tractionlab.sim.blocks.LearningBlock`).
     plant : PlantStage
+        The simulated plant (or, in a runtime, the drives).
     command, supervisor, actuators : optional
         Left out (None), a stage passes its input on.
     """
@@ -230,7 +236,7 @@ class Engine:
     def control(self, state: LoopState, tick: Tick) -> tuple[Decision, LoopState]:
         """Sensors, controller, command, supervisor: what reaches the actuators at ``tick``."""
         measurement, s_sensors = self.sensors.step(state.sensors, tick, state.plant)
-        enabled = True if self.supervisor is None else self.supervisor.enabled(state.supervisor)
+        enabled = self.enabled(state)
         control, s_controller = self.controller.step(state.controller, tick, measurement, enabled)
         if self.command is None:
             command, s_command = control, state.command
