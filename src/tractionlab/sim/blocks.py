@@ -89,10 +89,16 @@ class LearningBlock:
         E.g. ``CILC.paper(dt)``.
     y_d : array_like
         The reference ``y_d(0..N)``, ``(N + 1, m)``.
+
+    Attributes
+    ----------
+    n_steps : int
+        ``N``.
     """
 
     controller: Controller
     y_d: np.ndarray
+    n_steps: int = field(init=False)
 
     def __post_init__(self) -> None:
         if not isinstance(self.controller, Controller):
@@ -103,11 +109,7 @@ class LearningBlock:
         if y_d.ndim != 2 or y_d.shape[0] < 2:
             raise ValidationError("y_d", y_d, "a reference of shape (N + 1, m)")
         object.__setattr__(self, "y_d", y_d)
-
-    @property
-    def n_steps(self) -> int:
-        """``N``."""
-        return self.y_d.shape[0] - 1
+        object.__setattr__(self, "n_steps", y_d.shape[0] - 1)
 
     def init_state(self, memory: LearningMemory) -> LearningState:
         """The state at ``k = 0`` of a trial run with ``memory`` (``controller.start_trial``)."""
@@ -128,7 +130,7 @@ class LearningBlock:
         """The error of sample ``k`` and, for ``k < N`` while enabled, the input ``u(k)``."""
         k = tick.k
         e = self.y_d[k] - measurement.y
-        if k >= self.y_d.shape[0] - 1 or not enabled:
+        if k >= self.n_steps or not enabled:
             return _new(LearningOutput, (e, None, None, None)), state
         out = self.controller.step(k, e, state.memory, state.trial)
         return _new(LearningOutput, (e, out.u, out.u_f, out.u_b)), _new(LearningState, (state.memory, out.state))
