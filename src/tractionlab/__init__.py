@@ -6,8 +6,12 @@ Conventions: SI units and radians inside, arrays time- or batch-leading.
 
 from tractionlab.clinic.prescription import Prescription, load_prescription, parse_prescription
 from tractionlab.clinic.session import (
+    FAULT_INJECTORS,
     CheckReport,
     Fault,
+    FaultInjector,
+    FaultKind,
+    FaultSite,
     SessionRecord,
     TrialRecord,
     check_prescription,
@@ -21,7 +25,7 @@ from tractionlab.control.convergence import (
     convergence_verdict,
     lifted_maps,
 )
-from tractionlab.control.force import ForceController
+from tractionlab.control.force import ForceController, ForceLoop
 from tractionlab.control.ilc import (
     CILC,
     PID,
@@ -42,10 +46,14 @@ from tractionlab.control.ilc import (
 )
 from tractionlab.control.safety import (
     Command,
+    EventKind,
     Measurement,
+    Mode,
+    Request,
     SafetyEvent,
     SafetyLimits,
     Supervisor,
+    SupervisorBlock,
     SupervisorOutput,
     SupervisorState,
 )
@@ -70,15 +78,16 @@ from tractionlab.control.workspace import (
     symmetric_anchor_grid,
     wrench_workspace,
 )
+from tractionlab.core.blocks import Block, Clock, SimulatedClock, Tick
 from tractionlab.core.units import deg, to_deg
 from tractionlab.core.validation import InfeasibleError, KinematicsError, ValidationError
 from tractionlab.core.version import __version__
 from tractionlab.model.dynamics import Disturbance, Integrator, LegPlant, PlantTrajectory, leg_axial_load
-from tractionlab.model.hardware import Actuators, LoadCell
+from tractionlab.model.hardware import Actuators, DiscreteActuators, LoadCell
 from tractionlab.model.kinematics import ForwardKinematics
 from tractionlab.model.patient import Patient, Sex
 from tractionlab.model.robot import AnthropometryWarning, Leg, Robot, SingularityReport
-from tractionlab.model.spine import SpineModel
+from tractionlab.model.spine import DiscreteSpine, SpineModel
 from tractionlab.model.systems import (
     DiscreteSystem,
     LinearizedSystem,
@@ -91,6 +100,8 @@ from tractionlab.model.systems import (
 )
 from tractionlab.model.tensions import Binding, TensionDistribution, TensionPriority, tension_distribution
 from tractionlab.paper.studies import simulate_scenario_traction
+from tractionlab.sim.blocks import CablePlant, FeedbackBlock, IdealActuators, LearningBlock, OutputSensor, SystemPlant
+from tractionlab.sim.engine import Engine, FixedHorizon, LoopState, SupervisedHorizon, run_horizon
 from tractionlab.sim.fast import (
     BatchResult,
     FastStep,
@@ -110,6 +121,7 @@ from tractionlab.sim.trials import (
 
 __all__ = [
     "CILC",
+    "FAULT_INJECTORS",
     "PID",
     "TRACTION_MODES",
     "Actuators",
@@ -117,30 +129,45 @@ __all__ = [
     "AnthropometryWarning",
     "BatchResult",
     "Binding",
+    "Block",
     "CILCGains",
+    "CablePlant",
     "CheckReport",
+    "Clock",
     "Command",
     "ConstantTraction",
     "ControlStep",
     "Controller",
     "ConvergenceOutcome",
     "ConvergenceReport",
+    "DiscreteActuators",
+    "DiscreteSpine",
     "DiscreteSystem",
     "Disturbance",
+    "Engine",
+    "EventKind",
     "FastStep",
     "FastStepper",
     "Fault",
+    "FaultInjector",
+    "FaultKind",
+    "FaultSite",
     "Feedback",
+    "FeedbackBlock",
     "FeedbackLinearization",
     "FeedbackStep",
+    "FixedHorizon",
     "ForceController",
+    "ForceLoop",
     "ForwardKinematics",
     "GeneralFeedback",
     "HarmonicTraction",
+    "IdealActuators",
     "InfeasibleError",
     "Integrator",
     "IntermittentTraction",
     "KinematicsError",
+    "LearningBlock",
     "LearningGuard",
     "LearningMemory",
     "Leg",
@@ -149,10 +176,13 @@ __all__ = [
     "LinearFeedback",
     "LinearizedSystem",
     "LoadCell",
+    "LoopState",
     "Measurement",
+    "Mode",
     "NoFeedback",
     "NormOptimalILC",
     "NotCoveredError",
+    "OutputSensor",
     "Patient",
     "Plant",
     "PlantTrajectory",
@@ -160,20 +190,26 @@ __all__ = [
     "ProfileCheck",
     "RampGain",
     "Reference",
+    "Request",
     "Robot",
     "RobotPlant",
     "SafetyEvent",
     "SafetyLimits",
     "SessionRecord",
     "Sex",
+    "SimulatedClock",
     "SingularityReport",
     "SpineModel",
     "StepTraction",
+    "SupervisedHorizon",
     "Supervisor",
+    "SupervisorBlock",
     "SupervisorOutput",
     "SupervisorState",
+    "SystemPlant",
     "TensionDistribution",
     "TensionPriority",
+    "Tick",
     "TractionPhase",
     "TractionProfile",
     "TractionRun",
@@ -200,6 +236,7 @@ __all__ = [
     "rank_anchor_placements",
     "robot_system",
     "run_batch",
+    "run_horizon",
     "run_session",
     "run_trials",
     "run_trials_fast",
