@@ -107,3 +107,26 @@ def test_run_gets_patient_and_db_options():
     args = parser.parse_args(["--patient", "P-1", "--db", "x.sqlite"])
     assert (args.patient, args.db) == ("P-1", "x.sqlite")
     assert parser.parse_args([]).patient is None
+
+
+def test_tractionlab_run_patient_carries_the_learning_over(capsys, db, tmp_path):
+    """`tractionlab run --patient`: every trial stored as it ends; the next session starts where this one ended."""
+    _, text = plan(session__trials=3)
+    path = tmp_path / "plan.toml"
+    path.write_text(text)
+    assert run(capsys, "patients", "add", "P-7", "--sex", "male", "--db", db)[0] == 0
+    rms = []
+    for session in range(2):
+        status, out, _ = run(capsys, "run", path, "--patient", "P-7", "--db", db, "--out", tmp_path / f"s{session}")
+        assert status == 0, out
+        rows = [line.split() for line in out.splitlines() if line.strip()[:1].isdigit() and "learned" in line]
+        rms.append([float(row[1]) for row in rows])  # RMS error [deg] of each trial, in order
+    with Store.open(db) as store:
+        sessions = store.sessions("P-7")
+        assert [s.outcome for s in sessions] == [SessionOutcome.COMPLETED, SessionOutcome.COMPLETED]
+        assert [len(s.trials) for s in sessions] == [3, 3]
+        assert sessions[0].start_feedforward_id is None and sessions[1].start_feedforward_id is not None
+    assert len(rms[0]) == len(rms[1]) == 3
+    # the second session's first trial is close to the first session's last, far from a fresh start
+    assert rms[1][0] < 0.5 * rms[0][0]
+    assert rms[1][0] < 2.0 * rms[0][-1]

@@ -137,7 +137,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if not report.ok:
         print("tractionlab run: the plan fails its check; nothing was run", file=sys.stderr)
         return 1
-    record = run_session(prescription, trials=args.trials)
+    if args.patient is None:
+        record = run_session(prescription, trials=args.trials)
+    else:
+        from tractionlab.app.records_cli import run_recorded_session
+
+        record = run_recorded_session(args.db, args.patient, prescription, trials=args.trials)
     paths = record.write(Path(args.out))  # summary.toml last: present means complete
     print(record.summary())
     from tractionlab.viz.plotting import plot_session
@@ -264,6 +269,9 @@ def _add_run(sub: Any) -> None:
     run.add_argument("prescription", help="prescription TOML file")
     run.add_argument("--out", default="results/session", help="record folder (default: results/session)")
     run.add_argument("--trials", type=int, default=None, help="run only this many trials (default: all)")
+    from tractionlab.app.records_cli import add_patient_options
+
+    add_patient_options(run)
     run.set_defaults(run=_cmd_run)
 
 

@@ -18,6 +18,7 @@ from tractionlab.core.validation import ValidationError
 if TYPE_CHECKING:
     from tractionlab.clinic.prescription import Prescription
     from tractionlab.clinic.records import SessionRecorder, StartingPoint, Store
+    from tractionlab.clinic.session import SessionRecord
 
 __all__ = ["add_commands", "add_patient_options", "open_patient_session"]
 
@@ -179,3 +180,29 @@ def open_patient_session(
         store.close()
         raise
     return store, start, recorder
+
+
+def run_recorded_session(
+    db: str | None, patient_id: str, prescription: Prescription, *, trials: int | None = None
+) -> SessionRecord:
+    """``run_session`` for a patient of the record store: each trial stored as it ends.
+
+    The session starts from the patient's last learned feedforward for the same exercise when it
+    is compatible (the reason is printed either way); a run that raises closes the stored session
+    as interrupted, and the trials stored before it stay.
+    """
+    from tractionlab.clinic.session import run_session
+
+    records = _records()
+    store, start, recorder = open_patient_session(db, patient_id, prescription, trials=trials)
+    try:
+        print(start.reason)
+        try:
+            record = run_session(prescription, trials=trials, memory=start.memory, on_trial=recorder.on_trial)
+        except BaseException:
+            recorder.close(records.SessionOutcome.INTERRUPTED)
+            raise
+        recorder.finish(record)
+    finally:
+        store.close()
+    return record
