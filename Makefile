@@ -1,38 +1,51 @@
 # tractionlab: the two commands of the README are `make reproduce` and `make test`.
-# Each sets up a virtual environment in .venv (once per change of pyproject.toml) and runs.
+# Both set up a virtual environment in .venv (again after a change of pyproject.toml) and run.
+# `make reproduce` needs the core install only; `make test` installs every extra (each capability's
+# dependencies live in an extra of pyproject.toml) and Debian's PostgreSQL for the record store's tests.
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 OUT ?= results
-STAMP := $(VENV)/.installed
+EXTRAS := test,bench,clinic
+CORE := $(VENV)/.installed-core
+ALL := $(VENV)/.installed-all
 
-.PHONY: setup reproduce test lint bench figures clean
+.PHONY: setup reproduce test lint typecheck bench figures clean
 
-$(STAMP): pyproject.toml
+$(VENV)/bin/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e ".[test,bench]"
-	touch $(STAMP)
 
-setup: $(STAMP)
+$(CORE): pyproject.toml | $(VENV)/bin/python
+	$(BIN)/pip install --quiet -e .
+	touch $(CORE)
 
-reproduce: $(STAMP)
+$(ALL): pyproject.toml | $(VENV)/bin/python
+	$(BIN)/pip install --quiet -e ".[$(EXTRAS)]"
+	touch $(ALL) $(CORE)
+
+setup: $(ALL)
+
+reproduce: $(CORE)
 	MPLBACKEND=Agg $(BIN)/tractionlab reproduce --out $(OUT)
 
-lint: $(STAMP)
+lint: $(ALL)
 	$(BIN)/ruff check src tests benchmarks docs/figures
 
-test: $(STAMP) lint
+typecheck: $(ALL)
+	$(BIN)/mypy
+
+test: $(ALL) lint typecheck
 	MPLBACKEND=Agg OPENBLAS_NUM_THREADS=1 $(BIN)/python -m pytest -q
 
 # Regenerate the README's figures (when the model or the defaults change).
-figures: $(STAMP)
+figures: $(ALL)
 	MPLBACKEND=Agg $(BIN)/tractionlab demo --out docs/figures
 	MPLBACKEND=Agg $(BIN)/tractionlab reproduce --out docs/figures/paper
 	rm -f docs/figures/model.svg docs/figures/paper/*.svg
 	MPLBACKEND=Agg $(BIN)/python docs/figures/make_traction_figures.py
 
-bench: $(STAMP)
+bench: $(ALL)
 	$(BIN)/python benchmarks/run.py
 
 clean:

@@ -18,7 +18,8 @@ from tractionlab.core.validation import ValidationError
 if TYPE_CHECKING:
     from tractionlab.clinic.prescription import Prescription
     from tractionlab.clinic.records import SessionRecorder, StartingPoint, Store
-    from tractionlab.clinic.session import SessionRecord
+    from tractionlab.clinic.session import SessionRecord, TrialRecord
+    from tractionlab.control.ilc import LearningMemory
 
 __all__ = ["add_commands", "add_patient_options", "open_patient_session"]
 
@@ -197,8 +198,12 @@ def run_recorded_session(
     store, start, recorder = open_patient_session(db, patient_id, prescription, trials=trials)
     try:
         print(start.reason)
+
+        def store_trial(trial: TrialRecord, memory: LearningMemory) -> None:
+            recorder.on_trial(trial, memory)
+
         try:
-            record = run_session(prescription, trials=trials, memory=start.memory, on_trial=recorder.on_trial)
+            record = run_session(prescription, trials=trials, memory=start.memory, on_trial=store_trial)
         except BaseException:
             recorder.close(records.SessionOutcome.INTERRUPTED)
             raise
