@@ -107,6 +107,7 @@ sphinx_gallery_conf = {
     "remove_config_comments": True,
     "download_all_examples": False,
     "show_memory": False,
+    "write_computation_times": False,
     "min_reported_time": 1e9,  # timings of a shared machine are no figures
     "reference_url": {"tractionlab": None},
     "doc_module": ("tractionlab",),
