@@ -19,7 +19,7 @@ sys.path.insert(0, str(HERE / "_ext"))
 
 project = "tractionlab"
 author = "the tractionlab developers"
-copyright = "2025, the tractionlab developers"  # noqa: A001 (Sphinx's name)
+copyright = "2025, the tractionlab developers"
 release = tractionlab.__version__
 version = ".".join(release.split(".")[:2])
 

@@ -67,7 +67,9 @@ class Block:
 def readme_blocks(text: str) -> list[Block]:
     """The README's fenced blocks in order; a python block takes the ```text block right after it."""
     fence = re.compile(r"^```(\w*)\n(.*?)^```\n?", flags=re.S | re.M)
-    found = [(m.group(1), m.group(2), text.count("\n", 0, m.start()) + 2, m.start(), m.end()) for m in fence.finditer(text)]
+    found = [
+        (m.group(1), m.group(2), text.count("\n", 0, m.start()) + 2, m.start(), m.end()) for m in fence.finditer(text)
+    ]
     blocks: list[Block] = []
     for i, (lang, code, line, _, end) in enumerate(found):
         output = None
@@ -128,7 +130,7 @@ _NUMBER = r"[-+]?\d+(?:\.\d+)?(?:[eE][-+]?\d+)?"
 def _scalar(value: Any) -> float | None:
     try:
         arr = np.asarray(value)
-    except Exception:  # noqa: BLE001 (any object that is not array-like is not a number)
+    except Exception:  # any object that is not array-like is not a number
         return None
     if arr.size != 1 or arr.dtype.kind not in "iuf":
         return None
@@ -269,7 +271,8 @@ def console_checks(block: Block, checks: Checks) -> None:
         out = io.StringIO()
         with contextlib.redirect_stdout(out), contextlib.redirect_stderr(io.StringIO()):
             main(argv[1:])
-        pattern = "\n".join(".*" if line.strip() == "..." else re.escape(line.rstrip()) for line in shown.strip("\n").splitlines())
+        shown_lines = shown.strip("\n").splitlines()
+        pattern = "\n".join(".*" if line.strip() == "..." else re.escape(line.rstrip()) for line in shown_lines)
         actual = "\n".join(line.rstrip() for line in out.getvalue().strip("\n").splitlines())
         checks.expect(
             re.fullmatch(pattern, actual, flags=re.S) is not None,

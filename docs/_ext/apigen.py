@@ -15,8 +15,8 @@ from __future__ import annotations
 
 import ast
 import importlib
-import logging as _logging
 import inspect
+import logging as _logging
 import pkgutil
 from pathlib import Path
 
@@ -200,7 +200,8 @@ def setup(app: Sphinx) -> dict:
         if summary_filter.dropped:
             logger.info(
                 "apigen: %d autosummary line(s) cut inside a literal (a docstring's first line has "
-                "'. ' inside ``...``; reword it in src/): %s", len(summary_filter.dropped),
+                "'. ' inside ``...``; reword it in src/): %s",
+                len(summary_filter.dropped),
                 ", ".join(sorted(set(summary_filter.dropped))),
             )
 
