@@ -7,6 +7,7 @@ the gallery's scripts (``examples/gallery``) run at build time.
 
 from __future__ import annotations
 
+import doctest
 import os
 import sys
 import warnings
@@ -87,10 +88,10 @@ intersphinx_timeout = 1
 doctest_global_setup = """
 import warnings
 warnings.simplefilter("ignore")  # the paper's leg warns by design (AnthropometryWarning)
-import numpy as np
-np.set_printoptions(precision=4, suppress=True, legacy=False)
 """
 doctest_test_doctest_blocks = "default"
+# The messages of documented errors are compared too (no IGNORE_EXCEPTION_DETAIL).
+doctest_default_flags = doctest.ELLIPSIS | doctest.DONT_ACCEPT_TRUE_FOR_1
 
 # -- math: MathJax from its CDN by default; TRACTIONLAB_MATHJAX points at a local copy offline --
 if os.environ.get("TRACTIONLAB_MATHJAX"):

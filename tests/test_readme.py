@@ -47,8 +47,9 @@ GUIDE_PAGES = [
     for page in sorted((ROOT / "docs").glob("*.rst")) + sorted((ROOT / "docs" / "guide").glob("*.rst"))
     if ">>> " in page.read_text(encoding="utf-8")
 ]
-#: The flags of Sphinx's doctest builder (its ``doctest_default_flags``), so both runs agree.
-DOCTEST_FLAGS = doctest.ELLIPSIS | doctest.IGNORE_EXCEPTION_DETAIL | doctest.DONT_ACCEPT_TRUE_FOR_1
+#: The flags of Sphinx's doctest builder (``doctest_default_flags`` in docs/conf.py), so both runs
+#: agree; the message of a documented error is compared too.
+DOCTEST_FLAGS = doctest.ELLIPSIS | doctest.DONT_ACCEPT_TRUE_FOR_1
 #: The console commands whose shown output is compared (the others take too long or need files
 #: that the README only describes).
 CONSOLE_COMMANDS = ("check",)
