@@ -43,6 +43,7 @@ templates_path = ["_templates"]
 exclude_patterns = [
     "_build",
     "README_front_page.md",  # the README's next front page, not a page of the docs
+    "paper-notes.md",  # included by guide/paper-notes.md
     "_intersphinx/README.md",
     "figures/**",
     "gallery/*.ipynb",
@@ -88,6 +89,7 @@ intersphinx_timeout = 1
 doctest_global_setup = """
 import warnings
 warnings.simplefilter("ignore")  # the paper's leg warns by design (AnthropometryWarning)
+from tractionlab import *  # the docstrings' examples use the public names as their modules do
 """
 doctest_test_doctest_blocks = "default"
 # The messages of documented errors are compared too (no IGNORE_EXCEPTION_DETAIL).
