@@ -53,7 +53,9 @@ exclude_patterns = [
 default_role = "code"  # `x` is code, as in the README; cross-references use explicit roles
 
 # -- autodoc, autosummary, numpydoc ------------------------------------------------------------
-autosummary_generate = True
+# The pages that apigen writes at builder-inited (after Sphinx has listed the sources, so they
+# are named here rather than found); a hand-written page with an autosummary goes here too.
+autosummary_generate = ["api/public.rst", "api/modules.rst"]
 autosummary_imported_members = True
 autodoc_typehints = "none"  # the numpydoc Parameters sections carry the types and units
 autodoc_member_order = "bysource"
@@ -61,7 +63,26 @@ autodoc_preserve_defaults = True
 numpydoc_show_class_members = False  # autodoc's :members: lists them (no stub-less tables)
 numpydoc_class_members_toctree = False
 numpydoc_xref_param_type = True
-numpydoc_xref_ignore = {"optional", "default", "of", "or", "shape", "array_like", "array-like", "like", "any"}
+numpydoc_xref_ignore = {
+    "optional",
+    "default",
+    "of",
+    "or",
+    "and",
+    "shape",
+    "array_like",
+    "array-like",
+    "like",
+    "any",
+    "floats",
+    "ints",
+    "bools",
+    "strings",
+    "arrays",
+    "pairs",
+    "scalars",
+    "None",
+}
 numpydoc_xref_aliases = {
     # numpydoc links these to numpy's glossary, and no numpy inventory can be had offline
     "array_like": "array_like",
@@ -117,6 +138,7 @@ sphinx_gallery_conf = {
     "backreferences_dir": "api/generated/backrefs",
     "matplotlib_animations": False,
     "image_scrapers": ("matplotlib",),
+    "capture_repr": (),  # a cell's last value (a Legend, a Colorbar) is no output worth showing
 }
 
 # -- HTML --------------------------------------------------------------------------------------

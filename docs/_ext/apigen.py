@@ -104,7 +104,12 @@ def _public_page(package) -> str:
             constants.setdefault(_layer(origin), {}).setdefault(origin, []).append(name)
         else:
             groups.setdefault(_layer(origin), []).append(name)
-    out = [HEADER.format(source="tractionlab.__all__")]
+    out = [
+        HEADER.format(source="tractionlab.__all__"),
+        "Public API\n==========\n\n",
+        f"The {len(package.__all__)} names of ``tractionlab.__all__``, importable from ``tractionlab``, by the\n"
+        "layer that defines them (lowest first).\n\n",
+    ]
     for layer in sorted(set(groups) | set(constants), key=_layer_order):
         title = LAYER_TITLES.get(layer, layer or "The package root")
         out.append(f"{title}\n{'-' * len(title)}\n\n.. currentmodule:: {package.__name__}\n\n")
@@ -126,7 +131,12 @@ def _modules(package) -> list[str]:
 
 def _modules_page(package) -> str:
     exported = set(package.__all__)
-    out = [HEADER.format(source="the modules' __all__")]
+    out = [
+        HEADER.format(source="the modules' __all__"),
+        "Modules\n=======\n\n",
+        "Each module of the layers, lowest first: its docstring, and the public names of its ``__all__``\n"
+        "that ``tractionlab`` does not re-export (import them from the module).\n\n",
+    ]
     for layer_module in _modules(package):
         module = importlib.import_module(layer_module)
         if layer_module.count(".") == 1 and not (module.__doc__ or "").strip():

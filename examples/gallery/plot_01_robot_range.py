@@ -29,8 +29,10 @@ gamma_deg = tl.to_deg(gamma)
 lengths = robot.cable_lengths(gamma)
 arms = np.abs(robot.jacobian(gamma))
 report = robot.singularity_report()
-print(f"smallest moment arm {report.min_moment_arm:.3f} m (cable {report.cable_at_min + 1} "
-      f"at {tl.to_deg(report.gamma_at_min):.0f} deg); singular: {report.singular}")
+print(
+    f"smallest moment arm {report.min_moment_arm:.3f} m (cable {report.cable_at_min + 1} "
+    f"at {tl.to_deg(report.gamma_at_min):.0f} deg); singular: {report.singular}"
+)
 
 # %%
 # Gravity torque and the traction available
@@ -51,8 +53,10 @@ for alpha in alphas:
     torque = robot.gravity_torque(gamma, alpha)
     hold = robot.tensions(torque, 0.0, gamma)
     axes[2].plot(gamma_deg, torque, label=f"G, alpha = {tl.to_deg(alpha):.0f} deg")
-    print(f"alpha = {tl.to_deg(alpha):2.0f} deg: |G| <= {np.abs(torque).max():5.2f} N m, "
-          f"cable traction {hold.traction_range[:, 0].max():.0f}-{hold.traction_range[:, 1].min():.0f} N "
-          "available at every pose")
+    print(
+        f"alpha = {tl.to_deg(alpha):2.0f} deg: |G| <= {np.abs(torque).max():5.2f} N m, "
+        f"cable traction {hold.traction_range[:, 0].max():.0f}-{hold.traction_range[:, 1].min():.0f} N "
+        "available at every pose"
+    )
 axes[2].set(xlabel="side bending [deg]", ylabel="torque [N m]", title="gravity, eq. (14)")
 axes[2].legend(fontsize="small")

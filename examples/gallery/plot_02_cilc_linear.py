@@ -40,7 +40,9 @@ for name, controller in controllers.items():
 
 fig, (ax_e, ax_mse) = plt.subplots(1, 2, figsize=(11, 3.8), layout="constrained")
 for name, controller in controllers.items():
-    result = tl.run_trials(system, controller, reference, trials=10, x0_bound=0.01, noise_bound=1e-4, seed=3)
+    result = tl.run_trials(
+        system, controller, reference, trials=10, x0_bound=0.01, noise_bound=1e-4, seed=3
+    )
     ax_mse.semilogy(np.arange(1, 11), result.mse[:, 0], "o-", label=name)
     print(name, "MSE of x1 per trial:", " ".join(f"{m:.1e}" for m in result.mse[:, 0]))
     if name.startswith("CILC"):

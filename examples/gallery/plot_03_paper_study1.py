@@ -23,8 +23,10 @@ warnings.simplefilter("ignore", tl.AnthropometryWarning)  # the paper's 14 kg le
 scenario = Scenario.paper().replace(duration=10.0, trials=6)
 setup = studies.setup(scenario)  # the RK4 plant, the Euler model (eq. 48), the reference
 cilc = studies.variants(scenario)["cilc"]
-print(f"{scenario.trials} trials of {scenario.n_steps} samples, alpha = {tl.to_deg(scenario.alpha):.0f} deg, "
-      f"seed {scenario.seed}")
+print(
+    f"{scenario.trials} trials of {scenario.n_steps} samples, alpha = {tl.to_deg(scenario.alpha):.0f} deg, "
+    f"seed {scenario.seed}"
+)
 
 # %%
 # The analysis, then the trials
@@ -46,8 +48,13 @@ print(f"the MSE of x1 falls {result.tracking_mse[0, 0] / result.tracking_mse[-1,
 fig, (ax_e, ax_mse) = plt.subplots(1, 2, figsize=(11, 3.8), layout="constrained")
 colors = plt.cm.viridis(np.linspace(0, 0.9, scenario.trials))
 for trial in range(scenario.trials):
-    ax_e.plot(result.t, tl.to_deg(result.tracking_errors[trial, :, 0]), color=colors[trial], lw=0.8,
-              label=f"trial {trial + 1}")
+    ax_e.plot(
+        result.t,
+        tl.to_deg(result.tracking_errors[trial, :, 0]),
+        color=colors[trial],
+        lw=0.8,
+        label=f"trial {trial + 1}",
+    )
 ax_e.set(xlabel="time [s]", ylabel="tracking error of x1 [deg]", title="error per trial")
 ax_e.legend(ncol=2, fontsize="small")
 ax_mse.semilogy(np.arange(1, scenario.trials + 1), result.tracking_mse[:, 0], "o-")

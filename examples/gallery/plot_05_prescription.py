@@ -42,7 +42,9 @@ for trial in record.trials:
 axes[0].plot(record.trials[0].t, tl.to_deg(record.trials[0].gamma_d), "k--", lw=1, label="plan")
 axes[0].set(ylabel="side bending [deg]")
 axes[0].legend(ncol=3, fontsize="small")
-axes[1].plot(record.trials[0].t[:-1], record.trials[0].traction_demand, "k--", lw=1, label="spine demand")
+axes[1].plot(
+    record.trials[0].t[:-1], record.trials[0].traction_demand, "k--", lw=1, label="spine demand"
+)
 axes[1].set(ylabel="cable traction [N]")
 axes[1].legend(ncol=3, fontsize="small")
 axes[2].set(xlabel="time in the trial [s]", ylabel="tensions [N]")

@@ -19,7 +19,10 @@ warnings.simplefilter("ignore", tl.AnthropometryWarning)  # the paper's 14 kg le
 
 model = tl.robot_system(alpha=tl.deg(30), disturbance=tl.Disturbance(viscous=0.5, coulomb=0.3))
 reference = tl.sine_reference(n_steps=400)  # 2 s of the paper's 15 deg, 10 s swing
-controllers = {"paper, L = [100, 70]": tl.CILC.paper(), "L = [100, 3000]": tl.CILC.paper(L=(100, 3000))}
+controllers = {
+    "paper, L = [100, 70]": tl.CILC.paper(),
+    "L = [100, 3000]": tl.CILC.paper(L=(100, 3000)),
+}
 trials = 6
 
 # %%
@@ -28,7 +31,10 @@ trials = 6
 # ``growth[j]`` is :math:`\|T_u^j\|_2`, how much the feedforward's error may have grown after
 # ``j`` trials; here one window covers the whole 2 s trial, so it is exact.
 
-reports = {name: tl.analyze_convergence(model, c, reference, trials=trials) for name, c in controllers.items()}
+reports = {
+    name: tl.analyze_convergence(model, c, reference, trials=trials)
+    for name, c in controllers.items()
+}
 for name, report in reports.items():
     print(f"{name}: {report.verdict}")
 
@@ -41,7 +47,9 @@ for name, controller in controllers.items():
     report = reports[name]
     result = tl.run_trials(model, controller, reference, trials=trials)
     ratio = result.mse[-1, 0] / result.mse[0, 0]
-    print(f"{name}: MSE of x1 from {result.mse[0, 0]:.2e} to {result.mse[-1, 0]:.2e} ({ratio:.3g}x) in {trials} trials")
+    print(
+        f"{name}: MSE of x1 from {result.mse[0, 0]:.2e} to {result.mse[-1, 0]:.2e} ({ratio:.3g}x) in {trials} trials"
+    )
     ax_rho.plot(reference.t[:-1], report.rho, label=name)
     ax_mse.semilogy(np.arange(1, trials + 1), result.mse[:, 0], "o-", label=f"{name}: simulated")
 ax_rho.axhline(1.0, color="k", lw=0.8)
