@@ -87,6 +87,7 @@ numpydoc_xref_aliases = {
     # numpydoc links these to numpy's glossary, and no numpy inventory can be had offline
     "array_like": "array_like",
     "array-like": "array-like",
+    "Path": "pathlib.Path",
     "Robot": "tractionlab.Robot",
     "Leg": "tractionlab.Leg",
     "Reference": "tractionlab.Reference",

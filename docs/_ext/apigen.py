@@ -203,6 +203,30 @@ def _install_summary_filter(app: Sphinx) -> SummaryLineFilter:
     return summary_filter
 
 
+def resolve_public(app: Sphinx, env, node, contnode):
+    """Resolve a reference that the docstrings write by a name the public API documents elsewhere.
+
+    A module's docstring says :func:`run_trials` or :class:`ValidationError` (the name its layer
+    knows), while the reference documents ``tractionlab.run_trials``; a reference that Python's
+    domain cannot resolve is tried as the one documented object of that kind whose name ends with
+    its last one or two components (``tractionlab.sim.traction.leg_axial_load`` ->
+    ``tractionlab.leg_axial_load``). Ambiguous or unknown names stay unresolved.
+    """
+    if node.get("refdomain") != "py":
+        return None
+    from sphinx.util.nodes import make_refnode
+
+    domain = env.get_domain("py")
+    parts = node["reftarget"].lstrip(".~").split(".")
+    for name in dict.fromkeys([".".join(parts[-2:]), parts[-1]]):
+        exact = [m for m in domain.find_obj(env, "tractionlab", None, name, node["reftype"], 0)]
+        matches = exact or domain.find_obj(env, None, None, name, node["reftype"], 1)
+        if len(matches) == 1:
+            full, entry = matches[0]
+            return make_refnode(app.builder, node["refdoc"], entry.docname, entry.node_id, contnode, full)
+    return None
+
+
 def setup(app: Sphinx) -> dict:
     summary_filter = _install_summary_filter(app)
 
@@ -219,4 +243,5 @@ def setup(app: Sphinx) -> dict:
     # autosummary reads the sources at builder-inited too: connect first (priority < 500)
     app.connect("builder-inited", generate, priority=100)
     app.connect("autodoc-process-docstring", drop_type_docstring)
+    app.connect("missing-reference", resolve_public)
     return {"parallel_read_safe": True, "parallel_write_safe": True}

@@ -39,7 +39,7 @@ print(
 # -----------------------------------------
 # With the frame tilted the leg is an inverted pendulum: :math:`G = -m g d \sin\alpha\sin\gamma`.
 # The cables must supply :math:`u = G` to hold it; the traction they can add on top lies in the
-# interval :attr:`~tractionlab.TensionDistribution.traction_range`.
+# interval ``traction_range`` of :class:`~tractionlab.TensionDistribution`.
 
 alphas = tl.deg(np.array([0.0, 25.0, 50.0]))
 fig, axes = plt.subplots(1, 3, figsize=(12, 3.6), layout="constrained")
