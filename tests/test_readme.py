@@ -386,6 +386,17 @@ def test_guide_examples_show_what_the_code_prints(page, monkeypatch):
     assert not report, f"{page.name}:\n{report}"
 
 
+def test_a_wrong_documented_output_fails(monkeypatch):
+    """The guide's check can fail: the model page with one printed number changed."""
+    monkeypatch.chdir(ROOT)
+    page = ROOT / "docs" / "guide" / "model.rst"
+    text = page.read_text(encoding="utf-8")
+    assert "m = 14.0 kg, L_L = 0.9 m, I = 3.78 kg m^2" in text
+    wrong = text.replace("m = 14.0 kg, L_L = 0.9 m, I = 3.78 kg m^2", "m = 14.0 kg, L_L = 0.9 m, I = 3.87 kg m^2")
+    report = _run_doctest(doctest.DocTestParser().get_doctest(wrong, {}, page.name, str(page), 0))
+    assert "I = 3.87 kg m^2" in report and "I = 3.78 kg m^2" in report
+
+
 def _modules() -> list[str]:
     import tractionlab
 
