@@ -16,7 +16,7 @@ import sys
 import warnings
 from collections import Counter
 
-from numpydoc.validate import validate
+from numpydoc.validate import validate  # type: ignore[import-untyped]
 
 OPTIONAL = {"SA01", "EX01", "ES01"}
 

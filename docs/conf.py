@@ -157,7 +157,7 @@ html_theme_options = {
     "footer_end": ["sphinx-version"],
     "secondary_sidebar_items": ["page-toc", "sourcelink"],
 }
-html_sidebars = {"index": [], "getting-started": []}
+html_sidebars: dict[str, list[str]] = {"index": [], "getting-started": []}
 html_show_sourcelink = True
 html_copy_source = True
 

@@ -183,13 +183,13 @@ def printed_as(printed: str, comment: str) -> bool:
     return re.fullmatch(r"\s*" + pattern.replace(r"\ ", r"\s+") + r"\s*", printed, flags=re.S) is not None
 
 
-def _is_print(node: ast.stmt) -> bool:
-    return (
-        isinstance(node, ast.Expr)
-        and isinstance(node.value, ast.Call)
-        and isinstance(node.value.func, ast.Name)
-        and node.value.func.id == "print"
-    )
+def _print_call(node: ast.stmt) -> ast.Call | None:
+    """The call of a ``print(...)`` statement, or None for any other statement."""
+    if isinstance(node, ast.Expr) and isinstance(node.value, ast.Call):
+        func = node.value.func
+        if isinstance(func, ast.Name) and func.id == "print":
+            return node.value
+    return None
 
 
 def _following_comments(comments: dict[int, tuple[str, bool]], line: int) -> list[str]:
@@ -214,9 +214,10 @@ def run_statement(node: ast.stmt, namespace: dict, filename: str) -> Ran:
     out = io.StringIO()
     values: list[Any] | None = None
     whole: Any = None
+    call = _print_call(node)
     with contextlib.redirect_stdout(out):
-        if _is_print(node) and not node.value.keywords:
-            values = [eval(compile(ast.Expression(a), filename, "eval"), namespace) for a in node.value.args]
+        if call is not None and not call.keywords:
+            values = [eval(compile(ast.Expression(a), filename, "eval"), namespace) for a in call.args]
             print(*values)
             whole = tuple(values)
         elif isinstance(node, ast.Expr):
@@ -238,15 +239,16 @@ def run_block(block: Block, namespace: dict, checks: Checks) -> str:
     comments = _comments(block.code)
     printed = []
     for node in tree.body:
-        where = f"README.md line {block.line + node.end_lineno - 1}"
+        end = node.end_lineno or node.lineno
+        where = f"README.md line {block.line + end - 1}"
         ran = run_statement(node, namespace, f"README.md python block at line {block.line}")
         out = ran.printed
         printed.append(out)
-        inline = comments.get(node.end_lineno)
+        inline = comments.get(end)
         if inline and not inline[1] and ran.values is not None:
             check_comment(inline[0], ran.values, ran.whole, where, checks)
-        below = _following_comments(comments, node.end_lineno)
-        if _is_print(node) and below:
+        below = _following_comments(comments, end)
+        if _print_call(node) is not None and below:
             expected = " ".join(below)
             checks.expect(printed_as(out, expected), where, f"printed {out.strip()!r}, the comments say {expected!r}")
     return "".join(printed)
@@ -317,20 +319,26 @@ def test_readme_examples_run_and_show_their_results(tmp_path):
 # -- the checker can fail: each kind of shown result, right and wrong ---------------------------
 
 
+def _agrees(text: str, value: Any) -> bool | None:
+    """Whether a comment field agrees with a value (None: the field states nothing checkable)."""
+    result = check_field(text, value)
+    return None if result is None else result[0]
+
+
 def test_comment_fields_are_compared():
     binding = np.asarray("", dtype="<U1")
     assert check_field('""', binding) == (True, "is '', the comment says ''")
-    assert check_field('"cable 2 max"', binding)[0] is False
-    assert check_field("0.387 m", 0.3866287580198664)[0] is True
-    assert check_field("0.386 m", 0.3866287580198664)[0] is False
-    assert check_field("M(x) = I = m L^2 / 3 = 3.78 kg m^2", 3.78)[0] is True
-    assert check_field("M(x) = I = m L^2 / 3 = 3.87 kg m^2", 3.78)[0] is False
-    assert check_field("(61, 2) m", np.zeros((61, 2)))[0] is True
-    assert check_field("(61, 3) m", np.zeros((61, 2)))[0] is False
-    assert check_field("bool", np.True_)[0] is True
-    assert check_field("bool", 1.0)[0] is False
-    assert check_field("9.5e-7", 9.54e-7)[0] is True
-    assert check_field("9.5e-7", 9.6e-7)[0] is False
+    assert _agrees('"cable 2 max"', binding) is False
+    assert _agrees("0.387 m", 0.3866287580198664) is True
+    assert _agrees("0.386 m", 0.3866287580198664) is False
+    assert _agrees("M(x) = I = m L^2 / 3 = 3.78 kg m^2", 3.78) is True
+    assert _agrees("M(x) = I = m L^2 / 3 = 3.87 kg m^2", 3.78) is False
+    assert _agrees("(61, 2) m", np.zeros((61, 2))) is True
+    assert _agrees("(61, 3) m", np.zeros((61, 2))) is False
+    assert _agrees("bool", np.True_) is True
+    assert _agrees("bool", 1.0) is False
+    assert _agrees("9.5e-7", 9.54e-7) is True
+    assert _agrees("9.5e-7", 9.6e-7) is False
     assert check_field("N", 197.8) is None  # a unit is a description
     assert check_field("14 kg", object()) is None  # a number beside a value that is not one
 

@@ -169,9 +169,9 @@ def generate(app: Sphinx) -> None:
 
 def drop_type_docstring(app: Sphinx, what: str, name: str, obj, options, lines: list[str]) -> None:
     """A constant without a doc comment would show its type's docstring (``str(object='')``): drop it."""
-    if what == "data" and lines and inspect.getdoc(type(obj)):
-        if "\n".join(lines).strip() == inspect.getdoc(type(obj)).strip():
-            lines.clear()
+    type_doc = inspect.getdoc(type(obj))
+    if what == "data" and lines and type_doc and "\n".join(lines).strip() == type_doc.strip():
+        lines.clear()
 
 
 class SummaryLineFilter(_logging.Filter):
