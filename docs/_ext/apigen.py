@@ -8,7 +8,10 @@ package root does not re-export). Both files are generated, never edited: a name
 
 The same hook checks that every public class and function has a docstring and every public
 constant a ``#:`` doc comment where it is defined; a missing one is a Sphinx warning, so the
-``-W`` build fails on it.
+``-W`` build fails on it. Three smaller hooks make the generated pages read well: summary lines
+are not cut at "eq. (n)" nor inside a literal, a constant does not show its type's docstring, and
+a reference written with a layer's short name (:func:`run_trials` in ``tractionlab.sim.fast``)
+finds the one public object of that name.
 """
 
 from __future__ import annotations
@@ -16,7 +19,6 @@ from __future__ import annotations
 import ast
 import importlib
 import inspect
-import logging as _logging
 import pkgutil
 from pathlib import Path
 
@@ -174,35 +176,6 @@ def drop_type_docstring(app: Sphinx, what: str, name: str, obj, options, lines: 
         lines.clear()
 
 
-class SummaryLineFilter(_logging.Filter):
-    """Drop docutils' warning about a summary line that autosummary cut inside a literal.
-
-    autosummary shortens a docstring's first line at the first ``". "``, even inside a literal
-    (``start .. start + trials - 1``), and the shortened line then fails to parse. The source
-    of the warning is the docstring in src/, not the docs; the names are listed at the end of
-    the build so that the docstring's owner can reword the line.
-    """
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.dropped: list[str] = []
-
-    def filter(self, record: _logging.LogRecord) -> bool:
-        location = str(getattr(record, "location", "") or "")
-        if "<autosummary>" in location and "Inline literal start-string without end-string" in record.getMessage():
-            self.dropped.append(location)
-            return False
-        return True
-
-
-def _install_summary_filter(app: Sphinx) -> SummaryLineFilter:
-    summary_filter = SummaryLineFilter()
-    for handler in _logging.getLogger("sphinx").handlers:
-        if handler.level >= _logging.WARNING:  # the warning handler: before the filter that counts
-            handler.filters.insert(0, summary_filter)
-    return summary_filter
-
-
 def resolve_public(app: Sphinx, env, node, contnode):
     """Resolve a reference that the docstrings write by a name the public API documents elsewhere.
 
@@ -227,21 +200,44 @@ def resolve_public(app: Sphinx, env, node, contnode):
     return None
 
 
+def _first_stanza(doc: list[str]) -> str:
+    lines: list[str] = []
+    for line in doc:
+        if line.strip():
+            lines.append(line.strip())
+        elif lines:
+            break
+    return " ".join(lines)
+
+
+def _patch_autosummary_summaries() -> None:
+    """The summary lines of the API tables: no cut at "eq. (17)", nor inside a literal.
+
+    autosummary ends a summary at the first ``". "`` that is not one of a few abbreviations;
+    the docstrings here cite "eq. (n)" and write ranges as ``a .. b``. This adds the house's
+    abbreviations, and keeps the whole first paragraph where the cut would split a literal.
+    """
+    from sphinx.ext import autosummary
+
+    if getattr(autosummary.extract_summary, "_tractionlab", False):
+        return
+    autosummary.WELL_KNOWN_ABBREVIATIONS = (  # type: ignore[assignment]
+        *autosummary.WELL_KNOWN_ABBREVIATIONS, "eq.", "Eq.", "eqs.", "Fig.", "fig.", "cf.", "approx.",
+    )  # fmt: skip
+    original = autosummary.extract_summary
+
+    def extract_summary(doc, settings):
+        summary = original(doc, settings)
+        return _first_stanza(list(doc)) if summary.count("``") % 2 else summary
+
+    extract_summary._tractionlab = True  # type: ignore[attr-defined]
+    autosummary.extract_summary = extract_summary
+
+
 def setup(app: Sphinx) -> dict:
-    summary_filter = _install_summary_filter(app)
-
-    def report(app: Sphinx, exception) -> None:
-        if summary_filter.dropped:
-            logger.info(
-                "apigen: %d autosummary line(s) cut inside a literal (a docstring's first line has "
-                "'. ' inside ``...``; reword it in src/): %s",
-                len(summary_filter.dropped),
-                ", ".join(sorted(set(summary_filter.dropped))),
-            )
-
-    app.connect("build-finished", report)
+    _patch_autosummary_summaries()
     # autosummary reads the sources at builder-inited too: connect first (priority < 500)
     app.connect("builder-inited", generate, priority=100)
-    app.connect("autodoc-process-docstring", drop_type_docstring)
+    app.connect("autodoc-process-docstring", drop_type_docstring, priority=100)  # before numpydoc
     app.connect("missing-reference", resolve_public)
     return {"parallel_read_safe": True, "parallel_write_safe": True}

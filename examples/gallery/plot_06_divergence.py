@@ -28,8 +28,9 @@ trials = 6
 # %%
 # The prediction
 # --------------
-# ``growth[j]`` is :math:`\|T_u^j\|_2`, how much the feedforward's error may have grown after
-# ``j`` trials; here one window covers the whole 2 s trial, so it is exact.
+# The spectral radius of :math:`T_u` decides whether the feedforward converges at all; its
+# 2-norm and powers :math:`\|T_u^j\|_2` (``report.growth``) bound how much its error may first
+# grow. One window covers the whole 2 s trial here, so both are exact.
 
 reports = {
     name: tl.analyze_convergence(model, c, reference, trials=trials)
