@@ -6,7 +6,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 OUT ?= results
-EXTRAS := test,bench,clinic
+EXTRAS := test,bench,clinic,docs
 CORE := $(VENV)/.installed-core
 ALL := $(VENV)/.installed-all
 
@@ -50,3 +50,12 @@ bench: $(ALL)
 
 clean:
 	rm -rf $(VENV) build src/*.egg-info .pytest_cache .ruff_cache
+
+# Build the documentation into docs/_build/html: first the pages' examples as doctests (a
+# documented output that differs from the code's fails), then the HTML with warnings as errors,
+# executing the gallery's scripts once (both builds share one environment in docs/_build/doctrees).
+.PHONY: docs
+docs: $(ALL)
+	MPLBACKEND=Agg OPENBLAS_NUM_THREADS=1 $(BIN)/sphinx-build -b doctest -W --keep-going -q -d docs/_build/doctrees docs docs/_build/doctest
+	MPLBACKEND=Agg OPENBLAS_NUM_THREADS=1 $(BIN)/sphinx-build -b html -W --keep-going -q -d docs/_build/doctrees docs docs/_build/html
+	@echo "docs: open docs/_build/html/index.html"
