@@ -408,7 +408,9 @@ def test_a_wrong_documented_output_fails(monkeypatch):
 def _modules() -> list[str]:
     import tractionlab
 
-    return ["tractionlab", *(m.name for m in pkgutil.walk_packages(tractionlab.__path__, "tractionlab."))]
+    names = (m.name for m in pkgutil.walk_packages(tractionlab.__path__, "tractionlab."))
+    # Alembic's migration scripts run only inside Alembic (they read its context when imported)
+    return ["tractionlab", *(n for n in names if ".migrations" not in n)]
 
 
 def test_docstring_examples_show_what_the_code_prints():
