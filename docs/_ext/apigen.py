@@ -31,11 +31,12 @@ logger = logging.getLogger(__name__)
 #: The layer folders of src/tractionlab, lowest first, with a title for each (tests/test_layers.py
 #: holds the rules). A folder missing here still gets a section, titled by its name.
 LAYER_TITLES: dict[str, str] = {
-    "core": "Core: units, validation, files, version",
+    "core": "Core: units, validation, files, TOML, blocks, version",
     "model": "Model: the device, the robot, the patient, dynamics and systems",
     "control": "Control: learning control, convergence, traction, workspace, safety",
-    "sim": "Simulation: trials, the compiled core, the traction loop",
-    "clinic": "Clinic: prescriptions and sessions",
+    "sim": "Simulation: the closed-loop engine and its blocks, trials, the compiled core, the traction loop",
+    "clinic": "Clinic: prescriptions, sessions and the record store",
+    "device": "Device: CiA 402 drives over CANopen and the real-time runtime",
     "viz": "Visualisation",
     "paper": "The paper's studies",
     "sweep": "Sweeps",
@@ -126,7 +127,8 @@ def _public_page(package) -> str:
 def _modules(package) -> list[str]:
     names = [m.name for m in pkgutil.walk_packages(package.__path__, package.__name__ + ".")]
     return sorted(
-        (n for n in names if not any(part.startswith("_") for part in n.split("."))),
+        # private modules, and Alembic's migration scripts (they run only inside Alembic)
+        (n for n in names if not any(part.startswith("_") or part == "migrations" for part in n.split("."))),
         key=lambda n: (_layer_order(_layer(n)), n),
     )
 
