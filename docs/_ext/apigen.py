@@ -75,8 +75,18 @@ def _is_data(obj) -> bool:
 
 
 def _has_doc_comment(module: str, name: str) -> bool:
+    """Whether ``name`` has a ``#:`` comment where it is defined (following re-exports)."""
     analyzer = ModuleAnalyzer.for_module(module)
-    return ("", name) in analyzer.find_attr_docs()
+    if ("", name) in analyzer.find_attr_docs():
+        return True
+    source = importlib.import_module(module)
+    package = module if hasattr(source, "__path__") else module.rpartition(".")[0]
+    for node in ast.walk(ast.parse(inspect.getsource(source))):
+        if isinstance(node, ast.ImportFrom) and any((a.asname or a.name) == name for a in node.names):
+            base = package.split(".")[: len(package.split(".")) - node.level + 1] if node.level else []
+            origin = ".".join([*base, node.module] if node.module else base)
+            return origin != module and _has_doc_comment(origin, name)
+    return False
 
 
 def _check_documented(target: str, obj, origin: str, name: str) -> None:

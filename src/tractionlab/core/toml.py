@@ -53,8 +53,9 @@ E = TypeVar("E", bound=enum.StrEnum)
 #: A check: ``check(field, value)`` returns the value (converted) or raises ValidationError.
 Check = Callable[[str, Any], T]
 
-#: The range of a TOML integer (64-bit signed, the TOML specification).
+#: The smallest integer a TOML file may hold (64-bit signed, the TOML specification; tomllib's are unbounded).
 INT64_MIN: Final = -(2**63)
+#: The largest integer a TOML file may hold.
 INT64_MAX: Final = 2**63 - 1
 
 

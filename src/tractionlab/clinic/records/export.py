@@ -53,6 +53,7 @@ class ExportFormat(enum.StrEnum):
     PARQUET = "parquet"
 
 
+#: The names of the export formats (``tractionlab export --format``).
 EXPORT_FORMATS = tuple(f.value for f in ExportFormat)
 _UCUM = "http://unitsofmeasure.org"
 _METRIC = "urn:tractionlab:metric"

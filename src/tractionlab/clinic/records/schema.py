@@ -45,6 +45,7 @@ NAMING = {
     "fk": "fk_%(table_name)s_%(column_0_N_name)s",
     "pk": "pk_%(table_name)s",
 }
+#: The schema's metadata, with the naming convention of its constraints (Alembic needs stable names).
 METADATA = sa.MetaData(naming_convention=NAMING)
 
 
@@ -55,6 +56,7 @@ def _values(kind: type[enum.StrEnum]) -> str:
 _ID = 64  # length of a patient id, an exercise key, a SHA-256 in hex
 _TIME = sa.DateTime(timezone=True)
 
+#: Table: one row per patient: the clinic's pseudonymous id, sex, body mass, height, notes.
 patients = sa.Table(
     "patients",
     METADATA,
@@ -67,6 +69,7 @@ patients = sa.Table(
     sa.CheckConstraint(f"sex IN ({_values(Sex)})", name="sex"),
 )
 
+#: Table: each prescription given to a patient: its TOML text, hash, version, who and when.
 prescriptions = sa.Table(
     "prescriptions",
     METADATA,
@@ -82,6 +85,7 @@ prescriptions = sa.Table(
     sa.UniqueConstraint("patient_id", "version"),
 )
 
+#: Table: each exercise's fingerprint (reference, robot geometry, sample time) and what it stands for.
 exercises = sa.Table(
     "exercises",
     METADATA,
@@ -94,6 +98,7 @@ exercises = sa.Table(
     sa.Column("geometry", sa.Text, nullable=True),  # JSON
 )
 
+#: Table: one row per session: patient, prescription, device, software version, start, end, outcome.
 sessions = sa.Table(
     "sessions",
     METADATA,
@@ -114,6 +119,7 @@ sessions = sa.Table(
     sa.Index(None, "patient_id", "exercise_key"),
 )
 
+#: Table: one row per trial: its metrics (RMS and max error, MSE per output, max tensions and traction), outcome.
 trials = sa.Table(
     "trials",
     METADATA,
@@ -139,6 +145,7 @@ trials = sa.Table(
     sa.UniqueConstraint("id", "outcome"),  # target of feedforwards' (trial_id, trial_outcome)
 )
 
+#: Table: the supervisor's events of each trial.
 safety_events = sa.Table(
     "safety_events",
     METADATA,
@@ -152,6 +159,7 @@ safety_events = sa.Table(
     sa.UniqueConstraint("trial_id", "seq"),
 )
 
+#: Table: the per-sample arrays of each trial, compressed.
 traces = sa.Table(
     "traces",
     METADATA,
@@ -160,6 +168,7 @@ traces = sa.Table(
     sa.Column("data", sa.LargeBinary, nullable=False),  # zlib of numpy's .npy bytes
 )
 
+#: Table: the learned feedforward per patient and exercise, versioned, with the trial it comes from.
 feedforwards = sa.Table(
     "feedforwards",
     METADATA,
