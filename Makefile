@@ -37,3 +37,9 @@ bench: $(STAMP)
 
 clean:
 	rm -rf $(VENV) build src/*.egg-info .pytest_cache .ruff_cache
+
+# The sweep's benchmark (issue 15): overhead over run_batch, memory per worker, scaling; QUICK=1 for --quick.
+.PHONY: bench-sweep
+bench-sweep: $(STAMP)
+	$(BIN)/pip install --quiet -e ".[sweep]"
+	MPLBACKEND=Agg $(BIN)/python benchmarks/sweep.py $(if $(QUICK),--quick)

@@ -23,13 +23,13 @@ import tomli_w
 pytest.importorskip("distributed")
 pytest.importorskip("pyarrow")
 
-from tractionlab import run_batch  # noqa: E402
-from tractionlab.app.cli import main  # noqa: E402
-from tractionlab.sweep.cluster import run_sweep  # noqa: E402
-from tractionlab.sweep.population import draw_population  # noqa: E402
-from tractionlab.sweep.spec import parse_sweep  # noqa: E402
-from tractionlab.sweep.store import COLUMNS, read_results  # noqa: E402
-from tractionlab.sweep.work import chunk_runs, reference_of, run_chunk  # noqa: E402
+from tractionlab import run_batch
+from tractionlab.app.cli import main
+from tractionlab.sweep.cluster import run_sweep
+from tractionlab.sweep.population import draw_population
+from tractionlab.sweep.spec import parse_sweep
+from tractionlab.sweep.store import COLUMNS, read_results
+from tractionlab.sweep.work import chunk_runs, reference_of, run_chunk
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "sweep.toml"
 CACHE = Path(tempfile.gettempdir()) / f"tractionlab-test-numba-{os.getuid()}"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import itertools
 import math
 import subprocess
 import sys
@@ -86,7 +87,11 @@ BAD = [
     ("population.bmi.high", 80.0, "population.bmi: expected a BMI range that with the heights gives body masses"),
     ("population.sex.values", ["male", "other"], 'population.sex.values[1]: expected "male" or "female"'),
     ("population.sex.weights", [1.0], "population.sex.weights: expected a list of 2 weights"),
-    ("population.disturbance_level.distribution", "cauchy", "population.disturbance_level.distribution: expected one of"),
+    (
+        "population.disturbance_level.distribution",
+        "cauchy",
+        "population.disturbance_level.distribution: expected one of",
+    ),
     ("disturbance.viscous", -1.0, "disturbance.viscous: expected a number >= 0"),
     ("uncertainty.noise_deg", "x", "uncertainty.noise_deg: expected a finite real number"),
     ("analysis.theory", 1, "analysis.theory: expected true or false"),
@@ -146,7 +151,9 @@ def test_missing_and_conflicting_tables() -> None:
     with pytest.raises(ValidationError, match=r"^population\.sex\.weights: expected no weights in a grid"):
         parse_sweep(data)
     del data["population"]["sex"]["weights"]
-    with pytest.raises(ValidationError, match=r'^population\.bmi\.values: expected a list of values \(population\.kind = "grid"\)'):
+    with pytest.raises(
+        ValidationError, match=r'^population\.bmi\.values: expected a list of values \(population\.kind = "grid"\)'
+    ):
         parse_sweep(data)
 
 
@@ -167,7 +174,7 @@ def test_bad_sweep_file_is_one_line_and_exit_2(tmp_path: Path, capsys, content: 
     elif content == "not-toml":
         path.write_text(source + "\n[simulation\n")
     code = main(["sweep", str(path), "--out", str(tmp_path / "out")])
-    out, err = capsys.readouterr()
+    _out, err = capsys.readouterr()
     assert code == 2
     assert err.count("\n") == 1 and err.startswith(f"tractionlab sweep: error: {message}"), err
     assert not (tmp_path / "out").exists()  # nothing is written for a bad file
@@ -237,7 +244,7 @@ def test_chunks_cover_the_population_once_and_depend_on_the_file_only() -> None:
     assert n == round(10_000_000 / (4 * 10 * 6000))
     bounds = chunk_bounds(spec)
     assert bounds[0] == (0, n) and bounds[-1][1] == 1001
-    assert all(a[1] == b[0] for a, b in zip(bounds, bounds[1:], strict=False))
+    assert all(a[1] == b[0] for a, b in itertools.pairwise(bounds))
 
 
 def test_a_chunk_equals_run_batch_and_analyze_convergence() -> None:
@@ -259,7 +266,9 @@ def test_a_chunk_equals_run_batch_and_analyze_convergence() -> None:
     assert np.all(c["theory"][rows] == "") and np.all(np.isnan(c["spectral_radius"][rows]))
     # patient 2, CILC L=[100, 70]: the analysis of its model
     g = 1
-    model = robot_system(pop.robot(2), alpha=spec.alpha, dt=spec.dt, disturbance=chunk_runs(spec, pop.take(2, 3)).disturbances[0])
+    model = robot_system(
+        pop.robot(2), alpha=spec.alpha, dt=spec.dt, disturbance=chunk_runs(spec, pop.take(2, 3)).disturbances[0]
+    )
     rep = analyze_convergence(model, spec.controller("cilc").build(spec.points[g], spec.dt), reference_of(spec),
                               trials=T, window=spec.window, windows=spec.windows)  # fmt: skip
     rows = slice(g * T, (g + 1) * T)
@@ -325,8 +334,9 @@ def test_outcomes_and_trials_to_converge() -> None:
     ])  # fmt: skip
     n, T = mse.shape
     cols = {k: np.repeat(np.arange(n), T) for k in ("patient",)}
-    cols |= {k: np.zeros(n * T) for k in ("body_mass", "height", "spine_stiffness", "disturbance_level",
-                                          "leg_mass", "leg_inertia", "spectral_radius", "norm_2", "rho_max")}  # fmt: skip
+    zeros = ("body_mass", "height", "spine_stiffness", "disturbance_level", "leg_mass", "leg_inertia",
+             "spectral_radius", "norm_2", "rho_max")  # fmt: skip
+    cols |= {k: np.zeros(n * T) for k in zeros}
     cols |= {"sex": np.array(["male"] * n * T), "controller": np.array(["c"] * n * T), "gain": np.zeros(n * T, int),
              "gain_label": np.array(["c"] * n * T), "trial": np.tile(np.arange(1, T + 1), n),
              "theory": np.repeat(["transient", "transient", "diverges", "diverges", "", "monotonic"], T),

@@ -57,7 +57,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     if run.ran:
         peak = max(run.peak_rss.values()) / 2**20
         print(
-            f"ran {len(run.ran)} chunks on {run.workers} workers in {run.run_time:.1f} s (warm-up {run.warm_up_time:.1f} s, "
+            f"ran {len(run.ran)} chunks on {run.workers} workers in {run.run_time:.1f} s "
+            f"(warm-up {run.warm_up_time:.1f} s, "
             f"peak RSS per worker {peak:.0f} MiB); {run.skipped} chunks were already done"
         )
     else:

@@ -148,7 +148,7 @@ def local_cluster(workers: int, cache: Path | None = None) -> Iterator[Client]:
         slots = _claim_slots(cache or default_cache(), workers, stack)
         envs = {i: {**WORKER_ENV, "NUMBA_CACHE_DIR": str(slot)} for i, slot in enumerate(slots)}
 
-        class _Cluster(LocalCluster):  # type: ignore[misc]
+        class _Cluster(LocalCluster):
             def new_worker_spec(self) -> dict[Any, Any]:
                 out = super().new_worker_spec()
                 for name, spec in out.items():

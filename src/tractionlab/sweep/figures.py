@@ -47,7 +47,7 @@ def _trials(summary: SweepSummary) -> Figure:
     fig = Figure(figsize=(6.5, 3.6), layout="constrained")
     ax = fig.add_subplot()
     t = summary.table
-    bins = np.arange(0.5, summary.trials + 1.5)
+    bins = list(np.arange(0.5, summary.trials + 1.5))
     for g in summary.gains:
         mask = (t.columns["gain_label"] == g.label) & (t.outcome == Outcome.CONVERGED.value)
         ax.hist(t.trials_to_converge[mask], bins=bins, histtype="step", linewidth=1.5, label=g.label)

@@ -406,7 +406,9 @@ def _check_bmi(name: str, bmi: Factor, height: Factor) -> None:
     lo, hi = b0 * h0 * h0, b1 * h1 * h1
     if lo < FACTORS["body_mass"][0] or hi > FACTORS["body_mass"][1]:
         raise ValidationError(
-            name, (b0, b1), f"a BMI range that with the heights gives body masses in [20, 300] kg, not [{lo:.4g}, {hi:.4g}]"
+            name,
+            (b0, b1),
+            f"a BMI range that with the heights gives body masses in [20, 300] kg, not [{lo:.4g}, {hi:.4g}]",
         )
 
 

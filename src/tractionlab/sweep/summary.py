@@ -86,12 +86,14 @@ class RunTable:
 
 def run_table(columns: dict[str, np.ndarray], rms_tolerance: float) -> RunTable:
     """Group the trial rows of a sweep into runs, and judge each run."""
-    ctrl_names, ctrl_idx = np.unique(columns["controller"], return_inverse=True)
+    _ctrl_names, ctrl_idx = np.unique(columns["controller"], return_inverse=True)
     order = np.lexsort((columns["trial"], columns["gain"], ctrl_idx, columns["patient"]))
     trials = int(columns["trial"].max())
     n_runs = order.size // trials
     first = order.reshape(n_runs, trials)[:, 0]
-    if not np.array_equal(columns["trial"][order].reshape(n_runs, trials), np.tile(np.arange(1, trials + 1), (n_runs, 1))):
+    if not np.array_equal(
+        columns["trial"][order].reshape(n_runs, trials), np.tile(np.arange(1, trials + 1), (n_runs, 1))
+    ):
         raise ValueError("the chunk files do not hold every trial of every run once")  # pragma: no cover - damaged
     mse = columns["mse_x1"][order].reshape(n_runs, trials)
     keep = (*PATIENT_COLUMNS, "controller", "gain", "gain_label", "theory", "spectral_radius", "norm_2", "rho_max")
@@ -158,7 +160,8 @@ def _gain_summary(table: RunTable, mask: np.ndarray, worst: int) -> GainSummary:
         diverged=float(np.mean(table.outcome[mask] == Outcome.DIVERGED.value)),
         trials_to_converge_median=q(t, 50), trials_to_converge_p90=q(t, 90), final_rms_deg_median=q(finite, 50),
         final_rms_deg_p95=q(finite, 95), final_rms_deg_max=float(np.max(rms)) if rms.size else math.nan,
-        analysed=int(analysed.sum()), predicted_converge=float(np.mean(pred[analysed] == 1)) if analysed.any() else math.nan,
+        analysed=int(analysed.sum()),
+        predicted_converge=float(np.mean(pred[analysed] == 1)) if analysed.any() else math.nan,
         theory_right=float(right.mean()) if right.size else math.nan, confusion=confusion, worst=rows,
     )  # fmt: skip
 
@@ -199,11 +202,12 @@ class SweepSummary:
         for g in self.gains:
             lines += ["", f"## {g.label}", "", f"Theory x outcome: {json.dumps(g.confusion, sort_keys=True)}", "",
                       "| patient | sex | body mass kg | height m | leg inertia kg m^2 | disturbance level "
-                      "| final RMS deg | outcome | theory |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]  # fmt: skip
+                      "| final RMS deg | outcome | theory |", "|" + " --- |" * 9]  # fmt: skip
             for w in g.worst:
                 lines.append(
-                    f"| {w['patient']} | {w['sex']} | {w['body_mass']:.1f} | {w['height']:.2f} | {w['leg_inertia']:.3g} "
-                    f"| {w['disturbance_level']:.2f} | {w['final_rms_deg']:.3g} | {w['outcome']} | {w['theory'] or '-'} |"
+                    f"| {w['patient']} | {w['sex']} | {w['body_mass']:.1f} | {w['height']:.2f} "
+                    f"| {w['leg_inertia']:.3g} | {w['disturbance_level']:.2f} | {w['final_rms_deg']:.3g} "
+                    f"| {w['outcome']} | {w['theory'] or '-'} |"
                 )
         return "\n".join(lines) + "\n"
 

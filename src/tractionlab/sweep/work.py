@@ -136,7 +136,7 @@ def chunk_runs(spec: SweepSpec, patients: Population) -> ChunkRuns:
         for i in range(patients.size):
             dist = scaled_disturbance(spec.disturbance, float(patients.disturbance_level[i]))
             leg = LegPlant(patients.robot(i), alpha=spec.alpha, disturbance=dist)
-            plant = RobotPlant(leg, dt=spec.dt, method=spec.plant.value, substeps=spec.substeps)  # type: ignore[arg-type]
+            plant = RobotPlant(leg, dt=spec.dt, method=spec.plant.value, substeps=spec.substeps)
             systems += [plant] * len(points)
             disturbances.append(dist)
     seeds = [spec.seed + int(i) for i in patients.index for _ in points]
