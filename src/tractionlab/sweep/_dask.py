@@ -24,6 +24,7 @@ import contextlib
 import copy
 import fcntl
 import hashlib
+import logging
 import os
 import tempfile
 import time
@@ -158,7 +159,8 @@ def local_cluster(workers: int, cache: Path | None = None) -> Iterator[Client]:
                 return out
 
         cluster = stack.enter_context(
-            _Cluster(n_workers=0, threads_per_worker=1, processes=True, dashboard_address=None)
+            _Cluster(n_workers=0, threads_per_worker=1, processes=True, dashboard_address=None,
+                     silence_logs=logging.ERROR)  # fmt: skip
         )
         client = stack.enter_context(Client(cluster))
         for i in range(workers):

@@ -39,7 +39,7 @@ def _convergence(summary: SweepSummary) -> Figure:
     ax.set_ylabel("share of the population, %")
     ax.set_ylim(0, 112)
     ax.set_title(f"{summary.name}: {summary.patients} patients, RMS <= {summary.rms_tolerance_deg:g} deg")
-    ax.legend(loc="lower right", fontsize=8)
+    ax.legend(loc="center right", fontsize=8)
     return fig
 
 
