@@ -276,6 +276,20 @@ def test_a_chunk_equals_run_batch_and_analyze_convergence() -> None:
     assert np.all(c["seed"][: G * T] == spec.seed + 2)
 
 
+@pytest.mark.skipif(not Path("/proc/self/status").is_file(), reason="VmHWM is Linux's")
+def test_peak_rss_of_a_spawned_process_is_its_own() -> None:
+    """getrusage's ru_maxrss survives execve: a child would report the parent's larger peak."""
+    held = np.ones(400 * 2**20 // 8)  # 400 MiB in this process
+    code = (
+        "from tractionlab.sweep.work import peak_rss; import resource; "
+        "print(peak_rss(), resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)"
+    )
+    own, inherited = map(
+        int, subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    )
+    assert held.sum() > 0 and inherited >= 400 * 2**20 > own > 20 * 2**20
+
+
 # ----------------------------------------------------------------------------------- store
 def test_chunk_files_are_atomic_and_checked(tmp_path: Path, monkeypatch) -> None:
     spec = parse_sweep(small(**{"analysis.theory": False}))

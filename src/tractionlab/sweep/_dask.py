@@ -158,10 +158,8 @@ def local_cluster(workers: int, cache: Path | None = None) -> Iterator[Client]:
                     out[name] = spec
                 return out
 
-        cluster = stack.enter_context(
-            _Cluster(n_workers=0, threads_per_worker=1, processes=True, dashboard_address=None,
-                     silence_logs=logging.ERROR)  # fmt: skip
-        )
+        options = {"threads_per_worker": 1, "processes": True, "dashboard_address": None, "silence_logs": logging.ERROR}
+        cluster = stack.enter_context(_Cluster(n_workers=0, **options))
         client = stack.enter_context(Client(cluster))
         for i in range(workers):
             with _environ(envs[i]):  # inherited by the spawned process, before it imports anything

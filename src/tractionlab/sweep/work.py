@@ -33,7 +33,7 @@ from tractionlab.sim.fast import run_batch
 from tractionlab.sweep.population import Population
 from tractionlab.sweep.spec import ControllerKind, GainPoint, SweepSpec
 
-__all__ = ["ANALYSIS_STEPS", "STEPS_PER_CHUNK", "ChunkResult", "chunk_bounds", "chunk_size", "run_chunk"]
+__all__ = ["ANALYSIS_STEPS", "STEPS_PER_CHUNK", "ChunkResult", "chunk_bounds", "chunk_size", "peak_rss", "run_chunk"]
 
 #: Plant samples (trials x steps summed over a chunk's runs) that the automatic chunk size aims
 #: at: about 2 s of one core on the compiled core, so that a task's scheduling (a few ms) and
@@ -82,7 +82,7 @@ class ChunkResult:
     simulate_time : float
         Of which in :func:`tractionlab.run_batch`, s.
     max_rss : int
-        The worker process's peak resident set size after the chunk, bytes.
+        The worker process's peak resident set size after the chunk, bytes (:func:`peak_rss`).
     worker : str
         ``host:pid`` of the process that ran it.
     """
@@ -98,6 +98,23 @@ class ChunkResult:
     def rows(self) -> int:
         """Number of rows."""
         return int(next(iter(self.columns.values())).shape[0])
+
+
+def peak_rss() -> int:
+    """This process's peak resident set size, bytes.
+
+    On Linux ``VmHWM`` of ``/proc/self/status``: ``getrusage``'s ``ru_maxrss`` survives
+    ``execve``, so a spawned worker would report its parent's peak if that was larger.
+    Elsewhere ``ru_maxrss``.
+    """
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024
 
 
 def scaled_disturbance(base: Disturbance, level: float) -> Disturbance:
@@ -204,6 +221,6 @@ def run_chunk(spec: SweepSpec, patients: Population, index: int = 0) -> ChunkRes
     cols["learning_stopped"] = batch.learning_stopped.reshape(-1)
     return ChunkResult(
         index=index, columns=cols, wall_time=time.perf_counter() - t0, simulate_time=simulate,
-        max_rss=int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024,
+        max_rss=peak_rss(),
         worker=f"{socket.gethostname()}:{os.getpid()}",
     )  # fmt: skip
