@@ -25,6 +25,13 @@ from tractionlab.sweep.summary import Outcome, run_table, summarize
 from tractionlab.sweep.work import chunk_bounds, chunk_runs, chunk_size, reference_of, run_chunk, scaled_disturbance
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "sweep.toml"
+try:
+    import pyarrow  # noqa: F401
+except ImportError:  # the sweep extra is not installed: the Parquet tests cannot run
+    HAS_PYARROW = False
+else:
+    HAS_PYARROW = True
+needs_pyarrow = pytest.mark.skipif(not HAS_PYARROW, reason="needs the sweep extra (pyarrow)")
 
 
 def example() -> dict:
@@ -291,6 +298,7 @@ def test_peak_rss_of_a_spawned_process_is_its_own() -> None:
 
 
 # ----------------------------------------------------------------------------------- store
+@needs_pyarrow
 def test_chunk_files_are_atomic_and_checked(tmp_path: Path, monkeypatch) -> None:
     spec = parse_sweep(small(**{"analysis.theory": False}))
     pop = draw_population(spec.population)
@@ -364,6 +372,7 @@ def test_outcomes_and_trials_to_converge() -> None:
     assert Outcome.CONVERGED == "converged"
 
 
+@needs_pyarrow
 def test_summary_of_a_folder(tmp_path: Path) -> None:
     spec = parse_sweep(small(**{"outcome.rms_tolerance_deg": 0.2}))
     pop = draw_population(spec.population)

@@ -24,7 +24,7 @@ from typing import Any
 from tractionlab.core.validation import ValidationError
 from tractionlab.sweep.population import draw_population
 from tractionlab.sweep.spec import SweepSpec
-from tractionlab.sweep.store import SweepFolder, open_folder
+from tractionlab.sweep.store import SweepFolder, open_folder, require_pyarrow
 
 __all__ = ["ChunkStat", "SweepRun", "run_sweep"]
 
@@ -128,6 +128,7 @@ def run_sweep(
         raise ValidationError("--workers", workers, "no --workers with --scheduler (the cluster has its own)")
     if workers is not None and not (isinstance(workers, int) and 1 <= workers <= 4096):
         raise ValidationError("--workers", workers, "a number of worker processes in [1, 4096]")
+    require_pyarrow()  # before anything is written: without the sweep extra, one line and nothing else
     folder = open_folder(out, spec)
     todo = [i for i in range(len(folder.bounds)) if i not in folder.done()]
     run = SweepRun(folder=folder, chunks=len(folder.bounds), skipped=len(folder.bounds) - len(todo))

@@ -30,7 +30,7 @@ from tractionlab.core.version import __version__
 from tractionlab.sweep.spec import SweepSpec
 from tractionlab.sweep.work import ChunkResult, chunk_bounds, chunk_size
 
-__all__ = ["COLUMNS", "SweepFolder", "open_folder", "read_results"]
+__all__ = ["COLUMNS", "SweepFolder", "open_folder", "read_results", "require_pyarrow"]
 
 #: The columns of the Parquet files (one row per patient x controller x gain x trial), with units.
 COLUMNS: dict[str, str] = {
@@ -71,7 +71,7 @@ COLUMNS: dict[str, str] = {
 _CHUNKS = "chunks"
 
 
-def _pyarrow() -> Any:
+def require_pyarrow() -> Any:
     try:
         import pyarrow as pa  # type: ignore[import-untyped]
         import pyarrow.parquet as pq  # type: ignore[import-untyped]
@@ -109,7 +109,7 @@ class SweepFolder:
 
     def done(self) -> set[int]:
         """The chunks whose files are complete (readable, with the expected rows)."""
-        _, pq = _pyarrow()
+        _, pq = require_pyarrow()
         out = set()
         for i in range(len(self.bounds)):
             p = self.chunk_path(i)
@@ -124,7 +124,7 @@ class SweepFolder:
 
     def write_chunk(self, result: ChunkResult) -> Path:
         """Write one chunk's rows as Parquet, atomically."""
-        pa, pq = _pyarrow()
+        pa, pq = require_pyarrow()
         if result.rows != self.expected_rows(result.index):
             raise ValidationError(f"chunk {result.index}", result.rows, f"{self.expected_rows(result.index)} rows")
         table = pa.table({name: result.columns[name] for name in COLUMNS})
@@ -177,7 +177,7 @@ def open_folder(path: str | os.PathLike[str], spec: SweepSpec) -> SweepFolder:
 
 def read_results(path: str | os.PathLike[str], columns: list[str] | None = None) -> dict[str, np.ndarray]:
     """All rows of the chunk files of a sweep folder, in chunk order, as numpy columns."""
-    pa, pq = _pyarrow()
+    pa, pq = require_pyarrow()
     files = sorted((Path(path) / _CHUNKS).glob("chunk-*.parquet"))
     if not files:
         raise ValidationError("folder", str(path), "a sweep folder with at least one chunk file")
