@@ -6,7 +6,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 OUT ?= results
-EXTRAS := test,bench,clinic,docs
+EXTRAS := test,bench,clinic,docs,sweep
 CORE := $(VENV)/.installed-core
 ALL := $(VENV)/.installed-all
 
@@ -59,3 +59,8 @@ docs: $(ALL)
 	MPLBACKEND=Agg OPENBLAS_NUM_THREADS=1 $(BIN)/sphinx-build -b doctest -W --keep-going -q -d docs/_build/doctrees docs docs/_build/doctest
 	MPLBACKEND=Agg OPENBLAS_NUM_THREADS=1 $(BIN)/sphinx-build -b html -W --keep-going -q -d docs/_build/doctrees docs docs/_build/html
 	@echo "docs: open docs/_build/html/index.html"
+
+# The sweep's benchmark (issue 15): overhead over run_batch, memory per worker, scaling; QUICK=1 for --quick.
+.PHONY: bench-sweep
+bench-sweep: $(ALL)
+	MPLBACKEND=Agg $(BIN)/python benchmarks/sweep.py $(if $(QUICK),--quick)

@@ -461,7 +461,7 @@ def test_cli_run_on_extreme_prescriptions_never_crashes(mutations):
         assert "verdict:" in out
 
 
-EXAMPLES = sorted((Path(__file__).resolve().parents[1] / "examples").glob("*.toml"))
+EXAMPLES = sorted((Path(__file__).resolve().parents[1] / "examples").glob("prescription*.toml"))
 
 
 @pytest.mark.parametrize("path", EXAMPLES, ids=[p.name for p in EXAMPLES])

@@ -290,9 +290,11 @@ def build_parser() -> argparse.ArgumentParser:
     for add in _COMMANDS:
         add(sub)
 
-    from tractionlab.app.records_cli import add_commands  # records (issue 14): patients, history, export
+    # the commands of the extras (their dependencies are imported only when they run)
+    from tractionlab.app import records_cli, sweep_cli
 
-    add_commands(sub)
+    records_cli.add_commands(sub)  # patients, history, export
+    sweep_cli.add_command(sub)
     return parser
 
 
