@@ -21,6 +21,7 @@ from tractionlab.model.mujoco.params import (
     plant_parameters_from_dict,
 )
 from tractionlab.model.mujoco.plant import Home, MujocoPlant, PlantState, SensorReading, TruePose
+from tractionlab.model.mujoco.vector import MujocoRobotPlant
 
 __all__ = [
     "CableParameters",
@@ -34,6 +35,7 @@ __all__ = [
     "LoadCellParameters",
     "MjcfModel",
     "MujocoPlant",
+    "MujocoRobotPlant",
     "PlantParameters",
     "PlantState",
     "RateEstimate",

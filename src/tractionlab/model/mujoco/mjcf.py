@@ -19,7 +19,8 @@ The leg (:class:`LegSegments`):
 Each cable is a spatial tendon from its anchor ``A_i`` to the brace site. With a winch that has
 inertia, the tendon starts at a *drum slider*: a slide joint below the anchor pulley whose
 coordinate ``q_i`` is the cable reeled in (m; the drum angle is ``q_i / r``), with the winch's
-reflected inertia as armature, its friction, and the motor's pull as a joint actuator. The
+reflected inertia as armature, its viscous friction, its dry friction (a clipped linear damper,
+:attr:`WinchParameters.friction_velocity`) and the motor's pull as joint actuators. The
 tendon's length is then ``D0 + q_i + |A_i B|`` and its spring has the dead band ``[0, L_rest]``:
 elastic above the rest length, slack (exactly no force) below it. The cable's material damping
 is not MuJoCo's tendon damping (which acts on a slack tendon too and would push a slackening
@@ -204,8 +205,7 @@ def _inertial(mass: float, com_y: float, inertia: tuple[float, float, float]) ->
 
 def _hip_joints(params: PlantParameters, disturbance: Disturbance | None) -> str:
     viscous = 0.0 if disturbance is None else disturbance.viscous
-    coulomb = 0.0 if disturbance is None else disturbance.coulomb
-    out = f'<joint name="hip" type="hinge" axis="0 0 1" damping="{viscous:.12g}" frictionloss="{coulomb:.12g}"/>'
+    out = f'<joint name="hip" type="hinge" axis="0 0 1" damping="{viscous:.12g}"/>'
     if params.spine.enabled:
         s = params.spine
         out += (
@@ -301,8 +301,7 @@ def _winch_xml(i: int, anchor: np.ndarray, params: PlantParameters, d0: float) -
     return out + f"""
       <body name="drum_{i}" pos="{_vec(drum)}">
         <joint name="drum_{i}" type="slide" axis="0 0 -1" armature="{m_eq:.12g}"
-               damping="{w.viscous_friction / w.drum_radius**2:.12g}"
-               frictionloss="{w.coulomb_friction / w.drum_radius:.12g}"/>
+               damping="{w.viscous_friction / w.drum_radius**2:.12g}"/>
         <inertial pos="0 0 0" mass="1e-6" diaginertia="1e-9 1e-9 1e-9"/>
         <site name="drum_{i}" size="0.005"/>
       </body>"""
@@ -322,19 +321,38 @@ def _tendons(winch: bool, rest: tuple[float, float], k0: tuple[float, float]) ->
     return "\n    ".join(out)
 
 
-def _actuators(winch: bool, damping: tuple[float, float]) -> str:
-    """Ideal winch: the tension source on each tendon (``ctrl`` = tension, N). Winch with inertia: the
-    cable's pull-only damper on each tendon (``ctrl`` = 1 while taut, 0 while slack; its force
-    ``-c L_dot ctrl`` is clamped to ``<= 0``: it pulls while the cable lengthens and never pushes)
-    and the motor's pull on each drum slider (``ctrl`` = pull, N)."""
-    if not winch:
-        return "\n    ".join(f'<motor name="cable_{i}" tendon="cable_{i}" gear="-1"/>' for i in (1, 2))
-    out = [
-        f'<general name="cable_{i}" tendon="cable_{i}" gaintype="affine" gainprm="0 0 {-damping[i - 1]:.12g}" '
-        'biastype="none" ctrllimited="true" ctrlrange="0 1" forcelimited="true" forcerange="-1e12 0"/>'
-        for i in (1, 2)
-    ]
-    out += [f'<motor name="winch_{i}" joint="drum_{i}" gear="1"/>' for i in (1, 2)]
+def _dry_friction(name: str, joint: str, force: float, velocity: float) -> str:
+    """Dry friction ``-force clip(v / velocity, -1, 1)`` on a joint: a clipped linear damper (no constraint)."""
+    return (
+        f'<general name="{name}" joint="{joint}" gainprm="0" biastype="affine" '
+        f'biasprm="0 0 {-force / velocity:.12g}" forcelimited="true" forcerange="{-force:.12g} {force:.12g}"/>'
+    )
+
+
+def _actuators(params: PlantParameters, damping: tuple[float, float], disturbance: Disturbance | None) -> str:
+    """The actuators (``ctrl`` in brackets).
+
+    Ideal winch: the tension source on each tendon (tension, N). Winch with inertia: the cable's
+    pull-only damper on each tendon (1 while taut, 0 while slack; its force ``-c L_dot ctrl`` is
+    clamped to ``<= 0``: it pulls while the cable lengthens and never pushes), the motor's pull on
+    each drum slider (pull, N) and the drum's dry friction. The hip's dry friction of a disturbance.
+    """
+    out = []
+    if params.winch.ideal:
+        out += [f'<motor name="cable_{i}" tendon="cable_{i}" gear="-1"/>' for i in (1, 2)]
+    else:
+        w = params.winch
+        out += [
+            f'<general name="cable_{i}" tendon="cable_{i}" gaintype="affine" gainprm="0 0 {-damping[i - 1]:.12g}" '
+            'biastype="none" ctrllimited="true" ctrlrange="0 1" forcelimited="true" forcerange="-1e12 0"/>'
+            for i in (1, 2)
+        ]
+        out += [f'<motor name="winch_{i}" joint="drum_{i}" gear="1"/>' for i in (1, 2)]
+        if w.coulomb_friction > 0.0:
+            force, speed = w.coulomb_friction / w.drum_radius, w.friction_velocity * w.drum_radius
+            out += [_dry_friction(f"drum_friction_{i}", f"drum_{i}", force, speed) for i in (1, 2)]
+    if disturbance is not None and disturbance.coulomb > 0.0:
+        out.append(_dry_friction("hip_friction", "hip", disturbance.coulomb, disturbance.coulomb_velocity))
     return "\n    ".join(out)
 
 
@@ -356,8 +374,8 @@ def build_mjcf(
 
     At ``gamma = 0`` with the drum sliders at ``q = 0`` each cable is exactly at its rest length;
     the plant's initial state reels the drums in until the cables carry the initial tensions. A
-    ``disturbance`` puts its viscous part and its Coulomb friction (as MuJoCo's dry friction, not the
-    tanh law) on the hip joint; the plant applies its bias and periodic torque.
+    ``disturbance`` puts its viscous part and its Coulomb friction (clipped-linear instead of tanh,
+    with the same velocity scale) on the hip; the plant applies its bias and periodic torque.
     """
     if not isinstance(robot, Robot):
         raise ValidationError("robot", robot, "a tractionlab.Robot")
@@ -381,7 +399,7 @@ def build_mjcf(
         segments = leg_segments(robot, patient, parameters.leg.sex)
         leg_xml, brace_body = _chain_leg(robot, parameters, segments, disturbance)
     winches = "\n      ".join(_winch_xml(i + 1, robot.anchors[i], parameters, d0) for i in (0, 1))
-    xml = _document(robot, alpha, parameters, leg_xml, winches, _tendons(winch, rest, k0), _actuators(winch, damping))
+    xml = _document(robot, alpha, parameters, leg_xml, winches, _tendons(winch, rest, k0), _actuators(parameters, damping, disturbance))
     return MjcfModel(
         xml=xml,
         rest_lengths=rest,

@@ -14,7 +14,7 @@ The TOML layout (every key optional; an unknown key is refused, naming the known
     [plant.spine]     enabled, stiffness, damping
     [plant.cable]     axial_stiffness, damping_time, drum_span
     [plant.winch]     drum_radius, gear_ratio, drum_inertia, motor_inertia, viscous_friction,
-                      coulomb_friction, torque_limit, current_time_constant
+                      coulomb_friction, friction_velocity, torque_limit, current_time_constant
     [plant.encoder]   counts_per_rev, stretch_compensation
     [plant.rate]      estimate, cutoff
     [plant.load_cell] noise, cutoff, seed
@@ -231,9 +231,15 @@ class WinchParameters:
     viscous_friction : float
         At the drum, N m s/rad (>= 0). Default 0.02.
     coulomb_friction : float
-        At the drum, N m (>= 0; MuJoCo's dry friction). Default 0.1 N m, about 3 N of cable
-        tension through a 30 mm drum (gear and bearing losses of a few percent of the rated
-        torque). Needs a winch with inertia.
+        Dry friction at the drum, N m (>= 0). Default 0.1 N m, about 3 N of cable tension through
+        a 30 mm drum (gear and bearing losses of a few percent of the rated torque). Needs a winch
+        with inertia.
+    friction_velocity : float
+        Drum speed below which the dry friction is regularised (proportional to the speed),
+        rad/s (> 0). Default 0.1 rad/s (3 mm/s of cable at the defaults): the friction law is
+        ``coulomb_friction * clip(omega / friction_velocity, -1, 1)``, the clipped-linear twin of
+        :class:`tractionlab.Disturbance`'s tanh law, evaluated by MuJoCo at every integration
+        stage without its constraint solver.
     torque_limit : float
         Motor torque limit (the drive's current limit times the torque constant), N m at the
         motor, > 0 or ``inf``. Default 3.0 N m, which is 1000 N of cable pull at the defaults (a
@@ -249,6 +255,7 @@ class WinchParameters:
     motor_inertia: float = 3.0e-5
     viscous_friction: float = 0.02
     coulomb_friction: float = 0.1
+    friction_velocity: float = 0.1
     torque_limit: float = 3.0
     current_time_constant: float = 2.0e-4
 
@@ -261,6 +268,7 @@ class WinchParameters:
         for name in ("drum_inertia", "motor_inertia", "viscous_friction", "coulomb_friction", "current_time_constant"):
             object.__setattr__(self, name, _nonneg(f"plant.winch.{name}", getattr(self, name)))
         object.__setattr__(self, "torque_limit", _limit("plant.winch.torque_limit", self.torque_limit))
+        object.__setattr__(self, "friction_velocity", v.positive("plant.winch.friction_velocity", self.friction_velocity))
         if self.ideal and (self.viscous_friction > 0.0 or self.coulomb_friction > 0.0):
             name = "viscous_friction" if self.viscous_friction > 0.0 else "coulomb_friction"
             raise ValidationError(

@@ -165,6 +165,11 @@ class PlantState:
         what the controller sees now (:attr:`reading`).
     home : Home
         The trial's homing.
+    stiffness : tuple of 2 floats
+        Each cable's stiffness ``EA / l`` for the next sample, N/m (a function of the drum
+        positions, kept with them).
+    taut : tuple of 2 bools
+        Whether each cable is taut (its damper is on for the next sample).
     """
 
     k: int
@@ -178,6 +183,8 @@ class PlantState:
     commands: tuple[tuple[float, float], ...]
     readings: tuple[SensorReading, ...]
     home: Home
+    stiffness: tuple[float, float]
+    taut: tuple[bool, bool]
 
     @property
     def reading(self) -> SensorReading:
@@ -249,9 +256,9 @@ class MujocoPlant:
     dt : float
         Sample time, s; a whole multiple of ``parameters.timestep``.
     disturbance : Disturbance, optional
-        ``T_d`` on the hip: viscous and dry friction in MuJoCo's joint, bias and periodic torque
-        applied at each sample's midpoint (the tanh law of :class:`~tractionlab.Disturbance` becomes
-        MuJoCo's dry friction).
+        ``T_d`` on the hip: its viscous friction as the joint's damping, its Coulomb friction as a
+        clipped-linear dry friction with the same velocity scale (instead of the tanh law), its
+        bias and periodic torque applied at each sample's midpoint.
     """
 
     def __init__(
@@ -287,6 +294,7 @@ class MujocoPlant:
     def _index(self) -> None:
         m, mj = self.model, self._mj
         jnt = {m.joint(i).name: i for i in range(m.njnt)}
+        #: Names of the joints, in the order of ``PlantState.qpos`` (every joint has one coordinate).
         self.joint_names: tuple[str, ...] = tuple(jnt)
         self._hip_q, self._hip_v = int(m.jnt_qposadr[jnt["hip"]]), int(m.jnt_dofadr[jnt["hip"]])
         self._spine_q = int(m.jnt_qposadr[jnt["spine"]]) if "spine" in jnt else None
@@ -306,6 +314,10 @@ class MujocoPlant:
         self._count = 0.0 if counts == 0 else 2.0 * math.pi / (counts * w.gear_ratio)
         self._rate_pole = _pole(p.rate.cutoff, self.dt)
         self._load_pole = _pole(p.load_cell.cutoff, self.dt)
+        # constants of the hot loop, as plain floats
+        self._ea, self._span, self._tau = p.cable.axial_stiffness, p.cable.drum_span, p.cable.damping_time
+        self._d0, self._rest = self.mjcf.slider_offset, self.mjcf.rest_lengths
+        self._radius = w.drum_radius
 
     # ------------------------------------------------------------------ MuJoCo scratch
     def _load(self, state: PlantState) -> None:
@@ -318,43 +330,49 @@ class MujocoPlant:
         d.qfrc_applied[:] = 0.0
 
     def _cables(self) -> tuple[list[float], list[float], list[float]]:
-        """After a forward pass: geometric lengths, stretches and stiffnesses of both cables."""
-        d = self._data
-        ea, span = self.parameters.cable.axial_stiffness, self.parameters.cable.drum_span
+        """After a position pass: geometric lengths, stretches and stiffnesses ``EA / l`` of both cables."""
+        d, ea, span = self._data, self._ea, self._span
+        ten = d.ten_length
+        if not self._winch:
+            lengths = [float(ten[self._tendon[0]]), float(ten[self._tendon[1]])]
+            return lengths, [0.0, 0.0], [ea / (span + lengths[0]), ea / (span + lengths[1])]
         lengths, stretch, stiff = [], [], []
         for i in (0, 1):
-            lt = float(d.ten_length[self._tendon[i]])
-            if self._winch:
-                q = float(d.qpos[self._drum_q[i]])
-                lengths.append(lt - self.mjcf.slider_offset - q)
-                stretch.append(lt - self.mjcf.rest_lengths[i])
-                stiff.append(ea / (span + self.mjcf.rest_lengths[i] - self.mjcf.slider_offset - q))
-            else:
-                lengths.append(lt)
-                stretch.append(0.0)
-                stiff.append(ea / (span + lt))
+            lt, q = float(ten[self._tendon[i]]), float(d.qpos[self._drum_q[i]])
+            lengths.append(lt - self._d0 - q)
+            stretch.append(lt - self._rest[i])
+            stiff.append(ea / (span + self._rest[i] - self._d0 - q))
         return lengths, stretch, stiff
 
     def _tensions_now(self, stretch: list[float], stiff: list[float], current: tuple[float, float]) -> list[float]:
-        """True cable forces after a forward pass (spring plus the damper of a taut, lengthening cable)."""
+        """True cable forces after a velocity pass (spring plus the damper of a taut, lengthening cable)."""
         if not self._winch:
             return [max(current[0], 0.0), max(current[1], 0.0)]
-        d, tau = self._data, self.parameters.cable.damping_time
+        rate = self._data.ten_velocity
         out = []
         for i in (0, 1):
             if stretch[i] <= 0.0:
                 out.append(0.0)
             else:
-                rate = float(d.ten_velocity[self._tendon[i]])
-                out.append(stiff[i] * stretch[i] + max(0.0, tau * stiff[i] * rate))
+                out.append(stiff[i] * stretch[i] + max(0.0, self._tau * stiff[i] * float(rate[self._tendon[i]])))
         return out
 
     def _drum_angles(self, lengths: list[float]) -> list[float]:
         """Drum angles, rad: cable reeled in over the drum radius (ideal winch: from the lengths)."""
-        r = self.parameters.winch.drum_radius
+        r = self._radius
         if self._winch:
-            return [float(self._data.qpos[q]) / r for q in self._drum_q]
+            return [float(self._data.qpos[self._drum_q[0]]) / r, float(self._data.qpos[self._drum_q[1]]) / r]
         return [-lengths[0] / r, -lengths[1] / r]
+
+    def _set_actuation(self, pull: tuple[float, float], taut: tuple[bool, bool]) -> None:
+        ctrl = self._data.ctrl
+        if self._winch:
+            w, c = self._winch_act, self._cable_act
+            ctrl[w[0]], ctrl[w[1]] = pull
+            ctrl[c[0]], ctrl[c[1]] = float(taut[0]), float(taut[1])
+        else:
+            c = self._cable_act
+            ctrl[c[0]], ctrl[c[1]] = max(pull[0], 0.0), max(pull[1], 0.0)
 
     # ------------------------------------------------------------------ the block
     def hold_tensions(self, gamma: float, traction: float = 100.0) -> tuple[float, float]:
@@ -372,19 +390,17 @@ class MujocoPlant:
         the command queue hold those tensions, the encoders are homed (the first reading is exact),
         and the measurement queue holds that reading.
         """
-        g0 = v.real("gamma", gamma)
-        w0 = v.real("gamma_dot", gamma_dot)
+        g0, w0 = v.real("gamma", gamma), v.real("gamma_dot", gamma_dot)
         t = self.hold_tensions(g0, traction) if tensions is None else v.vector("tensions", tensions, 2)
         t = (min(max(t[0], 0.0), self._limit), min(max(t[1], 0.0), self._limit))
         d = self._data
         d.qpos[:] = 0.0
         d.qvel[:] = 0.0
-        d.qpos[self._hip_q] = g0
-        d.qvel[self._hip_v] = w0
+        d.qpos[self._hip_q], d.qvel[self._hip_v] = g0, w0
         d.qacc_warmstart[:] = 0.0
         d.time = 0.0
         d.qfrc_applied[:] = 0.0
-        self._set_actuation(t, gate=(0.0, 0.0))
+        self._set_actuation(t, (False, False))
         self._settle(t)
         self._mj.mj_forward(self.model, d)
         lengths, stretch, stiff = self._cables()
@@ -394,10 +410,9 @@ class MujocoPlant:
         true_t = self._tensions_now(stretch, stiff, t)
         gamma_m = self.geometry.side_bending((lengths[0], lengths[1]), g0)
         traction_m = self.geometry.traction((true_t[0], true_t[1]), gamma_m)
-        n_y = self.parameters.delay.measurement
         readings = tuple(
             SensorReading(-j * self.dt, gamma_m, w0, home.lengths, (true_t[0], true_t[1]), traction_m)
-            for j in range(n_y, -1, -1)
+            for j in range(self.parameters.delay.measurement, -1, -1)
         )
         return PlantState(
             k=0,
@@ -411,30 +426,24 @@ class MujocoPlant:
             commands=(t,) * self.parameters.delay.command,
             readings=readings,
             home=home,
+            stiffness=(stiff[0], stiff[1]),
+            taut=(stretch[0] > 0.0, stretch[1] > 0.0),
         )
-
-    def _set_actuation(self, pull: tuple[float, float], gate: tuple[float, float]) -> None:
-        d = self._data
-        for i in (0, 1):
-            if self._winch:
-                d.ctrl[self._winch_act[i]] = pull[i]
-                d.ctrl[self._cable_act[i]] = gate[i]
-            else:
-                d.ctrl[self._cable_act[i]] = max(pull[i], 0.0)
 
     def _settle(self, tensions: tuple[float, float]) -> None:
         """Newton on the static equilibrium of every degree of freedom but the hip (in place on MjData)."""
         m, d, mj = self.model, self._data, self._mj
         mj.mj_fwdPosition(m, d)
+        slack = []
         if self._winch:  # start each taut drum at the stretch of its tension, a slack one 1 mm slack
             lengths, _, stiff = self._cables()
             for i in (0, 1):
                 delta = tensions[i] / stiff[i] if tensions[i] > 0.0 else -1e-3
-                d.qpos[self._drum_q[i]] = self.mjcf.rest_lengths[i] + delta - self.mjcf.slider_offset - lengths[i]
-        free = [j for j in range(m.nv) if j != self._hip_v]
-        free = [j for j in free if not (self._winch and j in self._slack_drums(tensions))]
-        if not free:
-            return
+                d.qpos[self._drum_q[i]] = self._rest[i] + delta - self._d0 - lengths[i]
+                if tensions[i] <= 0.0:
+                    slack.append(self._drum_q[i])
+        # every joint has one coordinate: position and velocity indices coincide
+        free = [j for j in range(m.nv) if j != self._hip_v and j not in slack]
 
         def residual() -> np.ndarray:
             mj.mj_forward(m, d)
@@ -443,7 +452,7 @@ class MujocoPlant:
 
         for _ in range(30):
             r0 = residual()
-            if np.max(np.abs(r0)) < 1e-9:
+            if not free or np.max(np.abs(r0)) < 1e-9:
                 return
             jac = np.empty((len(free), len(free)))
             for c, j in enumerate(free):
@@ -454,9 +463,6 @@ class MujocoPlant:
             for c, j in enumerate(free):
                 d.qpos[j] += step[c]
         raise ValidationError("init_state", tensions, "tensions under which the leg has a static equilibrium")
-
-    def _slack_drums(self, tensions: tuple[float, float]) -> list[int]:
-        return [int(self.model.jnt_dofadr[self.model.joint(f"drum_{i + 1}").id]) for i in (0, 1) if tensions[i] <= 0.0]
 
     def step(self, state: PlantState, tensions: Any) -> tuple[SensorReading, PlantState]:
         """One sample under the commanded cable ``tensions`` (N, the winches' set points).
@@ -475,86 +481,86 @@ class MujocoPlant:
         target = (min(max(applied[0], low), lim), min(max(applied[1], low), lim))
         m, d, mj = self.model, self._data, self._mj
         self._load(state)
-        mj.mj_fwdPosition(m, d)
-        gate = (0.0, 0.0)
         if self._winch:
-            _, stretch, stiff = self._cables()
-            tau = self.parameters.cable.damping_time
             for i in (0, 1):
-                m.tendon_stiffness[self._tendon[i]] = stiff[i]
-                m.actuator_gainprm[self._cable_act[i], 2] = -tau * stiff[i]
-            gate = (1.0 if stretch[0] > 0.0 else 0.0, 1.0 if stretch[1] > 0.0 else 0.0)
+                m.tendon_stiffness[self._tendon[i]] = state.stiffness[i]
+                m.actuator_gainprm[self._cable_act[i], 2] = -self._tau * state.stiffness[i]
         dist = self.disturbance
         if dist is not None:
             t_mid = (state.k + 0.5) * self.dt
             d.qfrc_applied[self._hip_v] = -(
                 dist.bias + dist.amplitude * math.sin(2.0 * math.pi * dist.frequency * t_mid + dist.phase)
             )
-        current = self._integrate(state.current, target, gate)
-        mj.mj_forward(m, d)
+        current = self._integrate(state.current, target, state.taut)
+        mj.mj_fwdPosition(m, d)
+        mj.mj_fwdVelocity(m, d)
         return self._sense(state, current, commands)
 
     def _integrate(
-        self, current: tuple[float, float], target: tuple[float, float], gate: tuple[float, float]
+        self, current: tuple[float, float], target: tuple[float, float], taut: tuple[bool, bool]
     ) -> tuple[float, float]:
-        """The sample's MuJoCo steps under the current loops' exact mean output per step."""
+        """The sample's MuJoCo steps under the current loops' output.
+
+        Over each step the winch applies the exact mean of the first-order loop's response; once one
+        step leaves less than 1 % of the difference to the set point, that step carries the exact
+        integral of the whole remaining response and the rest of the sample runs at the set point
+        (the impulse over the sample stays exact).
+        """
         m, d, mj = self.model, self._data, self._mj
-        n, tc = self.substeps, self.parameters.winch.current_time_constant
-        if tc == 0.0:
-            self._set_actuation(target, gate)
+        n, h, tc = self.substeps, self.parameters.timestep, self.parameters.winch.current_time_constant
+        if tc == 0.0 or (current[0] == target[0] and current[1] == target[1]):
+            self._set_actuation(target, taut)
             mj.mj_step(m, d, n)
             return target
-        e = math.exp(-self.parameters.timestep / tc)
-        g = tc / self.parameters.timestep * (1.0 - e)
-        i1, i2 = current
+        e = math.exp(-h / tc)
+        i1, i2 = current[0] - target[0], current[1] - target[1]
         for j in range(n):
-            if abs(i1 - target[0]) <= 1e-12 * (1.0 + abs(target[0])) and abs(i2 - target[1]) <= 1e-12 * (
-                1.0 + abs(target[1])
-            ):
-                self._set_actuation(target, gate)
-                mj.mj_step(m, d, n - j)
-                return target
-            self._set_actuation((target[0] + (i1 - target[0]) * g, target[1] + (i2 - target[1]) * g), gate)
+            if e < 0.01 or j == n - 1:
+                rest = n - j
+                g = tc / h * (1.0 - math.exp(-rest * h / tc))
+                self._set_actuation((target[0] + i1 * g, target[1] + i2 * g), taut)
+                mj.mj_step(m, d)
+                if rest > 1:
+                    self._set_actuation(target, taut)
+                    mj.mj_step(m, d, rest - 1)
+                f = math.exp(-rest * h / tc)
+                return target[0] + i1 * f, target[1] + i2 * f
+            g = tc / h * (1.0 - e)
+            self._set_actuation((target[0] + i1 * g, target[1] + i2 * g), taut)
             mj.mj_step(m, d)
-            i1, i2 = target[0] + (i1 - target[0]) * e, target[1] + (i2 - target[1]) * e
-        return i1, i2
+            i1, i2 = i1 * e, i2 * e
+        return target[0] + i1, target[1] + i2  # pragma: no cover - the loop returns at j = n - 1
 
     def _sense(
         self, state: PlantState, current: tuple[float, float], commands: tuple[tuple[float, float], ...]
     ) -> tuple[SensorReading, PlantState]:
-        """The sensors after a forward pass at the end of the sample, and the next state."""
+        """The sensors after a position and velocity pass at the end of the sample, and the next state."""
         d, p, k = self._data, self.parameters, state.k + 1
         lengths, stretch, stiff = self._cables()
         true_t = self._tensions_now(stretch, stiff, current)
         angles = self._drum_angles(lengths)
-        home, r = state.home, p.winch.drum_radius
-        noise, lp = p.load_cell.noise, self._load_pole
-        load = tuple(
-            lp * state.load[i] + (1.0 - lp) * (true_t[i] + noise * _unit(p.load_cell.seed, k, i)) for i in (0, 1)
+        home, r, ea, span = state.home, self._radius, self._ea, self._span
+        noise, lp, seed = p.load_cell.noise, self._load_pole, p.load_cell.seed
+        load = (
+            lp * state.load[0] + (1.0 - lp) * (true_t[0] + noise * _unit(seed, k, 0)),
+            lp * state.load[1] + (1.0 - lp) * (true_t[1] + noise * _unit(seed, k, 1)),
         )
+        compensate = self._winch and p.encoder.stretch_compensation
         read = []
         for i in (0, 1):
             rel = angles[i] - home.drum_angles[i]
             if self._count > 0.0:
                 rel = self._count * math.floor(rel / self._count)
             ell = home.lengths[i] - r * rel
-            if self._winch and p.encoder.stretch_compensation:
-                ell += load[i] * (p.cable.drum_span + ell) / p.cable.axial_stiffness - home.stretch[i]
+            if compensate:
+                ell += load[i] * (span + ell) / ea - home.stretch[i]
             read.append(ell)
-        gamma_m = self.geometry.side_bending((read[0], read[1]), state.gamma_prev)
+        gamma_m = self.geometry.side_bending((read[0], read[1]), state.gamma_prev, 3)
         if p.rate.estimate == RateEstimate.IDEAL:
             rate = float(d.qvel[self._hip_v])
         else:
             rate = self._rate_pole * state.rate + (1.0 - self._rate_pole) * (gamma_m - state.gamma_prev) / self.dt
-        tensions_m = (load[0], load[1])
-        reading = SensorReading(
-            time=k * self.dt,
-            gamma=gamma_m,
-            gamma_dot=rate,
-            lengths=(read[0], read[1]),
-            tensions=tensions_m,
-            traction=self.geometry.traction(tensions_m, gamma_m),
-        )
+        reading = SensorReading(k * self.dt, gamma_m, rate, (read[0], read[1]), load, self.geometry.traction(load, gamma_m))
         readings = (*state.readings[1:], reading)
         new = PlantState(
             k=k,
@@ -564,10 +570,12 @@ class MujocoPlant:
             current=current,
             gamma_prev=gamma_m,
             rate=rate,
-            load=tensions_m,
+            load=load,
             commands=commands,
             readings=readings,
             home=home,
+            stiffness=(stiff[0], stiff[1]),
+            taut=(stretch[0] > 0.0, stretch[1] > 0.0),
         )
         return readings[0], new
 
@@ -576,7 +584,8 @@ class MujocoPlant:
         """The true state behind ``state`` (hip, brace, spine, cables)."""
         m, d, mj = self.model, self._data, self._mj
         self._load(state)
-        mj.mj_forward(m, d)
+        mj.mj_fwdPosition(m, d)
+        mj.mj_fwdVelocity(m, d)
         lengths, stretch, stiff = self._cables()
         tensions = self._tensions_now(stretch, stiff, state.current)
         frame = d.xmat[self._frame_body].reshape(3, 3)
@@ -591,15 +600,19 @@ class MujocoPlant:
         )
 
     def energy(self, state: PlantState) -> float:
-        """Kinetic plus potential energy (gravity, joint and cable springs), J.
+        """Kinetic plus potential energy (gravity, joint springs, cable springs at ``state.stiffness``), J.
 
-        The work of the motors and the losses are not in it: with the losses off and constant
-        pulls ``F_i`` on the drums, ``energy - sum F_i q_i`` is conserved (up to the stiffness
-        updates, see :meth:`step`).
+        The motors' work and the losses are not in it: with the losses off and constant pulls
+        ``F_i`` on the drum sliders, ``energy - sum F_i q_i`` is conserved, up to the change of
+        each cable's stiffness with its free length between samples.
         """
         m, d, mj = self.model, self._data, self._mj
         self._load(state)
-        mj.mj_forward(m, d)
+        if self._winch:
+            for i in (0, 1):
+                m.tendon_stiffness[self._tendon[i]] = state.stiffness[i]
+        mj.mj_fwdPosition(m, d)
+        mj.mj_fwdVelocity(m, d)
         mj.mj_energyPos(m, d)
         mj.mj_energyVel(m, d)
         return float(d.energy[0] + d.energy[1])
