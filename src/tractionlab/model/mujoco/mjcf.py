@@ -196,21 +196,21 @@ def without_visuals(xml: str) -> str:
 
 
 def _vec(x: object) -> str:
-    return " ".join(f"{float(c):.12g}" for c in np.ravel(x))  # type: ignore[arg-type]
+    return " ".join(f"{float(c):.17g}" for c in np.ravel(x))  # type: ignore[arg-type]
 
 
 def _inertial(mass: float, com_y: float, inertia: tuple[float, float, float]) -> str:
-    return f'<inertial pos="0 {com_y:.12g} 0" mass="{mass:.12g}" diaginertia="{_vec(inertia)}"/>'
+    return f'<inertial pos="0 {com_y:.17g} 0" mass="{mass:.17g}" diaginertia="{_vec(inertia)}"/>'
 
 
 def _hip_joints(params: PlantParameters, disturbance: Disturbance | None) -> str:
     viscous = 0.0 if disturbance is None else disturbance.viscous
-    out = f'<joint name="hip" type="hinge" axis="0 0 1" damping="{viscous:.12g}"/>'
+    out = f'<joint name="hip" type="hinge" axis="0 0 1" damping="{viscous:.17g}"/>'
     if params.spine.enabled:
         s = params.spine
         out += (
-            f'\n        <joint name="spine" type="slide" axis="0 1 0" stiffness="{s.stiffness:.12g}" '
-            f'damping="{s.damping:.12g}" springref="0"/>'
+            f'\n        <joint name="spine" type="slide" axis="0 1 0" stiffness="{s.stiffness:.17g}" '
+            f'damping="{s.damping:.17g}" springref="0"/>'
         )
     return out
 
@@ -225,8 +225,8 @@ def _leg_capsules(y0: float, y1: float, radius: float, rgba: str) -> str:
 
 def _brace_site(y: float) -> str:
     return (
-        f'<site name="brace" pos="0 {y:.12g} 0" size="0.02" rgba="0.9 0.5 0.1 1"/>'
-        f'<geom type="box" pos="0 {y:.12g} 0" size="0.16 0.03 0.05" rgba="0.25 0.25 0.3 1"/>'
+        f'<site name="brace" pos="0 {y:.17g} 0" size="0.02" rgba="0.9 0.5 0.1 1"/>'
+        f'<geom type="box" pos="0 {y:.17g} 0" size="0.16 0.03 0.05" rgba="0.25 0.25 0.3 1"/>'
     )
 
 
@@ -254,8 +254,8 @@ def _chain_leg(
     where = "thigh" if y_b <= lt else ("shank" if y_b <= lt + ls + 1e-9 else "foot")
     local = {"thigh": y_b, "shank": y_b - lt, "foot": y_b - lt - ls}[where]
     site = {n: (_brace_site(local) if n == where else "") for n in ("thigh", "shank", "foot")}
-    knee = f'stiffness="{lp.knee_stiffness:.12g}" damping="{lp.knee_damping:.12g}" springref="0"'
-    ankle = f'stiffness="{lp.ankle_stiffness:.12g}" damping="{lp.ankle_damping:.12g}" springref="0"'
+    knee = f'stiffness="{lp.knee_stiffness:.17g}" damping="{lp.knee_damping:.17g}" springref="0"'
+    ankle = f'stiffness="{lp.ankle_stiffness:.17g}" damping="{lp.ankle_damping:.17g}" springref="0"'
     foot_len = seg.foot.length
     body = f"""
       <body name="thigh">
@@ -263,13 +263,13 @@ def _chain_leg(
         {_inertial(seg.thigh.mass, seg.thigh.com, seg.thigh.inertia)}
         {_leg_capsules(0.0, lt, 0.075, "0.85 0.7 0.6 1")}
         {site["thigh"]}
-        <body name="shank" pos="0 {lt:.12g} 0">
+        <body name="shank" pos="0 {lt:.17g} 0">
           <joint name="knee_flexion" type="hinge" axis="1 0 0" {knee}/>
           <joint name="knee_varus" type="hinge" axis="0 0 1" {knee}/>
           {_inertial(seg.shank.mass, seg.shank.com, seg.shank.inertia)}
           {_leg_capsules(0.0, ls, 0.05, "0.85 0.7 0.6 1")}
           {site["shank"]}
-          <body name="foot" pos="0 {ls:.12g} 0">
+          <body name="foot" pos="0 {ls:.17g} 0">
             <joint name="ankle" type="hinge" axis="1 0 0" {ankle}/>
             {_inertial(seg.foot.mass, 0.0, seg.foot.inertia)}
             <geom type="box" pos="-0.09 0.04 {0.4 * foot_len:.6g}" size="0.04 0.03 {0.5 * foot_len:.6g}"
@@ -299,9 +299,9 @@ def _winch_xml(i: int, anchor: np.ndarray, params: PlantParameters, d0: float) -
     w = params.winch
     m_eq = w.reflected_inertia / w.drum_radius**2
     return out + f"""
-      <body name="drum_{i}" pos="{_vec(drum)}">
-        <joint name="drum_{i}" type="slide" axis="0 0 -1" armature="{m_eq:.12g}"
-               damping="{w.viscous_friction / w.drum_radius**2:.12g}"/>
+      <body name="drum_{i}" pos="{_vec(drum)}" gravcomp="1">
+        <joint name="drum_{i}" type="slide" axis="0 0 -1" armature="{m_eq:.17g}"
+               damping="{w.viscous_friction / w.drum_radius**2:.17g}"/>
         <inertial pos="0 0 0" mass="1e-6" diaginertia="1e-9 1e-9 1e-9"/>
         <site name="drum_{i}" size="0.005"/>
       </body>"""
@@ -311,7 +311,7 @@ def _tendons(winch: bool, rest: tuple[float, float], k0: tuple[float, float]) ->
     out = []
     for i in (1, 2):
         if winch:
-            spring = f'stiffness="{k0[i - 1]:.12g}" springlength="0 {rest[i - 1]:.12g}"'
+            spring = f'stiffness="{k0[i - 1]:.17g}" springlength="0 {rest[i - 1]:.17g}"'
             path = f'<site site="drum_{i}"/><site site="anchor_{i}"/><site site="brace"/>'
         else:
             spring, path = "", f'<site site="anchor_{i}"/><site site="brace"/>'
@@ -325,7 +325,7 @@ def _dry_friction(name: str, joint: str, force: float, velocity: float) -> str:
     """Dry friction ``-force clip(v / velocity, -1, 1)`` on a joint: a clipped linear damper (no constraint)."""
     return (
         f'<general name="{name}" joint="{joint}" gainprm="0" biastype="affine" '
-        f'biasprm="0 0 {-force / velocity:.12g}" forcelimited="true" forcerange="{-force:.12g} {force:.12g}"/>'
+        f'biasprm="0 0 {-force / velocity:.17g}" forcelimited="true" forcerange="{-force:.17g} {force:.17g}"/>'
     )
 
 
@@ -343,7 +343,7 @@ def _actuators(params: PlantParameters, damping: tuple[float, float], disturbanc
     else:
         w = params.winch
         out += [
-            f'<general name="cable_{i}" tendon="cable_{i}" gaintype="affine" gainprm="0 0 {-damping[i - 1]:.12g}" '
+            f'<general name="cable_{i}" tendon="cable_{i}" gaintype="affine" gainprm="0 0 {-damping[i - 1]:.17g}" '
             'biastype="none" ctrllimited="true" ctrlrange="0 1" forcelimited="true" forcerange="-1e12 0"/>'
             for i in (1, 2)
         ]
@@ -420,7 +420,7 @@ def _document(
   <!-- Generated by tractionlab (tractionlab.model.mujoco.mjcf): SI units, radians.
        Frame tilted by alpha = {math.degrees(alpha):.6g} deg; see the module docstring for the model. -->
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="{params.timestep:.12g}" integrator="{integrator}" gravity="0 0 {-robot.gravity:.12g}">
+  <option timestep="{params.timestep:.17g}" integrator="{integrator}" gravity="0 0 {-robot.gravity:.17g}">
     <flag contact="disable"/>
   </option>
   <visual>
@@ -439,7 +439,7 @@ def _document(
     <geom name="bed" type="box" pos="0 -0.55 -0.12" size="0.45 0.75 0.08" rgba="0.55 0.65 0.75 1"/>
     <geom name="torso" type="capsule" fromto="0 -0.15 0.06 0 -1.05 0.06" size="0.17" rgba="0.85 0.7 0.6 1"/>
     <geom name="head" type="sphere" pos="0 -1.25 0.08" size="0.11" rgba="0.85 0.7 0.6 1"/>
-    <body name="frame" euler="{alpha:.12g} 0 0">
+    <body name="frame" euler="{alpha:.17g} 0 0">
       <geom name="holder" type="box" pos="0 {0.5 * reach:.6g} -0.1" size="0.75 {0.5 * reach:.6g} 0.015"
             rgba="0.7 0.72 0.75 0.6"/>
       {winches}

@@ -209,6 +209,9 @@ class TruePose:
         Cable lengths, anchor to brace, m.
     tensions : tuple of 2 floats
         Cable forces, N (>= 0).
+    stretch : tuple of 2 floats
+        Each cable's length over its rest length, m (negative: slack; 0 with an ideal winch,
+        whose cable is inextensible).
     """
 
     gamma: float
@@ -217,6 +220,7 @@ class TruePose:
     spine: float
     lengths: tuple[float, float]
     tensions: tuple[float, float]
+    stretch: tuple[float, float]
 
 
 def _unit(seed: int, k: int, i: int) -> float:
@@ -316,7 +320,13 @@ class MujocoPlant:
         self._load_pole = _pole(p.load_cell.cutoff, self.dt)
         # constants of the hot loop, as plain floats
         self._ea, self._span, self._tau = p.cable.axial_stiffness, p.cable.drum_span, p.cable.damping_time
-        self._d0, self._rest = self.mjcf.slider_offset, self.mjcf.rest_lengths
+        # the rest lengths and the slider offset as MuJoCo compiled them (the spring uses those)
+        self._d0 = self.mjcf.slider_offset
+        self._rest = (
+            (float(m.tendon_lengthspring[self._tendon[0], 1]), float(m.tendon_lengthspring[self._tendon[1], 1]))
+            if self._winch
+            else (0.0, 0.0)
+        )
         self._radius = w.drum_radius
 
     # ------------------------------------------------------------------ MuJoCo scratch
@@ -431,10 +441,14 @@ class MujocoPlant:
         )
 
     def _settle(self, tensions: tuple[float, float]) -> None:
-        """Newton on the static equilibrium of every degree of freedom but the hip (in place on MjData)."""
+        """The static equilibrium of every degree of freedom but the hip, in place on MjData.
+
+        Newton with a finite-difference Jacobian; with winches, repeated until the cables'
+        stiffnesses ``EA / l`` (which depend on the drums' positions) agree with the positions.
+        """
         m, d, mj = self.model, self._data, self._mj
         mj.mj_fwdPosition(m, d)
-        slack = []
+        slack: list[int] = []
         if self._winch:  # start each taut drum at the stretch of its tension, a slack one 1 mm slack
             lengths, _, stiff = self._cables()
             for i in (0, 1):
@@ -444,6 +458,19 @@ class MujocoPlant:
                     slack.append(self._drum_q[i])
         # every joint has one coordinate: position and velocity indices coincide
         free = [j for j in range(m.nv) if j != self._hip_v and j not in slack]
+        for _ in range(20):
+            if self._winch:
+                mj.mj_fwdPosition(m, d)
+                stiff = self._cables()[2]
+                change = max(abs(stiff[i] - m.tendon_stiffness[self._tendon[i]]) / stiff[i] for i in (0, 1))
+                for i in (0, 1):
+                    m.tendon_stiffness[self._tendon[i]] = stiff[i]
+            self._newton(free, tensions)
+            if not self._winch or change < 1e-13:
+                return
+
+    def _newton(self, free: list[int], tensions: tuple[float, float]) -> None:
+        m, d, mj = self.model, self._data, self._mj
 
         def residual() -> np.ndarray:
             mj.mj_forward(m, d)
@@ -597,6 +624,7 @@ class MujocoPlant:
             spine=0.0 if self._spine_q is None else float(d.qpos[self._spine_q]),
             lengths=(lengths[0], lengths[1]),
             tensions=(tensions[0], tensions[1]),
+            stretch=(stretch[0], stretch[1]),
         )
 
     def energy(self, state: PlantState) -> float:
