@@ -180,3 +180,19 @@ def test_mjcf_text_is_xml_with_the_named_parts() -> None:
             assert t.get("damping") is None
     with pytest.raises(tl.ValidationError, match="robot"):
         build_mjcf("robot", 0.5, PlantParameters())  # type: ignore[arg-type]
+
+
+def test_cli_plant_export(tmp_path, capsys) -> None:
+    from tractionlab.app.cli import main
+
+    out = tmp_path / "plant.xml"
+    config = tmp_path / "plant.toml"
+    config.write_text('[plant.leg]\nmodel = "rigid"\n[patient]\nbody_mass = 80.0\nheight = 1.8\nsex = "female"\n')
+    assert main(["plant", "export", "--out", str(out), "--config", str(config), "--alpha-deg", "20"]) == 0
+    root = ET.fromstring(out.read_text())
+    assert root.tag == "mujoco" and "knee_varus" not in {j.get("name") for j in root.iter("joint")}
+    assert main(["plant", "export"]) == 0
+    assert capsys.readouterr().out.count("<mujoco") == 1
+    config.write_text("[plant.winch]\ndrum_radius = -1.0\n")
+    assert main(["plant", "export", "--config", str(config)]) == 2
+    assert "plant.winch.drum_radius" in capsys.readouterr().err

@@ -162,7 +162,7 @@ def test_slack_cable_in_a_run() -> None:
 
 # ---------------------------------------------------------------------------------------- energy
 def _energy_drift(params: PlantParameters, samples: int) -> tuple[float, list[float], float]:
-    """``E - W_motor - E_0`` per sample, with the cable-stiffness updates accounted for; and the initial kinetic energy."""
+    """``E - W_motor - E_0`` per sample (the cable-stiffness updates accounted for), and the initial kinetic energy."""
     plant = MujocoPlant(ROBOT, ALPHA, params)
     state = plant.init_state(0.0, 0.1)
     pull = state.current
@@ -301,7 +301,9 @@ def test_command_delay_is_exact() -> None:
 def test_load_cell_noise_and_filter_are_as_parameterised() -> None:
     noisy = PlantParameters(load_cell=LoadCellParameters(noise=5.0, cutoff=0.0), delay=DelayParameters(0, 0))
     plant, readings, states, _ = _sensor_run(noisy, 300)
-    err = np.array([np.subtract(r.tensions, plant.true_pose(s).tensions) for r, s in zip(readings, states, strict=True)])
+    err = np.array(
+        [np.subtract(r.tensions, plant.true_pose(s).tensions) for r, s in zip(readings, states, strict=True)]
+    )
     assert np.all(np.abs(err) <= 5.0) and np.abs(err).max() > 4.5
     assert abs(err.mean()) < 0.5  # uniform, centred
     filtered = PlantParameters(load_cell=LoadCellParameters(noise=0.0, cutoff=30.0), delay=DelayParameters(0, 0))
@@ -310,7 +312,9 @@ def test_load_cell_noise_and_filter_are_as_parameterised() -> None:
     for k in range(1, len(states)):
         true = plant.true_pose(states[k]).tensions
         for i in (0, 1):
-            assert readings[k].tensions[i] == pytest.approx(a * readings[k - 1].tensions[i] + (1 - a) * true[i], abs=1e-12)
+            assert readings[k].tensions[i] == pytest.approx(
+                a * readings[k - 1].tensions[i] + (1 - a) * true[i], abs=1e-12
+            )
 
 
 def test_rate_estimate_is_the_filtered_difference() -> None:

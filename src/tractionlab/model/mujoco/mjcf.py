@@ -38,6 +38,7 @@ from __future__ import annotations
 import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -125,21 +126,23 @@ def leg_segments(robot: Robot, patient: Patient | None = None, sex: str = "male"
     below the slender rod's ``m L^2 / 3``: that difference is part of what the chain models).
     """
     table = SEGMENTS[patient.sex if patient is not None else sex]
-    parts = {name: table[name] for name in ("thigh", "shank", "foot")}
-    for seg in parts.values():
+    parts: dict[str, Segment] = {}
+    for name in ("thigh", "shank", "foot"):
+        seg = table[name]
         assert isinstance(seg, Segment)
+        parts[name] = seg
+    stature = table["stature"]
+    assert isinstance(stature, float)
     if patient is not None:
-        scale = patient.height / float(table["stature"])  # type: ignore[arg-type]
-        mass_of = {n: 2.0 * s.mass_fraction * patient.body_mass for n, s in parts.items()}  # type: ignore[union-attr]
+        scale = patient.height / stature
+        mass_of = {n: 2.0 * s.mass_fraction * patient.body_mass for n, s in parts.items()}
     else:
-        thigh, shank = parts["thigh"], parts["shank"]
-        scale = robot.leg.length / (thigh.length + shank.length)  # type: ignore[union-attr]
-        total = sum(s.mass_fraction for s in parts.values())  # type: ignore[union-attr]
-        mass_of = {n: robot.leg.mass * s.mass_fraction / total for n, s in parts.items()}  # type: ignore[union-attr]
+        scale = robot.leg.length / (parts["thigh"].length + parts["shank"].length)
+        total = sum(s.mass_fraction for s in parts.values())
+        mass_of = {n: robot.leg.mass * s.mass_fraction / total for n, s in parts.items()}
     radii = OTHER_RADII[patient.sex if patient is not None else sex]
     out = {}
     for name, seg in parts.items():
-        assert isinstance(seg, Segment)
         length = seg.length * scale
         m = mass_of[name]
         rx, ry = radii[name]
@@ -195,8 +198,8 @@ def without_visuals(xml: str) -> str:
     return ET.tostring(root, encoding="unicode")
 
 
-def _vec(x: object) -> str:
-    return " ".join(f"{float(c):.17g}" for c in np.ravel(x))  # type: ignore[arg-type]
+def _vec(x: Any) -> str:
+    return " ".join(f"{float(c):.17g}" for c in np.ravel(x))
 
 
 def _inertial(mass: float, com_y: float, inertia: tuple[float, float, float]) -> str:
@@ -245,9 +248,7 @@ def _rigid_leg(robot: Robot, params: PlantParameters, dist: Disturbance | None) 
     return body, "leg"
 
 
-def _chain_leg(
-    robot: Robot, params: PlantParameters, seg: LegSegments, dist: Disturbance | None
-) -> tuple[str, str]:
+def _chain_leg(robot: Robot, params: PlantParameters, seg: LegSegments, dist: Disturbance | None) -> tuple[str, str]:
     lp = params.leg
     y_b = float(robot.B0[1])
     lt, ls = seg.thigh.length, seg.shank.length
@@ -298,13 +299,16 @@ def _winch_xml(i: int, anchor: np.ndarray, params: PlantParameters, d0: float) -
         return out
     w = params.winch
     m_eq = w.reflected_inertia / w.drum_radius**2
-    return out + f"""
+    return (
+        out
+        + f"""
       <body name="drum_{i}" pos="{_vec(drum)}" gravcomp="1">
         <joint name="drum_{i}" type="slide" axis="0 0 -1" armature="{m_eq:.17g}"
                damping="{w.viscous_friction / w.drum_radius**2:.17g}"/>
         <inertial pos="0 0 0" mass="1e-6" diaginertia="1e-9 1e-9 1e-9"/>
         <site name="drum_{i}" size="0.005"/>
       </body>"""
+    )
 
 
 def _tendons(winch: bool, rest: tuple[float, float], k0: tuple[float, float]) -> str:
@@ -315,9 +319,7 @@ def _tendons(winch: bool, rest: tuple[float, float], k0: tuple[float, float]) ->
             path = f'<site site="drum_{i}"/><site site="anchor_{i}"/><site site="brace"/>'
         else:
             spring, path = "", f'<site site="anchor_{i}"/><site site="brace"/>'
-        out.append(
-            f'<spatial name="cable_{i}" width="0.004" rgba="0.95 0.85 0.2 1" {spring}>{path}</spatial>'
-        )
+        out.append(f'<spatial name="cable_{i}" width="0.004" rgba="0.95 0.85 0.2 1" {spring}>{path}</spatial>')
     return "\n    ".join(out)
 
 
@@ -399,7 +401,15 @@ def build_mjcf(
         segments = leg_segments(robot, patient, parameters.leg.sex)
         leg_xml, brace_body = _chain_leg(robot, parameters, segments, disturbance)
     winches = "\n      ".join(_winch_xml(i + 1, robot.anchors[i], parameters, d0) for i in (0, 1))
-    xml = _document(robot, alpha, parameters, leg_xml, winches, _tendons(winch, rest, k0), _actuators(parameters, damping, disturbance))
+    xml = _document(
+        robot,
+        alpha,
+        parameters,
+        leg_xml,
+        winches,
+        _tendons(winch, rest, k0),
+        _actuators(parameters, damping, disturbance),
+    )
     return MjcfModel(
         xml=xml,
         rest_lengths=rest,
@@ -431,10 +441,11 @@ def _document(
     <texture name="grid" type="2d" builtin="checker" rgb1="0.92 0.92 0.9" rgb2="0.85 0.85 0.83" width="256"
              height="256"/>
     <material name="grid" texture="grid" texrepeat="8 8"/>
+    <texture type="skybox" builtin="gradient" rgb1="0.95 0.96 0.98" rgb2="0.65 0.72 0.8" width="256" height="256"/>
   </asset>
   <worldbody>
     <light pos="0.5 0.2 3" dir="-0.2 0 -1" diffuse="0.7 0.7 0.7"/>
-    <camera name="overview" pos="2.6 -1.7 2.2" xyaxes="0.55 0.835 0 -0.45 0.3 0.84"/>
+    <camera name="overview" mode="targetbodycom" target="frame" pos="2.1 -1.5 1.8"/>
     <geom name="floor" type="plane" pos="0 0 -0.75" size="4 4 0.1" material="grid"/>
     <geom name="bed" type="box" pos="0 -0.55 -0.12" size="0.45 0.75 0.08" rgba="0.55 0.65 0.75 1"/>
     <geom name="torso" type="capsule" fromto="0 -0.15 0.06 0 -1.05 0.06" size="0.17" rgba="0.85 0.7 0.6 1"/>

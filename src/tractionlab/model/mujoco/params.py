@@ -268,7 +268,9 @@ class WinchParameters:
         for name in ("drum_inertia", "motor_inertia", "viscous_friction", "coulomb_friction", "current_time_constant"):
             object.__setattr__(self, name, _nonneg(f"plant.winch.{name}", getattr(self, name)))
         object.__setattr__(self, "torque_limit", _limit("plant.winch.torque_limit", self.torque_limit))
-        object.__setattr__(self, "friction_velocity", v.positive("plant.winch.friction_velocity", self.friction_velocity))
+        object.__setattr__(
+            self, "friction_velocity", v.positive("plant.winch.friction_velocity", self.friction_velocity)
+        )
         if self.ideal and (self.viscous_friction > 0.0 or self.coulomb_friction > 0.0):
             name = "viscous_friction" if self.viscous_friction > 0.0 else "coulomb_friction"
             raise ValidationError(

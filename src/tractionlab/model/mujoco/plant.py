@@ -587,7 +587,9 @@ class MujocoPlant:
             rate = float(d.qvel[self._hip_v])
         else:
             rate = self._rate_pole * state.rate + (1.0 - self._rate_pole) * (gamma_m - state.gamma_prev) / self.dt
-        reading = SensorReading(k * self.dt, gamma_m, rate, (read[0], read[1]), load, self.geometry.traction(load, gamma_m))
+        reading = SensorReading(
+            k * self.dt, gamma_m, rate, (read[0], read[1]), load, self.geometry.traction(load, gamma_m)
+        )
         readings = (*state.readings[1:], reading)
         new = PlantState(
             k=k,

@@ -104,7 +104,7 @@ class MujocoRobotPlant:
     # ------------------------------------------------------------------ packing
     def pack(self, state: PlantState) -> np.ndarray:
         """The state as one vector (module docstring)."""
-        nq, nv, nu, ny = self._sizes
+        nq, nv = self._sizes[:2]
         X = np.empty(self.p)
         g, w = float(state.qpos[self.plant._hip_q]), float(state.qvel[self.plant._hip_v])
         reading = state.readings[0]
