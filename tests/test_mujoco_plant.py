@@ -368,3 +368,18 @@ def test_run_trials_on_the_mujoco_plant_batched_equals_single() -> None:
         np.testing.assert_allclose(batch.x[b], single.x, rtol=1e-8, atol=1e-8)
     assert np.all(np.abs(batch.x[0, :, 0, 0] - starts[0, 0]) <= 0.005)  # each trial starts near its pose
     assert batch.x[0, 0, 0, 0] != batch.x[0, 1, 0, 0]  # with a fresh error per trial
+
+
+def test_a_stiff_chain_moves_like_the_patients_rigid_leg() -> None:
+    """The de Leva chain with (nearly) rigid knee and ankle is the patient's one-body leg of Patient.leg."""
+    patient = tl.Patient(body_mass=78.0, height=1.76, sex="male")
+    robot = patient.robot()
+    stiff = LegParameters(knee_stiffness=3e4, knee_damping=30.0, ankle_stiffness=3e4, ankle_damping=30.0)
+    base = PlantParameters.ideal().replace(timestep=0.00025)
+    chain = MujocoPlant(robot, ALPHA, base.replace(leg=stiff), patient=patient)
+    rigid = MujocoPlant(robot, ALPHA, base)
+    commands = [rigid.hold_tensions(0.0, 150.0)] * 100  # the tensions that hold gamma = 0, from gamma = 0.02
+    a = [chain.true_pose(s).gamma for s in _run(chain, chain.init_state(0.02, 0.0), commands)[1]]
+    b = [rigid.true_pose(s).gamma for s in _run(rigid, rigid.init_state(0.02, 0.0), commands)[1]]
+    assert abs(b[-1] - b[0]) > 0.01  # it moved
+    np.testing.assert_allclose(a, b, rtol=0, atol=3e-3 * abs(b[-1] - b[0]))  # to the joints' compliance
