@@ -383,3 +383,14 @@ def test_a_stiff_chain_moves_like_the_patients_rigid_leg() -> None:
     b = [rigid.true_pose(s).gamma for s in _run(rigid, rigid.init_state(0.02, 0.0), commands)[1]]
     assert abs(b[-1] - b[0]) > 0.01  # it moved
     np.testing.assert_allclose(a, b, rtol=0, atol=3e-3 * abs(b[-1] - b[0]))  # to the joints' compliance
+
+
+def test_the_documentation_example_runs() -> None:
+    """docs/mujoco.md's Python block (it becomes a README section)."""
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "mujoco.md").read_text()
+    block = text.split("```python\n", 1)[1].split("```", 1)[0]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", tl.AnthropometryWarning)
+        exec(compile(block, "docs/mujoco.md", "exec"), {})
