@@ -1,8 +1,10 @@
 """How the learning controllers fare on a robot that is not their model: a first version of issue 12's study.
 
-A stand-in for ``tractionlab robustness`` on today's public API (``tractionlab.run_trials`` with
-the MuJoCo plant behind the ``Plant`` protocol); the closed-loop engine with blocks will replace
-the plumbing, not the conditions or the table::
+A stand-in for ``tractionlab robustness`` on today's public API: the rigid plant runs in
+``tractionlab.run_trials``, the MuJoCo plant in :func:`block_trials`, the same loop on the plant's
+block API (``init_state``/``step``) with the *same* random draws (``tractionlab.trial_draws`` of
+the scenario's seed), so that every condition sees the same initial errors and noise. The
+closed-loop engine with blocks will replace the plumbing, not the conditions or the table::
 
     python examples/mujoco_robustness.py [--trials 10] [--jobs 2] [--quick] [--out results/robustness]
 
@@ -44,7 +46,6 @@ from tractionlab.model.mujoco import (
     EncoderParameters,
     LegParameters,
     MujocoPlant,
-    MujocoRobotPlant,
     PlantParameters,
     WinchParameters,
 )
@@ -88,7 +89,7 @@ CONDITIONS: dict[str, tuple[str, PlantParameters | None, float, float]] = {
     "3D leg severe": ("knee 40 N m/rad", _ideal(leg=LegParameters(knee_stiffness=40.0, knee_damping=0.5)), 1.0, 0.0),
     "mass 0.5x": ("the patient's leg half the model's", IDEAL, 0.5, 0.0),
     "mass 2x": ("the patient's leg twice the model's", IDEAL, 2.0, 0.0),
-    "spasm": ("a 30 N m pulse for 0.5 s at t = 12 s in every trial", IDEAL, 1.0, 30.0),
+    "spasm": ("the leg pulls 30 N m for 0.5 s at t = 12 s in every trial", IDEAL, 1.0, 30.0),
     "all together": ("the [plant] defaults", PlantParameters(), 1.0, 0.0),
 }
 QUICK = ("paper model", "mujoco ideal", "delay 2", "mass 2x", "all together")
@@ -107,7 +108,7 @@ def _controller(sc: Scenario, name: str, ref: tl.Reference) -> Any:
     return variants(sc)[name]
 
 
-def _plant(sc: Scenario, params: PlantParameters | None, mass: float) -> Any:
+def _plant(sc: Scenario, params: PlantParameters | None, mass: float) -> MujocoPlant | tl.RobotPlant:
     robot = sc.robot
     if mass != 1.0:
         with warnings.catch_warnings():
@@ -115,7 +116,47 @@ def _plant(sc: Scenario, params: PlantParameters | None, mass: float) -> Any:
             robot = robot.replace(leg=tl.Leg.slender_rod(robot.leg.mass * mass, robot.leg.length))
     if params is None:
         return tl.RobotPlant(tl.LegPlant(robot, sc.alpha, sc.disturbance), dt=sc.dt, method="rk4", substeps=4)
-    return MujocoRobotPlant(MujocoPlant(robot, sc.alpha, params, dt=sc.dt, disturbance=sc.disturbance))
+    return MujocoPlant(robot, sc.alpha, params, dt=sc.dt, disturbance=sc.disturbance)
+
+
+def block_trials(
+    plant: MujocoPlant, controller: Any, ref: tl.Reference, draws: Any, *, traction: float = 100.0, spasm: Any = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """The trials of ``run_trials`` on the plant's block API, with given draws (common random numbers).
+
+    Each trial starts at rest on the reference's first pose plus the draw's initial error; the
+    controller sees the plant's reading plus the draw's output noise; ``u`` becomes tensions at the
+    measured ``gamma``. Returns the true ``(gamma, gamma_dot)`` ``(trials, N + 1, 2)`` and, per
+    trial, whether the learning guard had stopped learning.
+    """
+    n, geo = ref.n_steps, plant.geometry
+    hip = plant.joint_names.index("hip")  # every joint has one coordinate: its index is its qpos index
+    memory = controller.init_memory(n, 2, 1)
+    x = np.empty((draws.noise.shape[0], n + 1, 2))
+    stopped = np.zeros(draws.noise.shape[0], dtype=bool)
+    for j, (e0, v) in enumerate(zip(draws.x0_error, draws.noise, strict=True)):
+        g0, w0 = ref.y_d[0] + e0
+        state = plant.init_state(g0, w0, plant.hold_tensions(g0, traction))
+        trial, errors, u_b = controller.start_trial(memory), np.empty((n + 1, 2)), np.empty((n, 1))
+        for k in range(n):
+            x[j, k] = state.qpos[hip], state.qvel[hip]
+            r = state.reading
+            errors[k] = ref.y_d[k] - (r.gamma + v[k, 0], r.gamma_dot + v[k, 1])
+            out = controller.step(k, errors[k], memory, trial)
+            trial, u_b[k] = out.state, out.u_b
+            tensions = geo.tensions(float(out.u[0]), traction, r.gamma)
+            _, state = plant.step(state, tensions, hip_torque=0.0 if spasm is None else spasm(k))
+        x[j, n] = state.qpos[hip], state.qvel[hip]
+        errors[n] = ref.y_d[n] - (state.reading.gamma + v[n, 0], state.reading.gamma_dot + v[n, 1])
+        memory = controller.learn(memory, errors, u_b)
+        stopped[j] = bool(memory.stopped)
+    return x, stopped
+
+
+def _spasm(torque: float, dt: float) -> Any:
+    """A spasm: the leg's own torque about the hip, ``torque`` for 0.5 s from t = 12 s, every trial."""
+    k0, k1 = round(12.0 / dt), round(12.5 / dt)
+    return lambda k: torque if k0 <= k < k1 else 0.0
 
 
 def run_condition(task: tuple[str, str, int]) -> dict[str, Any]:
@@ -124,33 +165,27 @@ def run_condition(task: tuple[str, str, int]) -> dict[str, Any]:
     sc = _scenario()
     _, params, mass, spasm = CONDITIONS[condition]
     ref = tl.sine_reference(sc.amplitude, sc.period, sc.dt, sc.n_steps)
-    plant = _plant(sc, params, mass)
-    kw: dict[str, Any] = {"noise_bound": np.asarray(sc.noise), "seed": sc.seed}
-    if isinstance(plant, MujocoRobotPlant):
-        kw.update(x0=plant.initial_state(*ref.y_d[0]), x0_bound=plant.x0_bound(*sc.initial_error))
-    else:
-        kw.update(x0_bound=np.asarray(sc.initial_error))
-    if spasm:
-        w = np.zeros((sc.n_steps, plant.p))
-        k0 = round(12.0 / sc.dt)
-        w[k0 : k0 + round(0.5 / sc.dt), 1] = spasm * sc.dt / sc.robot.inertia  # the pulse's rate change per sample
-        kw["disturbance"] = w
-    bound = math.radians(20.0)
-    state_bounds = np.full((plant.p, 2), [-np.inf, np.inf])
-    state_bounds[0] = (-bound, bound)
+    ctl = _controller(sc, controller, ref)
+    draws = tl.trial_draws(sc.seed, trials, 2, 2, sc.n_steps, np.asarray(sc.initial_error), np.asarray(sc.noise))
     started = time.process_time()
-    res = tl.run_trials(plant, _controller(sc, controller, ref), ref, trials, state_bounds=state_bounds, **kw)
-    true_error = ref.y_d[:, 0] - res.x[..., 0]
-    mse = np.mean(true_error**2, axis=-1)
+    plant = _plant(sc, params, mass)
+    if isinstance(plant, MujocoPlant):
+        x, stopped = block_trials(plant, ctl, ref, draws, spasm=_spasm(spasm, sc.dt) if spasm else None)
+    else:  # the rigid plant: run_trials makes the same draws from the same seed
+        res = tl.run_trials(plant, ctl, ref, trials, x0_bound=np.asarray(sc.initial_error),
+                            noise_bound=np.asarray(sc.noise), seed=sc.seed)  # fmt: skip
+        assert np.array_equal(res.draws.noise, draws.noise)
+        x, stopped = res.x, res.learning_stopped
+    mse = np.mean((ref.y_d[:, 0] - x[..., 0]) ** 2, axis=-1)
     finite = np.where(np.isfinite(mse), mse, np.inf)
-    converge = int(np.argmax(finite <= 2.0 * finite.min())) + 1
     return {
         "condition": condition,
         "controller": controller,
-        "mse": [float(x) for x in mse],
+        "mse": [float(m) for m in mse],
         "final_mse": float(mse[-1]),
-        "trials_to_converge": converge,
-        "stops": int(np.count_nonzero(res.bounds_exceeded)),
+        "trials_to_converge": int(np.argmax(finite <= 2.0 * finite.min())) + 1,
+        "stops": int(np.count_nonzero(np.any(np.abs(x[..., 0]) > math.radians(20.0), axis=-1))),
+        "learning_stopped": int(np.count_nonzero(stopped)),
         "converged": bool(mse[-1] < 0.1 * mse[0]),
         "cpu_s": time.process_time() - started,
     }

@@ -394,3 +394,14 @@ def test_the_documentation_example_runs() -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", tl.AnthropometryWarning)
         exec(compile(block, "docs/mujoco.md", "exec"), {})
+
+
+def test_an_external_hip_torque_turns_the_leg() -> None:
+    plant = MujocoPlant(ROBOT, 0.0, PlantParameters.ideal())  # alpha = 0: no gravity torque
+    state = plant.init_state(0.0, 0.0)
+    t = plant.hold_tensions(0.0)
+    _, still = plant.step(state, t)
+    _, pushed = plant.step(state, t, hip_torque=10.0)
+    hip = plant.joint_names.index("hip")
+    assert still.qvel[hip] == pytest.approx(0.0, abs=1e-12)
+    assert pushed.qvel[hip] == pytest.approx(10.0 / ROBOT.inertia * plant.dt, rel=1e-3)  # I gamma_ddot = torque

@@ -491,9 +491,11 @@ class MujocoPlant:
                 d.qpos[j] += step[c]
         raise ValidationError("init_state", tensions, "tensions under which the leg has a static equilibrium")
 
-    def step(self, state: PlantState, tensions: Any) -> tuple[SensorReading, PlantState]:
+    def step(self, state: PlantState, tensions: Any, *, hip_torque: float = 0.0) -> tuple[SensorReading, PlantState]:
         """One sample under the commanded cable ``tensions`` (N, the winches' set points).
 
+        ``hip_torque`` is an external torque about the hip over the sample (N m, on the side of
+        ``u`` in eq. 11: a spasm, a therapist's hand), an input of the plant, not a command.
         Returns the reading the controller sees at the next sample and the next state.
         """
         if not isinstance(state, PlantState):
@@ -513,10 +515,11 @@ class MujocoPlant:
                 m.tendon_stiffness[self._tendon[i]] = state.stiffness[i]
                 m.actuator_gainprm[self._cable_act[i], 2] = -self._tau * state.stiffness[i]
         dist = self.disturbance
+        d.qfrc_applied[self._hip_v] = float(hip_torque)
         if dist is not None:
             t_mid = (state.k + 0.5) * self.dt
-            d.qfrc_applied[self._hip_v] = -(
-                dist.bias + dist.amplitude * math.sin(2.0 * math.pi * dist.frequency * t_mid + dist.phase)
+            d.qfrc_applied[self._hip_v] -= dist.bias + dist.amplitude * math.sin(
+                2.0 * math.pi * dist.frequency * t_mid + dist.phase
             )
         current = self._integrate(state.current, target, state.taut)
         mj.mj_fwdPosition(m, d)
