@@ -20,7 +20,9 @@ Each cable is a spatial tendon from its anchor ``A_i`` to the brace site. With a
 inertia, the tendon starts at a *drum slider*: a slide joint below the anchor pulley whose
 coordinate ``q_i`` is the cable reeled in (m; the drum angle is ``q_i / r``), with the winch's
 reflected inertia as armature, its viscous friction, its dry friction (a clipped linear damper,
-:attr:`WinchParameters.friction_velocity`) and the motor's pull as joint actuators. The
+:attr:`WinchParameters.friction_velocity`) and the motor's pull as joint actuators; its range
+ends 5 cm short of the pulley (the cable's end on the drum: the drum cannot pay out more, which
+keeps an unstable run physical). The hip has an end stop 30 deg beyond the range of motion. The
 tendon's length is then ``D0 + q_i + |A_i B|`` and its spring has the dead band ``[0, L_rest]``:
 elastic above the rest length, slack (exactly no force) below it. The cable's material damping
 is not MuJoCo's tendon damping (which acts on a slack tendon too and would push a slackening
@@ -62,6 +64,8 @@ OTHER_RADII: dict[str, dict[str, tuple[float, float]]] = {
 
 #: Extra length of the virtual drum slider beyond the largest payout, m (see :func:`build_mjcf`).
 _SLIDER_MARGIN = 0.1
+#: The hip's end stop beyond the robot's range of motion (the body's own limit), rad.
+_HIP_STOP = math.radians(30.0)
 
 
 @dataclass(frozen=True)
@@ -206,9 +210,10 @@ def _inertial(mass: float, com_y: float, inertia: tuple[float, float, float]) ->
     return f'<inertial pos="0 {com_y:.17g} 0" mass="{mass:.17g}" diaginertia="{_vec(inertia)}"/>'
 
 
-def _hip_joints(params: PlantParameters, disturbance: Disturbance | None) -> str:
+def _hip_joints(robot: Robot, params: PlantParameters, disturbance: Disturbance | None) -> str:
     viscous = 0.0 if disturbance is None else disturbance.viscous
-    out = f'<joint name="hip" type="hinge" axis="0 0 1" damping="{viscous:.17g}"/>'
+    stop = min(max(abs(robot.gamma_limits[0]), abs(robot.gamma_limits[1])) + _HIP_STOP, 0.5 * math.pi)
+    out = f'<joint name="hip" type="hinge" axis="0 0 1" damping="{viscous:.17g}" range="{-stop:.17g} {stop:.17g}"/>'
     if params.spine.enabled:
         s = params.spine
         out += (
@@ -240,7 +245,7 @@ def _rigid_leg(robot: Robot, params: PlantParameters, dist: Disturbance | None) 
     axial = leg.mass * (0.07 * leg.length) ** 2
     body = f"""
       <body name="leg">
-        {_hip_joints(params, dist)}
+        {_hip_joints(robot, params, dist)}
         {_inertial(leg.mass, d, (about_com, axial, about_com))}
         {_leg_capsules(0.0, leg.length, 0.06, "0.85 0.7 0.6 1")}
         {_brace_site(float(robot.B0[1]))}
@@ -260,7 +265,7 @@ def _chain_leg(robot: Robot, params: PlantParameters, seg: LegSegments, dist: Di
     foot_len = seg.foot.length
     body = f"""
       <body name="thigh">
-        {_hip_joints(params, dist)}
+        {_hip_joints(robot, params, dist)}
         {_inertial(seg.thigh.mass, seg.thigh.com, seg.thigh.inertia)}
         {_leg_capsules(0.0, lt, 0.075, "0.85 0.7 0.6 1")}
         {site["thigh"]}
@@ -304,7 +309,8 @@ def _winch_xml(i: int, anchor: np.ndarray, params: PlantParameters, d0: float) -
         + f"""
       <body name="drum_{i}" pos="{_vec(drum)}" gravcomp="1">
         <joint name="drum_{i}" type="slide" axis="0 0 -1" armature="{m_eq:.17g}"
-               damping="{w.viscous_friction / w.drum_radius**2:.17g}"/>
+               damping="{w.viscous_friction / w.drum_radius**2:.17g}"
+               range="{-(d0 - 0.5 * _SLIDER_MARGIN):.17g} {d0:.17g}"/>
         <inertial pos="0 0 0" mass="1e-6" diaginertia="1e-9 1e-9 1e-9"/>
         <site name="drum_{i}" size="0.005"/>
       </body>"""

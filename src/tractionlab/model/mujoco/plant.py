@@ -21,7 +21,7 @@ RK4 by default):
    the one that comes out.
 2. **Drive.** The set point, clipped to the torque limit's pull ``N T_max / r``, is the reference
    of a first-order current loop (time constant ``T_c``); over each MuJoCo step the winch applies
-   the exact mean of the loop's exponential response (so the impulse per step is exact).
+   the exact mean of the loop's exponential response (the impulse over the sample is exact).
 3. **Winch and cable** (a winch with inertia): the pull acts on the drum slider (reflected
    inertia, viscous and dry friction); the cable is MuJoCo's tendon spring with the dead band
    ``[0, L_rest]`` (elastic ``k = EA / l`` above its rest length, with ``l`` the free length
@@ -30,7 +30,8 @@ RK4 by default):
    pulls or is zero, and the damper's force is clamped to pulling. With an ideal winch the current
    is the cable's tension (clipped at 0: a cable cannot push).
 4. **Leg**: the hip hinge (with the disturbance's friction), the spine's slide, the chain's knee
-   and ankle; the disturbance's bias and periodic torque are applied at the sample's midpoint.
+   and ankle; the disturbance's bias and periodic torque are applied at the sample's midpoint, and
+   an external ``hip_torque`` (a spasm) over the sample.
 5. **Sensors** at the end of the sample: each drum's angle, quantised by the encoder (its count is
    zeroed when the trial starts, the device's homing), gives the paid-out cable, hence the cable
    length, to which the device adds the stretch its load cell implies; ``gamma`` is the least
@@ -62,11 +63,10 @@ from tractionlab.model.mujoco.mjcf import MjcfModel, build_mjcf, without_visuals
 from tractionlab.model.mujoco.params import PlantParameters, RateEstimate
 from tractionlab.model.patient import Patient
 from tractionlab.model.robot import Robot
+from tractionlab.model.systems import PAPER_ALPHA
 
 __all__ = ["Home", "MujocoPlant", "PlantState", "SensorReading", "TruePose", "import_mujoco"]
 
-#: The paper's extension during the side-bending trials (as tractionlab.model.systems.PAPER_ALPHA).
-_PAPER_ALPHA = math.radians(30.0)
 
 
 def import_mujoco() -> Any:
@@ -268,7 +268,7 @@ class MujocoPlant:
     def __init__(
         self,
         robot: Robot,
-        alpha: float = _PAPER_ALPHA,
+        alpha: float = PAPER_ALPHA,
         parameters: PlantParameters | None = None,
         *,
         patient: Patient | None = None,
