@@ -245,11 +245,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--trials", type=int, default=10)
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--quick", action="store_true", help=f"only {', '.join(QUICK)}")
+    parser.add_argument("--only", nargs="+", default=None, metavar="CONDITION", help="only these conditions")
     parser.add_argument("--out", default="results/robustness")
     args = parser.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     names = QUICK if args.quick else tuple(CONDITIONS)
+    if args.only is not None:
+        unknown = sorted(set(args.only) - set(CONDITIONS))
+        if unknown:
+            parser.error(f"unknown condition {unknown[0]!r}; known: {', '.join(CONDITIONS)}")
+        names = tuple(args.only)
     tasks = [(c, ctl, args.trials) for c in names for ctl in CONTROLLERS]
     started = time.perf_counter()
     run: Callable[..., Any] = map

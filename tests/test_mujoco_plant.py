@@ -405,3 +405,18 @@ def test_an_external_hip_torque_turns_the_leg() -> None:
     hip = plant.joint_names.index("hip")
     assert still.qvel[hip] == pytest.approx(0.0, abs=1e-12)
     assert pushed.qvel[hip] == pytest.approx(10.0 / ROBOT.inertia * plant.dt, rel=1e-3)  # I gamma_ddot = torque
+
+
+def test_the_ideal_rate_is_the_braces_rate() -> None:
+    """With a compliant knee the brace turns at its own rate; the ideal rate sensor measures that one."""
+    params = PlantParameters.ideal().replace(leg=LegParameters(), encoder=EncoderParameters(counts_per_rev=0))
+    plant = MujocoPlant(ROBOT, ALPHA, params)
+    state = plant.init_state(0.05, 0.3)
+    t = plant.hold_tensions(0.05)
+    readings, states = _run(plant, state, [(t[0] + 40.0, t[1])] * 40)
+    brace = np.array([plant.true_pose(s).brace_gamma for s in states])
+    rate = np.gradient(brace, plant.dt)  # central differences of the true brace angle
+    measured = np.array([r.gamma_dot for r in readings])
+    np.testing.assert_allclose(measured[2:-2], rate[2:-2], atol=0.02 * np.abs(rate).max())
+    # exact lengths give the brace's angle, up to the planar fit of a brace the knee's sag lifts off the plane
+    np.testing.assert_allclose([r.gamma for r in readings], brace, atol=1e-4)

@@ -62,7 +62,8 @@ class LegModel(enum.StrEnum):
 class RateEstimate(enum.StrEnum):
     """Where the measured ``gamma_dot`` comes from."""
 
-    #: The true rate of the hip (a perfect rate sensor).
+    #: The true rate of the brace's angle about the hip (a perfect rate sensor of what ``gamma``
+    #: measures; the hip's rate for a rigid leg).
     IDEAL = "ideal"
     #: The backward difference of the measured ``gamma``, low-pass filtered (what a device does).
     DIFFERENCE = "difference"
@@ -329,7 +330,7 @@ class RateParameters:
     ----------
     estimate : RateEstimate
         ``"difference"`` (default): backward difference of the measured ``gamma`` over one
-        sample, then a first-order low-pass; ``"ideal"``: the true rate.
+        sample, then a first-order low-pass; ``"ideal"``: the brace's true rate.
     cutoff : float
         Cut-off of the low-pass, Hz (>= 0; 0: no filter). Default 20 Hz.
     """

@@ -37,7 +37,7 @@ RK4 by default):
    length, to which the device adds the stretch its load cell implies; ``gamma`` is the least
    squares fit of the planar model to both lengths (so a stretched spine or a sagging knee shows as
    a measurement error, as on the device); ``gamma_dot`` is the difference of ``gamma`` over one
-   sample, low-pass filtered (or the true rate); each load cell reads its cable's force with a
+   sample, low-pass filtered (or the brace's true rate); each load cell reads its cable's force with a
    bounded uniform noise through a first-order low-pass, and the traction is their pull along the
    leg at the measured ``gamma``.
 6. **Measurement delay.** The reading enters a queue of ``delay.measurement`` samples.
@@ -587,7 +587,7 @@ class MujocoPlant:
             read.append(ell)
         gamma_m = self.geometry.side_bending((read[0], read[1]), state.gamma_prev, 3)
         if p.rate.estimate == RateEstimate.IDEAL:
-            rate = float(d.qvel[self._hip_v])
+            rate = self._brace_rate()
         else:
             rate = self._rate_pole * state.rate + (1.0 - self._rate_pole) * (gamma_m - state.gamma_prev) / self.dt
         reading = SensorReading(
@@ -610,6 +610,19 @@ class MujocoPlant:
             taut=(stretch[0] > 0.0, stretch[1] > 0.0),
         )
         return readings[0], new
+
+    def _brace_rate(self) -> float:
+        """After a velocity pass: the true rate of the brace's angle about the hip in the holder plane, rad/s.
+
+        The quantity the measured ``gamma`` estimates; for a rigid leg it is the hip's rate.
+        """
+        m, d, mj = self.model, self._data, self._mj
+        vel = np.empty(6)
+        mj.mj_objectVelocity(m, d, mj.mjtObj.mjOBJ_SITE, self._brace_site, vel, 0)
+        frame = d.xmat[self._frame_body].reshape(3, 3)
+        b = frame.T @ (d.site_xpos[self._brace_site] - d.xpos[self._frame_body])
+        w = frame.T @ vel[3:]
+        return float((b[0] * w[1] - b[1] * w[0]) / (b[0] * b[0] + b[1] * b[1]))
 
     # ------------------------------------------------------------------ analysis
     def true_pose(self, state: PlantState) -> TruePose:
