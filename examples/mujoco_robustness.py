@@ -226,11 +226,13 @@ def _figure(rows: list[dict[str, Any]], path: Path) -> None:
 
     conditions = list(dict.fromkeys(r["condition"] for r in rows))
     fig, axes = plt.subplots(1, len(CONTROLLERS), figsize=(4 * len(CONTROLLERS), 4), sharey=True)
+    colors = plt.get_cmap("tab20").colors
     for ax, ctl in zip(axes, CONTROLLERS, strict=True):
-        for cond in conditions:
+        for c, cond in enumerate(conditions):
+            style = {"color": colors[c % 20], "linestyle": ("-", "--", ":")[c // 20 % 3], "marker": "."}
             for r in rows:
                 if r["condition"] == cond and r["controller"] == ctl:
-                    ax.semilogy(range(1, len(r["mse"]) + 1), r["mse"], marker=".", label=cond)
+                    ax.semilogy(range(1, len(r["mse"]) + 1), r["mse"], label=cond, **style)
         ax.set_title(ctl)
         ax.set_xlabel("trial")
     axes[0].set_ylabel("MSE of gamma (rad$^2$)")
