@@ -68,7 +68,6 @@ from tractionlab.model.systems import PAPER_ALPHA
 __all__ = ["Home", "MujocoPlant", "PlantState", "SensorReading", "TruePose", "import_mujoco"]
 
 
-
 def import_mujoco() -> Any:
     """The ``mujoco`` module, or a clear error naming the extra that installs it."""
     try:
