@@ -6,7 +6,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 OUT ?= results
-EXTRAS := test,bench,clinic,docs,sweep
+EXTRAS := test,bench,clinic,docs,sweep,mujoco
 CORE := $(VENV)/.installed-core
 ALL := $(VENV)/.installed-all
 

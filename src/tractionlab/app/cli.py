@@ -291,10 +291,11 @@ def build_parser() -> argparse.ArgumentParser:
         add(sub)
 
     # the commands of the extras (their dependencies are imported only when they run)
-    from tractionlab.app import records_cli, sweep_cli
+    from tractionlab.app import plant_cli, records_cli, sweep_cli
 
     records_cli.add_commands(sub)  # patients, history, export
     sweep_cli.add_command(sub)
+    plant_cli.add_command(sub)  # plant export, plant render
     return parser
 
 
