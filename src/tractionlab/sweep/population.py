@@ -71,7 +71,7 @@ class Population:
 
     def patient(self, i: int) -> Patient:
         """The :class:`tractionlab.Patient` of row ``i``."""
-        return Patient(body_mass=float(self.body_mass[i]), height=float(self.height[i]), sex=str(self.sex[i]))  # type: ignore[arg-type]
+        return Patient(body_mass=float(self.body_mass[i]), height=float(self.height[i]), sex=str(self.sex[i]))
 
     def robot(self, i: int) -> Robot:
         """The paper's robot fitted to the patient of row ``i`` (:meth:`tractionlab.Patient.robot`)."""
