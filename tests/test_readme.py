@@ -355,22 +355,28 @@ def test_printed_comments_and_text_blocks_are_compared(tmp_path):
     assert failed == ["README.md line 5", "README.md line 9", "README.md line 13"], checks.failures
 
 
-def test_the_readme_comment_on_binding_is_checked(tmp_path):
-    """The README's tension example states a binding limit: the check sees the comment's value."""
-    text = README.read_text(encoding="utf-8")
-    line = next(ln for ln in text.splitlines() if "d.tensions, d.feasible, d.binding" in ln)
-    fields = _fields(line.split("#", 1)[1])
-    assert len(fields) == 5 and fields[2].startswith('"'), f"the README line changed: {line}"
-    robot_block = next(b for b in readme_blocks(text) if "d = robot.tensions(" in b.code)
-    assert robot_block.lang == "python"
-    wrong = text.replace(line, line.split("#", 1)[0] + '# N, bool, "cable 1 min", N, N')
-    checks = Checks()
-    namespace: dict = {}
-    with contextlib.chdir(tmp_path), warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        block = next(b for b in readme_blocks(wrong) if "d = robot.tensions(" in b.code)
-        run_block(block, namespace, checks)
-    assert any("cable 1 min" in f for f in checks.failures), checks.failures
+def test_a_wrong_comment_on_binding_is_caught(tmp_path):
+    """A page's tension example that states a binding limit: the check sees the comment's value.
+
+    (The README used to show this example with a wrong comment, "cable 2 max" for a feasible
+    demand; the example now lives in docs/guide/traction.rst, whose doctest compares it.)
+    """
+    example = (
+        "```python\n"
+        "import tractionlab as tl\n"
+        "robot = tl.Robot.paper()\n"
+        "d = robot.tensions(5.0, 200.0, 0.1)\n"
+        "d.tensions, d.feasible, d.binding, d.margin, d.traction_range        # N, True, {binding}, N, N\n"
+        "```\n"
+    )
+    for binding, wrong in (('""', False), ('"cable 2 max"', True)):
+        checks = Checks()
+        with contextlib.chdir(tmp_path), warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            (block,) = readme_blocks(example.format(binding=binding))
+            run_block(block, {}, checks)
+        assert checks.made
+        assert any("cable 2 max" in f for f in checks.failures) == wrong, checks.failures
 
 
 # -- the guide's and the docstrings' doctests -----------------------------------------------------
