@@ -66,7 +66,7 @@ def test_example_holds_the_paper_scenario_physics() -> None:
     assert (spec.amplitude, spec.period) == (paper.amplitude, paper.period)
     cilc = spec.controller("cilc")
     assert (100.0, 70.0) in cilc.grid["L"] and cilc.grid["lam"] == (paper.cilc.lam,)
-    assert cilc.fixed == {"rise": paper.cilc.rise, "L2": paper.cilc.L2, "L3": paper.cilc.L3}
+    assert cilc.fixed == {"rate": paper.cilc.rate, "L2": paper.cilc.L2, "L3": paper.cilc.L3}
     pid = spec.controller("pid").points()[0]
     assert (pid.kp, pid.ki, pid.kd) == (paper.pid.kp, paper.pid.ki, paper.pid.kd)
     assert [p.label for p in spec.points] == [

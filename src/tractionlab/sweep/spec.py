@@ -12,7 +12,7 @@ so that a sweep file records everything that was run. Then:
   optional, random populations only), ``{distribution = "uniform", low, high}`` or
   ``{distribution = "normal", mean, std, low, high}`` (truncated to ``[low, high]``).
 * ``[[controllers]]``: each with a unique ``name`` and a ``kind``: ``"cilc"`` (eq. 17 with the
-  feedback of eq. 50; grids ``L = [[l1, l2], ...]`` and ``lam = [...]``; ``rise``, ``L2``,
+  feedback of eq. 50; grids ``L = [[l1, l2], ...]`` and ``lam = [...]``; ``rate``, ``L2``,
   ``L3``) or ``"pid"`` (grids ``kp``, ``ki``, ``kd``; ``u_max``). A controller's gain points are
   the product of its grids, in the order written.
 * ``[analysis]`` (optional): ``theory`` (default true) runs :func:`tractionlab.analyze_convergence`
@@ -187,7 +187,7 @@ class ControllerSpec:
         The grid of each swept gain: ``L`` (pairs) and ``lam`` for CILC; ``kp``, ``ki``, ``kd``
         for PID.
     fixed : dict of str to Any
-        ``rise`` (1/s), ``L2``, ``L3`` for CILC; ``u_max`` (N m) for PID.
+        ``rate`` (1/s), ``L2``, ``L3`` for CILC; ``u_max`` (N m) for PID.
     """
 
     name: str
@@ -212,7 +212,7 @@ class ControllerSpec:
         """The controller of one gain point (sample time ``dt``, s)."""
         if self.kind is ControllerKind.CILC:
             f = self.fixed
-            return CILC.paper(dt, L=(point.l1, point.l2), lam=point.lam, L2=f["L2"], L3=f["L3"], rate=f["rise"])
+            return CILC.paper(dt, L=(point.l1, point.l2), lam=point.lam, L2=f["L2"], L3=f["L3"], rate=f["rate"])
         pid = PID.robot(point.kp, point.ki, point.kd, dt, u_max=self.fixed["u_max"])
         return CILC.feedback_only(pid)
 
@@ -481,7 +481,7 @@ def _controller(tab: toml.Table) -> ControllerSpec:
     if kind is ControllerKind.CILC:
         grid = {"L": tab.get("L", _grid(_pair)), "lam": tab.get("lam", _grid(v.real))}
         fixed = {
-            "rise": tab.get("rise", toml.number(0.0, math.inf, "1/s", low_open=True)),
+            "rate": tab.get("rate", toml.number(0.0, math.inf, "1/s", low_open=True)),
             "L2": tab.get("L2", _pair),
             "L3": tab.get("L3", _pair),
         }
