@@ -4,7 +4,10 @@ Compared on the paper's scenario (``tractionlab/data/paper.toml``: RK4 plant wit
 6000 steps a trial, 10 trials, noise and initial errors on) and on the paper's own Euler model
 (eq. 48):
 
-* ``fast``       -- ``tractionlab.sim.fast`` (numba), end to end (draws, kernel, result object);
+* ``fast``       -- ``tractionlab.sim.fast`` (numba), end to end: ``run_trials_fast`` as a user
+  calls it (packing, the draws, the compiled loop, the ``TrialResults``);
+* ``fast kernel`` -- the compiled loop alone, one run, per-trial summaries (it draws its random
+  numbers itself, as it does end to end);
 * ``C floor``    -- the same loop in C, ``cc -O2``, single thread (``c_floor.py``);
 * ``plain``      -- a plain-Python loop, scalar floats (``plain.py``);
 * ``control``    -- python-control: ``NonlinearIOSystem`` plant and controller, ``interconnect``,
@@ -15,8 +18,10 @@ Compared on the paper's scenario (``tractionlab/data/paper.toml``: RK4 plant wit
 
 Cases: one 10-trial run; a batch of 1000 such runs (different seeds, per-trial summaries only,
 all cores); the latency of one controller step (median and p99). Every implementation's MSE is
-checked against the fast core's. Also the first-call compile cost and the wall time of
-``tractionlab reproduce`` (if the command exists), run twice.
+checked against the fast core's. Also what compilation costs: ``warm_up()`` in a fresh process
+with an empty numba cache and again with the cache, and ``tractionlab reproduce`` (if the
+command exists) cold (empty numba cache: what a first run after ``pip install`` pays) and warm,
+each in wall time and CPU time (the machine may be shared: CPU time is the steadier figure).
 
 Timings are the best of several repeats (the machine may be shared). Results are printed and
 written to ``benchmarks/_build/results.json``.
@@ -29,6 +34,7 @@ import json
 import math
 import os
 import platform
+import resource
 import subprocess
 import sys
 import tempfile
@@ -51,7 +57,17 @@ from tractionlab.model.dynamics import LegPlant  # noqa: E402
 from tractionlab.model.robot import AnthropometryWarning  # noqa: E402
 from tractionlab.model.systems import RobotPlant, sine_reference  # noqa: E402
 from tractionlab.paper.scenario import Scenario  # noqa: E402
-from tractionlab.sim import fast  # noqa: E402
+from tractionlab.sim import _fast_kernels, fast  # noqa: E402
+from tractionlab.sim._fast_records import (  # noqa: E402
+    Memory,
+    Outputs,
+    Record,
+    controller_spec,
+    pack_runs,
+    plant_spec,
+    streams,
+    time_table,
+)
 from tractionlab.sim.trials import run_trials, trial_draws  # noqa: E402
 
 warnings.simplefilter("ignore", AnthropometryWarning)
@@ -125,22 +141,25 @@ class Case:
         self.seed = sc.seed
         n = self.ref.n_steps
         self.n = n
-        spec = fast._plant_spec(self.plant)
-        cs = fast._controller_spec(self.ctrl, n, 2, 1)
+        spec = plant_spec(self.plant)
+        cs = controller_spec(self.ctrl, n)
         self.spec, self.cs = spec, cs
+        self.l2 = np.array([cs.feedback["l2_0"], cs.feedback["l2_1"]])
+        self.l3 = np.array([cs.feedback["l3_0"], cs.feedback["l3_1"]])
+        self.row = np.array([spec.row[f] for f in spec.row.dtype.names])  # I, m g d sin(alpha), T_d terms
         draws = trial_draws(self.seed, self.trials, 2, 2, n, **self.bounds)
         x_nom = self.ref.states(np.eye(2))[0]
         self.x0 = x_nom + draws.x0_error
         self.noise = draws.noise
-        self.td_table = fast._time_table(spec, n)
+        self.td_table = time_table(spec.integrator, spec.substeps, spec.dt, spec.td_key, n)
         dist = self.plant.plant.disturbance
+        r = self.row
         self.plain_inputs = PlainInputs(
-            method=method, substeps=spec.substeps, dt=spec.dt, inertia=spec.row[0], mgs=spec.row[1],
-            viscous=spec.row[2], coulomb=spec.row[3], coulomb_velocity=spec.row[4], bias=spec.row[5],
-            amplitude=dist.amplitude, omega=2.0 * math.pi * dist.frequency, phase=dist.phase,
-            L2=tuple(cs.fb[0:2]), L3=tuple(cs.fb[2:4]), y_d=[tuple(r) for r in self.ref.y_d.tolist()],
-            L=[tuple(r) for r in cs.L.tolist()], lam=cs.lam.tolist(), x0=[tuple(r) for r in self.x0.tolist()],
-            noise=[[tuple(r) for r in tr] for tr in self.noise.tolist()],
+            method=method, substeps=spec.substeps, dt=spec.dt, inertia=r[0], mgs=r[1], viscous=r[2], coulomb=r[3],
+            coulomb_velocity=r[4], bias=r[5], amplitude=dist.amplitude, omega=2.0 * math.pi * dist.frequency,
+            phase=dist.phase, L2=(self.l2[0], self.l2[1]), L3=(self.l3[0], self.l3[1]),
+            y_d=[tuple(r) for r in self.ref.y_d.tolist()], L=[tuple(r) for r in cs.L.tolist()], lam=cs.lam.tolist(),
+            x0=[tuple(r) for r in self.x0.tolist()], noise=[[tuple(r) for r in tr] for tr in self.noise.tolist()],
         )  # fmt: skip
 
     @property
@@ -157,21 +176,21 @@ def single_run(case: Case, exe: Path, compiler: str, quick: bool) -> dict[str, A
     reps = 5 if quick else 15
     t_fast, res = best_of(case.run_fast, reps)
     mse_fast = res.mse
-    runs = fast._Runs.build(
-        spec=case.spec, controllers=[case.cs], gain_idx=np.zeros(1, dtype=np.int64), plants=[case.spec],
-        plant_idx=np.zeros(1, dtype=np.int64), x_nom=np.zeros((1, 2)), n=case.n, w=None,
-    )  # fmt: skip
-    x0e, noise = case.x0[None].copy(), case.noise[None].copy()
-    draw_idx = np.zeros(1, dtype=np.int64)
+    packed = pack_runs([case.plant], [case.ctrl], case.ref.y_d[:1], case.n, None)
+    plan = fast._plan(packed, case.ref, case.trials, Record.SUMMARY, **case.bounds)
+    seed_stream = streams([case.seed])
 
     def kernel() -> Any:
-        return fast._simulate(runs, case.ref.y_d, x0e, noise, draw_idx, case.trials, keep_full=False)
+        """The compiled loop alone: one run, its draws inside, per-trial summaries."""
+        out = Outputs.allocate(1, case.trials, case.n, Record.SUMMARY)
+        _fast_kernels.run_lanes(seed_stream.copy(), plan, packed.runs, packed.gains, Memory.fresh(1, case.n), out)
+        return out
 
     t_kernel, kout = best_of(kernel, reps)
     out["fast_kernel_mse_rel_diff"] = rel_diff(kout.mse[0], mse_fast)
     floor = c_floor.run(
-        exe, method=case.spec.method, substeps=case.spec.substeps, dt=case.spec.dt, plant_row=case.spec.row,
-        L2=case.cs.fb[0:2], L3=case.cs.fb[2:4], y_d=case.ref.y_d, L=case.cs.L, lam=case.cs.lam, x0=case.x0,
+        exe, method=int(case.spec.integrator), substeps=case.spec.substeps, dt=case.spec.dt, plant_row=case.row,
+        L2=case.l2, L3=case.l3, y_d=case.ref.y_d, L=case.cs.L, lam=case.cs.lam, x0=case.x0,
         noise=case.noise, td_table=case.td_table, repeats=5 if quick else 15, compiler=compiler,
     )  # fmt: skip
     # the fast core once more after the C floor (the machine may be shared: best of both rounds)
@@ -198,7 +217,7 @@ def single_run(case: Case, exe: Path, compiler: str, quick: bool) -> dict[str, A
 def batch_run(case: Case, runs: int) -> dict[str, Any]:
     """``runs`` 10-trial runs (seeds 0 .. runs-1), per-trial summaries, all cores."""
     small = fast.run_batch(case.plant, case.ctrl, case.ref, case.trials, seeds=list(range(8)), **case.bounds)
-    del small  # first call of the parallel kernel in this process (compiled or loaded from the cache)
+    del small  # first call of the kernel in this process (compiled or loaded from the cache)
     cpu0, wall0 = time.process_time(), time.perf_counter()
     res = fast.run_batch(case.plant, case.ctrl, case.ref, case.trials, seeds=list(range(runs)), **case.bounds)
     cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
@@ -262,39 +281,46 @@ def latency(case: Case, exe_result: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def _timed_child(cmd: list[str], env: dict[str, str]) -> tuple[float, float, subprocess.CompletedProcess[str]]:
+    """Run ``cmd``: its wall time, its CPU time (user + system of the child) and the completed process."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    run = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime), run
+
+
 def compile_cost() -> dict[str, Any]:
-    """First call in a fresh numba cache (compilation) and the next process (cache load)."""
-    code = (
-        "import time; t = time.perf_counter(); import tractionlab.sim.fast as f; f.warm_up(); "
-        "print(time.perf_counter() - t)"
-    )
+    """``warm_up()`` in a fresh process with an empty numba cache (compilation) and in the next one (cache load)."""
+    code = "import tractionlab.sim.fast as f; f.warm_up()"
+    out: dict[str, Any] = {}
     with tempfile.TemporaryDirectory() as cache:
         env = dict(os.environ, NUMBA_CACHE_DIR=cache)
-        first = float(subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
-                                     check=True).stdout.split()[-1])  # fmt: skip
-        second = float(subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
-                                      check=True).stdout.split()[-1])  # fmt: skip
-    return {"first_process_s": first, "cached_process_s": second}
+        for name in ("first_process", "cached_process"):
+            wall, cpu, run = _timed_child([sys.executable, "-c", code], env)
+            run.check_returncode()
+            out[f"{name}_s"], out[f"{name}_cpu_s"] = wall, cpu
+    return out
 
 
 def reproduce_times() -> dict[str, Any]:
-    """Wall time of ``tractionlab reproduce`` (default scenario), twice, if the command exists."""
+    """``tractionlab reproduce`` (default scenario, figures): cold (empty numba cache), then twice warm."""
     exe = Path(sys.executable).with_name("tractionlab")
     probe = subprocess.run([str(exe), "reproduce", "--help"], capture_output=True, text=True)
     if probe.returncode != 0:
         return {"available": False}
-    times = []
-    with tempfile.TemporaryDirectory() as out:
-        for _ in range(2):
-            t0 = time.perf_counter()
-            run = subprocess.run(
-                [str(exe), "reproduce", "--out", out], capture_output=True, text=True,
-                env=dict(os.environ, MPLBACKEND="Agg"),
-            )  # fmt: skip
-            times.append(time.perf_counter() - t0)
+    walls, cpus = [], []
+    with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as out:
+        env = dict(os.environ, MPLBACKEND="Agg", NUMBA_CACHE_DIR=cache)
+        for _ in range(3):
+            wall, cpu, run = _timed_child([str(exe), "reproduce", "--out", out], env)
+            walls.append(wall)
+            cpus.append(cpu)
             if run.returncode != 0:
-                return {"available": True, "error": run.stderr[-2000:], "times_s": times}
-    return {"available": True, "times_s": times}
+                return {"available": True, "error": run.stderr[-2000:], "times_s": walls}
+    return {"available": True, "times_s": walls, "cpu_s": cpus, "cold_s": walls[0], "cold_cpu_s": cpus[0],
+            "warm_s": walls[1:], "warm_cpu_s": cpus[1:]}  # fmt: skip
 
 
 # ---------------------------------------------------------------------------------------------
@@ -316,8 +342,9 @@ def report(results: dict[str, Any]) -> str:
         f"python-control {m['control']}, {results['compiler']}",
         f"load average at start: {', '.join(f'{x:.2f}' for x in m['load_average_at_start'])}",
         "",
-        f"compile (first process, empty numba cache): {results['compile']['first_process_s']:.1f} s; "
-        f"next process (cache): {results['compile']['cached_process_s']:.2f} s",
+        f"compile: warm_up() in a first process, empty numba cache: {results['compile']['first_process_s']:.1f} s wall "
+        f"({results['compile']['first_process_cpu_s']:.1f} s CPU); next process (cache): "
+        f"{results['compile']['cached_process_s']:.2f} s ({results['compile']['cached_process_cpu_s']:.2f} s CPU)",
         "",
         "One 10-trial run (6000 steps a trial): wall time, ns per plant step, ratio to fast",
         f"{'plant':<15}{'impl':<13}{'wall':>11}{'ns/step':>10}{'x fast':>10}  numbers vs fast (max rel. diff of MSE)",
@@ -325,8 +352,8 @@ def report(results: dict[str, Any]) -> str:
     for r in results["single"]:
         steps = r["steps"]
         rows = [
-            ("fast", r["fast_s"], "end to end: draws, kernel, TrialResults"),
-            ("fast kernel", r["fast_kernel_s"], f"{r['fast_kernel_mse_rel_diff']:.1e} (summaries, draws given)"),
+            ("fast", r["fast_s"], "end to end: packing, draws, kernel, TrialResults"),
+            ("fast kernel", r["fast_kernel_s"], f"{r['fast_kernel_mse_rel_diff']:.1e} (summaries, its own draws)"),
             ("C floor", r["c_s"], f"{r['c_mse_rel_diff']:.1e}"),
             ("plain", r["plain_s"], f"{r['plain_mse_rel_diff']:.1e}"),
             ("control", r["control_s"], f"{r['control_mse_rel_diff']:.1e} (timed {r['control_timed_trials']} trials)"),
@@ -337,8 +364,8 @@ def report(results: dict[str, Any]) -> str:
                 f"{r['case']:<15}{name:<13}{fmt_time(s):>11}{s / steps * 1e9:>10.0f}{s / r['fast_s']:>10.2f}  {note}"
             )
         lines.append(
-            f"{'':<14}-> fast / C floor = {r['fast_s'] / r['c_s']:.2f} end to end, "
-            f"{r['fast_kernel_s'] / r['c_s']:.2f} kernel (target <= 3); "
+            f"{'':<14}-> fast / C floor = {r['fast_s'] / r['c_s']:.2f} end to end (target <= 1.5), "
+            f"{r['fast_kernel_s'] / r['c_s']:.2f} kernel; "
             f"python-control / fast = {r['control_s'] / r['fast_s']:.0f} (target >= 1000); "
             f"plain / fast = {r['plain_s'] / r['fast_s']:.0f}"
         )
@@ -371,9 +398,13 @@ def report(results: dict[str, Any]) -> str:
     elif "error" in rep:
         lines.append(f"tractionlab reproduce: failed after {rep['times_s'][-1]:.1f} s: {rep['error'][-300:]}")
     else:
-        t = rep["times_s"]
-        lines.append(f"tractionlab reproduce (default scenario, figures): first {t[0]:.2f} s, second {t[1]:.2f} s "
-                     "(target < 5 s after the first run's compilation)")  # fmt: skip
+        warm = ", ".join(f"{w:.2f} s ({c:.2f} s CPU)" for w, c in zip(rep["warm_s"], rep["warm_cpu_s"], strict=True))
+        lines.append(f"tractionlab reproduce (default scenario, figures): cold, empty numba cache "
+                     f"{rep['cold_s']:.2f} s wall ({rep['cold_cpu_s']:.2f} s CPU; target <= 20 s); "
+                     f"warm {warm} (target < 5 s)")  # fmt: skip
+        for r in results["single"]:
+            lines.append(f"  {r['case']}: end to end / C floor {r['fast_s'] / r['c_s']:.2f}, "
+                         f"kernel / C floor {r['fast_kernel_s'] / r['c_s']:.2f}")  # fmt: skip
     return "\n".join(lines)
 
 

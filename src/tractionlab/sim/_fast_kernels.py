@@ -33,7 +33,9 @@ import math
 from typing import Any
 
 import numpy as np
-from numba import njit
+from llvmlite import ir  # type: ignore[import-untyped]
+from numba import njit, types
+from numba.extending import intrinsic
 
 from tractionlab.sim._fast_records import FeedbackKind, Integrator, Record
 
@@ -49,18 +51,22 @@ __all__ = ["control_step", "run_lanes"]
 # numpy's PCG64 (pcg64.h: 128-bit LCG, XSL-RR output), in 64-bit halves: state = state * MULT + inc.
 _MULT_HI = np.uint64(0x2360ED051FC65DA4)
 _MULT_LO = np.uint64(0x4385DF649FCCF645)
-_LOW32 = np.uint64(0xFFFFFFFF)
-_U0, _U1, _U11, _U32, _U58, _U63, _U64 = (np.uint64(b) for b in (0, 1, 11, 32, 58, 63, 64))
+_U0, _U1, _U11, _U58, _U63, _U64 = (np.uint64(b) for b in (0, 1, 11, 58, 63, 64))
 _TWO_M53 = 1.0 / 9007199254740992.0  # next_double: (next64 >> 11) * 2**-53
 
 
-@njit(inline="always")
-def _mulhi(a: Any, b: Any) -> Any:  # pragma: no cover - compiled
-    """The high 64 bits of the 128-bit product of two uint64."""
-    a0, a1, b0, b1 = a & _LOW32, a >> _U32, b & _LOW32, b >> _U32
-    p00, p01, p10, p11 = a0 * b0, a0 * b1, a1 * b0, a1 * b1
-    mid = (p00 >> _U32) + (p01 & _LOW32) + (p10 & _LOW32)
-    return p11 + (p01 >> _U32) + (p10 >> _U32) + (mid >> _U32)
+def _mulhi_typing(typingctx: Any, a: Any, b: Any) -> tuple:  # pragma: no cover - compiled
+    """The high 64 bits of the 128-bit product of two uint64 (one multiply instruction)."""
+
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        i128 = ir.IntType(128)
+        product = builder.mul(builder.zext(args[0], i128), builder.zext(args[1], i128))
+        return builder.trunc(builder.lshr(product, ir.Constant(i128, 64)), ir.IntType(64))
+
+    return types.uint64(types.uint64, types.uint64), codegen
+
+
+_mulhi: Any = intrinsic(_mulhi_typing)  # called as _mulhi(a, b) in compiled code
 
 
 @njit(inline="always")
@@ -154,6 +160,13 @@ def _guard_step(score: float, best: float, last: float, growth: int, patience: i
 
 
 @njit(inline="always")
+def _copy(src: np.ndarray, dst: np.ndarray) -> None:  # pragma: no cover - compiled
+    """``dst[:] = src`` (a loop: numba's slice assignment compiles ten times slower)."""
+    for k in range(src.shape[0]):
+        dst[k] = src[k]
+
+
+@njit(inline="always")
 def _error_summary(e: np.ndarray) -> tuple:  # pragma: no cover - compiled
     """Sums of squares and largest magnitudes of ``e (N + 1, 2)`` per output (samples added in order)."""
     s0 = 0.0
@@ -209,10 +222,10 @@ def _rk4_lanes(k: int, sub: int, h: float, x: np.ndarray, u: np.ndarray, tt: np.
         x[j, 1] = _rk4_combine(h, w, st[j, 0], st[j, 2], st[j, 4], st[j, 6])
 
 
-@njit(nogil=True)
+@njit(inline="always")
 def _initial_states(i: int, streams: np.ndarray, plan: Any, runs: Any, out: Any) -> np.ndarray:  # pragma: no cover
     """``X(0) = x0 + U(-b_x0, b_x0)`` of trial ``i`` per lane ``(L, 2)`` (the draws recorded with a TrialResults)."""
-    x = np.empty((streams.shape[0], 2))
+    x = np.zeros((streams.shape[0], 2))
     for j in range(streams.shape[0]):
         d0 = _uniform(plan.x0_bound[0], _random(streams, j))
         d1 = _uniform(plan.x0_bound[1], _random(streams, j))
@@ -249,8 +262,10 @@ def _trial(i: int, x: np.ndarray, streams: np.ndarray, plan: Any, runs: Any, mem
         plan.record >= Record.RESULT,
         plan.integrator == Integrator.EULER,
     )
-    u, z, track = np.empty(lanes), np.zeros((lanes, 3)), np.zeros((lanes, 2))  # u(k), Z(k), sums of (y_d - X)^2
-    first, stages = np.full(lanes, -1, dtype=np.int64), np.empty((lanes, 7))
+    u, z, track, stages = np.zeros(lanes), np.zeros((lanes, 3)), np.zeros((lanes, 2)), np.zeros((lanes, 7))
+    first = out.first_violation[:, i]  # the first sample outside the state bounds, or -1
+    for j in range(lanes):
+        first[j] = -1
     for k in range(n + 1):
         for j in range(lanes):  # observe: v(k), e(k) = y_d(k) - (X(k) + v(k)); control: u(k) = u_f(k) + u_b(k)
             g, w = x[j, 0], x[j, 1]
@@ -284,12 +299,11 @@ def _trial(i: int, x: np.ndarray, streams: np.ndarray, plan: Any, runs: Any, mem
         for j in range(lanes):
             if wi[j] >= 0:
                 x[j, 0], x[j, 1] = x[j, 0] + add[wi[j], k, 0], x[j, 1] + add[wi[j], k, 1]
-    for j in range(lanes):
+    for j in range(lanes):  # track: the sums of squares of the tracking errors y_d - X
         out.tracking_mse[j, i, 0], out.tracking_mse[j, i, 1] = track[j, 0] / (n + 1), track[j, 1] / (n + 1)
-        out.first_violation[j, i] = first[j]
 
 
-@njit(nogil=True)
+@njit(inline="always")
 def _finish(i: int, j: int, runs: Any, gains: Any, memory: Any, out: Any) -> None:  # pragma: no cover
     """Lane ``j`` after trial ``i``: the error summaries, then the guard's bookkeeping and learning (eq. 17)."""
     e = memory.e[j]
@@ -308,9 +322,9 @@ def _finish(i: int, j: int, runs: Any, gains: Any, memory: Any, out: Any) -> Non
             memory.growth[j], guard.patience, memory.stopped[j],
         )  # fmt: skip
         if improved:
-            memory.best_u_f[j, :] = u_f
+            _copy(u_f, memory.best_u_f[j])
         if memory.stopped[j]:
-            u_f[:] = memory.best_u_f[j]
+            _copy(memory.best_u_f[j], u_f)
             learn = False
     if learn:
         _learn(gains.L[runs.gains[j]], gains.lam[runs.gains[j]], e, memory.u_b[j], u_f)
