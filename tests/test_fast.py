@@ -21,7 +21,7 @@ from tractionlab.model.robot import AnthropometryWarning, Leg, Robot
 from tractionlab.model.systems import Reference, RobotPlant, robot_system, sine_reference
 from tractionlab.paper.scenario import Scenario
 from tractionlab.sim import fast
-from tractionlab.sim.trials import run_trials
+from tractionlab.sim.trials import run_trials, trial_draws
 
 TOL = 1e-12
 FIELDS = ("x", "y", "errors", "tracking_errors", "u", "u_f", "u_b", "mse", "max_error", "tracking_mse")
@@ -222,8 +222,8 @@ def test_random_batch_equals_reference_runs():
 def test_batched_equals_single_and_summary_equals_full():
     """A batch equals its runs done one by one, bit for bit, in both modes.
 
-    The summary mode runs four runs interleaved in one loop (``_trial4``); the full mode and a
-    single run use the one-run loop: the same arithmetic, so the same bits. The batch mixes the
+    A batch runs four runs interleaved in one loop (the kernel's lanes, the last group padded),
+    a single run is one lane: the same arithmetic, so the same bits. The batch mixes the
     feedbacks (eq. 50, PID with saturation, the learning guard) and has an additive w(k).
     """
     rng = np.random.default_rng(99)
@@ -333,3 +333,120 @@ def test_resume_without_a_guard_ignores_a_stopped_flag():
     np.testing.assert_array_equal(quick.learning_stopped, slow.learning_stopped)
     np.testing.assert_allclose(quick.x, slow.x, rtol=0, atol=1e-12)
     np.testing.assert_allclose(quick.memory.u_f, slow.memory.u_f, rtol=0, atol=1e-12)
+
+
+# ---------------------------------------------------------------------------------------------
+# The core written once (issue 10): the old core's numbers, the draws, the options, compilation
+# ---------------------------------------------------------------------------------------------
+def _fixtures():
+    """tests/data/make_fast_fixtures.py as a module (the cases and how their outputs are gathered)."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).parent / "data" / "make_fast_fixtures.py"
+    spec = importlib.util.spec_from_file_location("make_fast_fixtures", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_core_matches_the_old_core_bit_for_bit():
+    """25 configurations (both integrators, every feedback, the guard, w(k), bounds, a resumed memory,
+    the switches, batches in both keep modes, the paper scenario) give the very bits the core of
+    commit 241d6c9 gave (tests/data/fast_core_241d6c9.npz, written by make_fast_fixtures.py)."""
+    fixtures = _fixtures()
+    with np.load(fixtures.FIXTURE) as old:
+        expected = {name: old[name] for name in old.files}
+    new = fixtures.outputs()
+    assert sorted(new) == sorted(expected)
+    assert len(new) > 200
+    for name, value in new.items():
+        assert value.dtype == expected[name].dtype and value.shape == expected[name].shape, name
+        assert np.array_equal(value, expected[name], equal_nan=True), f"{name} differs from the old core"
+    # the cases exercise what they name: the guard fires, bounds are crossed, PID saturates
+    assert new["single_rk4_5/learning_stopped"].any() and (new["batch_rk4_summary/first_violation"] >= 0).any()
+    assert np.max(np.abs(new["single_rk4_1/u_b"])) == pytest.approx(2.0)
+
+
+@pytest.mark.parametrize("x0_bound, noise_bound", [(0.01, [3e-4, 3e-3]), ([0.0087, 0.0175], 0.0), (0.0, 0.0)])
+def test_kernel_draws_are_trial_draws(x0_bound, noise_bound):
+    """The kernel draws inside the loop what trial_draws draws (bit for bit), also for a resumed run."""
+    s = paper_setup(n_steps=120)
+    for seed in (0, 7, 2**31 + 5):
+        a = fast.run_trials_fast(s.plant, s.ctrl, s.ref, 3, seed=seed, x0_bound=x0_bound, noise_bound=noise_bound)
+        d = trial_draws(seed, 3, 2, 2, 120, x0_bound, noise_bound)
+        np.testing.assert_array_equal(a.draws.x0_error, d.x0_error)
+        np.testing.assert_array_equal(a.draws.noise, d.noise)
+        resumed = fast.run_trials_fast(s.plant, s.ctrl, s.ref, 2, seed=seed, memory=a.memory, x0_bound=x0_bound,
+                                       noise_bound=noise_bound)  # fmt: skip
+        later = trial_draws(seed, 2, 2, 2, 120, x0_bound, noise_bound, start=3)
+        np.testing.assert_array_equal(resumed.draws.noise, later.noise)
+        np.testing.assert_array_equal(resumed.draws.x0_error, later.x0_error)
+
+
+def test_kernel_generator_is_numpys_pcg64():
+    """The kernel's generator step, run alone over 100 000 numbers, is numpy's Generator.random()."""
+    from numba import njit
+
+    from tractionlab.sim import _fast_kernels, _fast_records
+
+    @njit
+    def draws(streams, count):
+        out = np.empty(count)
+        for i in range(count):
+            out[i] = _fast_kernels._random(streams, 0)
+        return out
+
+    for seed in (1, 2024):
+        got = draws(_fast_records.streams([seed]), 100_000)
+        np.testing.assert_array_equal(got, np.random.default_rng(seed).random(100_000))
+    skipped = draws(_fast_records.streams([3], skip=10), 5)
+    np.testing.assert_array_equal(skipped, np.random.default_rng(3).random(15)[10:])
+
+
+def test_keep_is_an_enum_with_its_old_strings():
+    """keep= takes fast.Keep or its string; an unknown name is refused with the known ones."""
+    s = paper_setup(n_steps=50)
+    bounds = {"x0_bound": s.bounds["x0_bound"], "noise_bound": s.bounds["noise_bound"]}
+    assert fast.Keep("full") is fast.Keep.FULL and fast.Keep.SUMMARY == "summary"
+    by_enum = fast.run_batch(s.plant, s.ctrl, s.ref, 2, seeds=[1, 2], keep=fast.Keep.FULL, **bounds)
+    by_name = fast.run_batch(s.plant, s.ctrl, s.ref, 2, seeds=[1, 2], keep="full", **bounds)
+    np.testing.assert_array_equal(by_enum.x, by_name.x)
+    assert by_name.parameters["keep"] == "full"
+    with pytest.raises(ValidationError, match=r"keep.*'summary', 'full'"):
+        fast.run_batch(s.plant, s.ctrl, s.ref, 1, keep="everything")
+
+
+def test_one_and_two_runs_and_odd_batches_equal_single_runs():
+    """Batches of 1, 2 and 7 runs (a padded group of lanes) equal the single runs bit for bit."""
+    s = paper_setup(n_steps=80)
+    bounds = {"x0_bound": s.bounds["x0_bound"], "noise_bound": s.bounds["noise_bound"]}
+    for runs in (1, 2, 7):
+        seeds = list(range(10, 10 + runs))
+        batch = fast.run_batch(s.plant, s.ctrl, s.ref, 2, seeds=seeds, **bounds)
+        assert batch.mse.shape == (runs, 2, 2)
+        for b, seed in enumerate(seeds):
+            single = fast.run_trials_fast(s.plant, s.ctrl, s.ref, 2, seed=seed, **bounds)
+            np.testing.assert_array_equal(batch.mse[b], single.mse)
+            np.testing.assert_array_equal(batch.max_error[b], single.max_error)
+
+
+def test_import_compiles_nothing_and_a_run_compiles_one_kernel():
+    """Importing the fast core imports no kernel; single runs and batches share one compiled kernel."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, warnings; warnings.simplefilter('ignore')\n"
+        "import tractionlab.sim.fast as fast\n"
+        "assert 'tractionlab.sim._fast_kernels' not in sys.modules\n"
+        "from tractionlab import CILC, LegPlant, Robot, RobotPlant, sine_reference\n"
+        "plant, ref = RobotPlant(LegPlant(Robot.paper(), alpha=0.5), method='euler'), sine_reference(n_steps=5)\n"
+        "fast.run_trials_fast(plant, CILC.paper(), ref, 1)\n"
+        "fast.run_batch(plant, CILC.paper(), ref, 1, seeds=[0, 1, 2])\n"
+        "from tractionlab.sim import _fast_kernels as k\n"
+        "print(len(k.run_lanes.signatures), len(k.control_step.signatures))\n"
+    )
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert run.stdout.split() == ["1", "0"]
