@@ -111,13 +111,13 @@ class Keep(enum.StrEnum):
 
 
 #: ``keep=`` by name (an explicit mapping: an unknown name is refused with the known ones).
-KEEP = {k.value: k for k in Keep}
+_KEEP = {k.value: k for k in Keep}
 
 
 def _keep(value: Any) -> Keep:
-    if isinstance(value, str) and value in KEEP:
-        return KEEP[value]
-    raise ValidationError("keep", value, f"one of {', '.join(repr(k) for k in KEEP)}")
+    if isinstance(value, str) and value in _KEEP:
+        return _KEEP[value]
+    raise ValidationError("keep", value, f"one of {', '.join(repr(k) for k in _KEEP)}")
 
 
 @functools.cache
@@ -226,19 +226,25 @@ def run_trials_fast(
     out = Outputs.allocate(1, trials, n, Record.RESULT)
     rng = streams([seed], skip=start * (2 + 2 * (n + 1)))  # the draws of trials start, start + 1, ...
     _kernels().run_lanes(rng, plan, packed.runs, packed.gains, mem, out)
+    parameters = {
+        "seed": seed, "trials": trials, "first_trial": start, "x0_bound": _listed(x0_bound),
+        "noise_bound": _listed(noise_bound), "initial_error": initial_error, "noise": noise,
+        "disturb": disturb and disturbance is not None, "dt": reference.dt, "n_steps": n,
+        "state_bounds": None if bounds is None else bounds.tolist(),
+    }  # fmt: skip
+    return _trial_results(out, _learning_memory(mem, start + trials, guard_on), reference, x_nom, parameters)
+
+
+def _trial_results(out: Outputs, memory: LearningMemory, reference: Reference, x_nom: np.ndarray,
+                   parameters: dict[str, Any]) -> TrialResults:  # fmt: skip
+    """The :class:`TrialResults` of lane 0 of the kernel's outputs (views, no copies)."""
     return TrialResults(
         t=reference.t.copy(), x=out.x[0], y=out.y[0], errors=out.errors[0], tracking_errors=out.tracking[0],
         u=out.u[0][..., None], u_f=out.u_f[0][..., None], u_b=out.u_b[0][..., None], mse=out.mse[0],
         rms=np.sqrt(out.mse[0]), max_error=out.max_error[0], tracking_mse=out.tracking_mse[0],
         learning_stopped=out.learning_stopped[0], bounds_exceeded=out.first_violation[0] >= 0,
-        first_violation=out.first_violation[0], memory=_learning_memory(mem, start + trials, guard_on),
-        draws=TrialDraws(x0_error=out.x0_error[0], noise=out.noise[0]), x0=x_nom,
-        parameters={
-            "seed": seed, "trials": trials, "first_trial": start, "x0_bound": _listed(x0_bound),
-            "noise_bound": _listed(noise_bound), "initial_error": initial_error, "noise": noise,
-            "disturb": disturb and disturbance is not None, "dt": reference.dt, "n_steps": n,
-            "state_bounds": None if bounds is None else bounds.tolist(),
-        },
+        first_violation=out.first_violation[0], memory=memory,
+        draws=TrialDraws(x0_error=out.x0_error[0], noise=out.noise[0]), x0=x_nom, parameters=parameters,
     )  # fmt: skip
 
 
@@ -397,11 +403,9 @@ def run_batch(
 
     Parameters
     ----------
-    systems : RobotPlant or sequence of RobotPlant
-        The simulated plants (patients, disturbances); one integrator, ``substeps`` and ``dt``
-        for the whole batch.
-    controllers : CILC or sequence of CILC
-        The controllers (gains); eq. (17) with LinearFeedback (eq. 50), PID or no feedback.
+    systems, controllers : RobotPlant, CILC or sequences of them
+        The plants (patients, disturbances; one integrator, ``substeps`` and ``dt`` for the
+        batch) and controllers (eq. 17 with LinearFeedback (eq. 50), PID or no feedback).
     reference : Reference
         ``y_d (N + 1, 2)``.
     trials : int
@@ -410,25 +414,18 @@ def run_batch(
         The seed of each run (:func:`tractionlab.trial_draws`).
     x0 : array_like, optional
         Nominal initial states ``(2,)`` or ``(B, 2)``; default ``y_d(0)``.
-    x0_bound, noise_bound : float or array_like
-        ``b_x0``, ``b_v`` as in :func:`tractionlab.run_trials` (the same for every run).
-    disturbance : array_like or callable, optional
-        Additive ``w(k)`` ``(N, 2)``, the same in every run and trial.
-    initial_error, noise : bool
-        Switch the initial-state error or the output noise off (as in ``run_trials``).
+    x0_bound, noise_bound, disturbance, initial_error, noise, state_bounds
+        As in :func:`tractionlab.run_trials` (the same for every run; ``disturbance`` is the
+        additive ``w(k)`` ``(N, 2)``; ``state_bounds`` only flag the trials that leave them).
     keep : Keep or {"summary", "full"}
         ``"summary"``: only the per-trial summaries, memory ``O(threads * chunk)`` whatever
         ``B``; ``"full"``: also the trajectories, ``B * T * (N + 1) * 5 * 8`` bytes.
     chunk : int
-        At most this many runs are handed to a thread at a time (rounded up to a multiple of
-        the four runs one loop interleaves); their learning memories, ``chunk * N * 48``
-        bytes, are held together. The random numbers are drawn inside the compiled loop and
-        take no memory.
+        At most this many runs (rounded up to a multiple of four) go to a thread at a time;
+        their learning memories, ``chunk * N * 48`` bytes, are held together (the random
+        numbers are drawn inside the compiled loop and take no memory).
     trace_memory : bool
         Measure the peak of numpy's allocations with :mod:`tracemalloc` (slightly slower).
-    state_bounds : array_like, optional
-        ``(2, 2)`` low and high per state (inf for none), as in :func:`tractionlab.run_trials`:
-        trials whose states leave them are flagged (nothing is enforced).
 
     Returns
     -------
@@ -444,29 +441,47 @@ def run_batch(
     chunk = v.integer("chunk", chunk, minimum=1)
     keep = _keep(keep)
     sys_list, ctrl_list, seed_arr = _per_run(systems, controllers, seeds)
-    plant_spec(sys_list[0])  # a NotCoveredError first for a plant the core does not cover
+    with _Traced(trace_memory) as traced:
+        packed, plan = _batch_plan(sys_list, ctrl_list, reference, trials, keep, x0=x0, x0_bound=x0_bound,
+                                   noise_bound=noise_bound, disturbance=disturbance, initial_error=initial_error,
+                                   noise=noise, state_bounds=state_bounds)  # fmt: skip
+        out, threads = _run_groups(packed, plan, seed_arr, chunk)
+    parameters = {"trials": trials, "n_steps": reference.n_steps, "runs": len(seed_arr), "chunk": chunk,
+                  "keep": keep.value, "x0_bound": _listed(x0_bound), "noise_bound": _listed(noise_bound),
+                  "initial_error": initial_error, "noise": noise, "threads": threads,
+                  "state_bounds": None if state_bounds is None else plan.state_bounds.tolist()}  # fmt: skip
+    return _batch_result(out, seed_arr, keep, time.perf_counter() - t_start, traced.peak, parameters)
+
+
+def _batch_plan(systems: list[Any], controllers: list[Any], reference: Reference, trials: int, keep: Keep, *,
+                x0: Any, x0_bound: Any, noise_bound: Any, disturbance: Any, initial_error: bool, noise: bool,
+                state_bounds: Any) -> tuple[Packed, Plan]:  # fmt: skip
+    """A batch's runs, checked and packed (the last repeated to fill the last group of lanes), and its plan."""
+    plant_spec(systems[0])  # a NotCoveredError first for a plant the core does not cover
     _check_reference(reference)
     bounds = state_bounds_array(state_bounds, 2)
-    trial_draws(0, 0, 2, 2, reference.n_steps, x0_bound, noise_bound)  # validates the bounds as run_trials does
-    B, full = len(seed_arr), keep == Keep.FULL
-    with _Traced(trace_memory) as traced:
-        packed = pack_runs(*_padded(sys_list, ctrl_list, _nominal(x0, reference, B)), reference.n_steps,
-                           additive(disturbance, reference.n_steps))  # fmt: skip
-        record = Record.TRAJECTORIES if full else Record.SUMMARY
-        plan = _plan(packed, reference, trials, record, x0_bound=x0_bound, noise_bound=noise_bound,
-                     initial_error=initial_error, noise=noise, state_bounds=bounds)  # fmt: skip
-        out, threads = _run_groups(packed, plan, seed_arr, chunk)
+    n = reference.n_steps
+    trial_draws(0, 0, 2, 2, n, x0_bound, noise_bound)  # validates the bounds as run_trials does
+    runs = _padded(systems, controllers, _nominal(x0, reference, len(systems)))
+    packed = pack_runs(*runs, n, additive(disturbance, n))
+    record = Record.TRAJECTORIES if keep == Keep.FULL else Record.SUMMARY
+    return packed, _plan(packed, reference, trials, record, x0_bound=x0_bound, noise_bound=noise_bound,
+                         initial_error=initial_error, noise=noise, state_bounds=bounds)  # fmt: skip
+
+
+def _batch_result(out: Outputs, seeds: np.ndarray, keep: Keep, wall: float, peak: int, parameters: dict) -> BatchResult:
+    """The :class:`BatchResult` of the first ``B = len(seeds)`` rows of the kernel's outputs (the rest is padding)."""
+    B, full = len(seeds), keep == Keep.FULL
+
+    def trajectory(a: np.ndarray) -> np.ndarray | None:
+        return (a[:B] if a.ndim == 4 else a[:B, ..., None]) if full else None
+
     return BatchResult(
         mse=out.mse[:B], tracking_mse=out.tracking_mse[:B], max_error=out.max_error[:B],
         learning_stopped=out.learning_stopped[:B], bounds_exceeded=out.first_violation[:B] >= 0,
-        first_violation=out.first_violation[:B], x=out.x[:B] if full else None,
-        u=out.u[:B, ..., None] if full else None, u_f=out.u_f[:B, ..., None] if full else None,
-        u_b=out.u_b[:B, ..., None] if full else None, seeds=seed_arr, wall_time=time.perf_counter() - t_start,
-        peak_memory=traced.peak, max_rss=_max_rss(),
-        parameters={"trials": trials, "n_steps": reference.n_steps, "runs": B, "chunk": chunk, "keep": keep.value,
-                    "x0_bound": _listed(x0_bound), "noise_bound": _listed(noise_bound),
-                    "initial_error": initial_error, "noise": noise, "threads": threads,
-                    "state_bounds": None if bounds is None else bounds.tolist()},
+        first_violation=out.first_violation[:B], x=trajectory(out.x), u=trajectory(out.u), u_f=trajectory(out.u_f),
+        u_b=trajectory(out.u_b), seeds=seeds, wall_time=wall, peak_memory=peak, max_rss=_max_rss(),
+        parameters=parameters,
     )  # fmt: skip
 
 
