@@ -32,6 +32,12 @@ static double now(void) {
     return ts.tv_sec + 1e-9 * ts.tv_nsec;
 }
 
+static double cpu_now(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
+    return ts.tv_sec + 1e-9 * ts.tv_nsec;
+}
+
 static int cmp(const void *a, const void *b) {
     double x = *(const double *)a, y = *(const double *)b;
     return (x > y) - (x < y);
@@ -72,10 +78,10 @@ int main(int argc, char **argv) {
     int R = atoi(argv[3]);
     double *uf = malloc(sizeof(double) * N), *ub = malloc(sizeof(double) * N);
     double *e = malloc(sizeof(double) * (N + 1) * 2), *mse = malloc(sizeof(double) * T * 2);
-    double *times = malloc(sizeof(double) * R);
+    double *times = malloc(sizeof(double) * R), *cpu = malloc(sizeof(double) * R);
     double h = dt / S;
     for (int rep = 0; rep < R; rep++) {
-        double t_start = now();
+        double t_start = now(), c_start = cpu_now();
         memset(uf, 0, sizeof(double) * N);
         for (long i = 0; i < T; i++) {
             double g = x0[2 * i], w = x0[2 * i + 1], z = 0.0;
@@ -112,6 +118,7 @@ int main(int argc, char **argv) {
                 uf[k] = uf[k] + (L[2 * k] * e[2 * (k + 1)] + L[2 * k + 1] * e[2 * (k + 1) + 1]) + lam[k] * ub[k];
         }
         times[rep] = now() - t_start;
+        cpu[rep] = cpu_now() - c_start;
     }
     /* latency of one controller step (u(k) from e(k): eq. 50 + eq. 17's u = u_f + u_b) */
     long M = 20000;
@@ -130,9 +137,10 @@ int main(int argc, char **argv) {
     double *sorted = malloc(sizeof(double) * R);
     memcpy(sorted, times, sizeof(double) * R);
     qsort(sorted, R, sizeof(double), cmp);
+    qsort(cpu, R, sizeof(double), cmp);
     qsort(lat, M, sizeof(double), cmp);
     FILE *o = fopen(argv[2], "w");
-    fprintf(o, "%.17g %.17g %.17g %.17g\n", sorted[0], sorted[R / 2], lat[M / 2], lat[(long)(0.99 * M)]);
+    fprintf(o, "%.17g %.17g %.17g %.17g %.17g\n", sorted[0], sorted[R / 2], lat[M / 2], lat[(long)(0.99 * M)], cpu[0]);
     for (long i = 0; i < T; i++) fprintf(o, "%.17g %.17g\n", mse[2 * i], mse[2 * i + 1]);
     fclose(o);
     return 0;
@@ -142,9 +150,10 @@ int main(int argc, char **argv) {
 
 @dataclass(frozen=True)
 class FloorResult:
-    """Timings of the C loop (s) and its MSE per trial ``(T, 2)``."""
+    """Timings of the C loop (s; ``best_cpu``: the shortest in CPU time) and its MSE per trial ``(T, 2)``."""
 
     best: float
+    best_cpu: float
     median: float
     step_median: float
     step_p99: float
@@ -195,6 +204,6 @@ def run(
             fh.write(np.ascontiguousarray(arr, dtype=np.float64).tobytes())
     subprocess.run([str(exe), str(inp), str(out), str(repeats)], check=True)
     lines = out.read_text().split("\n")
-    best, median, step_median, step_p99 = (float(x) for x in lines[0].split())
+    best, median, step_median, step_p99, best_cpu = (float(x) for x in lines[0].split())
     mse = np.array([[float(x) for x in line.split()] for line in lines[1 : 1 + trials]])
-    return FloorResult(best, median, step_median, step_p99, mse, compiler)
+    return FloorResult(best, best_cpu, median, step_median, step_p99, mse, compiler)

@@ -116,6 +116,16 @@ def best_of(fn: Any, repeats: int) -> tuple[float, Any]:
     return best, out
 
 
+def best_cpu_of(fn: Any, repeats: int) -> float:
+    """The shortest CPU time of ``repeats`` calls (the steadier figure on a shared machine)."""
+    best = math.inf
+    for _ in range(repeats):
+        t0 = time.process_time()
+        fn()
+        best = min(best, time.process_time() - t0)
+    return best
+
+
 def rel_diff(a: Any, b: Any) -> float:
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     return float(np.max(np.abs(a - b) / np.maximum(np.abs(b), 1e-300)))
@@ -196,7 +206,10 @@ def single_run(case: Case, exe: Path, compiler: str, quick: bool) -> dict[str, A
     # the fast core once more after the C floor (the machine may be shared: best of both rounds)
     out["fast_s"] = min(t_fast, best_of(case.run_fast, reps)[0])
     out["fast_kernel_s"] = min(t_kernel, best_of(kernel, reps)[0])
+    out["fast_cpu_s"] = best_cpu_of(case.run_fast, reps)
+    out["fast_kernel_cpu_s"] = best_cpu_of(kernel, reps)
     out["c_s"] = floor.best
+    out["c_cpu_s"] = floor.best_cpu
     out["c_step_median_s"] = floor.step_median
     out["c_step_p99_s"] = floor.step_p99
     out["c_mse_rel_diff"] = rel_diff(floor.mse, mse_fast)
@@ -365,7 +378,9 @@ def report(results: dict[str, Any]) -> str:
             )
         lines.append(
             f"{'':<14}-> fast / C floor = {r['fast_s'] / r['c_s']:.2f} end to end (target <= 1.5), "
-            f"{r['fast_kernel_s'] / r['c_s']:.2f} kernel; "
+            f"{r['fast_kernel_s'] / r['c_s']:.2f} kernel; in CPU time {r['fast_cpu_s'] / r['c_cpu_s']:.2f} and "
+            f"{r['fast_kernel_cpu_s'] / r['c_cpu_s']:.2f} ({fmt_time(r['fast_cpu_s'])}, "
+            f"{fmt_time(r['fast_kernel_cpu_s'])}, C {fmt_time(r['c_cpu_s'])}); "
             f"python-control / fast = {r['control_s'] / r['fast_s']:.0f} (target >= 1000); "
             f"plain / fast = {r['plain_s'] / r['fast_s']:.0f}"
         )
@@ -391,21 +406,25 @@ def report(results: dict[str, Any]) -> str:
         f"p99 {fmt_time(lat['reference_p99_s'])}",
         f"  C (inline, incl. clock overhead):    median {fmt_time(lat['c_median_s'])}, p99 {fmt_time(lat['c_p99_s'])}",
     ]
+    return "\n".join([*lines, "", *report_compilation(results)])
+
+
+def report_compilation(results: dict[str, Any]) -> list[str]:
+    """What a first and a later ``tractionlab reproduce`` cost, side by side with the ratios to the C floor."""
     rep = results["reproduce"]
-    lines.append("")
     if not rep.get("available"):
-        lines.append("tractionlab reproduce: not available in this checkout")
-    elif "error" in rep:
-        lines.append(f"tractionlab reproduce: failed after {rep['times_s'][-1]:.1f} s: {rep['error'][-300:]}")
-    else:
-        warm = ", ".join(f"{w:.2f} s ({c:.2f} s CPU)" for w, c in zip(rep["warm_s"], rep["warm_cpu_s"], strict=True))
-        lines.append(f"tractionlab reproduce (default scenario, figures): cold, empty numba cache "
-                     f"{rep['cold_s']:.2f} s wall ({rep['cold_cpu_s']:.2f} s CPU; target <= 20 s); "
-                     f"warm {warm} (target < 5 s)")  # fmt: skip
-        for r in results["single"]:
-            lines.append(f"  {r['case']}: end to end / C floor {r['fast_s'] / r['c_s']:.2f}, "
-                         f"kernel / C floor {r['fast_kernel_s'] / r['c_s']:.2f}")  # fmt: skip
-    return "\n".join(lines)
+        return ["tractionlab reproduce: not available in this checkout"]
+    if "error" in rep:
+        return [f"tractionlab reproduce: failed after {rep['times_s'][-1]:.1f} s: {rep['error'][-300:]}"]
+    warm = ", ".join(f"{w:.2f} s ({c:.2f} s CPU)" for w, c in zip(rep["warm_s"], rep["warm_cpu_s"], strict=True))
+    lines = [f"tractionlab reproduce (default scenario, figures): cold, empty numba cache {rep['cold_s']:.2f} s "
+             f"wall ({rep['cold_cpu_s']:.2f} s CPU; target <= 20 s); warm {warm} (target < 5 s)"]  # fmt: skip
+    for r in results["single"]:
+        e2e, kernel = r["fast_s"] / r["c_s"], r["fast_kernel_s"] / r["c_s"]
+        e2e_cpu, kernel_cpu = r["fast_cpu_s"] / r["c_cpu_s"], r["fast_kernel_cpu_s"] / r["c_cpu_s"]
+        lines.append(f"  {r['case']}: end to end / C floor {e2e:.2f} ({e2e_cpu:.2f} in CPU time), "
+                     f"kernel / C floor {kernel:.2f} ({kernel_cpu:.2f})")  # fmt: skip
+    return lines
 
 
 def main(argv: list[str] | None = None) -> int:
