@@ -201,11 +201,10 @@ def _measure(yd0: float, yd1: float, g: float, w: float, v0: float, v1: float) -
 
 
 @njit(inline="always")
-def _rk4_lanes(k: int, sub: int, h: float, x: np.ndarray, u: np.ndarray, tt: np.ndarray, td: np.ndarray,
-               plant: np.ndarray, st: np.ndarray) -> None:  # fmt: skip
+def _rk4_lanes(lanes: int, k: int, sub: int, h: float, x: np.ndarray, u: np.ndarray, tt: np.ndarray,
+               td: np.ndarray, plant: np.ndarray, st: np.ndarray) -> None:  # fmt: skip
     """One RK4 substep of every lane (LegPlant.rk4_step), in place on ``x (L, 2)``, a stage at a time across lanes."""
     half = 0.5 * h  # pragma: no cover - compiled
-    lanes = x.shape[0]
     for j in range(lanes):
         st[j, 0] = _accel(tt[td[j], k, sub, 0], x[j, 0], x[j, 1], u[j], plant[j])
     for j in range(lanes):
@@ -295,7 +294,10 @@ def _trial(i: int, x: np.ndarray, streams: np.ndarray, plan: Any, runs: Any, mem
                 x[j, 0], x[j, 1] = _euler_step(tt[td[j], k, 0, 0], x[j, 0], x[j, 1], u[j], plant[j], dt)
         else:
             for sub in range(substeps):
-                _rk4_lanes(k, sub, dt / substeps, x, u, tt, td, plant, stages)
+                if lanes == 1:  # one run: compiled for one lane, its stages stay in registers
+                    _rk4_lanes(1, k, sub, dt / substeps, x, u, tt, td, plant, stages)
+                else:
+                    _rk4_lanes(lanes, k, sub, dt / substeps, x, u, tt, td, plant, stages)
         for j in range(lanes):
             if wi[j] >= 0:
                 x[j, 0], x[j, 1] = x[j, 0] + add[wi[j], k, 0], x[j, 1] + add[wi[j], k, 1]
