@@ -85,7 +85,8 @@ from tractionlab.sim._fast_records import (
     plant_spec,
     streams,
 )
-from tractionlab.sim.trials import TrialDraws, TrialResults, state_bounds_array, trial_draws
+from tractionlab.sim.trials import TrialDraws, TrialResults, state_bounds_array
+from tractionlab.sim.trials import _bound as draw_bound  # how trial_draws reads b_x0 and b_v (one reader)
 
 __all__ = [
     "BatchResult",
@@ -142,9 +143,15 @@ def _check_reference(reference: Any) -> None:
         raise ValidationError("reference.y_d", reference.y_d, "a reference with m = 2 outputs (gamma, gamma_dot)")
 
 
-def _bounds(value: Any) -> np.ndarray:
-    """``b_x0`` or ``b_v`` per component ``(2,)``, as :func:`tractionlab.trial_draws` reads it (validated there)."""
-    return np.broadcast_to(np.asarray(value, dtype=float), (2,)) + 0.0
+@functools.lru_cache(maxsize=8)
+def _pinv(c: tuple[float, ...]) -> np.ndarray:
+    return np.linalg.pinv(np.array(c).reshape(2, 2))
+
+
+def _nominal_state(reference: Reference, C: Any) -> np.ndarray:
+    """``pinv(C) y_d(0)``: row 0 of ``reference.states(C)``, with ``pinv(C)`` computed once per ``C``."""
+    c = np.asarray(C, dtype=float)
+    return (reference.y_d[:1] @ _pinv(tuple(c.ravel())).T)[0]
 
 
 def _listed(bound: Any) -> list[float]:
@@ -155,14 +162,15 @@ def _listed(bound: Any) -> list[float]:
 def _plan(packed: Packed, reference: Reference, trials: int, record: Record, *, x0_bound: Any = 0.0,
           noise_bound: Any = 0.0, initial_error: bool = True, noise: bool = True,
           state_bounds: np.ndarray | None = None) -> Plan:  # fmt: skip
-    """The :class:`Plan` of a kernel call (the bounds already validated by :func:`trial_draws`)."""
+    """The :class:`Plan` of a kernel call (``x0_bound``, ``noise_bound`` read and checked as trial_draws does)."""
     spec = packed.spec
     bounds = np.array([[-np.inf, np.inf], [-np.inf, np.inf]]) if state_bounds is None else state_bounds
     return Plan(
         integrator=int(spec.integrator), substeps=spec.substeps, dt=spec.dt, trials=trials,
         y_d=contiguous(reference.y_d), time_terms=packed.time_terms,
         additive=packed.additive, state_bounds=contiguous(bounds),
-        x0_bound=_bounds(x0_bound), noise_bound=_bounds(noise_bound), initial_error=bool(initial_error),
+        x0_bound=draw_bound("x0_bound", x0_bound, 2), noise_bound=draw_bound("noise_bound", noise_bound, 2),
+        initial_error=bool(initial_error),
         noise=bool(noise), record=int(record),
     )  # fmt: skip
 
@@ -207,7 +215,7 @@ def run_trials_fast(
     plant_spec(system)  # a NotCoveredError first for a plant the core does not cover
     _check_reference(reference)
     n = reference.n_steps
-    x_nom = reference.states(system.C)[0] if x0 is None else v.last_axis("x0", x0, 2)
+    x_nom = _nominal_state(reference, system.C) if x0 is None else v.last_axis("x0", x0, 2)
     if x_nom.shape != (2,):
         raise not_covered("x0", x_nom, "a single initial state (2,); use run_batch for many runs")
     packed = pack_runs([system], [controller], x_nom[None], n, additive(disturbance, n) if disturb else None)
@@ -217,7 +225,6 @@ def run_trials_fast(
         raise ValidationError("memory", memory.u_f.shape, f"a memory for one run of N = {n}, r = 1, m = 2")
     bounds = state_bounds_array(state_bounds, 2)
     seed = v.integer("seed", seed, minimum=0)
-    trial_draws(seed, 0, 2, 2, n, x0_bound, noise_bound)  # validates the seed and bounds as run_trials does
     start = 0 if memory is None else memory.trial
     plan = _plan(packed, reference, trials, Record.RESULT, x0_bound=x0_bound, noise_bound=noise_bound,
                  initial_error=initial_error, noise=noise, state_bounds=bounds)  # fmt: skip
@@ -461,7 +468,6 @@ def _batch_plan(systems: list[Any], controllers: list[Any], reference: Reference
     _check_reference(reference)
     bounds = state_bounds_array(state_bounds, 2)
     n = reference.n_steps
-    trial_draws(0, 0, 2, 2, n, x0_bound, noise_bound)  # validates the bounds as run_trials does
     runs = _padded(systems, controllers, _nominal(x0, reference, len(systems)))
     packed = pack_runs(*runs, n, additive(disturbance, n))
     record = Record.TRAJECTORIES if keep == Keep.FULL else Record.SUMMARY
@@ -493,7 +499,7 @@ def _lanes(runs: int) -> int:
 def _nominal(x0: Any, reference: Reference, runs: int) -> np.ndarray:
     """The nominal initial state of each run ``(B, 2)``; default ``y_d(0)``."""
     if x0 is None:
-        return np.broadcast_to(reference.states(np.eye(2))[0], (runs, 2))
+        return np.broadcast_to(_nominal_state(reference, np.eye(2)), (runs, 2))
     x_nom = v.last_axis("x0", x0, 2)
     if x_nom.shape not in ((2,), (runs, 2)):
         raise ValidationError("x0", x_nom, f"an initial state (2,) or one per run ({runs}, 2)")
