@@ -201,29 +201,8 @@ def _measure(yd0: float, yd1: float, g: float, w: float, v0: float, v1: float) -
 
 
 @njit(inline="always")
-def _rk4_lanes(lanes: int, k: int, sub: int, h: float, x: np.ndarray, u: np.ndarray, tt: np.ndarray,
-               td: np.ndarray, plant: np.ndarray, st: np.ndarray) -> None:  # fmt: skip
-    """One RK4 substep of every lane (LegPlant.rk4_step), in place on ``x (L, 2)``, a stage at a time across lanes."""
-    half = 0.5 * h  # pragma: no cover - compiled
-    for j in range(lanes):
-        st[j, 0] = _accel(tt[td[j], k, sub, 0], x[j, 0], x[j, 1], u[j], plant[j])
-    for j in range(lanes):
-        st[j, 1], st[j, 2] = _rk4_stage(tt[td[j], k, sub, 1], x[j, 0], x[j, 1], x[j, 1], st[j, 0], half, u[j], plant[j])
-    for j in range(lanes):
-        st[j, 3], st[j, 4] = _rk4_stage(
-            tt[td[j], k, sub, 1], x[j, 0], x[j, 1], st[j, 1], st[j, 2], half, u[j], plant[j]
-        )
-    for j in range(lanes):
-        st[j, 5], st[j, 6] = _rk4_stage(tt[td[j], k, sub, 2], x[j, 0], x[j, 1], st[j, 3], st[j, 4], h, u[j], plant[j])
-    for j in range(lanes):
-        g, w = x[j, 0], x[j, 1]
-        x[j, 0] = _rk4_combine(h, g, w, st[j, 1], st[j, 3], st[j, 5])
-        x[j, 1] = _rk4_combine(h, w, st[j, 0], st[j, 2], st[j, 4], st[j, 6])
-
-
-@njit(inline="always")
 def _initial_states(i: int, streams: np.ndarray, plan: Any, runs: Any, out: Any) -> np.ndarray:  # pragma: no cover
-    """``X(0) = x0 + U(-b_x0, b_x0)`` of trial ``i`` per lane ``(L, 2)`` (the draws recorded with a TrialResults)."""
+    """``X(0) = x0 + U(-b_x0, b_x0)`` of trial ``i`` per lane ``(L, 2)``; the trial's sums and bounds reset."""
     x = np.zeros((streams.shape[0], 2))
     for j in range(streams.shape[0]):
         d0 = _uniform(plan.x0_bound[0], _random(streams, j))
@@ -232,49 +211,37 @@ def _initial_states(i: int, streams: np.ndarray, plan: Any, runs: Any, out: Any)
             out.x0_error[j, i, 0], out.x0_error[j, i, 1] = d0, d1
         x[j, 0] = runs.x_nom[j, 0] + (d0 if plan.initial_error else 0.0)
         x[j, 1] = runs.x_nom[j, 1] + (d1 if plan.initial_error else 0.0)
+        out.tracking_mse[j, i, 0], out.tracking_mse[j, i, 1], out.first_violation[j, i] = 0.0, 0.0, -1
     return x
 
 
 @njit(nogil=True)
 def _trial(i: int, x: np.ndarray, streams: np.ndarray, plan: Any, runs: Any, memory: Any, out: Any) -> None:
-    """Trial ``i`` of every lane from ``X(0) = x (L, 2)``, sample by sample (writes ``e``, ``u_b``, summaries, records).
+    """Trial ``i`` of every lane from ``X(0) = x (L, 2)``, sample by sample: ``e``, ``u_b``, outputs, records.
 
     Every array is bound to a local name before the sample loop and the helpers called in it take
-    numbers and records only: numba then counts no references inside the loop.
+    numbers and records only, so numba counts no references inside the loop. The tracking
+    errors' sums of squares accumulate in ``out.tracking_mse`` (:func:`_finish` divides them).
     """
     lanes, n, dt, substeps = x.shape[0], plan.y_d.shape[0] - 1, plan.dt, plan.substeps  # pragma: no cover
     y_d, tt, add, bv, bnd = plan.y_d, plan.time_terms, plan.additive, plan.noise_bound, plan.state_bounds
     td, wi, plant, feedback = runs.time_term, runs.additive, runs.plant, runs.feedback
-    e, u_f, u_b = memory.e, memory.u_f, memory.u_b
-    o_x, o_u, o_uf, o_ub, o_v, o_y, o_e, o_c = (
-        out.x,
-        out.u,
-        out.u_f,
-        out.u_b,
-        out.noise,
-        out.y,
-        out.errors,
-        out.tracking,
-    )
-    traj, res, euler = (
-        plan.record >= Record.TRAJECTORIES,
-        plan.record >= Record.RESULT,
-        plan.integrator == Integrator.EULER,
-    )
-    u, z, track, stages = np.zeros(lanes), np.zeros((lanes, 3)), np.zeros((lanes, 2)), np.zeros((lanes, 7))
-    first = out.first_violation[:, i]  # the first sample outside the state bounds, or -1
-    for j in range(lanes):
-        first[j] = -1
+    e, u_f, u_b, o_track, o_first = memory.e, memory.u_f, memory.u_b, out.tracking_mse, out.first_violation
+    o_x, o_u, o_uf, o_ub = out.x, out.u, out.u_f, out.u_b
+    o_v, o_y, o_e, o_c = out.noise, out.y, out.errors, out.tracking
+    traj, res = plan.record >= Record.TRAJECTORIES, plan.record >= Record.RESULT
+    euler = plan.integrator == Integrator.EULER
+    u, z, st, h = np.zeros(lanes), np.zeros((lanes, 3)), np.zeros((lanes, 7)), dt / substeps  # u(k), Z(k), RK4 stages
     for k in range(n + 1):
         for j in range(lanes):  # observe: v(k), e(k) = y_d(k) - (X(k) + v(k)); control: u(k) = u_f(k) + u_b(k)
             g, w = x[j, 0], x[j, 1]
             v0, v1 = _uniform(bv[0], _random(streams, j)), _uniform(bv[1], _random(streams, j))
             c0, c1, y0, y1, e0, e1 = _measure(y_d[k, 0], y_d[k, 1], g, w, v0 if plan.noise else 0.0,
                                               v1 if plan.noise else 0.0)  # fmt: skip
-            track[j, 0] += c0 * c0
-            track[j, 1] += c1 * c1
-            if first[j] < 0 and _outside(bnd[0, 0], bnd[0, 1], bnd[1, 0], bnd[1, 1], g, w):
-                first[j] = k
+            o_track[j, i, 0] += c0 * c0
+            o_track[j, i, 1] += c1 * c1
+            if o_first[j, i] < 0 and _outside(bnd[0, 0], bnd[0, 1], bnd[1, 0], bnd[1, 1], g, w):
+                o_first[j, i] = k
             e[j, k, 0], e[j, k, 1] = e0, e1
             if traj:
                 o_x[j, i, k, 0], o_x[j, i, k, 1] = g, w
@@ -289,20 +256,28 @@ def _trial(i: int, x: np.ndarray, streams: np.ndarray, plan: Any, runs: Any, mem
                     o_u[j, i, k], o_uf[j, i, k], o_ub[j, i, k] = u[j], u_f[j, k], ub
         if k == n:
             break
-        if euler:  # X(k+1) = RobotPlant.step(k, X(k), u(k)) + w(k)
+        if euler:  # X(k+1) = RobotPlant.step(k, X(k), u(k)): eq. (48) ...
             for j in range(lanes):
                 x[j, 0], x[j, 1] = _euler_step(tt[td[j], k, 0, 0], x[j, 0], x[j, 1], u[j], plant[j], dt)
-        else:
-            for sub in range(substeps):
-                if lanes == 1:  # one run: compiled for one lane, its stages stay in registers
-                    _rk4_lanes(1, k, sub, dt / substeps, x, u, tt, td, plant, stages)
-                else:
-                    _rk4_lanes(lanes, k, sub, dt / substeps, x, u, tt, td, plant, stages)
-        for j in range(lanes):
+        for sub in range(0 if euler else substeps):  # ... or RK4, a stage at a time across the lanes
+            for j in range(lanes):  # k1 (k1g = w)
+                st[j, 0] = _accel(tt[td[j], k, sub, 0], x[j, 0], x[j, 1], u[j], plant[j])
+            for j in range(lanes):  # k2, from k1 at t + h/2
+                st[j, 1], st[j, 2] = _rk4_stage(tt[td[j], k, sub, 1], x[j, 0], x[j, 1], x[j, 1], st[j, 0],
+                                                0.5 * h, u[j], plant[j])  # fmt: skip
+            for j in range(lanes):  # k3, from k2 at t + h/2
+                st[j, 3], st[j, 4] = _rk4_stage(tt[td[j], k, sub, 1], x[j, 0], x[j, 1], st[j, 1], st[j, 2],
+                                                0.5 * h, u[j], plant[j])  # fmt: skip
+            for j in range(lanes):  # k4, from k3 at t + h
+                st[j, 5], st[j, 6] = _rk4_stage(tt[td[j], k, sub, 2], x[j, 0], x[j, 1], st[j, 3], st[j, 4], h,
+                                                u[j], plant[j])  # fmt: skip
+            for j in range(lanes):
+                g, w = x[j, 0], x[j, 1]
+                x[j, 0] = _rk4_combine(h, g, w, st[j, 1], st[j, 3], st[j, 5])
+                x[j, 1] = _rk4_combine(h, w, st[j, 0], st[j, 2], st[j, 4], st[j, 6])
+        for j in range(lanes):  # + w(k)
             if wi[j] >= 0:
                 x[j, 0], x[j, 1] = x[j, 0] + add[wi[j], k, 0], x[j, 1] + add[wi[j], k, 1]
-    for j in range(lanes):  # track: the sums of squares of the tracking errors y_d - X
-        out.tracking_mse[j, i, 0], out.tracking_mse[j, i, 1] = track[j, 0] / (n + 1), track[j, 1] / (n + 1)
 
 
 @njit(inline="always")
@@ -313,6 +288,8 @@ def _finish(i: int, j: int, runs: Any, gains: Any, memory: Any, out: Any) -> Non
     s0, s1, m0, m1 = _error_summary(e)
     out.mse[j, i, 0] = s0 / n1
     out.mse[j, i, 1] = s1 / n1
+    out.tracking_mse[j, i, 0] = out.tracking_mse[j, i, 0] / n1  # the sums of (y_d - X)^2 of _trial
+    out.tracking_mse[j, i, 1] = out.tracking_mse[j, i, 1] / n1
     out.max_error[j, i, 0] = m0
     out.max_error[j, i, 1] = m1
     guard = runs.guard[j]
