@@ -167,23 +167,6 @@ def _copy(src: np.ndarray, dst: np.ndarray) -> None:  # pragma: no cover - compi
 
 
 @njit(inline="always")
-def _error_summary(e: np.ndarray) -> tuple:  # pragma: no cover - compiled
-    """Sums of squares and largest magnitudes of ``e (N + 1, 2)`` per output (samples added in order)."""
-    s0 = 0.0
-    s1 = 0.0
-    m0 = 0.0
-    m1 = 0.0
-    for k in range(e.shape[0]):
-        a0 = e[k, 0]
-        a1 = e[k, 1]
-        s0 += a0 * a0
-        s1 += a1 * a1
-        m0 = max(m0, abs(a0))
-        m1 = max(m1, abs(a1))
-    return s0, s1, m0, m1
-
-
-@njit(inline="always")
 def _outside(lo0: float, hi0: float, lo1: float, hi1: float, g: float, w: float) -> bool:  # pragma: no cover
     """The state outside its bounds (low, high per state)."""
     return g < lo0 or g > hi0 or w < lo1 or w > hi1
@@ -212,6 +195,7 @@ def _initial_states(i: int, streams: np.ndarray, plan: Any, runs: Any, out: Any)
         x[j, 0] = runs.x_nom[j, 0] + (d0 if plan.initial_error else 0.0)
         x[j, 1] = runs.x_nom[j, 1] + (d1 if plan.initial_error else 0.0)
         out.tracking_mse[j, i, 0], out.tracking_mse[j, i, 1], out.first_violation[j, i] = 0.0, 0.0, -1
+        out.mse[j, i, 0], out.mse[j, i, 1], out.max_error[j, i, 0], out.max_error[j, i, 1] = 0.0, 0.0, 0.0, 0.0
     return x
 
 
@@ -221,12 +205,14 @@ def _trial(i: int, x: np.ndarray, streams: np.ndarray, plan: Any, runs: Any, mem
 
     Every array is bound to a local name before the sample loop and the helpers called in it take
     numbers and records only, so numba counts no references inside the loop. The tracking
-    errors' sums of squares accumulate in ``out.tracking_mse`` (:func:`_finish` divides them).
+    errors' and the errors' sums of squares accumulate in ``out.tracking_mse`` and ``out.mse``
+    (:func:`_finish` divides them), the largest ``|e|`` in ``out.max_error``.
     """
     lanes, n, dt, substeps = x.shape[0], plan.y_d.shape[0] - 1, plan.dt, plan.substeps  # pragma: no cover
     y_d, tt, add, bv, bnd = plan.y_d, plan.time_terms, plan.additive, plan.noise_bound, plan.state_bounds
     td, wi, plant, feedback = runs.time_term, runs.additive, runs.plant, runs.feedback
     e, u_f, u_b, o_track, o_first = memory.e, memory.u_f, memory.u_b, out.tracking_mse, out.first_violation
+    o_mse, o_max = out.mse, out.max_error  # sums of e^2, max |e| (samples added in order, as numpy's mean)
     o_x, o_u, o_uf, o_ub = out.x, out.u, out.u_f, out.u_b
     o_v, o_y, o_e, o_c = out.noise, out.y, out.errors, out.tracking
     traj, res = plan.record >= Record.TRAJECTORIES, plan.record >= Record.RESULT
@@ -240,6 +226,9 @@ def _trial(i: int, x: np.ndarray, streams: np.ndarray, plan: Any, runs: Any, mem
                                               v1 if plan.noise else 0.0)  # fmt: skip
             o_track[j, i, 0] += c0 * c0
             o_track[j, i, 1] += c1 * c1
+            o_mse[j, i, 0] += e0 * e0
+            o_mse[j, i, 1] += e1 * e1
+            o_max[j, i, 0], o_max[j, i, 1] = max(o_max[j, i, 0], abs(e0)), max(o_max[j, i, 1], abs(e1))
             if o_first[j, i] < 0 and _outside(bnd[0, 0], bnd[0, 1], bnd[1, 0], bnd[1, 1], g, w):
                 o_first[j, i] = k
             e[j, k, 0], e[j, k, 1] = e0, e1
@@ -282,16 +271,13 @@ def _trial(i: int, x: np.ndarray, streams: np.ndarray, plan: Any, runs: Any, mem
 
 @njit(inline="always")
 def _finish(i: int, j: int, runs: Any, gains: Any, memory: Any, out: Any) -> None:  # pragma: no cover
-    """Lane ``j`` after trial ``i``: the error summaries, then the guard's bookkeeping and learning (eq. 17)."""
+    """Lane ``j`` after trial ``i``: the mean squares, then the guard's bookkeeping and learning (eq. 17)."""
     e = memory.e[j]
     n1 = e.shape[0]
-    s0, s1, m0, m1 = _error_summary(e)
-    out.mse[j, i, 0] = s0 / n1
-    out.mse[j, i, 1] = s1 / n1
+    out.mse[j, i, 0] = out.mse[j, i, 0] / n1  # the sums of e^2 of _trial
+    out.mse[j, i, 1] = out.mse[j, i, 1] / n1
     out.tracking_mse[j, i, 0] = out.tracking_mse[j, i, 0] / n1  # the sums of (y_d - X)^2 of _trial
     out.tracking_mse[j, i, 1] = out.tracking_mse[j, i, 1] / n1
-    out.max_error[j, i, 0] = m0
-    out.max_error[j, i, 1] = m1
     guard = runs.guard[j]
     u_f = memory.u_f[j]
     learn = True
