@@ -43,11 +43,12 @@ Also covered: ``state_bounds`` (trials whose states leave them are flagged, as i
 :func:`tractionlab.run_trials`), resuming from a :class:`~tractionlab.LearningMemory`, the
 switches ``initial_error``, ``noise``, ``disturb``.
 
-Compilation: importing this module compiles nothing (and imports no numba). Each kernel is
-compiled on its first use (the one-run kernel for :func:`run_trials_fast`, the four-run kernel
-for :func:`run_batch`) and cached on disk (numba's ``cache=True``, in ``__pycache__`` next to
-the kernels' file, or in ``NUMBA_CACHE_DIR`` if that is set, e.g. on a read-only install or in
-CI). :func:`warm_up` compiles everything ahead and returns the time taken.
+Compilation: importing this module compiles nothing (and imports no numba). The kernel (one,
+for a single run and for a batch) is compiled on its first use, the controller step of
+:func:`fast_stepper` when a stepper is made, and both are cached on disk (numba's
+``cache=True``, in ``__pycache__`` next to the kernels' file, or in ``NUMBA_CACHE_DIR`` if that
+is set, e.g. on a read-only install or in CI). :func:`warm_up` compiles both ahead and returns
+the time taken.
 """
 
 from __future__ import annotations
@@ -603,9 +604,9 @@ def fast_stepper(controller: CILC) -> FastStepper:
 def warm_up() -> float:
     """Compile (or load from numba's cache) every kernel; returns the seconds it took.
 
-    The first call in a fresh environment compiles the one-run kernel, the four-run kernel
-    and the controller step (tens of seconds on a small machine) and writes the cache; later
-    processes load it in well under a second. Commands compile only what they use without it.
+    The first call in a fresh environment compiles the kernel and the controller step (a few
+    seconds) and writes the cache; later processes load them in about a second. Without it,
+    each is compiled when first used.
     """
     import warnings
 
