@@ -23,8 +23,9 @@ with an empty numba cache and again with the cache, and ``tractionlab reproduce`
 command exists) cold (empty numba cache: what a first run after ``pip install`` pays) and warm,
 each in wall time and CPU time (the machine may be shared: CPU time is the steadier figure).
 
-Timings are the best of several repeats (the machine may be shared). Results are printed and
-written to ``benchmarks/_build/results.json``.
+Timings are the best of several repeats (the machine may be shared; the compiled loops and the
+C floor are timed in three interleaved rounds). Results are printed and written to
+``benchmarks/_build/results.json``.
 """
 
 from __future__ import annotations
@@ -180,39 +181,50 @@ class Case:
         return fast.run_trials_fast(self.plant, self.ctrl, self.ref, self.trials, seed=self.seed, **self.bounds)
 
 
-def single_run(case: Case, exe: Path, compiler: str, quick: bool) -> dict[str, Any]:
-    """One 10-trial run with every implementation."""
-    out: dict[str, Any] = {"case": case.name, "steps": case.steps}
-    reps = 5 if quick else 15
-    t_fast, res = best_of(case.run_fast, reps)
-    mse_fast = res.mse
+def _kernel(case: Case) -> Any:
+    """The compiled loop alone: one run, its draws inside, per-trial summaries (returns the outputs)."""
     packed = pack_runs([case.plant], [case.ctrl], case.ref.y_d[:1], case.n, None)
     plan = fast._plan(packed, case.ref, case.trials, Record.SUMMARY, **case.bounds)
     seed_stream = streams([case.seed])
 
     def kernel() -> Any:
-        """The compiled loop alone: one run, its draws inside, per-trial summaries."""
         out = Outputs.allocate(1, case.trials, case.n, Record.SUMMARY)
         _fast_kernels.run_lanes(seed_stream.copy(), plan, packed.runs, packed.gains, Memory.fresh(1, case.n), out)
         return out
 
-    t_kernel, kout = best_of(kernel, reps)
-    out["fast_kernel_mse_rel_diff"] = rel_diff(kout.mse[0], mse_fast)
-    floor = c_floor.run(
-        exe, method=int(case.spec.integrator), substeps=case.spec.substeps, dt=case.spec.dt, plant_row=case.row,
-        L2=case.l2, L3=case.l3, y_d=case.ref.y_d, L=case.cs.L, lam=case.cs.lam, x0=case.x0,
-        noise=case.noise, td_table=case.td_table, repeats=5 if quick else 15, compiler=compiler,
-    )  # fmt: skip
-    # the fast core once more after the C floor (the machine may be shared: best of both rounds)
-    out["fast_s"] = min(t_fast, best_of(case.run_fast, reps)[0])
-    out["fast_kernel_s"] = min(t_kernel, best_of(kernel, reps)[0])
-    out["fast_cpu_s"] = best_cpu_of(case.run_fast, reps)
-    out["fast_kernel_cpu_s"] = best_cpu_of(kernel, reps)
-    out["c_s"] = floor.best
-    out["c_cpu_s"] = floor.best_cpu
-    out["c_step_median_s"] = floor.step_median
-    out["c_step_p99_s"] = floor.step_p99
-    out["c_mse_rel_diff"] = rel_diff(floor.mse, mse_fast)
+    return kernel
+
+
+def compiled_rounds(case: Case, exe: Path, compiler: str, reps: int, rounds: int = 3) -> dict[str, Any]:
+    """The fast core (end to end, kernel) and the C floor, in ``rounds`` interleaved rounds of ``reps`` repeats.
+
+    Each figure is the best over all rounds, in wall time and in CPU time: on a shared machine each
+    implementation then gets several time windows, so a busy moment does not bias one ratio.
+    """
+    kernel = _kernel(case)
+    best: dict[str, float] = {}
+    for _ in range(rounds):
+        for name, fn in (("fast", case.run_fast), ("fast_kernel", kernel)):
+            best[f"{name}_s"] = min(best.get(f"{name}_s", math.inf), best_of(fn, reps)[0])
+            best[f"{name}_cpu_s"] = min(best.get(f"{name}_cpu_s", math.inf), best_cpu_of(fn, reps))
+        floor = c_floor.run(
+            exe, method=int(case.spec.integrator), substeps=case.spec.substeps, dt=case.spec.dt, plant_row=case.row,
+            L2=case.l2, L3=case.l3, y_d=case.ref.y_d, L=case.cs.L, lam=case.cs.lam, x0=case.x0,
+            noise=case.noise, td_table=case.td_table, repeats=reps, compiler=compiler,
+        )  # fmt: skip
+        best["c_s"] = min(best.get("c_s", math.inf), floor.best)
+        best["c_cpu_s"] = min(best.get("c_cpu_s", math.inf), floor.best_cpu)
+    mse_fast = case.run_fast().mse
+    return {**best, "c_step_median_s": floor.step_median, "c_step_p99_s": floor.step_p99,
+            "c_mse_rel_diff": rel_diff(floor.mse, mse_fast),
+            "fast_kernel_mse_rel_diff": rel_diff(kernel().mse[0], mse_fast)}  # fmt: skip
+
+
+def single_run(case: Case, exe: Path, compiler: str, quick: bool) -> dict[str, Any]:
+    """One 10-trial run with every implementation."""
+    out: dict[str, Any] = {"case": case.name, "steps": case.steps}
+    out.update(compiled_rounds(case, exe, compiler, 5 if quick else 15))
+    mse_fast = case.run_fast().mse
     t_plain, mse_plain = best_of(lambda: run_plain(case.plain_inputs), 1)
     out["plain_s"] = t_plain
     out["plain_mse_rel_diff"] = rel_diff(mse_plain, mse_fast)
