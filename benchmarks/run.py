@@ -146,7 +146,7 @@ class Case:
             substeps=sc.substeps,
         )  # fmt: skip
         g = sc.cilc
-        self.ctrl = CILC.paper(sc.dt, L=g.L, lam=g.lam, L2=g.L2, L3=g.L3, rate=g.rise)
+        self.ctrl = CILC.paper(sc.dt, L=g.L, lam=g.lam, L2=g.L2, L3=g.L3, rate=g.rate)
         self.ref = sine_reference(sc.amplitude, sc.period, sc.dt, sc.n_steps)
         self.bounds = {"x0_bound": np.array(sc.initial_error), "noise_bound": np.array(sc.noise)}
         self.seed = sc.seed

@@ -67,7 +67,7 @@ def paper_setup(n_steps: int | None = None) -> Setup:
         LegPlant(sc.robot, alpha=sc.alpha, disturbance=sc.disturbance), dt=sc.dt, method=sc.plant, substeps=sc.substeps
     )
     g = sc.cilc
-    ctrl = CILC.paper(sc.dt, L=g.L, lam=g.lam, L2=g.L2, L3=g.L3, rate=g.rise)
+    ctrl = CILC.paper(sc.dt, L=g.L, lam=g.lam, L2=g.L2, L3=g.L3, rate=g.rate)
     ref = sine_reference(sc.amplitude, sc.period, sc.dt, sc.n_steps if n_steps is None else n_steps)
     bounds = dict(x0_bound=np.array(sc.initial_error), noise_bound=np.array(sc.noise), seed=sc.seed)
     return Setup(sc, plant, ctrl, ref, bounds)

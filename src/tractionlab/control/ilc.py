@@ -56,7 +56,6 @@ from __future__ import annotations
 
 import math
 import os
-import warnings
 import zipfile
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, replace
@@ -883,18 +882,6 @@ class CILCGains:
             object.__setattr__(self, name, _gain_pair(f"cilc.{name}", getattr(self, name)))
         object.__setattr__(self, "lam", v.real("cilc.lam", self.lam))
         object.__setattr__(self, "rate", v.positive("cilc.rate", self.rate))
-
-    @property
-    def rise(self) -> float:
-        """Deprecated name of :attr:`rate` (scenario files called it ``rise``)."""
-        warnings.warn("CILCGains.rise is now CILCGains.rate", DeprecationWarning, stacklevel=2)
-        return self.rate
-
-    @property
-    def decay(self) -> float:
-        """Deprecated name of :attr:`rate` (prescription files called it ``decay``)."""
-        warnings.warn("CILCGains.decay is now CILCGains.rate", DeprecationWarning, stacklevel=2)
-        return self.rate
 
 
 _PAPER_GAINS = CILCGains()
