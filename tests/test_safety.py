@@ -13,8 +13,10 @@ from hypothesis import strategies as st
 
 from tractionlab.control.safety import (
     EVENT_KINDS,
+    INPUT_KINDS,
     LIMIT_KINDS,
     SENSOR_KINDS,
+    TIME_KINDS,
     Command,
     Measurement,
     SafetyLimits,
@@ -86,7 +88,21 @@ FAULTS = {
     "non_finite length": ("non_finite", _m(K, lengths=(math.inf, 0.5)), None, None),
     "non_finite load cell": ("non_finite", _m(K, traction=math.nan), None, None),
     "stale repeated stamp": ("stale", _m(K, time=(K - 1) * DT), None, None),
-    "stale old sample": ("stale", _m(K, time=K * DT - 0.03), None, None),
+    "stale old sample": ("stale", _m(K, time=K * DT - 0.03), None, None),  # the last sample older still: below
+    "clock: sample stamp NaN": ("clock", _m(K, time=math.nan), None, None),
+    "clock: sample stamp going back": ("clock", _m(K, time=(K - 2) * DT), None, None),
+    "clock: sample stamp ahead of the control time": ("clock", _m(K, time=(K + 3) * DT), None, None),
+    "malformed gamma (a string)": ("malformed", _m(K, gamma="5 deg"), None, None),
+    "malformed lengths (three)": ("malformed", _m(K, lengths=(0.5, 0.5, 0.5)), None, None),
+    "malformed tensions (None)": ("malformed", None, Command(None, GAMMA0), None),  # type: ignore[arg-type]
+    "malformed request": ("malformed", None, None, "halt"),
+    # The pose moves 0.5 deg in one period (100 deg/s, under the 2 deg jump) while the velocity reads 0.
+    "implausible_velocity": (
+        "implausible_velocity",
+        _m(K, gamma=GAMMA0 + deg(0.5), lengths=_lengths(GAMMA0 + deg(0.5))),
+        Command(nominal(K)[1].tensions, GAMMA0 + deg(0.5)),
+        None,
+    ),
     "out_of_range load cell": ("out_of_range", _m(K, traction=-500.0), None, None),
     "out_of_range gamma": ("out_of_range", _m(K, gamma=deg(40.0)), None, None),
     "jump": ("jump", _m(K, gamma=GAMMA0 + deg(3.0), lengths=_lengths(GAMMA0 + deg(3.0))), None, None),
@@ -112,11 +128,13 @@ def _fault_sample(name: str):
     kind, m, c, request = FAULTS[name]
     state = running_state(K)
     m0, c0 = nominal(K)
+    if name == "stale old sample":
+        state = replace(state, last_sample_time=K * DT - 0.05, window=())
     if name == "side_bending":
         # The leg already near the limit (no jump), then just beyond it; gamma_d follows.
         g = deg(10.2)
         state = running_state(K)
-        state = replace(state, last_gamma=deg(10.0), last_lengths=_lengths(deg(10.0)))
+        state = replace(state, last_gamma=deg(10.0), last_lengths=_lengths(deg(10.0)), window=())
         m = _m(K, gamma=g, lengths=_lengths(g))
         c = Command(tuple(hold_tensions(g, F0)), g)
     if name == "velocity":
@@ -160,6 +178,7 @@ def test_each_fault_stops_at_the_same_sample_within_limits(name):
 def test_every_sensor_and_limit_kind_has_a_fault_test():
     covered = {kind for kind, *_ in FAULTS.values()}
     assert set(SENSOR_KINDS) <= covered and set(LIMIT_KINDS) <= covered
+    assert set(TIME_KINDS) <= covered and set(INPUT_KINDS) <= covered
 
 
 def test_no_false_alarm_on_a_nominal_motion_with_noise():
@@ -229,18 +248,26 @@ def test_hold_after_a_gamma_sensor_jump_uses_the_cable_lengths():
 
 def test_reset_needs_a_completed_stop_and_is_logged():
     state = running_state(K)
-    out = SUP.step(state, K * DT, *nominal(K), request="stop")
     with pytest.raises(ValidationError, match=r"supervisor\.reset"):
+        SUP.reset(state, K * DT)  # running: nothing to reset
+    out = SUP.step(state, K * DT, *nominal(K), request="stop")
+    with pytest.raises(ValidationError, match=r"supervisor\.reset.*periods to go"):
         SUP.reset(out.state, (K + 1) * DT)
     st_ = out.state
     k = K + 1
     while st_.mode != "stopped":
         st_ = SUP.step(st_, k * DT, *nominal(k)).state
         k += 1
+    # The ramp counted to its end (one period more where the clock's difference rounds below the count).
+    assert SUP.ramp_periods + 1 <= k - K <= SUP.ramp_periods + 2
+    with pytest.raises(ValidationError, match=r"supervisor\.reset\.t"):
+        SUP.reset(st_, math.nan)
     fresh = SUP.reset(st_, k * DT)
     assert fresh.mode == "run"
     assert [e.kind for e in fresh.events] == ["emergency_stop", "reset"]
-    # After the reset the device is at rest: commanding the old traction at once is a rate violation.
+    # The reset keeps the applied traction (the end of the ramp): the traction does not jump.
+    assert fresh.last_traction == st_.last_traction == fresh.traction_reference
+    # Commanding the old traction at once is a rate violation.
     o = SUP.step(fresh, k * DT, *nominal(k))
     assert o.mode == "stopping" and "traction_rate" in {e.kind for e in o.events}
 
@@ -408,7 +435,7 @@ def test_supervisor_refuses_an_extension_or_tension_beyond_the_device():
         Supervisor(ROBOT.replace(tension_max=1500.0), LIMITS, ALPHA, DT)
 
 
-def test_a_sample_from_the_future_is_a_sensor_fault():
+def test_a_sample_from_the_future_is_a_clock_fault():
     state = running_state(K)
     out = SUP.step(state, K * DT, _m(K, time=(K + 3) * DT), nominal(K)[1])
-    assert out.mode == "stopping" and "stale" in {e.kind for e in out.events}
+    assert out.mode == "stopping" and "clock" in {e.kind for e in out.events}

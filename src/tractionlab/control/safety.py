@@ -9,74 +9,106 @@ function of an explicit :class:`SupervisorState`::
         state = out.state
         ...apply out.tensions to the actuators...
 
-At every control period it checks
+``step`` never raises: whatever it is given (a malformed measurement or command, an unknown
+request, any time value), the tensions it returns are inside ``[tension_min, tension_max]`` and
+their traction is at most ``traction_max``. At every control period it checks
 
-* the sensors (:data:`SENSOR_KINDS`): non-finite values, stale samples (a time stamp that does
-  not advance, or is older than ``stale``), readings outside the sensors' range, implausible
-  jumps between two samples, and cable lengths that disagree with the measured pose
-  (``|L_i - L_i(gamma)| > length_tolerance``, eq. 3);
+* the inputs (:data:`INPUT_KINDS`): a field of the measurement or the command that is missing,
+  not a real number (a string, None, a bool, an array where a number belongs) or not a pair
+  where a pair belongs, and an unknown request, are a ``malformed`` fault;
+* the clock (:data:`TIME_KINDS`): a control time ``t`` that is not finite, does not advance by
+  at least half a period since the last valid one, or jumps ahead by more than one period plus
+  :data:`~tractionlab.model.device.DEVICE_CLOCK_GAP`; and a sample time stamp that is not finite,
+  earlier than the last sample's, or later than ``t`` (the sensor's clock runs ahead) -- each a
+  ``clock`` fault. A bad time is never a reason to skip a check: every other check runs on the
+  sample, and a sample whose age cannot be judged (a bad ``t``) is not trusted;
+* the sensors (:data:`SENSOR_KINDS`): non-finite values, stale samples (a time stamp equal to the
+  last one, or older than ``stale``), readings outside the sensors' range, implausible jumps
+  between two samples, cable lengths that disagree with the measured pose
+  (``|L_i - L_i(gamma)| > length_tolerance``, eq. 3), and a velocity reading that disagrees with
+  the change of the measured pose or of the cable lengths over the last
+  :data:`~tractionlab.model.device.DEVICE_PLAUSIBILITY_WINDOW` (``implausible_velocity``, the
+  tolerance in :meth:`Supervisor.velocity_tolerance`);
 * the limits (:data:`LIMIT_KINDS`): the side bending ``gamma``, its rate and acceleration, the
   commanded cable tensions, the traction force (commanded and measured) and the rate of the
   commanded traction, and the tracking error ``gamma_d - gamma``.
 
 The traction is the **cable traction at the brace** (the pull of the cables along the leg, what
 the load cell measures). The traction on the spine is less by the leg's own axial load
-(:func:`tractionlab.sim.traction.leg_axial_load`), so ``traction_max`` on the cable traction also bounds
-the spine's traction (to within the leg's small centripetal term) without relying on a model of
-the leg. The rate limit is checked against a **rate-limited reference** ``F_ref`` that moves by at
-most ``traction_rate * dt`` per period towards the commanded traction: a command more than
+(:func:`tractionlab.model.dynamics.leg_axial_load`), so ``traction_max`` on the cable traction also
+bounds the spine's traction (to within the leg's small centripetal term) without relying on a model
+of the leg. The rate limit is checked against a **rate-limited reference** ``F_ref`` that moves by
+at most ``traction_rate * dt`` per period towards the commanded traction: a command more than
 ``traction_step`` away from it is a violation. The tolerance therefore does not accumulate: over
-any interval ``T`` the commanded traction changes by at most ``traction_rate * T + 2 traction_step``.
+any ``n`` periods the commanded traction changes by at most ``traction_rate * n dt + 2 traction_step``.
 
-The limits are validated against the device's outer bounds (:data:`tractionlab.model.device.DEVICE_SIDE_BENDING`
-and the others; the robot's ``tension_max`` at most the device's): a supervisor cannot be set up
-looser than the device.
+The limits are validated against the device's bounds (:mod:`tractionlab.model.device`): a
+:class:`SafetyLimits` can only be tighter than the device, whether it comes from a prescription
+or is built through the API.
 
 Any violation starts a **protective stop** at the same sample: it is latched, the traction is
 ramped linearly from its last applied value down over ``stop_ramp`` seconds to the least traction
-that holds the leg at the stop's pose (never above that
-ramp and never rising from one sample to the next: the hold's torque is limited to what the
-ramp's traction allows, the traction limits come first), the leg is held
-where it was (a PD hold with gravity compensation, eq. 11 with ``u = G``, fed back on the
-side-bending sensor, or on the pose the cable lengths give when that sensor is implausible, or
-open loop at the last pose when no sensor is fresh), and learning is frozen
-(``out.learning_allowed`` is False from then on). Only :meth:`Supervisor.reset`, after the ramp
-has ended, returns to normal operation. A **pause** (an operator request) instead holds the
-force and the leg, keeps checking, and ends with a ``"resume"`` request. Every event is logged
+that holds the leg at the stop's pose, the leg is held where it was (a PD hold with gravity
+compensation, eq. 11 with ``u = G``, fed back on the side-bending sensor, or on the pose the
+cable lengths give when that sensor is implausible, or open loop at the last pose when no
+sensor is fresh), and learning is frozen (``out.learning_allowed`` is False from then on).
+The ramp advances by the **periods counted** (``dt`` each), never by the clock: no time value
+makes it faster, shorter or rising. During the stop the traction never rises from one sample to
+the next (except up to the floor of both cables at ``tension_min`` at the held pose, which no
+tension can go below) and never falls by more than ``traction_rate * dt`` a period. Only
+:meth:`Supervisor.reset`, once the ramp has ended (mode ``stopped``), returns to normal
+operation; it leaves the applied traction as it is. A **pause** (an operator request) instead
+holds the force (the traction moves towards the held value by at most ``traction_rate * dt`` a
+period) and the leg, keeps checking, and ends with a ``"resume"`` request. Every event is logged
 with its time, kind and values.
-
-Whatever the controllers command, the tensions the supervisor gives the actuators are always
-inside ``[tension_min, tension_max]`` and their traction never exceeds ``traction_max``.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field, replace
 from enum import StrEnum
-from typing import Any
+from numbers import Real
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from tractionlab.core import validation as v
 from tractionlab.core.blocks import Tick
-from tractionlab.core.units import deg, to_deg
+from tractionlab.core.units import to_deg
 from tractionlab.core.validation import KinematicsError, ValidationError
 from tractionlab.model.device import (
     DEVICE_ACCELERATION,
+    DEVICE_CLOCK_GAP,
     DEVICE_EXTENSION,
+    DEVICE_GAMMA_NOISE,
+    DEVICE_JUMP,
+    DEVICE_LENGTH_JUMP,
+    DEVICE_LENGTH_NOISE,
+    DEVICE_LENGTH_TOLERANCE,
+    DEVICE_LOAD_CELL,
+    DEVICE_PLAUSIBILITY_WINDOW,
+    DEVICE_SENSOR_GAMMA,
+    DEVICE_SENSOR_VELOCITY,
     DEVICE_SIDE_BENDING,
+    DEVICE_STALE,
     DEVICE_TENSION_MAX,
+    DEVICE_TRACKING_ERROR,
     DEVICE_TRACTION_MAX,
+    DEVICE_TRACTION_STEP,
     DEVICE_VELOCITY,
+    DEVICE_VELOCITY_NOISE,
 )
 from tractionlab.model.robot import Robot
 
 __all__ = [
     "EVENT_KINDS",
+    "INPUT_KINDS",
     "LIMIT_KINDS",
     "OPERATOR_KINDS",
     "SENSOR_KINDS",
+    "TIME_KINDS",
     "Command",
     "EventKind",
     "Measurement",
@@ -106,6 +138,9 @@ class EventKind(StrEnum):
     OUT_OF_RANGE = "out_of_range"
     JUMP = "jump"
     LENGTH_MISMATCH = "length_mismatch"
+    IMPLAUSIBLE_VELOCITY = "implausible_velocity"
+    CLOCK = "clock"
+    MALFORMED = "malformed"
     EMERGENCY_STOP = "emergency_stop"
     PAUSE = "pause"
     RESUME = "resume"
@@ -117,11 +152,15 @@ _K = EventKind
 LIMIT_KINDS = (_K.SIDE_BENDING, _K.VELOCITY, _K.ACCELERATION, _K.TENSION, _K.TRACTION, _K.TRACTION_RATE,
                _K.TRACKING_ERROR)  # fmt: skip
 #: Sensor faults.
-SENSOR_KINDS = (_K.NON_FINITE, _K.STALE, _K.OUT_OF_RANGE, _K.JUMP, _K.LENGTH_MISMATCH)
+SENSOR_KINDS = (_K.NON_FINITE, _K.STALE, _K.OUT_OF_RANGE, _K.JUMP, _K.LENGTH_MISMATCH, _K.IMPLAUSIBLE_VELOCITY)
+#: A bad control time or sample time stamp.
+TIME_KINDS = (_K.CLOCK,)
+#: A malformed measurement, command or request.
+INPUT_KINDS = (_K.MALFORMED,)
 #: Operator actions (logged too).
 OPERATOR_KINDS = (_K.EMERGENCY_STOP, _K.PAUSE, _K.RESUME, _K.RESET)
 #: Every kind of event in the log.
-EVENT_KINDS = LIMIT_KINDS + SENSOR_KINDS + OPERATOR_KINDS
+EVENT_KINDS = LIMIT_KINDS + SENSOR_KINDS + TIME_KINDS + INPUT_KINDS + OPERATOR_KINDS
 
 
 class Mode(StrEnum):
@@ -141,23 +180,35 @@ class Request(StrEnum):
     STOP = "stop"
 
 
-def _request(request: Any) -> Request | None:
-    """The request as a :class:`Request` (None for none); anything else is a ValidationError."""
-    if request is None:
-        return None
-    try:
-        return Request(request)
-    except (ValueError, TypeError):
-        raise ValidationError("request", request, 'None, "pause", "resume" or "stop"') from None
-
-
 #: A problem found at one sample: its kind, the values that triggered it, a message for a person.
 Problem = tuple[EventKind, dict[str, float], str]
+
+#: Each sensor threshold of SafetyLimits, its device bound, the factor to the unit shown and the unit.
+_DEVICE_THRESHOLDS: tuple[tuple[str, float, float, str], ...] = (
+    ("side_bending", DEVICE_SIDE_BENDING, to_deg(1.0), "deg"),
+    ("velocity", DEVICE_VELOCITY, to_deg(1.0), "deg/s"),
+    ("acceleration", DEVICE_ACCELERATION, to_deg(1.0), "deg/s^2"),
+    ("tracking_error", DEVICE_TRACKING_ERROR, to_deg(1.0), "deg"),
+    ("traction_max", DEVICE_TRACTION_MAX, 1.0, "N"),
+    ("traction_step", DEVICE_TRACTION_STEP, 1.0, "N"),
+    ("stale", DEVICE_STALE, 1.0, "s"),
+    ("jump", DEVICE_JUMP, to_deg(1.0), "deg"),
+    ("length_jump", DEVICE_LENGTH_JUMP, 1e3, "mm"),
+    ("length_tolerance", DEVICE_LENGTH_TOLERANCE, 1e3, "mm"),
+    ("sensor_gamma", DEVICE_SENSOR_GAMMA, to_deg(1.0), "deg"),
+    ("sensor_velocity", DEVICE_SENSOR_VELOCITY, 1.0, "rad/s"),
+    ("gamma_noise", DEVICE_GAMMA_NOISE, to_deg(1.0), "deg"),
+    ("velocity_noise", DEVICE_VELOCITY_NOISE, to_deg(1.0), "deg/s"),
+    ("length_noise", DEVICE_LENGTH_NOISE, 1e3, "mm"),
+)
 
 
 @dataclass(frozen=True)
 class SafetyLimits:
     """Every limit and threshold of the supervisor (SI units, radians).
+
+    Each limit and sensor threshold is at most the device's (:mod:`tractionlab.model.device`),
+    whoever builds it: a supervisor can be made stricter than the device, never looser.
 
     Parameters
     ----------
@@ -170,7 +221,7 @@ class SafetyLimits:
         trusted velocity samples over ``dt`` (so velocity noise ``n`` shows as up to
         ``2 n / dt``).
     tracking_error : float
-        Largest ``|gamma_d - gamma|``, rad (> 0).
+        Largest ``|gamma_d - gamma|``, rad, in (0, DEVICE_TRACKING_ERROR].
     traction_max : float
         Largest cable traction at the brace, N, in (0, DEVICE_TRACTION_MAX]: commanded (from the
         tensions) and measured (load cell).
@@ -179,30 +230,36 @@ class SafetyLimits:
         must stay within ``traction_step`` of a reference that follows it at this rate at most.
     traction_step : float
         The largest distance between the commanded traction and its rate-limited reference,
-        N (>= 0, default 2 N); not cumulative (a sustained ramp faster than ``traction_rate``
-        is a violation once it has drawn ``traction_step`` ahead of the reference). The least
-        traction that gives a torque changes with the torque, so near the traction floor the
-        traction moves by fractions of a newton from one sample to the next; such steps do
-        not load the spine and must not stop a session.
+        N, in [0, DEVICE_TRACTION_STEP] (default 2 N); not cumulative (a sustained ramp faster
+        than ``traction_rate`` is a violation once it has drawn ``traction_step`` ahead of the
+        reference). The least traction that gives a torque changes with the torque, so near the
+        traction floor the traction moves by fractions of a newton from one sample to the next;
+        such steps do not load the spine and must not stop a session.
     stop_ramp : float
         Duration of the protective stop's traction ramp-down, s (> 0), at least
         ``traction_max / traction_rate`` so that the ramp itself respects the rate limit.
     stale : float
-        Largest age ``t - measurement.time`` of a sample, s (> 0).
+        Largest age ``t - measurement.time`` of a sample, s, in (0, DEVICE_STALE].
     jump : float
-        Largest plausible change of the measured ``gamma`` between two samples, rad (> 0).
+        Largest plausible change of the measured ``gamma`` between two samples, rad, in (0, DEVICE_JUMP].
     length_jump : float
-        Largest plausible change of a measured cable length between two samples, m (> 0).
+        Largest plausible change of a measured cable length between two samples, m, in (0, DEVICE_LENGTH_JUMP].
     length_tolerance : float
-        Largest ``|L_i - L_i(gamma)|`` between a measured length and the measured pose, m (> 0).
+        Largest ``|L_i - L_i(gamma)|`` between a measured length and the measured pose, m, in
+        (0, DEVICE_LENGTH_TOLERANCE].
     sensor_gamma : float
-        Range of the side-bending sensor, ``|gamma| <=`` this, rad (> side_bending).
+        Range of the side-bending sensor, ``|gamma| <=`` this, rad, in (side_bending, DEVICE_SENSOR_GAMMA].
     sensor_velocity : float
-        Range of the velocity signal, rad/s (> velocity).
+        Range of the velocity signal, rad/s, in (velocity, DEVICE_SENSOR_VELOCITY].
     load_cell : tuple of 2 floats
-        Range of the load cell, N (low < 0 < high): a reading outside it is a sensor fault.
+        Range of the load cell, N: ``DEVICE_LOAD_CELL[0] <= low < 0 < high <= DEVICE_LOAD_CELL[1]``,
+        ``high > traction_max``; a reading outside it is a sensor fault.
     hold_gains : tuple of 2 floats
         ``(Kp, Kd)`` of the hold during a pause or a stop, N m/rad and N m s/rad (>= 0).
+    gamma_noise, velocity_noise, length_noise : float
+        Bounds of the noise of the side-bending sensor (rad), of its rate signal (rad/s) and of
+        a cable-length encoder (m), each in (0, its DEVICE_* value]: the tolerance of the
+        velocity plausibility check is built from them (:meth:`Supervisor.velocity_tolerance`).
     """
 
     side_bending: float
@@ -211,29 +268,29 @@ class SafetyLimits:
     tracking_error: float
     traction_max: float
     traction_rate: float
-    traction_step: float = 2.0
+    traction_step: float = DEVICE_TRACTION_STEP
     stop_ramp: float = 2.0
-    stale: float = 0.02
-    jump: float = deg(2.0)
-    length_jump: float = 0.02
-    length_tolerance: float = 0.005
-    sensor_gamma: float = deg(30.0)
-    sensor_velocity: float = 10.0
-    load_cell: tuple[float, float] = (-50.0, 2000.0)
+    stale: float = DEVICE_STALE
+    jump: float = DEVICE_JUMP
+    length_jump: float = DEVICE_LENGTH_JUMP
+    length_tolerance: float = DEVICE_LENGTH_TOLERANCE
+    sensor_gamma: float = DEVICE_SENSOR_GAMMA
+    sensor_velocity: float = DEVICE_SENSOR_VELOCITY
+    load_cell: tuple[float, float] = DEVICE_LOAD_CELL
     hold_gains: tuple[float, float] = (300.0, 120.0)
+    gamma_noise: float = DEVICE_GAMMA_NOISE
+    velocity_noise: float = DEVICE_VELOCITY_NOISE
+    length_noise: float = DEVICE_LENGTH_NOISE
 
     def __post_init__(self) -> None:
         for name in (
             "side_bending", "velocity", "acceleration", "tracking_error", "traction_max", "traction_rate",
             "stop_ramp", "stale", "jump", "length_jump", "length_tolerance", "sensor_gamma", "sensor_velocity",
+            "gamma_noise", "velocity_noise", "length_noise",
         ):  # fmt: skip
             object.__setattr__(self, name, v.positive(f"safety.{name}", getattr(self, name)))
-        for name, bound, scale, unit in (
-            ("side_bending", DEVICE_SIDE_BENDING, to_deg(1.0), "deg"),
-            ("velocity", DEVICE_VELOCITY, to_deg(1.0), "deg/s"),
-            ("acceleration", DEVICE_ACCELERATION, to_deg(1.0), "deg/s^2"),
-            ("traction_max", DEVICE_TRACTION_MAX, 1.0, "N"),
-        ):
+        object.__setattr__(self, "traction_step", v.nonnegative("safety.traction_step", self.traction_step))
+        for name, bound, scale, unit in _DEVICE_THRESHOLDS:
             value = getattr(self, name)
             if value > bound * (1 + 1e-12):
                 raise ValidationError(
@@ -243,15 +300,7 @@ class SafetyLimits:
             raise ValidationError("safety.sensor_gamma", self.sensor_gamma, f"> side_bending = {self.side_bending} rad")
         if self.sensor_velocity <= self.velocity:
             raise ValidationError("safety.sensor_velocity", self.sensor_velocity, f"> velocity = {self.velocity} rad/s")
-        object.__setattr__(self, "traction_step", v.nonnegative("safety.traction_step", self.traction_step))
-        lc = v.vector("safety.load_cell", self.load_cell, 2)
-        if not (lc[0] < 0.0 < lc[1] and lc[1] > self.traction_max):
-            raise ValidationError("safety.load_cell", lc, "a range (low < 0 < high, high > traction_max)")
-        object.__setattr__(self, "load_cell", lc)
-        hg = v.vector("safety.hold_gains", self.hold_gains, 2)
-        if min(hg) < 0.0:
-            raise ValidationError("safety.hold_gains", hg, "gains (Kp, Kd) >= 0")
-        object.__setattr__(self, "hold_gains", hg)
+        self._check_pairs()
         needed = self.traction_max / self.traction_rate
         if self.stop_ramp < needed * (1 - 1e-12):
             raise ValidationError(
@@ -260,10 +309,63 @@ class SafetyLimits:
                 f">= traction_max / traction_rate = {needed:.4g} s (the ramp-down must respect the rate limit)",
             )
 
+    def _check_pairs(self) -> None:
+        """The load cell's range (inside the device's) and the hold gains."""
+        lc = v.vector("safety.load_cell", self.load_cell, 2)
+        lo, hi = DEVICE_LOAD_CELL
+        if not (lo <= lc[0] < 0.0 < lc[1] <= hi and lc[1] > self.traction_max):
+            raise ValidationError(
+                "safety.load_cell", lc, f"a range low < 0 < high inside the device's [{lo:g}, {hi:g}] N, high > "
+                f"traction_max = {self.traction_max:g} N",
+            )  # fmt: skip
+        object.__setattr__(self, "load_cell", lc)
+        hg = v.vector("safety.hold_gains", self.hold_gains, 2)
+        if min(hg) < 0.0:
+            raise ValidationError("safety.hold_gains", hg, "gains (Kp, Kd) >= 0")
+        object.__setattr__(self, "hold_gains", hg)
+
+
+def _real(x: Any) -> float | None:
+    """``x`` as a float if it is one real number (NaN and inf included), else None (a malformed value).
+
+    Accepted: Python and NumPy reals and 0-d real arrays; refused: bools, None, strings,
+    complex numbers, arrays with elements, integers too large for a float.
+    """
+    if type(x) is float:
+        return x
+    if isinstance(x, bool | np.bool_) or x is None:
+        return None
+    if isinstance(x, np.ndarray):
+        if x.shape != () or x.dtype.kind not in "fiu":
+            return None
+        x = x[()]
+    if isinstance(x, Real):
+        try:
+            return float(x)
+        except (OverflowError, TypeError, ValueError):
+            return None
+    return None
+
+
+def _pair(x: Any) -> np.ndarray | None:
+    """``x`` as a float array ``(2,)`` if it is a pair of real numbers, else None."""
+    if isinstance(x, np.ndarray):
+        if x.shape != (2,) or x.dtype.kind not in "fiu":
+            return None
+        return x.astype(float)
+    if isinstance(x, tuple | list) and len(x) == 2:
+        a, b = _real(x[0]), _real(x[1])
+        if a is not None and b is not None:
+            return np.array([a, b])
+    return None
+
 
 @dataclass(frozen=True)
 class Measurement:
     """One sensor sample as it arrives: not validated, since faulty values must reach the checks.
+
+    A field that is not a real number (or, for ``lengths``, a pair of them) is a ``malformed``
+    sensor fault at the supervisor, never an exception.
 
     Attributes
     ----------
@@ -285,13 +387,16 @@ class Measurement:
 
     @property
     def y(self) -> np.ndarray:
-        """The motion outputs ``(gamma, gamma_dot)`` a motion controller sees, ``(2,)``."""
-        return np.array([self.gamma, self.gamma_dot], dtype=float)
+        """The motion outputs ``(gamma, gamma_dot)`` a motion controller sees, ``(2,)`` (NaN where malformed)."""
+        g, gd = _real(self.gamma), _real(self.gamma_dot)
+        return np.array([math.nan if g is None else g, math.nan if gd is None else gd])
 
 
 @dataclass(frozen=True)
 class Command:
     """What the controllers and the tension distribution ask for at one sample.
+
+    Not validated: a malformed field is a ``malformed`` fault at the supervisor.
 
     Attributes
     ----------
@@ -305,6 +410,62 @@ class Command:
     gamma_d: float
 
 
+class _Sample(NamedTuple):
+    """A measurement read field by field: floats (NaN where malformed) and the malformed fields' names."""
+
+    time: float
+    gamma: float
+    gamma_dot: float
+    lengths: np.ndarray
+    traction: float
+    malformed: tuple[str, ...]
+
+
+_NAN2 = np.full(2, math.nan)
+_NAN2.flags.writeable = False
+
+
+def _read_measurement(m: Any) -> _Sample:
+    """The sample's fields as floats; a missing or malformed field is NaN and named."""
+    bad: list[str] = []
+    values = []
+    for name in ("time", "gamma", "gamma_dot", "traction"):
+        x = _real(getattr(m, name, None))
+        if x is None:
+            bad.append(name)
+            x = math.nan
+        values.append(x)
+    lengths = _pair(getattr(m, "lengths", None))
+    if lengths is None:
+        bad.append("lengths")
+        lengths = _NAN2
+    return _Sample(values[0], values[1], values[2], lengths, values[3], tuple(bad))
+
+
+def _read_command(c: Any) -> tuple[np.ndarray, float, tuple[str, ...]]:
+    """The command's tensions ``(2,)`` and ``gamma_d`` as floats (NaN where malformed), and the malformed names."""
+    bad: list[str] = []
+    tau = _pair(getattr(c, "tensions", None))
+    if tau is None:
+        bad.append("tensions")
+        tau = _NAN2.copy()
+    gamma_d = _real(getattr(c, "gamma_d", None))
+    if gamma_d is None:
+        bad.append("gamma_d")
+        gamma_d = math.nan
+    return tau, gamma_d, tuple(bad)
+
+
+def _read_request(request: Any) -> tuple[Request | None, bool]:
+    """The request as a :class:`Request` (None for none), and whether it was unknown (then a stop)."""
+    if request is None:
+        return None, False
+    try:
+        return Request(request), False
+    except (ValueError, TypeError):
+        return Request.STOP, True
+
+
 @dataclass(frozen=True)
 class SafetyEvent:
     """One entry of the event log.
@@ -312,7 +473,7 @@ class SafetyEvent:
     Attributes
     ----------
     time : float
-        Control time of the sample, s.
+        Control time of the sample, s (as given: NaN when it was not a number).
     kind : EventKind
         One of :data:`EVENT_KINDS` (a string enum).
     values : dict
@@ -327,6 +488,11 @@ class SafetyEvent:
     message: str = ""
 
 
+#: One trusted sample of the plausibility window: time stamp, gamma, gamma_dot, L_1, L_2, and the
+#: rates dL_i/dt = J_i(gamma) gamma_dot the velocity reading gives.
+_Trusted = tuple[float, float, float, float, float, float, float]
+
+
 @dataclass(frozen=True)
 class SupervisorState:
     """The supervisor's explicit state (what it remembers between samples).
@@ -336,7 +502,9 @@ class SupervisorState:
     mode : Mode
         ``run``, ``pause``, ``stopping`` or ``stopped``.
     stopped_at : float
-        Time the protective stop started, s (NaN if none).
+        Control time the protective stop started, s (NaN if none, or if that time was not valid).
+    stop_periods : int
+        Periods since the protective stop started (0 at its first sample): the ramp's clock.
     ramp_from : float
         Traction the stop ramps down from, N.
     ramp_to : float
@@ -350,6 +518,8 @@ class SupervisorState:
         The pose estimate of the hold, rad (NaN outside a hold).
     hold_sample_time : float
         Time stamp of the last sample the hold used, s.
+    last_time : float
+        The last valid control time, s (-inf before the first and after a reset).
     last_sample_time : float
         Time stamp of the last sample, s (-inf before the first).
     last_gamma : float
@@ -358,6 +528,9 @@ class SupervisorState:
         Last trusted side-bending rate, rad/s (NaN before the first).
     last_lengths : tuple of 2 floats
         Last trusted cable lengths, m.
+    window : tuple
+        The last trusted samples of the velocity plausibility check (oldest first), each
+        ``(time stamp, gamma, gamma_dot, L_1, L_2, dL_1/dt, dL_2/dt)``.
     last_traction : float
         Traction of the tensions applied at the last sample, N (see :meth:`Supervisor.init_state`).
     traction_reference : float
@@ -371,16 +544,19 @@ class SupervisorState:
 
     mode: Mode = Mode.RUN
     stopped_at: float = math.nan
+    stop_periods: int = 0
     ramp_from: float = 0.0
     ramp_to: float = 0.0
     hold_gamma: float = math.nan
     hold_traction: float = 0.0
     hold_estimate: float = math.nan
     hold_sample_time: float = -math.inf
+    last_time: float = -math.inf
     last_sample_time: float = -math.inf
     last_gamma: float = math.nan
     last_gamma_dot: float = math.nan
     last_lengths: tuple[float, float] = (math.nan, math.nan)
+    window: tuple[_Trusted, ...] = ()
     last_traction: float = 0.0
     traction_reference: float = math.nan
     trusted: bool = True
@@ -423,6 +599,14 @@ class SupervisorOutput:
     state: SupervisorState
 
 
+class _Clock(NamedTuple):
+    """The control time of one sample as judged: its value (NaN if none), whether it is valid, the problem."""
+
+    t: float
+    valid: bool
+    problem: Problem | None
+
+
 def _finite(x: Any) -> bool:
     """True when ``x`` is a number or an array of numbers, all finite."""
     if isinstance(x, float | int) and not isinstance(x, bool):
@@ -433,17 +617,24 @@ def _finite(x: Any) -> bool:
         return False
 
 
-def _sensor_values(m: Measurement) -> tuple[np.ndarray, list[str]]:
-    """The measured cable lengths ``(2,)`` and the names of the non-finite readings."""
-    fields_ = {"time": m.time, "gamma": m.gamma, "gamma_dot": m.gamma_dot, "traction": m.traction}
-    bad = [name for name, x in fields_.items() if not _finite(x)]
+#: Sensor problems that still let the pose limits be judged on the sample (a bad time stamp, a velocity
+#: that disagrees with the pose): the limits are checked on it too, so that the log names them.
+_JUDGED_DESPITE = (EventKind.CLOCK, EventKind.IMPLAUSIBLE_VELOCITY)
+
+
+def _judged(s: _Sample) -> bool:
+    """True when the sample's values are all well-formed and finite (the pose limits can be judged)."""
+    values = (s.gamma, s.gamma_dot, s.traction, s.lengths[0], s.lengths[1])
+    return all(name == "time" for name in s.malformed) and all(math.isfinite(x) for x in values)
+
+
+def _show(x: Any) -> str:
+    """A short text of any value, for a message (never raises)."""
     try:
-        lengths = np.asarray(m.lengths, dtype=float).reshape(2)
-    except (TypeError, ValueError):
-        lengths = np.full(2, np.nan)
-    if not _finite(lengths):
-        bad.append("lengths")
-    return lengths, bad
+        text = repr(x)
+    except Exception:  # a value whose repr fails must still be logged
+        text = f"<{type(x).__name__}>"
+    return text if len(text) <= 40 else text[:37] + "..."
 
 
 @dataclass(frozen=True)
@@ -458,7 +649,8 @@ class Supervisor:
     alpha : float
         The session's extension, rad.
     dt : float
-        Control period, s (> 0); rates are differences over one period.
+        Control period, s (> 0); rates are differences over one period, and :meth:`step` must
+        be called once a period (the stop's ramp counts the calls).
     """
 
     robot: Robot
@@ -466,6 +658,9 @@ class Supervisor:
     alpha: float
     dt: float
     _length_range: tuple[float, float] = field(init=False, repr=False, compare=False)
+    _floor_range: tuple[float, float] = field(init=False, repr=False, compare=False)
+    _jacobian_bounds: tuple[float, float] = field(init=False, repr=False, compare=False)
+    _window: int = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if not isinstance(self.robot, Robot):
@@ -478,31 +673,75 @@ class Supervisor:
                 "supervisor.alpha", alpha, f"an extension in [0, {DEVICE_EXTENSION:.6g}] rad (the device's 50 deg)"
             )
         object.__setattr__(self, "alpha", alpha)
-        device_tension_max = DEVICE_TENSION_MAX
-        if self.robot.tension_max > device_tension_max * (1 + 1e-12):
+        if self.robot.tension_max > DEVICE_TENSION_MAX * (1 + 1e-12):
             raise ValidationError(
-                "supervisor.robot.tension_max",
-                self.robot.tension_max,
-                f"at most the device's {device_tension_max:g} N",
+                "supervisor.robot.tension_max", self.robot.tension_max, f"at most the device's {DEVICE_TENSION_MAX:g} N"
             )
         object.__setattr__(self, "dt", v.positive("supervisor.dt", self.dt))
+        self._set_ranges()
+
+    def _set_ranges(self) -> None:
+        """The cable lengths' range, the traction floor's range, the Jacobian's bounds over the sensor's range."""
         grid = np.linspace(-self.limits.sensor_gamma, self.limits.sensor_gamma, 401)
         lengths = self.robot.cable_lengths(grid)
         tol = self.limits.length_tolerance
         object.__setattr__(self, "_length_range", (float(lengths.min()) - tol, float(lengths.max()) + tol))
-        floor = float(np.max(self.robot.traction_force(np.full((grid.size, 2), self.robot.tension_min), grid)))
-        if floor >= self.limits.traction_max:
+        floors = self.robot.traction_force(np.full((grid.size, 2), self.robot.tension_min), grid)
+        object.__setattr__(self, "_floor_range", (float(np.min(floors)), float(np.max(floors))))
+        if self._floor_range[1] >= self.limits.traction_max:
             raise ValidationError(
                 "safety.traction_max",
                 self.limits.traction_max,
-                f"> {floor:.4g} N, the traction of both cables at tension_min (the stop's floor)",
+                f"> {self._floor_range[1]:.4g} N, the traction of both cables at tension_min (the stop's floor)",
             )
+        jac = self.robot.jacobian(grid)
+        curvature = np.abs(np.diff(jac, axis=0)) / (grid[1] - grid[0])
+        object.__setattr__(self, "_jacobian_bounds", (float(np.max(np.abs(jac))), float(np.max(curvature)) * 1.1))
+        object.__setattr__(self, "_window", max(1, min(100, round(DEVICE_PLAUSIBILITY_WINDOW / self.dt))))
 
     # ------------------------------------------------------------------ the interface
     @property
     def rest_traction(self) -> float:
         """Traction of both cables at ``tension_min`` with the leg at gamma = 0, N (the device at rest)."""
         return float(self.robot.traction_force(np.full(2, self.robot.tension_min), 0.0))
+
+    @property
+    def ramp_periods(self) -> int:
+        """Periods a protective stop's ramp-down lasts at least (counted after its first sample).
+
+        One more where a clock that agrees with the count gives an elapsed time a rounding below it.
+        """
+        return math.ceil(self.limits.stop_ramp / self.dt - 1e-9)
+
+    def velocity_tolerance(self, window: float, period: float, speed: float) -> tuple[float, float]:
+        """Tolerances of the velocity plausibility check over a window: ``(pose, cable length)``, rad and m.
+
+        Over trusted samples spanning ``H = window`` s (longest interval ``h = period``), the
+        change of the measured pose must equal the trapezoidal integral of the velocity readings,
+        and the change of each measured cable length that of ``J_i(gamma) gamma_dot`` (eq. 10),
+        to within what the sensors' noise bounds (``gamma_noise`` ``n_g``, ``velocity_noise``
+        ``n_v``, ``length_noise`` ``n_L``) and the trapezoid's error allow (twice the error bound
+        ``B H h / 4`` of an integrand whose rate is at most ``B``)::
+
+            pose:   2 n_g + H n_v + A H h / 2                                  (A: acceleration limit)
+            length: 2 n_L + H (J' n_v + J'' n_g V) + (J'' V^2 + J' A) H h / 2  (V = speed + n_v)
+
+        with ``J'``, ``J''`` the largest ``|J_i|`` and ``|dJ_i/dgamma|`` over the sensor's range and
+        ``speed`` the largest velocity reading in the window. With the device's bounds and a 5 ms
+        period, a pose moving about 10 deg/s faster or slower than the velocity reading says is
+        flagged within the 20 ms window.
+        """
+        lim = self.limits
+        jp, jpp = self._jacobian_bounds
+        a = lim.acceleration
+        speed_bound = speed + lim.velocity_noise
+        pose = 2.0 * lim.gamma_noise + window * lim.velocity_noise + a * window * period / 2.0
+        length = (
+            2.0 * lim.length_noise
+            + window * (jp * lim.velocity_noise + jpp * lim.gamma_noise * speed_bound)
+            + (jpp * speed_bound**2 + jp * a) * window * period / 2.0
+        )
+        return pose, length
 
     def init_state(self, traction: float | None = None) -> SupervisorState:
         """The state at power-up: running, the device at rest (both cables at ``tension_min``).
@@ -511,31 +750,42 @@ class Supervisor:
         ----------
         traction : float, optional
             The cable traction the device already applies (e.g. holding the leg's own load at
-            the start pose before a trial), N, in ``[rest_traction, traction_max]``; default the
-            rest traction.
+            the start pose before a trial), N, in ``[floor, traction_max]`` with ``floor`` the
+            least traction the cables can give anywhere in the sensor's range (both at
+            ``tension_min``); default the rest traction.
         """
         if traction is None:
             traction = self.rest_traction
         f = v.real("supervisor.traction", traction)
-        if not 0.0 <= f <= self.limits.traction_max:
-            raise ValidationError("supervisor.traction", f, f"a traction in [0, {self.limits.traction_max:g}] N")
+        low = self._floor_range[0]
+        if not low * (1 - 1e-9) <= f <= self.limits.traction_max:
+            raise ValidationError(
+                "supervisor.traction", f, f"a traction in [{low:.4g}, {self.limits.traction_max:g}] N (the least the "
+                "cables can give, both at tension_min, up to traction_max)",
+            )  # fmt: skip
         return SupervisorState(last_traction=f, traction_reference=f)
 
     def reset(self, state: SupervisorState, t: float) -> SupervisorState:
         """Clear a protective stop after its ramp has ended (an explicit operator action).
 
-        The event log is kept and the reset logged. Raises :class:`ValidationError` while the
-        ramp-down is still running (mode ``"stopping"``).
+        Accepted only in mode ``stopped`` (the ramp counted to its end); raises
+        :class:`ValidationError` while running, paused or during the ramp-down, and for a
+        control time ``t`` that is not a finite number. The applied traction is kept (the next
+        commands must start from it, at the rate limit), the event log is kept and the reset
+        logged; the sensor and clock memory start afresh, as at power-up.
         """
-        if state.mode == Mode.STOPPING:
-            raise ValidationError(
-                "supervisor.reset",
-                state.mode,
-                f"a completed stop (the ramp-down ends at t = {state.stopped_at + self.limits.stop_ramp:.4g} s)",
-            )
-        event = SafetyEvent(float(t), EventKind.RESET, {}, "operator reset; normal operation may restart")
-        rest = self.rest_traction
-        return SupervisorState(events=(*state.events, event), last_traction=rest, traction_reference=rest)
+        if not isinstance(state, SupervisorState) or state.mode != Mode.STOPPED:
+            mode = getattr(state, "mode", state)
+            left = ""
+            if mode == Mode.STOPPING:
+                left = f"; the ramp-down has {self.ramp_periods - state.stop_periods} periods to go"
+            raise ValidationError("supervisor.reset", _show(mode), f"a completed protective stop (mode stopped){left}")
+        x = _real(t)
+        if x is None or not math.isfinite(x):
+            raise ValidationError("supervisor.reset.t", _show(t), "a finite control time, s")
+        event = SafetyEvent(x, EventKind.RESET, {}, "operator reset; normal operation may restart")
+        f = state.last_traction
+        return SupervisorState(events=(*state.events, event), last_traction=f, traction_reference=f)
 
     def step(
         self,
@@ -545,7 +795,7 @@ class Supervisor:
         command: Command,
         request: Request | str | None = None,
     ) -> SupervisorOutput:
-        """Check one sample and give the actuators their tensions (see the module docstring).
+        """Check one sample and give the actuators their tensions (see the module docstring); never raises.
 
         Parameters
         ----------
@@ -558,33 +808,82 @@ class Supervisor:
             The controllers' tensions and the prescribed ``gamma_d``.
         request : {None, "pause", "resume", "stop"}
             Operator or patient request (:class:`Request`; ``"stop"``: the emergency switch).
+            Anything else is a ``malformed`` fault, and stops.
         """
-        request = _request(request)
-        t = float(t)
+        s = _read_measurement(measurement)
+        tau, gamma_d, bad_command = _read_command(command)
+        req, unknown = _read_request(request)
+        clock = self._clock(state, t)
         if state.stopped:
-            return self._hold(state, t, measurement, (), stopping=True)
-        problems, trusted = self._check_sensors(state, t, measurement)
-        if trusted:
-            problems += self._check_pose(state, measurement, command)
-        paused = (state.mode == Mode.PAUSE and request != Request.RESUME) or request == Request.PAUSE
+            return self._hold(self._count(state, clock), clock, s, (), stopping=True)
+        problems = [clock.problem] if clock.problem else []
+        problems += self._malformed(s, bad_command, request if unknown else None)
+        sensed, trusted = self._check_sensors(state, clock, s)
+        problems += sensed
+        if all(kind in _JUDGED_DESPITE for kind, _, _ in sensed) and _judged(s):
+            problems += self._check_pose(state, s, gamma_d)  # whatever the clocks say
+        paused = (state.mode == Mode.PAUSE and req != Request.RESUME) or req == Request.PAUSE
         if not paused:
-            problems += self._check_command(state, measurement, command, trusted)
-        if request == Request.STOP:
+            problems += self._check_command(state, s, tau, trusted)
+        if req == Request.STOP and not unknown:
             problems.append((EventKind.EMERGENCY_STOP, {}, "stop requested (emergency switch)"))
-        new_last = self._remember(state, measurement, trusted)
+        new_last = self._remember(state, clock, s, trusted)
         if problems:
-            return self._stop(state, new_last, t, measurement, problems, trusted)
+            return self._stop(state, new_last, clock, s, problems, trusted)
         if paused:
-            return self._pause(state, new_last, t, measurement)
-        return self._run(state, new_last, t, measurement, command)
+            return self._pause(state, new_last, clock, s)
+        return self._run(state, new_last, clock, s, tau)
 
+    # ------------------------------------------------------------------ the clock
+    def _clock(self, state: SupervisorState, t: Any) -> _Clock:
+        """The control time judged against the last valid one (a ``clock`` problem if it is not valid)."""
+        x = _real(t)
+        if x is None:
+            return _Clock(math.nan, False, (EventKind.CLOCK, {}, f"control time {_show(t)} is not a number"))
+        if not math.isfinite(x):
+            return _Clock(x, False, (EventKind.CLOCK, {"t": x}, f"control time {x} is not finite"))
+        last = state.last_time
+        if math.isfinite(last):
+            gap = x - last
+            if gap < 0.5 * self.dt:
+                why = "went back" if gap < 0.0 else "did not advance by half a period"
+                return _Clock(x, False, (EventKind.CLOCK, {"t": x, "last_t": last, "gap": gap},
+                                         f"control time {why}: {last:.6f} s -> {x:.6f} s"))  # fmt: skip
+            if gap > self.dt + DEVICE_CLOCK_GAP:
+                return _Clock(
+                    x,
+                    False,
+                    (
+                        EventKind.CLOCK,
+                        {"t": x, "last_t": last, "gap": gap},
+                        f"control time jumped ahead by {gap:.4g} s (one period is {self.dt:g} s)",
+                    ),
+                )
+        return _Clock(x, True, None)
+
+    def _count(self, state: SupervisorState, clock: _Clock) -> SupervisorState:
+        """One more period of a stop (the ramp's clock), and the control time if it is valid."""
+        last_time = clock.t if clock.valid else state.last_time
+        return replace(state, stop_periods=state.stop_periods + 1, last_time=last_time)
+
+    def _malformed(self, s: _Sample, bad_command: tuple[str, ...], request: Any) -> list[Problem]:
+        """Missing or malformed fields of the measurement and the command, and an unknown request."""
+        names = [f"measurement.{n}" for n in s.malformed] + [f"command.{n}" for n in bad_command]
+        out: list[Problem] = []
+        if names:
+            out.append((EventKind.MALFORMED, {n: math.nan for n in names}, "malformed input: " + ", ".join(names)))
+        if request is not None:
+            out.append((EventKind.MALFORMED, {}, f"unknown request {_show(request)}: treated as a stop"))
+        return out
+
+    # ------------------------------------------------------------------ outcomes
     def _stop(
-        self, state: SupervisorState, new_last: SupervisorState, t: float, m: Measurement, problems: list[Problem],
+        self, state: SupervisorState, new_last: SupervisorState, clock: _Clock, s: _Sample, problems: list[Problem],
         trusted: bool,
     ) -> SupervisorOutput:  # fmt: skip
         """Start a protective stop at this sample: log the problems, latch, hold where the leg was."""
-        events = tuple(SafetyEvent(t, kind, values, msg) for kind, values, msg in problems)
-        hold = m.gamma if trusted else (state.last_gamma if state.trusted else state.hold_gamma)
+        events = tuple(SafetyEvent(clock.t, kind, values, msg) for kind, values, msg in problems)
+        hold = s.gamma if trusted else (state.last_gamma if state.trusted else state.hold_gamma)
         if not math.isfinite(hold):
             hold = 0.0 if not math.isfinite(state.hold_gamma) else state.hold_gamma
         ramp_from = min(state.last_traction, self.limits.traction_max)
@@ -596,39 +895,41 @@ class Supervisor:
         stop = replace(
             new_last,
             mode=Mode.STOPPING,
-            stopped_at=t,
+            stopped_at=clock.t if clock.valid else math.nan,
+            stop_periods=0,
             ramp_from=ramp_from,
             ramp_to=min(ramp_from, ramp_to) if math.isfinite(ramp_to) else 0.0,
             hold_gamma=float(hold),
             trusted=trusted and state.trusted,
             events=(*state.events, *events),
         )
-        return self._hold(stop, t, m, events, stopping=True)
+        return self._hold(stop, clock, s, events, stopping=True)
 
-    def _pause(self, state: SupervisorState, new_last: SupervisorState, t: float, m: Measurement) -> SupervisorOutput:
+    def _pause(self, state: SupervisorState, new_last: SupervisorState, clock: _Clock, s: _Sample) -> SupervisorOutput:
         """Hold the force and the leg (a pause starts at the first paused sample, logged)."""
         events: tuple[SafetyEvent, ...] = ()
         if state.mode != Mode.PAUSE:
-            events = (SafetyEvent(t, EventKind.PAUSE, {"traction": state.last_traction}, "pause: force and leg held"),)
+            events = (
+                SafetyEvent(clock.t, EventKind.PAUSE, {"traction": state.last_traction}, "pause: force and leg held"),
+            )
             new_last = replace(
                 new_last,
                 mode=Mode.PAUSE,
-                hold_gamma=float(m.gamma),
+                hold_gamma=s.gamma,
                 hold_traction=min(state.last_traction, self.limits.traction_max),
             )
         new_last = replace(new_last, events=(*state.events, *events))
-        return self._hold(new_last, t, m, events, stopping=False)
+        return self._hold(new_last, clock, s, events, stopping=False)
 
     def _run(
-        self, state: SupervisorState, new_last: SupervisorState, t: float, m: Measurement, command: Command
+        self, state: SupervisorState, new_last: SupervisorState, clock: _Clock, s: _Sample, tau: np.ndarray
     ) -> SupervisorOutput:
         """Normal operation: the commanded tensions pass (a resume after a pause is logged)."""
         events: tuple[SafetyEvent, ...] = ()
         if state.mode == Mode.PAUSE:  # resumed
-            events = (SafetyEvent(t, EventKind.RESUME, {}, "resume after a pause"),)
-        tau = np.asarray(command.tensions, dtype=float)
-        traction = float(self.robot.traction_force(tau, m.gamma))
-        torque = float(self.robot.generalized_torque(tau, m.gamma))
+            events = (SafetyEvent(clock.t, EventKind.RESUME, {}, "resume after a pause"),)
+        traction = float(self.robot.traction_force(tau, s.gamma))
+        torque = float(self.robot.generalized_torque(tau, s.gamma))
         out_state = replace(
             new_last,
             mode=Mode.RUN,
@@ -639,37 +940,55 @@ class Supervisor:
         return SupervisorOutput(tau.copy(), traction, torque, Mode.RUN, events, True, out_state)
 
     # ------------------------------------------------------------------ checks
-    def _check_sensors(self, state: SupervisorState, t: float, m: Measurement) -> tuple[list[Problem], bool]:
-        """The sensor checks of one sample, and whether the sample can be trusted (no problem at all).
+    def _check_sensors(self, state: SupervisorState, clock: _Clock, s: _Sample) -> tuple[list[Problem], bool]:
+        """The sensor checks of one sample, and whether the sample can be trusted.
 
-        A non-finite value ends the checks (nothing else can be judged); otherwise the time
-        stamp, the sensors' ranges, the jumps since the last trusted sample, and (when every
-        reading is in range) the cable lengths against the pose.
+        The time stamp first; then a non-finite or malformed value ends the checks (nothing else
+        can be judged); otherwise the sensors' ranges, the jumps since the last trusted sample,
+        and (when every reading is in range) the cable lengths against the pose and, if all
+        that passed, the velocity against the change of both. A sample is trusted when it
+        passed every check and the control time is valid (else its age cannot be judged).
         """
-        lengths, bad = _sensor_values(m)
+        out = [p for p in (self._stamp(state, clock, s),) if p]
+        values = {"gamma": s.gamma, "gamma_dot": s.gamma_dot, "traction": s.traction}
+        bad = [name for name, x in values.items() if name not in s.malformed and not math.isfinite(x)]
+        if "lengths" not in s.malformed and not (math.isfinite(s.lengths[0]) and math.isfinite(s.lengths[1])):
+            bad.append("lengths")
         if bad:
-            return [
+            out.append(
                 (EventKind.NON_FINITE, {name: math.nan for name in bad}, "non-finite sensor value: " + ", ".join(bad))
-            ], False
-        ts, gamma, load = float(m.time), float(m.gamma), float(m.traction)
-        out = [
-            p for p in (self._stale(state, t, ts), self._out_of_range(gamma, float(m.gamma_dot), lengths, load)) if p
-        ]
-        in_range = not any(kind == EventKind.OUT_OF_RANGE for kind, _, _ in out)
+            )
+        if bad or any(name != "time" for name in s.malformed):
+            return out, False
+        rng = self._out_of_range(s.gamma, s.gamma_dot, s.lengths, s.traction)
+        if rng:
+            out.append(rng)
         if state.trusted and math.isfinite(state.last_gamma):
-            out += self._jumps(state, gamma, lengths)
-        if in_range:
-            out += self._length_mismatch(gamma, lengths)
-        return out, not out
+            out += self._jumps(state, s.gamma, s.lengths)
+        if rng is None:
+            out += self._length_mismatch(s.gamma, s.lengths)
+            if state.trusted and not out:  # a jump or a mismatch is the same discontinuity: reported once
+                out += self._implausible_velocity(state, s)
+        return out, not out and clock.valid and not s.malformed
 
-    def _stale(self, state: SupervisorState, t: float, ts: float) -> Problem | None:
-        """A time stamp that does not advance, is older than ``stale`` or lies in the future."""
-        if ts <= state.last_sample_time or t - ts > self.limits.stale or ts > t:
-            why = "in the future" if ts > t else "stale"
+    def _stamp(self, state: SupervisorState, clock: _Clock, s: _Sample) -> Problem | None:
+        """A sample time stamp that is not finite, goes back or runs ahead (``clock``), or is old (``stale``)."""
+        if "time" in s.malformed:
+            return None  # reported as malformed
+        ts, last, t = s.time, state.last_sample_time, clock.t
+        if not math.isfinite(ts):
+            return EventKind.CLOCK, {"sample_time": ts}, f"sample time stamp {ts} is not finite"
+        if ts < last:
+            return (EventKind.CLOCK, {"sample_time": ts, "last_sample_time": last},
+                    f"sample time stamp went back by {last - ts:.4g} s ({last:.6f} s -> {ts:.6f} s)")  # fmt: skip
+        if clock.valid and ts > t:
+            return (EventKind.CLOCK, {"sample_time": ts, "t": t},
+                    f"sample time stamp {ts:.6f} s is ahead of the control time {t:.6f} s")  # fmt: skip
+        if ts == last or (clock.valid and t - ts > self.limits.stale):
             return (
                 EventKind.STALE,
-                {"sample_time": ts, "last_sample_time": state.last_sample_time, "age": t - ts},
-                f"{why} sample: time stamp {ts:.4f} s at t = {t:.4f} s",
+                {"sample_time": ts, "last_sample_time": last, "age": t - ts},
+                f"stale sample: time stamp {ts:.4f} s at t = {t:.4f} s",
             )
         return None
 
@@ -717,11 +1036,48 @@ class Supervisor:
             )
         ]
 
-    def _check_pose(self, state: SupervisorState, m: Measurement, c: Command) -> list[Problem]:
+    def _trusted_entry(self, s: _Sample) -> _Trusted:
+        """The plausibility window's entry of a trusted sample."""
+        jac = self.robot.jacobian(s.gamma)
+        gd = s.gamma_dot
+        lengths = s.lengths
+        return (s.time, s.gamma, gd, float(lengths[0]), float(lengths[1]), float(jac[0]) * gd, float(jac[1]) * gd)
+
+    def _implausible_velocity(self, state: SupervisorState, s: _Sample) -> list[Problem]:
+        """The velocity reading against the change of the pose and of the cable lengths (:meth:`velocity_tolerance`)."""
+        window = state.window[-self._window :]
+        if not window or not s.time > window[-1][0]:
+            return []
+        rows = (*window, self._trusted_entry(s))
+        pose = l1 = l2 = longest = speed = 0.0
+        for a, b in itertools.pairwise(rows):
+            h = b[0] - a[0]
+            longest = max(longest, h)
+            pose += 0.5 * h * (a[2] + b[2])
+            l1 += 0.5 * h * (a[5] + b[5])
+            l2 += 0.5 * h * (a[6] + b[6])
+            speed = max(speed, abs(a[2]), abs(b[2]))
+        first, last = rows[0], rows[-1]
+        span = last[0] - first[0]
+        r_pose = (last[1] - first[1]) - pose
+        r_len = max((last[3] - first[3]) - l1, (last[4] - first[4]) - l2, key=abs)
+        tol_pose, tol_len = self.velocity_tolerance(span, longest, speed)
+        if abs(r_pose) <= tol_pose and abs(r_len) <= tol_len:
+            return []
+        return [(
+            EventKind.IMPLAUSIBLE_VELOCITY,
+            {"gamma_dot": s.gamma_dot, "pose_residual": r_pose, "pose_tolerance": tol_pose,
+             "length_residual": r_len, "length_tolerance": tol_len, "window": span},
+            f"velocity reading {to_deg(s.gamma_dot):.4g} deg/s disagrees with the pose's change over "
+            f"{span * 1e3:.3g} ms by {to_deg(r_pose):.3g} deg (tolerance {to_deg(tol_pose):.3g} deg) or the "
+            f"cables' by {r_len * 1e3:.3g} mm (tolerance {tol_len * 1e3:.3g} mm)",
+        )]  # fmt: skip
+
+    def _check_pose(self, state: SupervisorState, s: _Sample, gamma_d: float) -> list[Problem]:
         """The limits on the measured pose: acceleration, side bending, velocity, measured traction, tracking error."""
         lim = self.limits
         out: list[Problem] = []
-        gamma, gdot = float(m.gamma), float(m.gamma_dot)
+        gamma, gdot = s.gamma, s.gamma_dot
         if state.trusted and math.isfinite(state.last_gamma_dot):
             accel = (gdot - state.last_gamma_dot) / self.dt
             if abs(accel) > lim.acceleration:
@@ -749,15 +1105,15 @@ class Supervisor:
                     f"side-bending rate {to_deg(gdot):.3g} deg/s beyond {to_deg(lim.velocity):.3g} deg/s",
                 )
             )
-        if float(m.traction) > lim.traction_max:
+        if s.traction > lim.traction_max:
             out.append(
                 (
                     EventKind.TRACTION,
-                    {"measured": float(m.traction), "limit": lim.traction_max},
-                    f"measured traction {float(m.traction):.4g} N above {lim.traction_max:.4g} N",
+                    {"measured": s.traction, "limit": lim.traction_max},
+                    f"measured traction {s.traction:.4g} N above {lim.traction_max:.4g} N",
                 )
             )
-        e = float(c.gamma_d) - gamma if _finite(c.gamma_d) else math.inf
+        e = gamma_d - gamma if math.isfinite(gamma_d) else math.inf
         if not abs(e) <= lim.tracking_error:
             out.append(
                 (
@@ -768,14 +1124,10 @@ class Supervisor:
             )
         return out
 
-    def _check_command(self, state: SupervisorState, m: Measurement, c: Command, trusted: bool) -> list[Problem]:
+    def _check_command(self, state: SupervisorState, s: _Sample, tau: np.ndarray, trusted: bool) -> list[Problem]:
         """The limits on the commanded tensions: their range, their traction and its rate."""
         lim, robot = self.limits, self.robot
         out: list[Problem] = []
-        try:
-            tau = np.asarray(c.tensions, dtype=float).reshape(2)
-        except (TypeError, ValueError):
-            tau = np.full(2, np.nan)
         eps = 1e-9 * robot.tension_max
         if not _finite(tau) or np.any(tau < robot.tension_min - eps) or np.any(tau > robot.tension_max + eps):
             out.append((
@@ -786,7 +1138,7 @@ class Supervisor:
                 f"[{robot.tension_min:g}, {robot.tension_max:g}] N",
             ))  # fmt: skip
             return out
-        gamma = float(m.gamma) if trusted else (state.last_gamma if math.isfinite(state.last_gamma) else 0.0)
+        gamma = s.gamma if trusted else (state.last_gamma if math.isfinite(state.last_gamma) else 0.0)
         traction = float(robot.traction_force(tau, gamma))
         if traction > lim.traction_max * (1 + 1e-9):
             out.append(
@@ -818,41 +1170,49 @@ class Supervisor:
         step = self.limits.traction_rate * self.dt
         return ref + min(max(traction - ref, -step), step)
 
-    def _remember(self, state: SupervisorState, m: Measurement, trusted: bool) -> SupervisorState:
-        """The state with this sample remembered (only its time stamp if it is not trusted)."""
-        ts = float(m.time) if _finite(m.time) else state.last_sample_time
+    def _remember(self, state: SupervisorState, clock: _Clock, s: _Sample, trusted: bool) -> SupervisorState:
+        """The state with this sample remembered (only its time stamp if it is not trusted), and the control time."""
+        last_time = clock.t if clock.valid else state.last_time
         if not trusted:
-            return replace(state, last_sample_time=max(ts, state.last_sample_time), trusted=False)
-        lengths = tuple(float(x) for x in np.asarray(m.lengths, dtype=float).reshape(2))
+            ts = s.time if math.isfinite(s.time) else state.last_sample_time
+            return replace(
+                state, last_time=last_time, last_sample_time=max(ts, state.last_sample_time), trusted=False, window=()
+            )
         return replace(
             state,
-            last_sample_time=ts,
-            last_gamma=float(m.gamma),
-            last_gamma_dot=float(m.gamma_dot),
-            last_lengths=lengths,  # type: ignore[arg-type]
+            last_time=last_time,
+            last_sample_time=s.time,
+            last_gamma=s.gamma,
+            last_gamma_dot=s.gamma_dot,
+            last_lengths=(float(s.lengths[0]), float(s.lengths[1])),
+            window=(*state.window[-self._window :], self._trusted_entry(s)),
         )
 
     # ------------------------------------------------------------------ holding
-    def _hold_pose(self, state: SupervisorState, m: Measurement) -> tuple[float, float, SupervisorState]:
+    def _hold_pose(self, state: SupervisorState, clock: _Clock, s: _Sample) -> tuple[float, float, SupervisorState]:
         """The pose a hold feeds back on: ``(gamma, gamma_dot, state)``.
 
-        The side-bending sensor if its sample is fresh, finite, in range and within ``jump`` of
-        the last estimate; else the pose the two cable lengths give (forward kinematics, eq. 5-6)
-        if they agree with each other and with the last estimate; else nothing new: the last
-        estimate with zero velocity (open loop).
+        A sample is fresh when its time stamp is finite, newer than the last one the hold used,
+        not ahead of a valid control time and at most ``stale`` old (never with a bad control
+        time). From a fresh sample: the side-bending sensor if it is finite, in range and within
+        ``jump`` of the last estimate; else the pose the two cable lengths give (forward
+        kinematics, eq. 5-6) if they agree with each other and with the last estimate; else
+        nothing new: the last estimate with zero velocity (open loop).
         """
         lim = self.limits
         est = state.hold_estimate if math.isfinite(state.hold_estimate) else state.hold_gamma
         gamma: float | None = None
         gdot = 0.0
-        if _finite(m.time) and float(m.time) > state.hold_sample_time:
-            if _finite(m.gamma) and abs(float(m.gamma)) <= lim.sensor_gamma and abs(float(m.gamma) - est) <= lim.jump:
-                gamma = float(m.gamma)
-                if _finite(m.gamma_dot) and abs(float(m.gamma_dot)) <= lim.sensor_velocity:
-                    gdot = float(m.gamma_dot)
-            elif _finite(m.lengths):
+        ts = s.time
+        fresh = clock.valid and math.isfinite(ts) and state.hold_sample_time < ts <= clock.t
+        if fresh and clock.t - ts <= lim.stale:
+            if math.isfinite(s.gamma) and abs(s.gamma) <= lim.sensor_gamma and abs(s.gamma - est) <= lim.jump:
+                gamma = s.gamma
+                if math.isfinite(s.gamma_dot) and abs(s.gamma_dot) <= lim.sensor_velocity:
+                    gdot = s.gamma_dot
+            elif _finite(s.lengths):
                 try:
-                    fk = self.robot.forward_kinematics(np.asarray(m.lengths, dtype=float).reshape(2))
+                    fk = self.robot.forward_kinematics(s.lengths)
                 except (KinematicsError, ValidationError, ValueError):
                     fk = None
                 if fk is not None and float(fk.max_residual) <= lim.length_tolerance:
@@ -861,34 +1221,53 @@ class Supervisor:
                         gdot = (gamma - est) / self.dt
         if gamma is None:
             return est, 0.0, replace(state, hold_estimate=est)
-        return gamma, gdot, replace(state, hold_estimate=gamma, hold_sample_time=float(m.time))
+        return gamma, gdot, replace(state, hold_estimate=gamma, hold_sample_time=ts)
+
+    def _ramp_target(self, state: SupervisorState, clock: _Clock) -> tuple[float, bool]:
+        """The stop ramp's traction after ``state.stop_periods`` periods, and whether the ramp has ended.
+
+        The ramp advances by the periods counted, ``dt`` each. Where a valid clock agrees with
+        the count (to 1 ns), its difference is used instead, so that a simulated session keeps
+        its numbers to the last bit; no clock value can make the ramp faster or end it early.
+        """
+        lim = self.limits
+        elapsed = state.stop_periods * self.dt
+        if clock.valid and math.isfinite(state.stopped_at):
+            measured = clock.t - state.stopped_at
+            if abs(measured - elapsed) <= 1e-9:
+                elapsed = measured
+        frac = max(0.0, 1.0 - elapsed / lim.stop_ramp)
+        return state.ramp_to + (state.ramp_from - state.ramp_to) * frac, frac == 0.0
 
     def _hold(
-        self, state: SupervisorState, t: float, m: Measurement, events: tuple[SafetyEvent, ...], *, stopping: bool
+        self, state: SupervisorState, clock: _Clock, s: _Sample, events: tuple[SafetyEvent, ...], *, stopping: bool
     ) -> SupervisorOutput:
         """Tensions that hold the leg at ``state.hold_gamma`` with the traction of the stop or pause.
 
         ``u = G(gamma) + Kp (hold_gamma - gamma) - Kd gamma_dot`` at the pose of
-        :meth:`_hold_pose`. The traction is capped at ``min(target, last_traction + rate * dt)``
-        (``target``: the stop's ramp or the pause's held force; never below the traction of both
-        cables at ``tension_min``), and the torque is limited to the interval that capped
-        traction allows; if the result still broke a limit, both cables go to ``tension_min``
-        (the traction limits have priority over holding).
+        :meth:`_hold_pose`. The traction is capped: during a stop at the ramp's value and at the
+        last applied traction (never rising), and at least the last less ``rate * dt`` (never
+        falling faster than the rate); during a pause it moves towards the held traction by at
+        most ``rate * dt``; never above ``traction_max`` nor below the traction of both cables at
+        ``tension_min``. The torque is limited to the interval that capped traction allows; if
+        the result still broke a limit, both cables go to ``tension_min`` (the traction limits
+        have priority over holding).
         """
         lim, robot = self.limits, self.robot
+        last, step = state.last_traction, lim.traction_rate * self.dt
         if stopping:
-            frac = max(0.0, 1.0 - (t - state.stopped_at) / lim.stop_ramp)
-            target = state.ramp_to + (state.ramp_from - state.ramp_to) * frac
-            if frac == 0.0 and state.mode == Mode.STOPPING:
+            target, ended = self._ramp_target(state, clock)
+            if ended and state.mode == Mode.STOPPING:
                 state = replace(state, mode=Mode.STOPPED)
+            cap = max(min(target, last), last - step)
         else:
-            target = state.hold_traction
-        gamma, gdot, state = self._hold_pose(state, m)
+            cap = min(max(state.hold_traction, last - step), last + step)
+        gamma, gdot, state = self._hold_pose(state, clock, s)
         kp, kd = lim.hold_gains
         u = float(robot.gravity_torque(gamma, self.alpha)) + kp * (state.hold_gamma - gamma) - kd * gdot
         floor_tau = np.full(2, robot.tension_min)
         floor = float(robot.traction_force(floor_tau, gamma))
-        cap = max(min(target, state.last_traction + lim.traction_rate * self.dt, lim.traction_max), floor)
+        cap = max(min(cap, lim.traction_max), floor)
         lo, hi = self._torque_interval(gamma, cap)
         u_c = min(max(u, lo), hi) if math.isfinite(u) else float(robot.generalized_torque(floor_tau, gamma))
         dist = robot.tensions(u_c, cap, gamma)
