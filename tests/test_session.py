@@ -118,6 +118,71 @@ def test_check_reports_each_infeasibility_and_run_refuses(changes, failing):
         run_session(p)
 
 
+def _items(p):
+    return {it.name: it for it in check_prescription(p).items}
+
+
+def test_check_evaluates_the_trajectory_between_the_samples():
+    # A 1 deg minimum-jerk move between two waypoints one period apart: on the control grid its
+    # velocity and acceleration are 0 (a minimum-jerk segment starts and ends at rest).
+    d = copy.deepcopy(BASE)
+    d["motion"] = {
+        "alpha_deg": 10.0,
+        "type": "min_jerk",
+        "waypoints": [[0.0, 0.0], [1.0, 0.0], [1.01, 1.0], [3.0, 1.0]],
+    }
+    d["session"]["dt_s"] = 0.01
+    p = parse_prescription(d)
+    ref = p.reference()
+    assert np.max(np.abs(ref.gamma_dot)) == 0.0 and np.max(np.abs(ref.gamma_ddot)) < 1e-9
+    items = _items(p)
+    # Closed forms of the segment: peak velocity 15/8 D/T, peak acceleration 10 / sqrt(3) D/T^2.
+    assert not items["velocity"].ok and items["velocity"].value == pytest.approx(1.875 * 1.0 / 0.01, rel=1e-3)
+    assert "between the control samples" in items["velocity"].detail
+    assert not items["acceleration"].ok
+    assert items["acceleration"].value == pytest.approx(10 / math.sqrt(3) * 1.0 / 0.01**2, rel=0.02)
+    with pytest.raises(ValidationError, match="velocity"):
+        run_session(p)
+
+
+def test_check_predicts_the_stop_a_noisy_sensor_causes():
+    # gamma_noise_deg = 1 is inside the prescription's range, but the pose noise moves the cable
+    # lengths the supervisor expects by more than its 5 mm tolerance: every trial stopped at t = 0.
+    d = copy.deepcopy(BASE)
+    d["simulation"] = {"gamma_noise_deg": 1.0}
+    p = parse_prescription(d)
+    items = _items(p)
+    assert not items["sensor noise"].ok and items["sensor noise"].value == pytest.approx(10.0)
+    assert not items["length cross-check noise"].ok and items["length cross-check noise"].value > 5.0
+    dry = items["dry run of trial 1"]
+    assert not dry.ok and "length_mismatch" in dry.detail and "t = 0.000 s" in dry.detail
+    # The run does what the dry run said.
+    record = run_session(p, trials=1, require_check=False)
+    assert record.trials[0].stop_index == 0 and record.events[0].kind == "length_mismatch"
+
+
+def test_check_predicts_the_stop_of_a_tight_tracking_limit():
+    p = prescription(limits__tracking_error_deg=0.3)
+    items = _items(p)
+    dry = items["dry run of trial 1"]
+    assert [name for name, it in items.items() if not it.ok] == ["dry run of trial 1"]  # nothing else sees it
+    assert not dry.ok and "tracking_error" in dry.detail
+    record = run_session(p, trials=1, require_check=False)
+    tr = record.trials[0]
+    assert tr.stopped and record.events[0].kind == "tracking_error"
+    assert f"t = {tr.t[tr.stop_index]:.3f} s" in dry.detail  # the same sample
+    with pytest.raises(ValidationError, match="dry run"):
+        run_session(p)
+
+
+def test_the_dry_run_is_the_first_trial_of_the_run(one_trial):
+    dry = _items(P)["dry run of trial 1"]
+    tr = one_trial.trials[0]
+    assert dry.ok and "no stop" in dry.detail
+    assert dry.value == pytest.approx(np.rad2deg(np.max(np.abs(tr.gamma_d - tr.y[:, 0]))), rel=1e-12)
+    assert dry.value < dry.limit
+
+
 # ---------------------------------------------------------------------------- a clean session
 def test_clean_session_learns_and_stays_inside_limits(clean):
     assert not clean.stopped and clean.events == ()

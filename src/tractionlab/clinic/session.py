@@ -1,9 +1,10 @@
 """A prescribed therapy session: check the plan before anything moves, then simulate it.
 
 :func:`check_prescription` judges the whole plan of a :class:`~tractionlab.clinic.prescription.Prescription`
-(range of motion, velocity and acceleration, tension feasibility along the trajectory with the
-traction profile, traction rate, sensor noise against the supervisor's thresholds, and the
-convergence verdict of the CILC, eq. 19) and returns a :class:`CheckReport`.
+(range of motion, velocity and acceleration between the samples too, tension feasibility along
+the trajectory with the traction profile, traction rate, sensor noise against the supervisor's
+thresholds and noise bounds, a dry run of the first trial on the model with the prescription's
+noise, and the convergence verdict of the CILC, eq. 19) and returns a :class:`CheckReport`.
 
 :func:`run_session` simulates the session and returns a :class:`SessionRecord`
 (:meth:`SessionRecord.write` puts it in a folder). Its loop is the engine of
@@ -372,14 +373,20 @@ def check_prescription(prescription: Prescription) -> CheckReport:
 
     Tensions are judged along the desired trajectory: the torque the nominal model needs,
     ``u_d = I gamma_ddot_d + G(gamma_d, alpha) + T_d(t, gamma_dot_d)`` (eq. 11), with the
-    traction profile's demand, through :meth:`Robot.tensions`.
+    traction profile's demand, through :meth:`Robot.tensions`. The range of motion, velocity
+    and acceleration are judged between the samples too (the trajectory's own derivatives on a
+    grid :data:`CHECK_SUBSTEPS` times finer). The simulated sensor noise is held against the
+    supervisor's noise bounds and the cable-length cross-check, and the first trial is run on
+    the model with the prescription's noise (what :func:`run_session` runs first): its item
+    reports the largest measured tracking error, the supervisor's margins and any stop.
     """
     p = prescription
     if not isinstance(p, Prescription):
         raise ValidationError("prescription", p, "a tractionlab Prescription")
     supervisor = p.supervisor()  # validates the safety limits together
     ref = p.reference()
-    items = _motion_items(p, ref) + _force_items(p, ref, supervisor.limits)
+    items = _motion_items(p, ref) + _force_items(p, ref, supervisor.limits) + _noise_items(p, supervisor.limits)
+    items.append(_dry_run(p))
     analysis = _convergence(p, ref)
     items.append(
         CheckItem(
@@ -394,27 +401,35 @@ def check_prescription(prescription: Prescription) -> CheckReport:
 def _motion_items(p: Prescription, ref: Any) -> list[CheckItem]:
     """Range of motion, extension, velocity and acceleration (with the noise the supervisor sees)."""
     lim, dt = p.limits, p.session.dt
+    fine = p.motion.reference(dt / CHECK_SUBSTEPS * np.arange(p.session.n_steps * CHECK_SUBSTEPS + 1))
     items: list[CheckItem] = []
-    worst = float(np.max(np.abs(ref.gamma)))
-    k = int(np.argmax(np.abs(ref.gamma)))
+    worst = float(np.max(np.abs(fine.gamma)))
+    k = int(np.argmax(np.abs(fine.gamma)))
     items.append(
         CheckItem(
             "range of motion", worst <= lim.side_bending, to_deg(worst), to_deg(lim.side_bending), "deg",
-            f"largest |gamma_d| at t = {ref.t[k]:.3g} s",
+            f"largest |gamma_d| at t = {fine.t[k]:.3g} s",
         )
     )  # fmt: skip
     items.append(CheckItem("extension", p.alpha <= lim.extension, to_deg(p.alpha), to_deg(lim.extension), "deg"))
-    vmax = float(np.max(np.abs(ref.gamma_dot)))
-    items.append(CheckItem("velocity", vmax <= lim.velocity, to_deg(vmax), to_deg(lim.velocity), "deg/s"))
+    vmax = float(np.max(np.abs(fine.gamma_dot)))
+    items.append(
+        CheckItem(
+            "velocity", vmax <= lim.velocity, to_deg(vmax), to_deg(lim.velocity), "deg/s",
+            _between(vmax, float(np.max(np.abs(ref.gamma_dot))), fine.t[int(np.argmax(np.abs(fine.gamma_dot)))]),
+        )
+    )  # fmt: skip
     # The leg is at rest before the trial: a plan that starts moving, or whose velocity jumps
     # (a CSV trajectory that ends early), asks for that step in one period.
     steps = np.abs(np.diff(np.concatenate([[0.0], ref.gamma_dot]))) / dt
-    amax = float(max(np.max(np.abs(ref.gamma_ddot)), np.max(steps)))
+    amax = float(max(np.max(np.abs(fine.gamma_ddot)), np.max(steps)))
     k_a = int(np.argmax(steps))
+    k_f = int(np.argmax(np.abs(fine.gamma_ddot)))
     items.append(
         CheckItem(
             "acceleration", amax <= lim.acceleration, to_deg(amax), to_deg(lim.acceleration), "deg/s^2",
-            "" if amax <= lim.acceleration or steps[k_a] < amax else
+            _between(amax, float(np.max(np.abs(ref.gamma_ddot))), fine.t[k_f])
+            if amax <= lim.acceleration or steps[k_a] < amax else
             f"a velocity step of {to_deg(float(steps[k_a] * dt)):.3g} deg/s at t = {max(ref.t[k_a] - dt, 0.0):.3g} s "
             "(the leg starts at rest: fade in or start at rest)",
         )
@@ -428,6 +443,67 @@ def _motion_items(p: Prescription, ref: Any) -> list[CheckItem]:
         )
     )  # fmt: skip
     return items
+
+
+#: How much finer than the control grid :func:`check_prescription` evaluates the trajectory.
+CHECK_SUBSTEPS = 16
+
+
+def _between(worst: float, on_grid: float, t: float) -> str:
+    """A note when the largest value lies between the control samples (more than 1 % above the grid's)."""
+    if worst <= on_grid * 1.01 + 1e-12:
+        return ""
+    return f"between the control samples, at t = {t:.4g} s (the samples alone show {to_deg(on_grid):.4g})"
+
+
+def _noise_items(p: Prescription, limits: SafetyLimits) -> list[CheckItem]:
+    """The simulated sensor noise against the supervisor's noise bounds and its cable-length cross-check."""
+    noise, robot = _noise(p), p.robot
+    ratio = max(noise.gamma / limits.gamma_noise, noise.gamma_dot / limits.velocity_noise,
+                noise.length / limits.length_noise)  # fmt: skip
+    grid = np.linspace(-limits.side_bending, limits.side_bending, 201)
+    arm = float(np.max(np.abs(robot.jacobian(grid))))
+    residual = arm * noise.gamma + noise.length  # |L_m - L(gamma_m)| <= |J| n_gamma + n_L
+    return [
+        CheckItem(
+            "sensor noise", ratio <= 1.0, ratio, 1.0, "x bound",
+            f"gamma {to_deg(noise.gamma):.3g} deg, rate {to_deg(noise.gamma_dot):.3g} deg/s, lengths "
+            f"{noise.length * 1e3:.3g} mm against the supervisor's bounds {to_deg(limits.gamma_noise):.3g} deg, "
+            f"{to_deg(limits.velocity_noise):.3g} deg/s, {limits.length_noise * 1e3:.3g} mm (the velocity check's "
+            "tolerance)",
+        ),
+        CheckItem(
+            "length cross-check noise", residual <= limits.length_tolerance, residual * 1e3,
+            limits.length_tolerance * 1e3, "mm",
+            f"the pose noise moves the cable lengths by up to {arm * noise.gamma * 1e3:.3g} mm (moment arm "
+            f"{arm:.3g} m) plus the encoders' {noise.length * 1e3:.3g} mm",
+        ),
+    ]  # fmt: skip
+
+
+def _dry_run(p: Prescription) -> CheckItem:
+    """The first trial on the model with the prescription's noise: largest measured tracking error, margins, stop."""
+    s = _session(p, (), 1, None, None)  # the dry run is part of the check: it has no report of its own
+    state = s.supervisor.init_state(traction=s.pre_traction)
+    record = _trial(s, 0, s.memory, state, 0.0)[0]
+    lim, dt = s.supervisor.supervisor.limits, p.session.dt
+    end = record.y.shape[0] if record.stop_index is None else record.stop_index + 1
+    y = record.y[:end]
+    e = record.gamma_d[:end] - y[:, 0]
+    worst = float(np.nanmax(np.abs(e))) if np.any(np.isfinite(e)) else math.inf
+    if record.stopped:
+        first = record.events[0]
+        at = float(record.t[record.stop_index])
+        detail = f"STOP at t = {at:.3f} s ({first.kind}: {first.message}): the plan would stop in trial 1"
+    else:
+        accel = float(np.max(np.abs(np.diff(y[:, 1])))) / dt
+        jump = float(np.max(np.abs(np.diff(y[:, 0]))))
+        detail = (
+            f"no stop; margins: acceleration estimate {to_deg(accel):.3g} of {to_deg(lim.acceleration):.3g} deg/s^2, "
+            f"change per period {to_deg(jump):.3g} of {to_deg(lim.jump):.3g} deg"
+        )
+    ok = not record.stopped and worst <= lim.tracking_error
+    return CheckItem("dry run of trial 1", ok, to_deg(worst), to_deg(lim.tracking_error), "deg", detail)
 
 
 def _force_items(p: Prescription, ref: Any, limits: SafetyLimits) -> list[CheckItem]:
@@ -976,7 +1052,7 @@ class _Session:
     """What :func:`run_session` validated and built before the first trial."""
 
     prescription: Prescription
-    check: CheckReport
+    check: CheckReport | None
     faults: tuple[Fault, ...]
     n_trials: int
     memory: LearningMemory
@@ -1004,15 +1080,10 @@ class _Session:
 
 
 def _session(
-    p: Prescription, faults: Any, trials: int | None, memory: LearningMemory | None, require_check: bool
+    p: Prescription, faults: Any, trials: int | None, memory: LearningMemory | None, check: CheckReport | None
 ) -> _Session:
-    """Validate the arguments of :func:`run_session` and build what every trial shares."""
-    check = check_prescription(p)
-    if require_check and not check.ok:
-        failed = [it.name for it in check.items if not it.ok]
-        raise ValidationError(
-            "prescription", p.source or "(in memory)", "a plan that passes its check; failed: " + ", ".join(failed)
-        )
+    """Validate the arguments of :func:`run_session` and build what every trial shares (``check``: the plan's
+    report, None for the check's own dry run)."""
     faults = tuple(faults)
     for f in faults:
         if not isinstance(f, Fault):
@@ -1174,7 +1245,14 @@ def run_session(
     -------
     SessionRecord
     """
-    s = _session(prescription, faults, trials, memory, require_check)
+    check = check_prescription(prescription)
+    if require_check and not check.ok:
+        failed = [it.name for it in check.items if not it.ok]
+        raise ValidationError(
+            "prescription", prescription.source or "(in memory)",
+            "a plan that passes its check; failed: " + ", ".join(failed),
+        )  # fmt: skip
+    s = _session(prescription, faults, trials, memory, check)
     mem = s.memory
     memories, records, starts = [mem], [], []
     pre = s.pre_traction
@@ -1198,6 +1276,6 @@ def run_session(
             # Between trials the device returns to the pre-trial hold; the log is kept.
             state = replace(s.supervisor.init_state(traction=pre), events=state.events)
     return SessionRecord(
-        prescription=prescription, check=s.check, trials=tuple(records), memories=tuple(memories),
+        prescription=prescription, check=check, trials=tuple(records), memories=tuple(memories),
         events=state.events, trial_starts=tuple(starts), faults=s.faults, trials_requested=s.n_trials,
     )  # fmt: skip
