@@ -124,9 +124,10 @@ def _cmd_check(args: argparse.Namespace) -> int:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from tractionlab.clinic.prescription import load_prescription
-    from tractionlab.clinic.session import check_prescription, run_session
+    from tractionlab.clinic.session import check_prescription, check_record_folder, run_session
 
     check_output_folder(args.out)
+    check_record_folder(args.out, overwrite=args.force, field="--out")
     prescription = load_prescription(args.prescription)
     if args.trials is not None and not 1 <= args.trials <= prescription.session.trials:
         raise ValidationError(
@@ -138,7 +139,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print("tractionlab run: the plan fails its check; nothing was run", file=sys.stderr)
         return 1
     record = run_session(prescription, trials=args.trials)
-    paths = record.write(Path(args.out))  # summary.toml last: present means complete
+    paths = record.write(Path(args.out), overwrite=args.force)  # whole, renamed into place
     print(record.summary())
     from tractionlab.viz.plotting import plot_session
 
@@ -264,6 +265,7 @@ def _add_run(sub: Any) -> None:
     run.add_argument("prescription", help="prescription TOML file")
     run.add_argument("--out", default="results/session", help="record folder (default: results/session)")
     run.add_argument("--trials", type=int, default=None, help="run only this many trials (default: all)")
+    run.add_argument("--force", action="store_true", help="replace a record already in --out")
     run.set_defaults(run=_cmd_run)
 
 

@@ -46,6 +46,8 @@ import csv
 import json
 import math
 import os
+import shutil
+import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from enum import StrEnum
@@ -80,6 +82,8 @@ from tractionlab.sim.engine import Decision, Engine, LoopState, Period, Supervis
 __all__ = [
     "FAULT_INJECTORS",
     "FAULT_KINDS",
+    "PLOT_FILES",
+    "RECORD_FILES",
     "CheckItem",
     "CheckReport",
     "Fault",
@@ -98,6 +102,7 @@ __all__ = [
     "TrialFaults",
     "TrialRecord",
     "check_prescription",
+    "check_record_folder",
     "fault_injector",
     "run_session",
 ]
@@ -729,25 +734,39 @@ class SessionRecord:
             rows.append(f"session ended after {len(self.trials)} of {planned} trials (protective stop; reset required)")
         return "\n".join(rows)
 
-    def write(self, out: str | os.PathLike[str]) -> list[Path]:
-        """Write the record to folder ``out``: ``events.csv``, ``trials.npz``, ``memory.npz``, then ``summary.toml``.
+    def write(self, out: str | os.PathLike[str], *, overwrite: bool = False) -> list[Path]:
+        """Write the record to folder ``out``: ``events.csv``, ``trials.npz``, ``memory.npz``, ``summary.toml``.
 
-        Every file is written atomically and the summary last, so a folder with a
-        ``summary.toml`` holds a complete record (of this write or an earlier one). Raises
-        :class:`ValidationError` when the folder cannot be written.
+        The record is written into a fresh sibling folder (``.NAME.partial-*``), each file synced,
+        which is then renamed to ``out`` (atomic): at any moment of a crash ``out`` holds either
+        nothing new (no folder, or the old record untouched) or the whole new record, never a mix.
+        A folder that already holds a record is refused unless ``overwrite``; then the old folder
+        is first renamed aside (``.NAME.replaced-*``), the new one renamed into place, and only
+        then the old one deleted (its ``summary.toml`` first). A crash between those two renames
+        leaves no ``out`` folder, with both complete records in the hidden siblings. A folder
+        holding anything but a record's files (:data:`RECORD_FILES`, :data:`PLOT_FILES`) is
+        refused. Raises :class:`ValidationError` when the folder is refused or cannot be written.
         """
-        folder = Path(out)
+        folder = check_record_folder(out, overwrite=overwrite)
         try:
-            folder.mkdir(parents=True, exist_ok=True)
-            paths = [
-                self._write_events(folder / "events.csv"),
-                self._write_trials(folder / "trials.npz"),
-                self.memory.save(folder / "memory.npz"),
-            ]
-            paths.append(write_toml_atomic(folder / "summary.toml", self._summary_dict()))
+            folder.parent.mkdir(parents=True, exist_ok=True)
+            tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.partial-", dir=folder.parent))
+            try:
+                os.chmod(tmp, 0o777 & ~_umask())
+                names = [
+                    self._write_events(tmp / "events.csv").name,
+                    self._write_trials(tmp / "trials.npz").name,
+                    self.memory.save(tmp / "memory.npz").name,
+                    write_toml_atomic(tmp / "summary.toml", self._summary_dict()).name,
+                ]
+                _fsync_folder(tmp)
+                _move_into_place(tmp, folder)
+            except BaseException:
+                shutil.rmtree(tmp, ignore_errors=True)
+                raise
         except OSError as err:
             raise ValidationError("out", str(folder), f"a folder that can be written ({err.strerror or err})") from None
-        return paths
+        return [folder / name for name in names]
 
     def _summary_dict(self) -> dict[str, Any]:
         """The contents of ``summary.toml``."""
@@ -795,6 +814,71 @@ class SessionRecord:
                          "traction", "mode"):  # fmt: skip
                 arrays[f"trial{tr.index}_{name}"] = np.asarray(getattr(tr, name))
         return write_npz_atomic(path, arrays)
+
+
+#: The files of a record folder, in the order they are written (:meth:`SessionRecord.write`).
+RECORD_FILES = ("events.csv", "trials.npz", "memory.npz", "summary.toml")
+#: The plots ``tractionlab run`` adds to a record folder after the record.
+PLOT_FILES = ("session.png", "session.svg")
+
+
+def check_record_folder(out: str | os.PathLike[str], *, overwrite: bool = False, field: str = "out") -> Path:
+    """Refuse a record folder before anything is simulated: a file, a folder holding a record (unless
+    ``overwrite``) or holding files that are not a record's (never replaced: they are someone's)."""
+    folder = Path(out)
+    if folder.exists() and not folder.is_dir():
+        raise ValidationError(field, str(folder), "a folder for the record (it is a file)")
+    if not folder.is_dir():
+        return folder
+    try:
+        names = sorted(p.name for p in folder.iterdir())
+    except OSError as err:
+        raise ValidationError(field, str(folder), f"a folder that can be read ({err.strerror or err})") from None
+    foreign = [n for n in names if n not in RECORD_FILES + PLOT_FILES]
+    if foreign:
+        shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
+        raise ValidationError(field, str(folder), f"a new or empty folder, or a record's (it holds {shown})")
+    if names and not overwrite:
+        raise ValidationError(field, str(folder), "a folder without a record (it holds one; --force replaces it)")
+    return folder
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _fsync_folder(folder: Path) -> None:
+    """Make a folder's entries durable (a no-op where folders cannot be opened)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _move_into_place(tmp: Path, folder: Path) -> None:
+    """Rename the complete record ``tmp`` to ``folder`` (an old record renamed aside first, deleted last)."""
+    if not folder.exists() or not any(folder.iterdir()):
+        os.rename(tmp, folder)  # atomic; onto an empty folder too (POSIX)
+        _fsync_folder(folder.parent)
+        return
+    aside = Path(tempfile.mkdtemp(prefix=f".{folder.name}.replaced-", dir=folder.parent))
+    os.rename(folder, aside)  # onto the empty folder just made
+    try:
+        os.rename(tmp, folder)
+    except OSError:
+        os.rename(aside, folder)
+        raise
+    _fsync_folder(folder.parent)
+    (aside / "summary.toml").unlink(missing_ok=True)  # a half-deleted old record never looks complete
+    shutil.rmtree(aside, ignore_errors=True)
 
 
 def _controller(p: Prescription) -> CILC:
