@@ -501,7 +501,7 @@ def _check_sample(prev: SupervisorState, out, ramp_count: int | None) -> None:
     if prev.stopped:
         assert out.state.stopped  # latched: only a reset ends a stop
         assert out.traction <= prev.last_traction + TOL or at_floor  # never rising (but to the floor)
-        assert out.traction >= prev.last_traction - FAST_STEP - 1e-6 or at_floor  # never faster than the rate
+        assert out.traction >= prev.last_traction - FAST_STEP - 1e-6  # never faster than the rate
         assert not out.events
     if out.state.mode == Mode.STOPPED:
         assert ramp_count is not None and ramp_count >= FAST.ramp_periods  # the ramp counted to its end

@@ -1250,8 +1250,9 @@ class Supervisor:
         falling faster than the rate); during a pause it moves towards the held traction by at
         most ``rate * dt``; never above ``traction_max`` nor below the traction of both cables at
         ``tension_min``. The torque is limited to the interval that capped traction allows; if
-        the result still broke a limit, both cables go to ``tension_min`` (the traction limits
-        have priority over holding).
+        the result still exceeded the cap, the tensions move back towards both cables at
+        ``tension_min`` until their traction is the cap (the traction limits have priority over
+        holding); non-finite tensions are replaced by that floor.
         """
         lim, robot = self.limits, self.robot
         last, step = state.last_traction, lim.traction_rate * self.dt
@@ -1273,9 +1274,12 @@ class Supervisor:
         dist = robot.tensions(u_c, cap, gamma)
         tau = np.clip(dist.tensions, robot.tension_min, robot.tension_max)
         traction = float(robot.traction_force(tau, gamma))
-        if not _finite(tau) or traction > cap + 1e-9 * max(1.0, cap):
-            tau = floor_tau  # the floor: validated to be below traction_max
-            traction = floor
+        if not _finite(tau) or not math.isfinite(traction):
+            tau, traction = floor_tau, floor  # the floor: validated to be below traction_max
+        elif traction > cap + 1e-9 * max(1.0, cap):
+            # Back along the segment to the floor (inside the box; traction is linear in the tensions).
+            tau = floor_tau + (cap - floor) / (traction - floor) * (tau - floor_tau)
+            traction = float(robot.traction_force(tau, gamma))
         torque = float(robot.generalized_torque(tau, gamma))
         state = replace(state, last_traction=traction, traction_reference=traction)
         return SupervisorOutput(tau, traction, torque, state.mode, events, not state.stopped, state)
