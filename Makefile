@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 OUT ?= results
 STAMP := $(VENV)/.installed
 
-.PHONY: setup reproduce test lint bench figures clean
+.PHONY: setup reproduce test lint bench figures mutation clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -34,6 +34,14 @@ figures: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run.py
+
+# Mutation testing of the force path ([tool.mutmut] in pyproject.toml; slow, not in CI).
+# MUTANTS restricts the run, e.g. make mutation MUTANTS='tractionlab.control.safety*'.
+MUTANTS ?=
+mutation: $(STAMP)
+	$(BIN)/pip install --quiet "mutmut>=3.3,<4"
+	MPLBACKEND=Agg OPENBLAS_NUM_THREADS=1 $(BIN)/mutmut run --max-children 2 $(MUTANTS)
+	$(BIN)/mutmut results
 
 clean:
 	rm -rf $(VENV) build src/*.egg-info .pytest_cache .ruff_cache
