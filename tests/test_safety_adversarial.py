@@ -551,3 +551,19 @@ def test_the_streams_reached_every_mode_and_accepted_resets():
     if not any(COVERAGE.values()):
         test_adversarial_streams_keep_every_promise()  # run alone: run the suite first
     assert min(COVERAGE.values()) >= 5 and COVERAGE["stopped"] >= 20 and COVERAGE["pause"] >= 20, COVERAGE
+
+
+def test_operator_events_are_logged_with_their_time_and_values():
+    state = running(8)
+    held = state.last_traction
+    out = SUP.step(state, 8 * DT, sample(8 * DT), Command(TAU0, GAMMA0), "pause")
+    (pause,) = out.events
+    assert pause.kind == EventKind.PAUSE and pause.time == 8 * DT
+    assert pause.values == {"traction": held} and "pause" in pause.message
+    out = SUP.step(out.state, 9 * DT, sample(9 * DT), Command(TAU0, GAMMA0), "resume")
+    (resume,) = out.events
+    assert resume.kind == EventKind.RESUME and resume.time == 9 * DT and "resume" in resume.message
+    assert out.state.events == (pause, resume)
+    stop = SUP.step(out.state, 10 * DT, sample(10 * DT), Command(TAU0, GAMMA0), "stop")
+    assert [(e.kind, e.time) for e in stop.events] == [(EventKind.EMERGENCY_STOP, 10 * DT)]
+    assert stop.state.stopped_at == 10 * DT and stop.state.stop_periods == 0
