@@ -10,7 +10,7 @@ EXTRAS := test,bench,clinic,docs,sweep,mujoco
 CORE := $(VENV)/.installed-core
 ALL := $(VENV)/.installed-all
 
-.PHONY: setup reproduce test lint typecheck bench figures clean
+.PHONY: setup reproduce test lint typecheck bench figures mutation clean
 
 $(VENV)/bin/python:
 	$(PYTHON) -m venv $(VENV)
@@ -47,6 +47,14 @@ figures: $(ALL)
 
 bench: $(ALL)
 	$(BIN)/python benchmarks/run.py
+
+# Mutation testing of the force path ([tool.mutmut] in pyproject.toml; slow, not in CI).
+# MUTANTS restricts the run, e.g. make mutation MUTANTS='tractionlab.control.safety*'.
+MUTANTS ?=
+mutation: $(ALL)
+	$(BIN)/pip install --quiet "mutmut>=3.3,<4"
+	MPLBACKEND=Agg OPENBLAS_NUM_THREADS=1 $(BIN)/mutmut run --max-children 2 $(MUTANTS)
+	$(BIN)/mutmut results
 
 clean:
 	rm -rf $(VENV) build src/*.egg-info .pytest_cache .ruff_cache

@@ -316,6 +316,17 @@ def test_readme_examples_run_and_show_their_results(tmp_path):
     assert not checks.failures, "README results differ from the code's:\n" + "\n".join(checks.failures)
 
 
+#: The guide's Markdown pages written like the README (Python blocks, their output in text blocks).
+MARKDOWN_PAGES = [ROOT / "docs" / "guide" / name for name in ("safety-promises.md", "performance-figures.md")]
+
+
+@pytest.mark.parametrize("page", MARKDOWN_PAGES, ids=lambda p: p.name)
+def test_markdown_guide_pages_show_their_results(page, tmp_path):
+    checks = run_readme(page.read_text(encoding="utf-8"), tmp_path)
+    assert checks.made, f"{page.name} shows no result that the test could compare"
+    assert not checks.failures, f"{page.name} results differ from the code's:\n" + "\n".join(checks.failures)
+
+
 # -- the checker can fail: each kind of shown result, right and wrong ---------------------------
 
 
