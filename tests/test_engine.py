@@ -355,8 +355,9 @@ def test_supervisor_refuses_unknown_requests_and_blocks_while_stopped():
     from tractionlab.control.safety import Command, Measurement
 
     m = Measurement(0.0, 0.0, 0.0, (1.0, 1.0), 0.0)
-    with pytest.raises(ValidationError, match="request"):
-        sup.step(state, 0.0, m, Command((10.0, 10.0), 0.0), request="bogus")
+    # an unknown request is a malformed input: a protective stop, never an exception in the force path
+    out = sup.step(state, 0.0, m, Command((10.0, 10.0), 0.0), request="bogus")
+    assert out.state.stopped and not out.learning_allowed and "malformed" in [str(e.kind) for e in out.events]
     with pytest.raises(ValidationError, match="supervisor"):
         SupervisorBlock(object())  # type: ignore[arg-type]
 

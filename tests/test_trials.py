@@ -161,17 +161,28 @@ def test_run_trials_on_a_user_system_validates_inputs() -> None:
         run_trials(sysm, CILC.paper(DT), ref, 0)
 
 
-def test_readme_cilc_example_runs_and_says_what_the_readme_says() -> None:
-    from pathlib import Path
+#: The example of the CILC section of the README of 0.1.0 (the README is now a front page).
+CILC_EXAMPLE = """
+import tractionlab as tl
 
-    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
-    section = text.split("<!-- section: cilc -->")[1].split("<!-- section:")[0]
-    code = section.split("```python\n")[1].split("```")[0]
+model = tl.robot_system(alpha=tl.deg(30), disturbance=tl.Disturbance(viscous=0.5, coulomb=0.3))
+reference = tl.sine_reference()              # 15 deg, 10 s period, dt = 5 ms, N = 6000
+controller = tl.CILC.paper()                 # L(k), lam(k), L2, L3 of section IV
+
+print(tl.analyze_convergence(model, controller, reference).verdict)
+result = tl.run_trials(model, controller, reference, trials=10, seed=1)
+print(result.mse[:, 0], result.mse_reduction(0))   # MSE of x1 per trial; falls about 9000 times
+print(tl.analyze_convergence(model, tl.CILC.paper(L=(100, 3000)), reference).verdict)
+"""
+
+
+def test_the_cilc_example_says_what_it_said() -> None:
+    code = CILC_EXAMPLE
     printed: list[str] = []
     namespace = {"print": lambda *a: printed.append(" ".join(str(x) for x in a))}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", tl.AnthropometryWarning)
-        exec(compile(code, "README.md", "exec"), namespace)
+        exec(compile(code, "CILC_EXAMPLE", "exec"), namespace)
     assert printed[0].startswith("converges but may first grow by a factor 1.001")
     assert "rho(k) from 0.9074 to 0.9998" in printed[0]
     assert 5000 < namespace["result"].mse_reduction(0) < 20000  # "falls about 9000 times"

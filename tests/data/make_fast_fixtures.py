@@ -123,7 +123,7 @@ def _paper() -> Any:
         LegPlant(sc.robot, alpha=sc.alpha, disturbance=sc.disturbance), dt=sc.dt, method=sc.plant, substeps=sc.substeps
     )
     g = sc.cilc
-    ctrl = CILC.paper(sc.dt, L=g.L, lam=g.lam, L2=g.L2, L3=g.L3, rate=g.rise)
+    ctrl = CILC.paper(sc.dt, L=g.L, lam=g.lam, L2=g.L2, L3=g.L3, rate=getattr(g, "rate", None) or g.rise)
     ref = sine_reference(sc.amplitude, sc.period, sc.dt, sc.n_steps)
     bounds = {"x0_bound": np.array(sc.initial_error), "noise_bound": np.array(sc.noise)}
     return fast.run_trials_fast(plant, ctrl, ref, sc.trials, seed=sc.seed, **bounds)
