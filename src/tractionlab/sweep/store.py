@@ -72,6 +72,7 @@ _CHUNKS = "chunks"
 
 
 def require_pyarrow() -> Any:
+    """The ``pyarrow`` and ``pyarrow.parquet`` modules, or a one-line error naming the ``sweep`` extra."""
     try:
         import pyarrow as pa  # type: ignore[import-untyped]
         import pyarrow.parquet as pq  # type: ignore[import-untyped]
