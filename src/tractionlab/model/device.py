@@ -60,7 +60,7 @@ DEVICE_JUMP = deg(2.0)
 DEVICE_LENGTH_JUMP = 0.02
 #: Largest disagreement of a measured cable length with the measured pose (eq. 3), m.
 DEVICE_LENGTH_TOLERANCE = 0.005
-#: Range of the side-bending sensor, rad (|gamma| beyond it is a sensor fault).
+#: Range of the side-bending sensor, rad (``|gamma|`` beyond it is a sensor fault).
 DEVICE_SENSOR_GAMMA = deg(30.0)
 #: Range of the side-bending rate signal, rad/s.
 DEVICE_SENSOR_VELOCITY = 10.0
