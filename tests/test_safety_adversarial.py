@@ -567,3 +567,22 @@ def test_operator_events_are_logged_with_their_time_and_values():
     stop = SUP.step(out.state, 10 * DT, sample(10 * DT), Command(TAU0, GAMMA0), "stop")
     assert [(e.kind, e.time) for e in stop.events] == [(EventKind.EMERGENCY_STOP, 10 * DT)]
     assert stop.state.stopped_at == 10 * DT and stop.state.stop_periods == 0
+
+
+def test_reset_is_logged_and_its_refusal_says_how_long_the_ramp_has_left():
+    state = stopped_at(8)
+    for n in (0, 3):
+        st_ = state
+        for j in range(n):
+            st_ = SUP.step(st_, (9 + j) * DT, sample((9 + j) * DT), Command(TAU0, GAMMA0)).state
+        with pytest.raises(ValidationError) as info:
+            SUP.reset(st_, 20 * DT)
+        assert info.value.field == "supervisor.reset" and info.value.value == "stopping"
+        assert f"{SUP.ramp_periods - n} periods to go" in str(info.value)
+    end = _ramp(state, [8 * DT + (j + 1) * DT for j in range(SUP.ramp_periods + 2)])[-1].state
+    with pytest.raises(ValidationError) as info:
+        SUP.reset(end, math.inf)
+    assert info.value.field == "supervisor.reset.t" and "finite" in str(info.value)
+    fresh = SUP.reset(end, 3.25)
+    reset = fresh.events[-1]
+    assert (reset.kind, reset.time, reset.values) == (EventKind.RESET, 3.25, {}) and "reset" in reset.message

@@ -779,7 +779,8 @@ class Supervisor:
             left = ""
             if mode == Mode.STOPPING:
                 left = f"; the ramp-down has {self.ramp_periods - state.stop_periods} periods to go"
-            raise ValidationError("supervisor.reset", _show(mode), f"a completed protective stop (mode stopped){left}")
+            shown = str(mode) if isinstance(mode, Mode) else _show(mode)
+            raise ValidationError("supervisor.reset", shown, f"a completed protective stop (mode stopped){left}")
         x = _real(t)
         if x is None or not math.isfinite(x):
             raise ValidationError("supervisor.reset.t", _show(t), "a finite control time, s")
