@@ -586,3 +586,74 @@ def test_reset_is_logged_and_its_refusal_says_how_long_the_ramp_has_left():
     fresh = SUP.reset(end, 3.25)
     reset = fresh.events[-1]
     assert (reset.kind, reset.time, reset.values) == (EventKind.RESET, 3.25, {}) and "reset" in reset.message
+
+
+# ---------------------------------------------------------------------------- the hold, closed forms
+def test_the_ramp_follows_its_own_duration():
+    # FAST ramps over 0.05 s (10 periods), not 1 s: the traction at period n is the closed form.
+    state = FAST.init_state(traction=float(ROBOT.traction_force(TAU0, GAMMA0)))
+    for k in range(4):
+        state = FAST.step(state, k * DT, sample(k * DT), Command(TAU0, GAMMA0)).state
+    out = FAST.step(state, 4 * DT, sample(4 * DT), Command(TAU0, GAMMA0), "stop")
+    st_ = out.state
+    seen = [out.traction]
+    for n in range(1, 14):
+        o = FAST.step(st_, (4 + n) * DT, sample((4 + n) * DT), Command(TAU0, GAMMA0))
+        expected = st_.ramp_to + (st_.ramp_from - st_.ramp_to) * max(0.0, 1.0 - n * DT / 0.05)
+        assert o.traction == pytest.approx(expected, abs=1e-6)
+        assert (o.mode == Mode.STOPPED) == (n >= 10)
+        seen.append(o.traction)
+        st_ = o.state
+    assert seen[0] == pytest.approx(st_.ramp_from) and seen[-1] == pytest.approx(st_.ramp_to)
+
+
+def _held(k: int = 8):
+    """A stop at GAMMA0 (the emergency switch), the hold's parameters."""
+    kp, kd = LIMITS.hold_gains
+    return stopped_at(k), kp, kd
+
+
+def _torque(g: float, gdot: float, hold: float = GAMMA0) -> float:
+    kp, kd = LIMITS.hold_gains
+    return float(ROBOT.gravity_torque(g, ALPHA)) + kp * (hold - g) - kd * gdot
+
+
+def test_the_hold_feeds_back_on_a_fresh_sensor_sample():
+    state, _, _ = _held()
+    g, gd = GAMMA0 + deg(0.5), deg(3.0)
+    o = SUP.step(state, 9 * DT, sample(9 * DT, g=g, gdot=gd), Command(TAU0, GAMMA0))
+    assert o.torque == pytest.approx(_torque(g, gd), rel=1e-6)
+    assert o.state.hold_estimate == g and o.state.hold_sample_time == 9 * DT
+    # A rate beyond the sensor's range is not used (zero rate), the pose still is.
+    o = SUP.step(state, 9 * DT, sample(9 * DT, g=g, gdot=50.0), Command(TAU0, GAMMA0))
+    assert o.torque == pytest.approx(_torque(g, 0.0), rel=1e-6)
+
+
+def test_the_hold_follows_its_estimate_not_only_the_held_pose():
+    # 1.5 deg, then 3 deg from the held pose: each within the 2 deg jump of the last estimate.
+    state, _, _ = _held()
+    o = SUP.step(state, 9 * DT, sample(9 * DT, g=GAMMA0 + deg(1.5)), Command(TAU0, GAMMA0))
+    g = GAMMA0 + deg(3.0)
+    o = SUP.step(o.state, 10 * DT, sample(10 * DT, g=g), Command(TAU0, GAMMA0))
+    assert o.state.hold_estimate == g
+    assert o.torque == pytest.approx(_torque(g, 0.0), rel=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("t", "stamp"),
+    [
+        (9 * DT, 8 * DT),  # the stop's sample again (the hold used it already)
+        (9 * DT, 9 * DT - 0.03),  # older than stale
+        (9 * DT, 9 * DT + 0.01),  # ahead of the control time
+        (math.nan, 9 * DT),  # a control time that is not valid: the sample cannot be dated
+        (math.inf, 9 * DT),
+    ],
+)
+def test_the_hold_never_uses_a_sample_it_cannot_date(t, stamp):
+    state, _, _ = _held()
+    state = SUP.step(state, 9 * DT - 1e-3, sample(8 * DT), Command(TAU0, GAMMA0)).state  # the stamp 8 dt is used
+    assert state.hold_sample_time == 8 * DT
+    g = GAMMA0 + deg(0.5)
+    o = SUP.step(state, t, sample(stamp, g=g, gdot=deg(3.0)), Command(TAU0, GAMMA0))
+    assert o.state.hold_estimate == GAMMA0  # open loop at the last estimate
+    assert o.torque == pytest.approx(_torque(GAMMA0, 0.0), rel=1e-6)
