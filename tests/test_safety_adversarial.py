@@ -651,8 +651,7 @@ def test_the_hold_follows_its_estimate_not_only_the_held_pose():
 )
 def test_the_hold_never_uses_a_sample_it_cannot_date(t, stamp):
     state, _, _ = _held()
-    state = SUP.step(state, 9 * DT - 1e-3, sample(8 * DT), Command(TAU0, GAMMA0)).state  # the stamp 8 dt is used
-    assert state.hold_sample_time == 8 * DT
+    assert state.hold_sample_time == 8 * DT  # the stop's own sample was used
     g = GAMMA0 + deg(0.5)
     o = SUP.step(state, t, sample(stamp, g=g, gdot=deg(3.0)), Command(TAU0, GAMMA0))
     assert o.state.hold_estimate == GAMMA0  # open loop at the last estimate
