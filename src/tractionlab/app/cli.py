@@ -244,6 +244,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", default="results/session", help="record folder (default: results/session)")
     run.add_argument("--trials", type=int, default=None, help="run only this many trials (default: all)")
     run.set_defaults(run=_cmd_run)
+    from tractionlab.app.device_cli import add_command  # device commands (issue 13)
+
+    add_command(sub)  # device commands (issue 13)
     return parser
 
 

@@ -1,0 +1,669 @@
+"""Simulated CiA 402 winch drives and a sensor node on a CAN bus, in lock-step with SYNC.
+
+:class:`SimulatedRig` puts the device on a bus (python-can's ``virtual`` interface by default, or
+SocketCAN): two :class:`SimulatedDrive` (``canopen`` local nodes with the object dictionary of
+``data/cia402_winch.eds``, the CiA 402 state machine of :mod:`tractionlab.device.cia402`, cyclic
+synchronous torque) and a :class:`SensorNode` (``data/sensor_node.eds``: the load cell at the
+brace and the side-bending sensor at the hip). They share one plant, the paper's leg
+(:class:`tractionlab.LegPlant`, RK4 in 2 substeps, as ``tractionlab run`` integrates it). On each
+SYNC the rig, in this order:
+
+1. applies every drive's synchronous RPDOs received since the last SYNC (controlword, target
+   torque, mode of operation) and ticks its state machine by one period;
+2. turns each drive's motor torque (limited by its current limit, 0 unless OPERATION ENABLED in
+   cyclic synchronous torque mode, ramping down in a quick stop or fault reaction) into a cable
+   tension ``T gear / r`` (a cable cannot push) and advances the leg by one period ``dt``
+   (lock-step: the period is simulated between the SYNC and the answers);
+3. samples the drives (encoder position and velocity, torque actual) and the sensors (side bending
+   and its rate; the load cell reads the traction of the tensions just applied at the new pose),
+   with quantisation (``quantise``) and bounded noise (``noise``) if asked;
+4. sends every node's synchronous TPDOs, mapped as the nodes' own mapping objects say now
+   (read when the node enters OPERATIONAL, so a master may remap in PRE-OPERATIONAL).
+
+Faults (:class:`DriveFault`) can be injected into a drive from a test or a drill:
+:meth:`SimulatedRig.inject`. A drive also detects, by itself, a following error (its torque
+actual further than its window from the target for longer than its time-out: a saturated
+current), a missed SYNC (none for ``SYNC_LOSS_CYCLES`` = 10 communication cycles, 0x1006) and the loss of the master's
+heartbeat (its consumer time, 0x1016): an EMCY, then the fault reaction (0x605E) or the abort
+connection option (0x6007, default 3: quick stop). Without SYNC the simulated plant keeps
+running in real time (a watchdog thread), so a drive's own quick stop is simulated too.
+
+The sensor node's object 0x2F00 ("simulation: place the leg") puts the leg at a state at the next
+SYNC instead of advancing it: it is how a runtime starts each trial of a simulated session where
+``tractionlab run`` starts it (the leg at rest at the plan's start pose), through the bus.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any
+
+import canopen
+import numpy as np
+from canopen.sdo import SdoAbortedError
+
+from tractionlab.core import validation as v
+from tractionlab.core.validation import ValidationError
+from tractionlab.device.cia402 import (
+    DriveCommand,
+    DriveState,
+    OperationMode,
+    decode_controlword,
+    statusword,
+    transition,
+)
+from tractionlab.device.config import DriveParameters, shipped
+from tractionlab.model.dynamics import Disturbance, LegPlant
+from tractionlab.model.robot import Robot
+
+__all__ = ["EMCY_CODES", "DriveFault", "SensorNode", "SimulatedDrive", "SimulatedRig", "SimulationNoise"]
+
+NMT_OPERATIONAL = "OPERATIONAL"
+#: Communication cycles (0x1006) without SYNC after which a drive reacts (0x6007): 50 ms at 5 ms, a
+#: margin for a master in Python on a shared machine (a drive's own setting; 3-10 are common).
+SYNC_LOSS_CYCLES = 10
+
+
+class DriveFault(StrEnum):
+    """Faults a test can inject into a simulated drive (:meth:`SimulatedRig.inject`)."""
+
+    #: The torque loop cannot follow: EMCY 0x8611, fault reaction, FAULT.
+    FOLLOWING_ERROR = "following_error"
+    #: An over-current in the power stage: EMCY 0x2310, fault reaction, FAULT.
+    OVER_CURRENT = "over_current"
+    #: The drive stops answering SYNC: its PDOs go stale (it stays in its state).
+    SILENT = "silent"
+    #: The drive's heartbeat producer stops.
+    NO_HEARTBEAT = "no_heartbeat"
+    #: The drive's enable input drops: it leaves OPERATION ENABLED for SWITCH ON DISABLED.
+    DISABLE = "disable"
+    #: Safe torque off: the drive never switches on (it stays in READY TO SWITCH ON).
+    NO_ENABLE = "no_enable"
+
+
+#: EMCY error codes (CiA 301 / CiA 402) the simulated drives send.
+EMCY_CODES: dict[str, int] = {
+    "following_error": 0x8611,
+    "over_current": 0x2310,
+    "heartbeat": 0x8130,
+    "sync": 0x8100,
+}
+#: Error register (0x1001) bits of each EMCY: generic, plus current / communication / profile.
+_REGISTER = {"following_error": 0x21, "over_current": 0x03, "heartbeat": 0x11, "sync": 0x11}
+
+
+@dataclass(frozen=True)
+class SimulationNoise:
+    """Bounds of the uniform noise of the simulated sensors (fresh every sample).
+
+    Parameters
+    ----------
+    gamma : float
+        rad.
+    gamma_dot : float
+        rad/s.
+    traction : float
+        N.
+    seed : int
+        Seed of the generator.
+    """
+
+    gamma: float = 0.0
+    gamma_dot: float = 0.0
+    traction: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("gamma", "gamma_dot", "traction"):
+            object.__setattr__(self, name, v.nonnegative(f"noise.{name}", getattr(self, name)))
+        v.integer("noise.seed", self.seed, minimum=0)
+
+
+# ---------------------------------------------------------------------------- PDOs of a local node
+@dataclass
+class _Pdos:
+    """A local node's PDOs as its mapping objects say (read on entering OPERATIONAL)."""
+
+    node: canopen.LocalNode
+    rpdos: list[Any] = field(default_factory=list)
+    tpdos: list[Any] = field(default_factory=list)
+    received: dict[int, bool] = field(default_factory=dict)
+    syncs: int = 0
+
+    def read(self) -> None:
+        """(Re)read the mapping of every enabled PDO from the node's own object dictionary."""
+        self.rpdos, self.tpdos = [], []
+        maps: Any
+        for maps, out in ((self.node.rpdo.map, self.rpdos), (self.node.tpdo.map, self.tpdos)):
+            for pdo in maps.values():
+                pdo.read()
+                if pdo.enabled:
+                    out.append(pdo)
+        for pdo in self.rpdos:
+            if self._on_rpdo not in pdo.callbacks:
+                pdo.add_callback(self._on_rpdo)
+
+    def _on_rpdo(self, pdo: Any) -> None:
+        if pdo.trans_type is not None and pdo.trans_type >= 254:  # event-driven: applied at once
+            self._store(pdo)
+        else:
+            self.received[pdo.cob_id] = True
+
+    def _store(self, pdo: Any) -> None:
+        for var in pdo.map:
+            if var.length:
+                self.node.set_data(var.index, var.subindex, bytes(var.get_data()))
+
+    def apply(self) -> None:
+        """Apply the synchronous RPDOs received since the last SYNC (CiA 301: at the SYNC)."""
+        for pdo in self.rpdos:
+            if self.received.pop(pdo.cob_id, False):
+                self._store(pdo)
+
+    def transmit(self) -> None:
+        """Send the synchronous TPDOs due at this SYNC (transmission type n: every n-th SYNC)."""
+        self.syncs += 1
+        for pdo in self.tpdos:
+            n = pdo.trans_type or 1
+            if n > 240 or self.syncs % n:
+                continue
+            for var in pdo.map:
+                if var.length:
+                    var.set_data(self.node.get_data(var.index, var.subindex))
+            pdo.transmit()
+
+
+# ---------------------------------------------------------------------------- a drive
+class SimulatedDrive:
+    """One simulated winch drive (CiA 402, cyclic synchronous torque); see the module docstring.
+
+    Parameters
+    ----------
+    params : DriveParameters
+        Gear, drum, encoder, torque constant, current limit, EDS.
+    quantise : bool
+        Round the applied torque to the drive's resolution (1 per mille of the rated torque) and
+        the encoder to its increments. Off, the torque of the REAL64 target (0x2071) is exact.
+    mapping : dict, optional
+        ``{mapping index: [(index, subindex, bits), ...]}`` replacing the EDS defaults of PDO
+        mapping objects (0x1600-0x1601, 0x1A00-0x1A03), and ``{comm index: (cob_id, type)}``
+        entries for the communication objects (0x1400-0x1401, 0x1800-0x1803): a drive mapped
+        differently, for a master that must read the mapping.
+    """
+
+    def __init__(
+        self, params: DriveParameters, *, quantise: bool = True, mapping: dict[int, Any] | None = None
+    ) -> None:
+        if not isinstance(params, DriveParameters):
+            raise ValidationError("drive", params, "tractionlab DriveParameters")
+        self.params = params
+        self.quantise = bool(quantise)
+        self.node = canopen.LocalNode(params.node_id, params.eds)
+        self.pdos = _Pdos(self.node)
+        self.state = DriveState.NOT_READY_TO_SWITCH_ON
+        self.transitions: list[int] = []
+        self.faults: set[DriveFault] = set()
+        self.error: str = ""
+        self.torque = 0.0  # applied motor torque, N m
+        self.target = 0.0  # demanded motor torque, N m
+        self.limited = False
+        self._controlword = 0
+        self._mode = 0
+        self._fine = False
+        self._over_window = 0.0
+        self._position = 0
+        self._velocity = 0
+        self.emcy: list[int] = []
+        for (index, sub), raw in params.object_values().items():
+            self._set(index, sub, raw)
+        for index, entries in (mapping or {}).items():
+            self._remap(index, entries)
+        self.node.add_read_callback(self._on_read)
+        self.node.add_write_callback(self._on_write)
+
+    # -- object dictionary
+    def _set(self, index: int, sub: int, raw: Any) -> None:
+        var = self.node.object_dictionary.get_variable(index, sub)
+        assert var is not None
+        self.node.data_store.setdefault(index, {})[sub] = var.encode_raw(raw)
+
+    def _remap(self, index: int, entries: Any) -> None:
+        if 0x1400 <= index <= 0x1401 or 0x1800 <= index <= 0x1803:
+            cob_id, kind = entries
+            self._set(index, 1, cob_id)
+            self._set(index, 2, kind)
+            return
+        self._set(index, 0, 0)
+        for i, (obj, sub, bits) in enumerate(entries, start=1):
+            self._set(index, i, (obj << 16) | (sub << 8) | bits)
+        self._set(index, 0, len(entries))
+
+    def _on_read(self, index: int, subindex: int, od: Any) -> Any:
+        values = {
+            0x6041: self.statusword,
+            0x6061: self._mode,
+            0x6064: self._position,
+            0x606C: self._velocity,
+            0x6077: round(max(min(self.params.per_mille(self.torque), 32767), -32768)),
+            0x2077: self.torque,
+            0x6078: round(max(min(1000.0 * self.current / self.params.rated_current, 32767), -32768)),
+            0x603F: EMCY_CODES.get(self.error, 0),
+            0x1001: _REGISTER.get(self.error, 0),
+        }
+        return values.get(index)
+
+    def _on_write(self, index: int, subindex: int, od: Any, data: bytes) -> None:
+        if index == 0x6040:
+            self.command(od.decode_raw(data))
+        elif index == 0x6060:
+            mode = od.decode_raw(data)
+            if mode not in (OperationMode.NO_MODE, OperationMode.CYCLIC_SYNCHRONOUS_TORQUE):
+                raise SdoAbortedError(0x06090030)  # value range exceeded: only CST is supported
+            self._mode = mode
+
+    @property
+    def statusword(self) -> int:
+        """The statusword (0x6041) now."""
+        warning = DriveFault.NO_ENABLE in self.faults
+        return statusword(self.state, warning=warning, internal_limit=self.limited)
+
+    @property
+    def current(self) -> float:
+        """Motor current, A."""
+        return self.torque / self.params.torque_constant
+
+    def _raw(self, index: int) -> Any:
+        var: Any = self.node.object_dictionary[index]
+        return var.decode_raw(self.node.get_data(index, 0))
+
+    # -- state machine
+    def boot(self) -> None:
+        """Power-up: transitions 0 and 1 (self-test passed) to SWITCH ON DISABLED."""
+        self.state = DriveState.SWITCH_ON_DISABLED
+        self.transitions += [0, 1]
+
+    def command(self, controlword: int) -> None:
+        """Process a controlword (0x6040), written by SDO or applied from an RPDO."""
+        cmd = decode_controlword(controlword, self._controlword)
+        self._controlword = int(controlword)
+        if cmd is DriveCommand.NONE or self.state is DriveState.FAULT_REACTION_ACTIVE:
+            return
+        step = transition(self.state, cmd, int(self._raw(0x605A)))
+        if not step.numbers:
+            return
+        if 3 in step.numbers and DriveFault.NO_ENABLE in self.faults:
+            return  # safe torque off: the power stage cannot be switched on
+        if step.numbers == (15,):
+            self.error = ""
+            self.faults -= {DriveFault.FOLLOWING_ERROR, DriveFault.OVER_CURRENT}
+            self.node.emcy.reset()
+        self.state = step.state
+        self.transitions += list(step.numbers)
+
+    def fault(self, kind: str) -> None:
+        """Transition 13: an EMCY with the fault's code, then the fault reaction."""
+        if self.state in (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE):
+            return
+        self.error = kind
+        self.emcy.append(EMCY_CODES[kind])
+        self.node.emcy.send(EMCY_CODES[kind], _REGISTER[kind])
+        self.state = DriveState.FAULT_REACTION_ACTIVE
+        self.transitions.append(13)
+
+    def lose_connection(self, kind: str) -> None:
+        """The master is gone (SYNC or heartbeat): EMCY, then the abort connection option (0x6007)."""
+        if self.state is not DriveState.OPERATION_ENABLED:
+            return
+        option = int(self._raw(0x6007))
+        if option == 1:
+            self.fault(kind)
+            return
+        self.emcy.append(EMCY_CODES[kind])
+        self.node.emcy.send(EMCY_CODES[kind], _REGISTER[kind])
+        if option == 2:
+            self.command(0x0000)
+        elif option == 3:
+            self.command(0x0002)
+
+    def tick(self, dt: float) -> None:
+        """One period: automatic transitions, the torque applied over the period, fault detection."""
+        if DriveFault.DISABLE in self.faults and self.state is DriveState.OPERATION_ENABLED:
+            self.state = DriveState.SWITCH_ON_DISABLED
+            self.transitions.append(9)
+        for kind in (DriveFault.FOLLOWING_ERROR, DriveFault.OVER_CURRENT):
+            if kind in self.faults:
+                self.fault(str(kind))
+        p = self.params
+        slope = p.torque_slope * dt
+        if self.state is DriveState.OPERATION_ENABLED and self._mode == OperationMode.CYCLIC_SYNCHRONOUS_TORQUE:
+            self.target = self._target()
+            applied = min(max(self.target, -p.torque_limit), p.torque_limit)
+            self.limited = applied != self.target
+            if self.quantise:
+                applied = round(p.per_mille(applied)) * p.rated_torque / 1000.0
+            self.torque = applied
+            self._follow(dt)
+        elif self.state in (DriveState.QUICK_STOP_ACTIVE, DriveState.FAULT_REACTION_ACTIVE):
+            self._ramp(slope)
+        else:
+            self.torque, self.target, self.limited = 0.0, 0.0, False
+
+    def _target(self) -> float:
+        if self._fine:
+            return float(self._raw(0x2071))
+        return float(self._raw(0x6071)) * self.params.rated_torque / 1000.0
+
+    def _follow(self, dt: float) -> None:
+        p = self.params
+        self._over_window = self._over_window + dt if abs(self.target - self.torque) > p.following_error else 0.0
+        if self._over_window > p.following_error_time:
+            self.fault("following_error")
+
+    def _ramp(self, slope: float) -> None:
+        """The drive's own stop: the torque ramps to zero (0x6087), then the stop completes."""
+        if self.state is DriveState.FAULT_REACTION_ACTIVE:
+            # an over-current switches the power stage off at once; other faults follow 0x605E
+            option = 0 if self.error == "over_current" else int(self._raw(0x605E))
+        else:
+            option = int(self._raw(0x605A))
+        self.torque = 0.0 if option == 0 else math.copysign(max(abs(self.torque) - slope, 0.0), self.torque)
+        self.limited = False
+        if self.torque != 0.0:
+            return
+        if self.state is DriveState.FAULT_REACTION_ACTIVE:
+            self.state = DriveState.FAULT
+            self.transitions.append(14)
+        elif not 5 <= option <= 8:
+            self.state = DriveState.SWITCH_ON_DISABLED
+            self.transitions.append(12)
+
+    def operational(self) -> None:
+        """NMT OPERATIONAL entered: read the PDO mapping as it stands now."""
+        self.pdos.read()
+        self._fine = any(var.index == 0x2071 for pdo in self.pdos.rpdos for var in pdo.map)
+
+    def sample(self, length: float, length_rate: float, zero_length: float) -> None:
+        """Encoder position and velocity from the cable's length and rate (winding in counts up)."""
+        counts = (zero_length - length) / self.params.length_per_count
+        rate = -length_rate / self.params.length_per_count
+        self._position = math.floor(counts) if self.quantise else round(counts)
+        self._velocity = round(rate)
+
+    @property
+    def tension(self) -> float:
+        """The cable tension the applied torque gives, N (a cable cannot push)."""
+        return max(self.torque, 0.0) / self.params.torque_per_tension
+
+
+# ---------------------------------------------------------------------------- the sensor node
+class SensorNode:
+    """The load cell at the brace and the side-bending sensor at the hip (``data/sensor_node.eds``).
+
+    Parameters
+    ----------
+    node_id : int
+        CANopen node-ID (default 10).
+    resolution : tuple of 3 floats
+        Quantisation steps of side bending (rad), its rate (rad/s) and the load cell (N) when the
+        rig quantises; default a 17-bit angle encoder, 1e-4 rad/s and 0.1 N.
+    """
+
+    def __init__(self, node_id: int = 10, resolution: Sequence[float] = (2 * math.pi / 2**17, 1e-4, 0.1)) -> None:
+        if not 1 <= v.integer("sensor.node_id", node_id) <= 127:
+            raise ValidationError("sensor.node_id", node_id, "a CANopen node-ID in [1, 127]")
+        self.resolution = tuple(v.positive(f"sensor.resolution[{i}]", x) for i, x in enumerate(resolution))
+        if len(self.resolution) != 3:
+            raise ValidationError("sensor.resolution", resolution, "3 steps (angle, rate, force)")
+        self.node = canopen.LocalNode(node_id, str(shipped("sensor_node.eds")))
+        self.pdos = _Pdos(self.node)
+        self.values = (0.0, 0.0, 0.0)  # gamma, gamma_dot, traction
+        self.silent = False
+        self.node.add_read_callback(self._on_read)
+
+    def operational(self) -> None:
+        """NMT OPERATIONAL entered: read the PDO mapping as it stands now."""
+        self.pdos.read()
+
+    def _on_read(self, index: int, subindex: int, od: Any) -> Any:
+        return {0x2120: self.values[0], 0x2121: self.values[1], 0x2110: self.values[2]}.get(index)
+
+    def placement(self) -> tuple[float, float, float] | None:
+        """The leg state (gamma, gamma_dot, t) armed by 0x2F00, once (the arm flag is cleared)."""
+        store = self.node.data_store.get(0x2F00, {})
+        if store.get(4, b"\x00") == b"\x00":
+            return None
+        store[4] = b"\x00"
+        vals = [struct.unpack("<d", store.get(i, bytes(8)))[0] for i in (1, 2, 3)]
+        return (vals[0], vals[1], vals[2])
+
+
+# ---------------------------------------------------------------------------- the rig
+class SimulatedRig:
+    """The device on a CAN bus: two simulated drives, the sensor node and the leg (module docstring).
+
+    Parameters
+    ----------
+    robot : Robot
+        The robot whose leg the drives move.
+    alpha : float
+        Extension, rad.
+    drives : sequence of DriveParameters
+        One per cable (cables 0 and 1, any node-IDs).
+    disturbance : Disturbance
+        ``T_d`` of the leg (eq. 11); default none.
+    dt : float
+        The period of the plant per SYNC, s, unless a master writes the communication cycle
+        period 0x1006 to the sensor node (then that).
+    quantise : bool
+        Quantise the drives' torque and encoders and the sensors.
+    noise : SimulationNoise, optional
+        Bounded uniform sensor noise; default none.
+    sensor : SensorNode, optional
+        Default node-ID 10.
+    mappings : dict, optional
+        ``{node_id: mapping}`` for :class:`SimulatedDrive` (a drive mapped differently).
+    substeps : int
+        RK4 substeps per period (2, as ``tractionlab run``).
+    """
+
+    def __init__(
+        self,
+        robot: Robot,
+        alpha: float,
+        drives: Sequence[DriveParameters],
+        *,
+        disturbance: Disturbance | None = None,
+        dt: float = 0.005,
+        quantise: bool = True,
+        noise: SimulationNoise | None = None,
+        sensor: SensorNode | None = None,
+        mappings: dict[int, Any] | None = None,
+        substeps: int = 2,
+    ) -> None:
+        self.plant = LegPlant(robot, alpha, disturbance or Disturbance())
+        self.robot = robot
+        if len(drives) != 2 or sorted(d.cable for d in drives) != [0, 1]:
+            raise ValidationError("drives", drives, "two drives, one for cable 1 and one for cable 2")
+        self.drives = {d.node_id: SimulatedDrive(d, quantise=quantise, mapping=(mappings or {}).get(d.node_id))
+                       for d in drives}  # fmt: skip
+        if len(self.drives) != 2:
+            raise ValidationError("drives", [d.node_id for d in drives], "two different node-IDs")
+        self.sensor = sensor or SensorNode()
+        if self.sensor.node.id in self.drives:
+            raise ValidationError("sensor.node_id", self.sensor.node.id, "a node-ID no drive uses")
+        self.dt = v.positive("dt", dt)
+        self.quantise = bool(quantise)
+        self.noise = noise
+        self.rng = np.random.default_rng(noise.seed if noise else 0)
+        self.substeps = v.integer("substeps", substeps, minimum=1)
+        self.zero_length = robot.cable_lengths(0.0)
+        self.x = np.zeros(2)
+        self.t = 0.0
+        self.syncs = 0
+        self.network: canopen.Network | None = None
+        self.lock = threading.RLock()
+        self._last_sync = time.monotonic()
+        self._last_step = self._last_sync
+        self._heartbeats: dict[int, float] = {}
+        self._watchdog: threading.Thread | None = None
+        self._running = threading.Event()
+        self.on_step: Callable[[SimulatedRig], None] | None = None
+
+    # -- bus
+    def nodes(self) -> list[canopen.LocalNode]:
+        """Every local node of the rig (the drives, then the sensor node)."""
+        return [d.node for d in self.drives.values()] + [self.sensor.node]
+
+    def start(self, network: canopen.Network) -> None:
+        """Put the rig on a connected network: boot-up messages, PRE-OPERATIONAL, heartbeats."""
+        self.network = network
+        for node in self.nodes():
+            network.create_node(node)  # type: ignore[arg-type]  # canopen accepts a LocalNode here
+        network.subscribe(0x80, self._on_sync)
+        network.subscribe(0, self._on_nmt)
+        for drive in self.drives.values():
+            drive.boot()
+            drive.node.add_write_callback(self._on_consumer_write)
+        for node in self.nodes():
+            node.nmt.send_command(0x81)  # reset: boot-up message (state INITIALISING)
+            node.nmt.send_command(0x80)  # PRE-OPERATIONAL: the heartbeat starts (0x1017)
+        self._running.set()
+        self._watchdog = threading.Thread(target=self._watch, name="tractionlab-rig-watchdog", daemon=True)
+        self._watchdog.start()
+
+    def stop(self) -> None:
+        """Stop the watchdog and the heartbeats (the network is the caller's to disconnect)."""
+        self._running.clear()
+        if self._watchdog is not None:
+            self._watchdog.join(timeout=1.0)
+        for node in self.nodes():
+            node.nmt.stop_heartbeat()
+
+    def _on_nmt(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        """After the nodes' own NMT handlers: react to OPERATIONAL and to a reset."""
+        cmd, target = data[0], data[1]
+        for node in self.nodes():
+            if target not in (0, node.id):
+                continue
+            if cmd == 0x01:
+                with self.lock:
+                    (self.drives[node.id] if node.id in self.drives else self.sensor).operational()
+            elif cmd in (0x81, 0x82):
+                node.nmt.send_command(0x81)
+                node.nmt.send_command(0x80)
+
+    def inject(self, node_id: int, fault: DriveFault | str) -> None:
+        """Inject a fault into drive ``node_id`` (see :class:`DriveFault`)."""
+        kind = DriveFault(fault)
+        with self.lock:
+            if node_id == self.sensor.node.id and kind is DriveFault.SILENT:
+                self.sensor.silent = True
+                return
+            drive = self.drives[node_id]
+            drive.faults.add(kind)
+            if kind is DriveFault.NO_HEARTBEAT:
+                drive.node.nmt.stop_heartbeat()
+
+    # -- one period
+    def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        with self.lock:
+            self._last_sync = time.monotonic()
+            self.step(answer=True)
+
+    def _period(self) -> float:
+        raw = self.sensor.node.data_store.get(0x1006, {}).get(0)
+        us = struct.unpack("<I", raw)[0] if raw else 0
+        return us * 1e-6 if us else self.dt
+
+    def step(self, answer: bool) -> None:
+        """One period of the rig (see the module docstring); ``answer``: send the TPDOs."""
+        dt = self._period()
+        for drive in self.drives.values():
+            if drive.node.nmt.state == NMT_OPERATIONAL and DriveFault.SILENT not in drive.faults:
+                drive.pdos.apply()
+            drive.tick(dt)
+        tensions = np.zeros(2)
+        for drive in self.drives.values():
+            tensions[drive.params.cable] = drive.tension
+        placed = self.sensor.placement()
+        if placed is not None:
+            self.x, self.t = np.array(placed[:2]), placed[2]
+        else:
+            torque = float(self.robot.generalized_torque(tensions, self.x[0]))
+            self.x = self.plant.rk4_step(self.t, self.x, torque, dt, self.substeps)
+            self.t += dt
+        self.syncs += 1
+        self._last_step = time.monotonic()
+        self._sample(tensions)
+        if self.on_step is not None:
+            self.on_step(self)
+        if answer:
+            self._answer()
+
+    def _sample(self, tensions: np.ndarray) -> None:
+        gamma, rate = float(self.x[0]), float(self.x[1])
+        lengths = self.robot.cable_lengths(gamma)
+        rates = self.robot.jacobian(gamma) * rate
+        for drive in self.drives.values():
+            c = drive.params.cable
+            drive.sample(float(lengths[c]), float(rates[c]), float(self.zero_length[c]))
+        load = float(self.robot.traction_force(tensions, gamma))
+        values = np.array([gamma, rate, load])
+        if self.noise is not None:
+            n = self.noise
+            values += self.rng.uniform(-1.0, 1.0, 3) * np.array([n.gamma, n.gamma_dot, n.traction])
+        if self.quantise:
+            step = np.asarray(self.sensor.resolution)
+            values = np.round(values / step) * step
+        self.sensor.values = (float(values[0]), float(values[1]), float(values[2]))
+
+    def _answer(self) -> None:
+        for drive in self.drives.values():
+            if drive.node.nmt.state == NMT_OPERATIONAL and DriveFault.SILENT not in drive.faults:
+                drive.pdos.transmit()
+        if self.sensor.node.nmt.state == NMT_OPERATIONAL and not self.sensor.silent:
+            self.sensor.pdos.transmit()
+
+    # -- the drives' own supervision, in real time
+    def _on_consumer_write(self, index: int, subindex: int, od: Any, data: bytes) -> None:
+        """A master configured a drive's heartbeat consumer (0x1016): listen to that heartbeat."""
+        if index == 0x1016 and subindex == 1 and self.network is not None:
+            node = (struct.unpack("<I", bytes(data))[0] >> 16) & 0x7F
+            if node:
+                self._heartbeats[node] = time.monotonic()
+                self.network.subscribe(0x700 + node, self._on_heartbeat)
+
+    def _on_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        self._heartbeats[can_id - 0x700] = time.monotonic()
+
+    @staticmethod
+    def _u32(node: canopen.LocalNode, index: int, sub: int) -> int:
+        raw = node.data_store.get(index, {}).get(sub)
+        return int(struct.unpack("<I", raw)[0]) if raw else 0
+
+    def _watch(self) -> None:
+        """Every millisecond: each drive's SYNC and heartbeat watchdogs, and the free-running plant."""
+        while self._running.is_set():
+            time.sleep(0.001)
+            now = time.monotonic()
+            with self.lock:
+                silent = now - self._last_sync
+                armed = False
+                for drive in self.drives.values():
+                    cycle = self._u32(drive.node, 0x1006, 0) * 1e-6
+                    armed = armed or cycle > 0.0
+                    if cycle > 0.0 and silent > SYNC_LOSS_CYCLES * cycle:
+                        drive.lose_connection("sync")
+                    consumer = self._u32(drive.node, 0x1016, 1)
+                    node, timeout = (consumer >> 16) & 0x7F, (consumer & 0xFFFF) * 1e-3
+                    if node and timeout and now - self._heartbeats.get(node, now) > timeout:
+                        drive.lose_connection("heartbeat")
+                period = self._period()
+                if armed and silent > SYNC_LOSS_CYCLES * period and now - self._last_step >= period:
+                    self.step(answer=False)  # without SYNC the plant keeps running in real time
