@@ -1,0 +1,209 @@
+"""Real-time support of the control loop: an absolute deadline clock, the process set up for a
+trial (garbage collector, scheduling, CPU affinity) and per-cycle timing statistics.
+
+:class:`DeadlineClock` keeps the loop on an absolute grid of ``time.perf_counter_ns``: the next
+deadline is the last one plus the period, never "now plus the period", so a late cycle does not
+shift every later one (it is counted as a deadline miss instead). :func:`realtime` freezes and
+disables the garbage collector for a trial (no collection pause inside the loop; objects made
+before the trial are moved out of the collector's reach), and asks for ``SCHED_FIFO`` and one
+CPU when the OS permits, saying in one line what it got. :class:`CycleTimes` records, per cycle,
+the wake-up latency (how late the loop woke after its deadline), the compute time (the control
+blocks), the bus I/O time (reading the PDOs, writing the targets and SYNC, waiting for the
+answers) and whether the cycle ended after its next deadline (a deadline miss).
+"""
+
+from __future__ import annotations
+
+import gc
+import os
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+
+import numpy as np
+
+from tractionlab.core import validation as v
+
+__all__ = ["CycleTimes", "DeadlineClock", "RealtimeSetup", "TimingSummary", "realtime"]
+
+
+class DeadlineClock:
+    """An absolute deadline grid: ``deadline(k) = start + k * period`` (ns of ``perf_counter_ns``).
+
+    Parameters
+    ----------
+    period : float
+        s (> 0).
+    """
+
+    def __init__(self, period: float) -> None:
+        self.period_ns = round(v.positive("period", period) * 1e9)
+        self.deadline_ns = 0
+
+    def start(self) -> int:
+        """Put the first deadline one period from now; returns it (ns)."""
+        self.deadline_ns = time.perf_counter_ns() + self.period_ns
+        return self.deadline_ns
+
+    def wait(self) -> int:
+        """Sleep until the current deadline; returns the wake-up latency, ns (>= 0 if it slept).
+
+        A deadline already past returns at once with the (positive) lateness.
+        """
+        remaining = self.deadline_ns - time.perf_counter_ns()
+        if remaining > 0:
+            time.sleep(remaining * 1e-9)
+        return time.perf_counter_ns() - self.deadline_ns
+
+    def advance(self) -> int:
+        """The next deadline: the last one plus the period (ns)."""
+        self.deadline_ns += self.period_ns
+        return self.deadline_ns
+
+
+@dataclass(frozen=True)
+class RealtimeSetup:
+    """What :func:`realtime` obtained from the OS.
+
+    Attributes
+    ----------
+    scheduler : str
+        ``"SCHED_FIFO 80"`` or ``""`` (normal scheduling).
+    cpus : tuple of int
+        The CPUs the loop may run on after the setup.
+    gc_frozen : bool
+    notes : tuple of str
+        One line per thing that was not permitted.
+    """
+
+    scheduler: str
+    cpus: tuple[int, ...]
+    gc_frozen: bool
+    notes: tuple[str, ...]
+
+    def line(self) -> str:
+        """One line for a terminal."""
+        sched = self.scheduler or "normal scheduling"
+        text = f"real time: {sched}, CPU {','.join(map(str, self.cpus))}, garbage collector frozen and off"
+        return text + ("; " + "; ".join(self.notes) if self.notes else "")
+
+
+@contextmanager
+def realtime(priority: int = 80, cpu: int | None = None, enable: bool = True) -> Iterator[RealtimeSetup]:
+    """Set the calling thread up for a trial, and restore it afterwards.
+
+    The garbage collector is collected, frozen and disabled (always). With ``enable``, the thread
+    asks for ``SCHED_FIFO`` at ``priority`` and to run on ``cpu`` (default the last CPU it may
+    use); what the OS refuses (no ``CAP_SYS_NICE`` or ``rtprio`` limit, a container) is said in
+    :attr:`RealtimeSetup.notes`, and the loop runs at normal priority.
+    """
+    notes: list[str] = []
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    old_policy = old_param = old_cpus = None
+    scheduler = ""
+    cpus: tuple[int, ...] = ()
+    linux = sys.platform.startswith("linux")
+    if linux:
+        old_cpus = os.sched_getaffinity(0)
+        cpus = tuple(sorted(old_cpus))
+    if enable and linux:
+        target = max(old_cpus or {0}) if cpu is None else int(cpu)
+        try:
+            os.sched_setaffinity(0, {target})
+            cpus = (target,)
+        except OSError as err:
+            notes.append(f"CPU affinity not permitted ({err.strerror})")
+        try:
+            old_policy, old_param = os.sched_getscheduler(0), os.sched_getparam(0)
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            scheduler = f"SCHED_FIFO {priority}"
+        except OSError as err:
+            old_policy = None
+            notes.append(f"real-time scheduling not permitted ({err.strerror}): normal priority")
+    elif enable:
+        notes.append("real-time scheduling and CPU affinity: Linux only")
+    try:
+        yield RealtimeSetup(scheduler, cpus, True, tuple(notes))
+    finally:
+        if old_policy is not None and old_param is not None:
+            os.sched_setscheduler(0, old_policy, old_param)
+        if old_cpus is not None:
+            os.sched_setaffinity(0, old_cpus)
+        gc.enable()
+        gc.unfreeze()
+
+
+@dataclass(frozen=True)
+class TimingSummary:
+    """Percentiles of one timing series, µs.
+
+    Attributes
+    ----------
+    p50, p99, p999, max : float
+    """
+
+    p50: float
+    p99: float
+    p999: float
+    max: float
+
+    def as_dict(self) -> dict[str, float]:
+        """``{"p50_us": ..., "p99_us": ..., "p999_us": ..., "max_us": ...}``."""
+        return {"p50_us": self.p50, "p99_us": self.p99, "p999_us": self.p999, "max_us": self.max}
+
+
+#: Histogram bin edges of the timing series, µs (the last bin is open).
+HISTOGRAM_EDGES_US = (0, 50, 100, 200, 500, 1000, 2000, 5000, 10000, 1e12)
+
+
+class CycleTimes:
+    """Per-cycle timings, preallocated for ``capacity`` cycles (ns, int64)."""
+
+    def __init__(self, capacity: int) -> None:
+        n = v.integer("capacity", capacity, minimum=1)
+        self.latency = np.zeros(n, dtype=np.int64)
+        self.compute = np.zeros(n, dtype=np.int64)
+        self.io = np.zeros(n, dtype=np.int64)
+        self.missed = np.zeros(n, dtype=bool)
+        self.count = 0
+
+    def record(self, latency: int, compute: int, io: int, missed: bool) -> None:
+        """Add one cycle (ns); beyond the capacity the oldest are kept and the rest counted only."""
+        k = self.count
+        if k < self.latency.size:
+            self.latency[k], self.compute[k], self.io[k], self.missed[k] = latency, compute, io, missed
+        self.count += 1
+
+    @property
+    def misses(self) -> int:
+        """Cycles that ended after their next deadline."""
+        return int(np.count_nonzero(self.missed[: self.count]))
+
+    def summary(self, name: str) -> TimingSummary:
+        """Percentiles of ``"latency"``, ``"compute"``, ``"io"`` or ``"cycle"`` (compute + I/O), µs."""
+        n = min(self.count, self.latency.size)
+        series = {"latency": self.latency, "compute": self.compute, "io": self.io,
+                  "cycle": self.compute + self.io}[name][:n] / 1e3  # fmt: skip
+        if n == 0:
+            return TimingSummary(0.0, 0.0, 0.0, 0.0)
+        p50, p99, p999 = np.percentile(series, [50.0, 99.0, 99.9])
+        return TimingSummary(float(p50), float(p99), float(p999), float(series.max()))
+
+    def histogram(self, name: str, edges: Sequence[float] = HISTOGRAM_EDGES_US) -> list[int]:
+        """Counts of ``name`` (as in :meth:`summary`) in the bins ``edges`` (µs)."""
+        n = min(self.count, self.latency.size)
+        series = {"latency": self.latency, "compute": self.compute, "io": self.io,
+                  "cycle": self.compute + self.io}[name][:n] / 1e3  # fmt: skip
+        return [int(c) for c in np.histogram(series, bins=np.asarray(edges, dtype=float))[0]]
+
+    def report(self) -> dict[str, object]:
+        """Everything for a session record: cycles, misses, percentiles and histograms."""
+        out: dict[str, object] = {"cycles": self.count, "deadline_misses": self.misses,
+                                  "histogram_edges_us": [float(e) for e in HISTOGRAM_EDGES_US[:-1]]}  # fmt: skip
+        for name in ("latency", "compute", "io", "cycle"):
+            out[name] = {**self.summary(name).as_dict(), "histogram": self.histogram(name)}
+        return out

@@ -1,0 +1,596 @@
+"""The real-time runtime: a prescribed session on the device's drives, over CANopen.
+
+:func:`run_device_session` runs the session of ``tractionlab run`` against the drives of a
+:class:`~tractionlab.device.master.DriveMaster`, with the SAME blocks as the simulator
+(:mod:`tractionlab.sim.engine`): the session's CILC (:class:`~tractionlab.clinic.session.SessionMotion`,
+its step on the compiled stepper :func:`tractionlab.fast_stepper`), the traction demand and the
+tension distribution (:class:`~tractionlab.clinic.session.SessionCommand`) and the safety supervisor.
+Only the plant differs: the device on the bus. One period, on an absolute deadline clock
+(:class:`~tractionlab.device.clock.DeadlineClock`)::
+
+    wait for the deadline                              wake-up latency
+    the last PDOs -> Measurement (the bus's faults with it)
+    Engine.control: CILC, demand, distribution, supervisor            compute time
+    write the supervisor's tensions as target torques, RPDOs, SYNC    \
+    wait for the answers (TPDOs of the drives and the sensor node)    /  bus I/O time
+
+Between trials: learn (eq. 17), save the memory atomically, and the device holds the pre-trial
+tensions (the master's background cycle). The garbage collector is frozen and off during a trial,
+and the loop asks for real-time scheduling and one CPU (:func:`~tractionlab.device.clock.realtime`).
+
+Faults of the device (:class:`DeviceFaultKind`): deadline misses beyond
+:attr:`RuntimeSettings.max_deadline_misses`, a missed SYNC (sent more than a period late), stale
+PDOs (an answer missing at the wait's end), a drive out of OPERATION ENABLED, an EMCY, a heartbeat
+timeout, a bus error, and Ctrl-C (an operator stop). Each is a protective stop at the first sample
+where it is seen, as the supervisor defines it (the traction ramps down at the rate limit from
+where it is, never up, the leg held): the supervisor gets a ``"stop"`` request and the run goes on
+until its ramp has ended (:class:`~tractionlab.sim.engine.SupervisedHorizon`). When the bus itself
+is gone nothing more can be sent: the drives' own quick stop takes over (their SYNC and heartbeat
+watchdogs, abort connection option 0x6007).
+"""
+
+from __future__ import annotations
+
+import signal
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from enum import StrEnum
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from tractionlab.clinic.prescription import Prescription
+from tractionlab.clinic.session import (
+    SessionCommand,
+    SessionMotion,
+    SessionRecord,
+    TrialFaults,
+    TrialRecord,
+    _session,  # the validated session plan run_session builds (shared, not duplicated)
+    _TrialLog,  # the per-sample record run_session keeps (the same record)
+)
+from tractionlab.control.ilc import CILC, ControlStep, LearningMemory
+from tractionlab.control.safety import Measurement, Supervisor, SupervisorOutput, SupervisorState
+from tractionlab.core import validation as v
+from tractionlab.core.blocks import Tick
+from tractionlab.core.files import write_toml_atomic
+from tractionlab.core.validation import ValidationError
+from tractionlab.device.clock import CycleTimes, DeadlineClock, realtime
+from tractionlab.device.master import DriveMaster, Feedback
+from tractionlab.sim.blocks import IdealActuators, LearningBlock
+from tractionlab.sim.engine import Engine, LoopState, Period, SupervisedHorizon
+from tractionlab.sim.fast import FastStepper, fast_stepper
+
+__all__ = [
+    "BusPlant",
+    "BusSensors",
+    "BusState",
+    "BusSupervisor",
+    "CompiledCILC",
+    "DeviceEvent",
+    "DeviceFaultKind",
+    "DeviceSession",
+    "RuntimeSettings",
+    "run_device_session",
+]
+
+
+class DeviceFaultKind(StrEnum):
+    """What the runtime treats as a fault of the device (each a protective stop)."""
+
+    DEADLINE_MISSES = "deadline_misses"
+    MISSED_SYNC = "missed_sync"
+    STALE_PDO = "stale_pdo"
+    DRIVE_STATE = "drive_state"
+    EMCY = "emcy"
+    HEARTBEAT = "heartbeat"
+    BUS_ERROR = "bus_error"
+    OPERATOR_STOP = "operator_stop"
+
+
+#: The master's event kinds as device faults.
+_MASTER_KINDS = {
+    "stale": DeviceFaultKind.STALE_PDO,
+    "state": DeviceFaultKind.DRIVE_STATE,
+    "emcy": DeviceFaultKind.EMCY,
+    "heartbeat": DeviceFaultKind.HEARTBEAT,
+    "bus": DeviceFaultKind.BUS_ERROR,
+}
+
+
+@dataclass(frozen=True)
+class DeviceEvent:
+    """A fault of the device, as the runtime saw it.
+
+    Attributes
+    ----------
+    time : float
+        Session time of the sample, s.
+    trial : int
+        0-based trial.
+    k : int
+        Sample of the trial.
+    kind : DeviceFaultKind
+    node_id : int
+        The node (0: the bus or the loop).
+    message : str
+    """
+
+    time: float
+    trial: int
+    k: int
+    kind: DeviceFaultKind
+    node_id: int
+    message: str
+
+
+@dataclass(frozen=True)
+class RuntimeSettings:
+    """How the runtime runs.
+
+    Parameters
+    ----------
+    max_deadline_misses : int
+        Deadline misses tolerated in a trial; one more is a fault (default 0: none).
+    answer_wait : float
+        Fraction of the period the loop waits for the answers to its SYNC, in (0, 1].
+    realtime : bool
+        Ask for ``SCHED_FIFO`` and one CPU (the garbage collector is frozen in any case).
+    priority : int
+        The ``SCHED_FIFO`` priority, 1-99.
+    cpu : int or None
+        The CPU to run on (default the last one).
+    """
+
+    max_deadline_misses: int = 0
+    answer_wait: float = 0.8
+    realtime: bool = True
+    priority: int = 80
+    cpu: int | None = None
+
+    def __post_init__(self) -> None:
+        v.integer("runtime.max_deadline_misses", self.max_deadline_misses, minimum=0)
+        wait = v.positive("runtime.answer_wait", self.answer_wait)
+        if wait > 1.0:
+            raise ValidationError("runtime.answer_wait", wait, "a fraction of the period in (0, 1]")
+        if not 1 <= v.integer("runtime.priority", self.priority) <= 99:
+            raise ValidationError("runtime.priority", self.priority, "a SCHED_FIFO priority in [1, 99]")
+
+
+# ---------------------------------------------------------------------------- the device's blocks
+@dataclass(frozen=True, eq=False)
+class CompiledCILC:
+    """A :class:`~tractionlab.CILC` whose step is the compiled :func:`tractionlab.fast_stepper`
+    (the same arithmetic as ``CILC.step``; memory and learning are the CILC's own).
+
+    Parameters
+    ----------
+    cilc : CILC
+    """
+
+    cilc: CILC
+    stepper: FastStepper = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "stepper", fast_stepper(self.cilc))
+
+    def init_memory(self, n_steps: int, m: int, r: int, batch_shape: tuple[int, ...] = ()) -> LearningMemory:
+        """:meth:`CILC.init_memory`."""
+        return self.cilc.init_memory(n_steps, m, r, batch_shape)
+
+    def start_trial(self, memory: LearningMemory) -> np.ndarray:
+        """``Z(0) = 0`` of the compiled feedback."""
+        return self.stepper.start()
+
+    def step(self, k: int, e_k: Any, memory: LearningMemory, state: np.ndarray) -> ControlStep:
+        """``u(k) = u_f(k) + u_b(k)`` on the compiled stepper."""
+        out = self.stepper.step(float(memory.u_f[k, 0]), e_k, state)
+        return ControlStep(u=np.array([out.u]), u_f=np.array([out.u_f]), u_b=np.array([out.u_b]), state=out.z)
+
+    def learn(self, memory: LearningMemory, errors: Any, u_b: Any) -> LearningMemory:
+        """:meth:`CILC.learn` (eq. 17)."""
+        return self.cilc.learn(memory, errors, u_b)
+
+
+class BusState(NamedTuple):
+    """The device as the bus last reported it (the plant stage's state in the runtime).
+
+    Attributes
+    ----------
+    x : numpy.ndarray
+        Measured ``(gamma, gamma_dot)``, ``(2,)``.
+    feedback : Feedback
+    time : float
+        Session time of the sample, s (the time of the last fresh answer when it is stale).
+    faults : tuple of DeviceFaultKind
+        The device's faults seen at this sample.
+    tensions : numpy.ndarray
+        The tensions commanded over the last period, N.
+    """
+
+    x: np.ndarray
+    feedback: Feedback
+    time: float
+    faults: tuple[DeviceFaultKind, ...]
+    tensions: np.ndarray
+
+
+class BusOutput(NamedTuple):
+    """What the tensions of one period did, as far as the runtime knows: their traction at the
+    measured pose (N)."""
+
+    traction: float
+
+
+@dataclass(frozen=True)
+class DeviceMeasurement(Measurement):
+    """A :class:`~tractionlab.control.safety.Measurement` with the device's faults of the sample."""
+
+    faults: tuple[DeviceFaultKind, ...] = ()
+
+
+@dataclass(frozen=True, eq=False)
+class BusSensors:
+    """The sensors of the device: the side bending, its rate and the load cell of the sensor node,
+    the cable lengths of the drives' encoders (no state)."""
+
+    def step(self, state: None, tick: Tick, plant: BusState) -> tuple[DeviceMeasurement, None]:
+        """The sample the last PDOs carry, time-stamped as it arrived."""
+        fb = plant.feedback
+        lengths = (float(fb.lengths[0]), float(fb.lengths[1]))
+        return DeviceMeasurement(plant.time, fb.gamma, fb.gamma_dot, lengths, fb.traction, plant.faults), None
+
+
+@dataclass(frozen=True, eq=False)
+class BusSupervisor:
+    """The session's :class:`~tractionlab.control.safety.Supervisor` as the supervisor stage, with
+    the device's faults as a stop request (a protective stop at the sample that carries them).
+
+    Parameters
+    ----------
+    supervisor : Supervisor
+    """
+
+    supervisor: Supervisor
+
+    def init_state(self, traction: float | None = None) -> SupervisorState:
+        """:meth:`Supervisor.init_state`."""
+        return self.supervisor.init_state(traction)
+
+    def enabled(self, state: SupervisorState) -> bool:
+        """False during and after a protective stop."""
+        return not state.stopped
+
+    def step(
+        self, state: SupervisorState, tick: Tick, measurement: DeviceMeasurement, command: Any
+    ) -> tuple[SupervisorOutput, SupervisorState]:
+        """Check the sample; a fault of the device requests the stop."""
+        request = "stop" if measurement.faults else None
+        out = self.supervisor.step(state, tick.now, measurement, command.command, request)
+        return out, out.state
+
+
+@dataclass(frozen=True, eq=False)
+class BusPlant:
+    """The plant stage of the runtime: the drives and the leg on the bus. Its period is the
+    exchange over the bus the runtime makes (:func:`run_device_session`); the engine never
+    advances it."""
+
+    def step(self, state: BusState, tick: Tick, actuation: Any) -> tuple[BusOutput, BusState]:
+        """Not a computation: the device runs the period."""
+        raise RuntimeError("the device's plant is the bus: the runtime exchanges the period, not Engine.advance")
+
+
+# ---------------------------------------------------------------------------- the run
+@dataclass
+class _Loop:
+    """What every trial of a device session shares (built once by :func:`run_device_session`)."""
+
+    plan: Any  # clinic.session._Session: the validated plan, the same as tractionlab run's
+    master: DriveMaster
+    settings: RuntimeSettings
+    times: CycleTimes
+    on_cycle: Callable[[int, int], None] | None
+    place: bool
+    out: Path | None
+    events: list[DeviceEvent] = field(default_factory=list)
+    operator_stop: bool = False
+    bus_gone: bool = False
+
+    def engine(self) -> Engine:
+        """The session's blocks around the bus: the same controller, command and supervisor."""
+        p = self.plan.prescription
+        learner = LearningBlock(CompiledCILC(self.plan.learner.controller), self.plan.learner.y_d)
+        command = SessionCommand(p.robot, p.alpha, self.plan.demand, self.plan.reference.gamma, TrialFaults())
+        return Engine(
+            sensors=BusSensors(),
+            controller=SessionMotion(learner),
+            command=command,
+            supervisor=BusSupervisor(self.plan.supervisor.supervisor),
+            actuators=IdealActuators(),
+            plant=BusPlant(),
+        )
+
+    def fault(self, t: float, trial: int, k: int, kind: DeviceFaultKind, node: int, message: str) -> None:
+        self.events.append(DeviceEvent(t, trial, k, kind, node, message))
+
+
+def _exchange(loop: _Loop, tensions: np.ndarray, deadline_ns: int, period_ns: int) -> tuple[bool, bool]:
+    """Write the targets, RPDOs and SYNC, wait for the answers: (answered, SYNC more than a period late)."""
+    m = loop.master
+    m.write(tensions)
+    m.cycle()
+    late = time.perf_counter_ns() - deadline_ns > period_ns
+    wait = deadline_ns + round(loop.settings.answer_wait * period_ns) - time.perf_counter_ns()
+    return m.wait(max(wait, 0) * 1e-9), late
+
+
+def _bus_faults(loop: _Loop, answered: bool, late: bool, misses: int, t: float, i: int, k: int) -> tuple:
+    """The device's faults seen at sample ``k`` (each logged once, at the sample it appears)."""
+    kinds: list[DeviceFaultKind] = []
+
+    def add(kind: DeviceFaultKind, node: int, message: str) -> None:
+        kinds.append(kind)
+        loop.fault(t, i, k, kind, node, message)
+
+    for event in loop.master.faults(answered):
+        add(_MASTER_KINDS[event.kind], event.node_id, event.message)
+    if late:
+        add(DeviceFaultKind.MISSED_SYNC, 0, "the last SYNC went out more than one period after its deadline")
+    if misses > loop.settings.max_deadline_misses:
+        add(DeviceFaultKind.DEADLINE_MISSES, 0, f"{misses} deadline misses in this trial "
+            f"(at most {loop.settings.max_deadline_misses})")  # fmt: skip
+    if loop.operator_stop:
+        add(DeviceFaultKind.OPERATOR_STOP, 0, "Ctrl-C: controlled stop")
+    return tuple(dict.fromkeys(kinds))
+
+
+def _state(fb: Feedback, t: float, faults: tuple, tensions: np.ndarray) -> BusState:
+    return BusState(np.array([fb.gamma, fb.gamma_dot]), fb, t, faults, tensions)
+
+
+def _place(master: DriveMaster, trial: int, gamma: float) -> None:
+    """A simulated device (object 0x2F00 of its sensor node): place the leg for ``trial`` at rest at
+    ``gamma`` at the next SYNC, as ``tractionlab run`` starts a trial (the simulation adds its
+    initial error and draws its noise for that trial)."""
+    sdo = master.sensor.sdo
+    sdo[0x2F00][1].raw = float(gamma)
+    sdo[0x2F00][2].raw = 0.0
+    sdo[0x2F00][3].raw = 0.0
+    sdo[0x2F00][5].raw = int(trial)
+    sdo[0x2F00][4].raw = 1
+
+
+def _first_sample(loop: _Loop, i: int, t0: float, pre: np.ndarray) -> BusState:
+    """Take the loop over from the background cycle: the pre-trial tensions, and the sample k = 0."""
+    m = loop.master
+    m.write(pre)
+    if loop.place:
+        _place(m, i, float(loop.plan.reference.gamma[0]))
+    m.take_over()
+    m.cycle()
+    if not m.wait(0.5):
+        raise ValidationError("device", "no answer", "answers to the SYNC before the trial (is the device on?)")
+    return _state(m.read(), t0, (), pre)
+
+
+def _device_trial(
+    loop: _Loop, i: int, memory: LearningMemory, sup_state: SupervisorState, t0: float
+) -> tuple[TrialRecord, LearningMemory, SupervisorState, int]:
+    """Trial ``i`` on the device from session time ``t0`` (as ``tractionlab run``'s trial, over the bus)."""
+    plan, p = loop.plan, loop.plan.prescription
+    n, dt = p.session.n_steps, p.session.dt
+    engine = loop.engine()
+    pre = plan.pre_tensions.copy()
+    state = engine.state(
+        controller=engine.controller.init_state(memory),
+        supervisor=sup_state,
+        plant=_first_sample(loop, i, t0, pre),
+        actuation=pre,
+    )
+    log = _TrialLog(state.plant.x, n, dt)
+    n_events = len(sup_state.events)
+    horizon, clock = SupervisedHorizon(n, plan.extra), DeadlineClock(dt)
+    misses, k, answered, late = 0, 0, True, False
+    clock.start()
+    while horizon.runs(k, state):
+        latency = clock.wait()
+        if loop.on_cycle is not None:
+            loop.on_cycle(i, k)  # a test's or a drill's fault injection
+        c0 = time.perf_counter_ns()
+        tick = Tick(k, k * dt, t0 + k * dt)
+        faults = _bus_faults(loop, answered, late, misses, tick.now, i, k)
+        if faults:
+            state = state._replace(plant=state.plant._replace(faults=faults))
+        decision, after = engine.control(state, tick)
+        c1 = time.perf_counter_ns()
+        if not horizon.applies(k, state, after):
+            log(tick, state, decision, None, after)
+            state = after
+            break
+        tensions = np.asarray(decision.applied.tensions, dtype=float)
+        try:
+            answered, late = _exchange(loop, tensions, clock.deadline_ns, clock.period_ns)
+        except Exception as err:
+            state = _bus_gone(loop, engine, state, tick, log, i, err)
+            break
+        bus = _state(loop.master.read(), tick.now + dt if answered else state.plant.time, (), tensions)
+        period = Period(tensions, BusOutput(float(p.robot.traction_force(tensions, state.plant.x[0]))))
+        after = after._replace(plant=bus, actuation=tensions)
+        c2 = time.perf_counter_ns()
+        missed = c2 > clock.deadline_ns + clock.period_ns
+        misses += int(missed)
+        loop.times.record(latency, c1 - c0, c2 - c1, missed)
+        log(tick, state, decision, period, after)
+        state, k = after, k + 1
+        clock.advance()
+    return _end_trial(loop, i, memory, state, log, k, n_events)
+
+
+def _bus_gone(loop: _Loop, engine: Engine, state: LoopState, tick: Tick, log: _TrialLog, i: int, err: Exception) -> Any:
+    """The bus failed at ``tick``: the stop at this sample (logged; nothing more can be sent)."""
+    loop.bus_gone = True
+    loop.fault(tick.now, i, tick.k, DeviceFaultKind.BUS_ERROR, 0,
+               f"bus error ({type(err).__name__}: {err}); the drives' own quick stop takes over")  # fmt: skip
+    faulty = state._replace(plant=state.plant._replace(faults=(DeviceFaultKind.BUS_ERROR,)))
+    decision, after = engine.control(faulty, tick)
+    log(tick, faulty, decision, None, after)
+    return after
+
+
+def _end_trial(
+    loop: _Loop, i: int, memory: LearningMemory, state: LoopState, log: _TrialLog, periods: int, n_events: int
+) -> tuple[TrialRecord, LearningMemory, SupervisorState, int]:
+    """Between trials: learn, save the memory atomically, hold the pre-trial tensions."""
+    plan, n = loop.plan, loop.plan.prescription.session.n_steps
+    sup = state.supervisor
+    assert log.last is not None
+    learned = log.stop_index is None and log.last.learning_allowed and bool(np.all(np.isfinite(log.errors)))
+    if not loop.bus_gone:
+        loop.master.write(plan.pre_tensions)
+        loop.master.hold()  # the device holds the leg's load while the next trial is prepared
+    if learned:
+        memory = plan.learner.learn(memory, log.errors, np.asarray(log.ubs[:n]).reshape(n, 1))
+        if loop.out is not None:
+            memory.save(loop.out / "memory.npz")
+    record = log.record(i, periods, plan.reference, learned, sup.events[n_events:])
+    return record, memory, sup, periods
+
+
+@dataclass(frozen=True)
+class DeviceSession:
+    """A session run on the device: the record of ``tractionlab run`` and the runtime's own.
+
+    Attributes
+    ----------
+    record : SessionRecord
+        The same record as :func:`tractionlab.run_session` gives.
+    times : CycleTimes
+        Per-cycle timing.
+    events : tuple of DeviceEvent
+        The device's faults.
+    realtime : str
+        What the OS granted (one line).
+    """
+
+    record: SessionRecord
+    times: CycleTimes
+    events: tuple[DeviceEvent, ...]
+    realtime: str
+
+    def timing(self) -> dict[str, Any]:
+        """The timing report (percentiles and histograms, µs)."""
+        return self.times.report()
+
+    def summary(self) -> str:
+        """The record's summary, the device's events and the timing, for a terminal."""
+        t = self.timing()
+        lines = [self.record.summary(), self.realtime]
+        lines += [f"{e.time:.3f} s  trial {e.trial + 1} sample {e.k}  {e.kind}: node {e.node_id}: {e.message}"
+                  for e in self.events]  # fmt: skip
+        lines.append(
+            f"cycles {t['cycles']}, deadline misses {t['deadline_misses']}; wake-up latency p50/p99/p99.9 "
+            f"{t['latency']['p50_us']:.0f}/{t['latency']['p99_us']:.0f}/{t['latency']['p999_us']:.0f} us, "
+            f"compute p99 {t['compute']['p99_us']:.0f} us, bus I/O p99 {t['io']['p99_us']:.0f} us, "
+            f"compute + I/O p99 {t['cycle']['p99_us']:.0f} us"
+        )
+        return "\n".join(lines)
+
+    def write(self, out: Any) -> list[Path]:
+        """``device.toml`` (timing, events), then the session record (its ``summary.toml`` last)."""
+        folder = Path(out)
+        events = [{"time_s": e.time, "trial": e.trial, "k": e.k, "kind": str(e.kind), "node_id": e.node_id,
+                   "message": e.message} for e in self.events]  # fmt: skip
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            first = write_toml_atomic(folder / "device.toml", {"realtime": self.realtime, "timing": self.timing(),
+                                                                "event": events})  # fmt: skip
+        except OSError as err:
+            raise ValidationError("out", str(folder), f"a folder that can be written ({err.strerror or err})") from None
+        return [first, *self.record.write(folder)]
+
+
+def run_device_session(
+    prescription: Prescription,
+    master: DriveMaster,
+    *,
+    trials: int | None = None,
+    memory: LearningMemory | None = None,
+    settings: RuntimeSettings | None = None,
+    simulated: bool = False,
+    out: Any = None,
+    on_cycle: Callable[[int, int], None] | None = None,
+) -> DeviceSession:
+    """Run a prescribed session on the device (module docstring); the drives must be enabled
+    (:meth:`DriveMaster.start`).
+
+    Parameters
+    ----------
+    prescription : Prescription
+        Checked first, as ``tractionlab run`` does (a plan that fails its check is refused).
+    master : DriveMaster
+        Connected and started.
+    trials : int, optional
+        The first ``trials`` of the prescription's.
+    memory : LearningMemory, optional
+        The learned feedforward to start from.
+    settings : RuntimeSettings, optional
+    simulated : bool
+        The device is simulated (:class:`~tractionlab.device.simdrive.SimulatedRig`): before each
+        trial the runtime places the simulated leg where ``tractionlab run`` starts it (0x2F00).
+    out : path, optional
+        Where the memory is saved (``memory.npz``, atomically) after every trial that learned.
+    on_cycle : callable, optional
+        ``on_cycle(trial, k)`` at the start of every cycle (fault injection in tests and drills).
+
+    Returns
+    -------
+    DeviceSession
+    """
+    plan = _session(prescription, (), trials, memory, True)
+    settings = settings or RuntimeSettings()
+    n = prescription.session.n_steps
+    times = CycleTimes(plan.n_trials * (n + plan.extra + 1))
+    loop = _Loop(plan, master, settings, times, on_cycle, bool(simulated), None if out is None else Path(out))
+    previous = _catch_ctrl_c(loop)
+    mem, memories, records, starts, line = plan.memory, [plan.memory], [], [], ""
+    state = plan.supervisor.init_state(traction=plan.pre_traction)
+    t0 = 0.0
+    try:
+        for i in range(plan.n_trials):
+            if loop.operator_stop and records:
+                break
+            with realtime(settings.priority, settings.cpu, settings.realtime) as rt:
+                line = line or rt.line()
+                record, mem, state, n_run = _device_trial(loop, i, mem, state, t0)
+            records.append(record)
+            starts.append(t0)
+            memories.append(mem)
+            t0 += (n_run + 1) * prescription.session.dt
+            if record.stopped or loop.bus_gone:
+                break
+            state = replace(plan.supervisor.init_state(traction=plan.pre_traction), events=state.events)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
+    record = SessionRecord(
+        prescription=prescription, check=plan.check, trials=tuple(records), memories=tuple(memories),
+        events=state.events, trial_starts=tuple(starts), faults=(), trials_requested=plan.n_trials,
+    )  # fmt: skip
+    return DeviceSession(record, times, tuple(loop.events), line)
+
+
+def _catch_ctrl_c(loop: _Loop) -> Any:
+    """Ctrl-C (SIGINT) becomes an operator stop at the next cycle; a second one is abrupt."""
+
+    def on_sigint(signum: int, frame: Any) -> None:
+        if loop.operator_stop:
+            raise KeyboardInterrupt
+        loop.operator_stop = True
+
+    try:
+        return signal.signal(signal.SIGINT, on_sigint)
+    except ValueError:  # not the main thread: Ctrl-C stays Python's
+        return None
