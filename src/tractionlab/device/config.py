@@ -33,9 +33,9 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from tractionlab.clinic.prescription import _Table  # the strict TOML reader of the prescriptions
 from tractionlab.core import validation as v
 from tractionlab.core.files import read_toml
+from tractionlab.core.toml import Table, check_integers, number, whole
 from tractionlab.core.validation import ValidationError
 
 __all__ = ["DATA", "DriveParameters", "default_drives", "load_drive_parameters", "shipped"]
@@ -150,25 +150,10 @@ class DriveParameters:
         }
 
 
-def _positive(name: str, value: Any) -> float:
-    return v.positive(name, value)
-
-
-def _node_id(name: str, value: Any) -> int:
-    n = v.integer(name, value)
-    if not 1 <= n <= 127:
-        raise ValidationError(name, value, "a CANopen node-ID in [1, 127]")
-    return n
-
-
 def _cable(name: str, value: Any) -> int:
     if isinstance(value, bool) or value not in (1, 2):
         raise ValidationError(name, value, "cable 1 (anchor A1) or 2 (A2)")
     return int(value) - 1
-
-
-def _counts(name: str, value: Any) -> int:
-    return v.integer(name, value, minimum=1)
 
 
 def _eds(name: str, value: Any, base: Path) -> str:
@@ -183,34 +168,33 @@ def _eds(name: str, value: Any, base: Path) -> str:
         raise ValidationError(name, value, "an existing EDS file (relative to the drive file, or shipped)") from None
 
 
+_POSITIVE = number(0.0, low_open=True)
+#: The optional keys of ``[drive]``: file key -> (field, check).
 _KEYS = {
-    "gear_ratio": ("gear_ratio", _positive),
-    "drum_radius_m": ("drum_radius", _positive),
-    "encoder_counts": ("encoder_counts", _counts),
-    "torque_constant_nm_a": ("torque_constant", _positive),
-    "rated_current_a": ("rated_current", _positive),
-    "rated_torque_nm": ("rated_torque", _positive),
-    "current_limit_a": ("current_limit", _positive),
-    "torque_slope_nm_s": ("torque_slope", _positive),
-    "following_error_nm": ("following_error", _positive),
-    "following_error_time_s": ("following_error_time", _positive),
+    "gear_ratio": ("gear_ratio", _POSITIVE),
+    "drum_radius_m": ("drum_radius", number(0.0, 0.5, "m", low_open=True)),
+    "encoder_counts": ("encoder_counts", whole(1)),
+    "torque_constant_nm_a": ("torque_constant", _POSITIVE),
+    "rated_current_a": ("rated_current", _POSITIVE),
+    "rated_torque_nm": ("rated_torque", _POSITIVE),
+    "current_limit_a": ("current_limit", _POSITIVE),
+    "torque_slope_nm_s": ("torque_slope", _POSITIVE),
+    "following_error_nm": ("following_error", _POSITIVE),
+    "following_error_time_s": ("following_error_time", _POSITIVE),
 }
 
 
 def parse_drive_parameters(data: Any, *, base_dir: str | os.PathLike[str] = ".") -> DriveParameters:
     """Build :class:`DriveParameters` from the dict of a drive file (strict: unknown keys refused)."""
-    top = _Table(data, "")
-    tab = top.table("drive", required=True)
-    assert tab is not None
-    fields: dict[str, Any] = {
-        "node_id": tab.get("node_id", _node_id),
-        "cable": tab.get("cable", _cable),
-    }
+    check_integers(data)
+    top = Table(data)
+    tab = top.required_table("drive")
+    fields: dict[str, Any] = {"node_id": tab.get("node_id", whole(1, 127)), "cable": tab.get("cable", _cable)}
     for key, (name, check) in _KEYS.items():
         if tab.has(key):
-            fields[name] = check(tab.name(key), tab.data[key])
+            fields[name] = tab.get(key, check)
     if tab.has("eds"):
-        fields["eds"] = _eds(tab.name("eds"), tab.data["eds"], Path(base_dir))
+        fields["eds"] = _eds(tab.name("eds"), tab.raw("eds"), Path(base_dir))
     tab.done()
     top.done()
     return DriveParameters(**fields)
