@@ -105,6 +105,87 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     return 0
 
 
+#: The simulated plants ``device run --bus virtual`` can drive (the MuJoCo plant: not on this branch).
+PLANTS = ("paper",)
+
+
+def _plant(name: str) -> str:
+    if name not in PLANTS:
+        raise ValidationError("--plant", name, f"one of {list(PLANTS)} (the paper's leg model)")
+    return name
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    _need_device()
+    from tractionlab.clinic.prescription import load_prescription
+    from tractionlab.clinic.session import check_prescription
+    from tractionlab.device.master import BusInterface, BusSpec
+
+    bus = BusSpec.parse(args.bus)
+    _plant(args.plant)
+    p = load_prescription(args.prescription)
+    report = check_prescription(p)
+    print(report.text())
+    if not report.ok:
+        print("tractionlab device run: the plan fails its check; nothing was run", file=sys.stderr)
+        return 1
+    if args.trials is not None and not 1 <= args.trials <= p.session.trials:
+        raise ValidationError(
+            "--trials", args.trials, f"a number of trials in [1, {p.session.trials}] (the prescription's)"
+        )
+    if bus.interface is BusInterface.VIRTUAL:
+        print(f"bus {bus}: a virtual bus reaches only this process; the simulated device runs here ({args.plant})")
+    return _run_on_bus(args, p, bus)
+
+
+def _run_on_bus(args: argparse.Namespace, p: Any, bus: Any) -> int:
+    from pathlib import Path
+
+    from tractionlab.device.config import default_drives, load_drive_parameters
+    from tractionlab.device.master import BusInterface, DeviceError, DriveMaster
+    from tractionlab.device.runtime import RuntimeSettings, run_device_session
+    from tractionlab.device.simdrive import SimulatedRig
+
+    drives = tuple(load_drive_parameters(f) for f in args.drives) if args.drives else default_drives()
+    rig = rig_net = None
+    if bus.interface is BusInterface.VIRTUAL:
+        rig = SimulatedRig.for_prescription(p, drives, exact=args.exact)
+        rig_net = bus.network()
+        rig.start(rig_net)
+    net = bus.network()
+    master = DriveMaster(net, p.robot, drives, period=p.session.dt)
+    settings = RuntimeSettings(max_deadline_misses=args.max_deadline_misses, realtime=not args.no_realtime)
+    try:
+        infos = master.connect()
+        master.start()
+        simulated = any(i.product_code == 0x404 and i.vendor_id == 0x544C4142 for i in infos)
+        session = run_device_session(p, master, trials=args.trials, settings=settings, simulated=simulated,
+                                     out=Path(args.out))  # fmt: skip
+    except DeviceError as err:
+        print(f"tractionlab device run: error: {err}", file=sys.stderr)
+        return 2
+    finally:
+        _shut_down(master, net, rig, rig_net)
+    paths = session.write(Path(args.out))
+    print(session.summary())
+    print("wrote " + ", ".join(str(x) for x in paths))
+    return 1 if session.record.stopped or session.events else 0
+
+
+def _shut_down(master: Any, net: Any, rig: Any, rig_net: Any) -> None:
+    """Drives to READY TO SWITCH ON (torque off), the master's cycle and heartbeat off, buses closed."""
+    try:
+        master.take_over()
+        master.disable()
+    except Exception as err:
+        print(f"tractionlab device run: the drives could not be disabled over the bus ({err})", file=sys.stderr)
+    master.close()
+    net.disconnect()
+    if rig is not None:
+        rig.stop()
+        rig_net.disconnect()
+
+
 def add_command(subparsers: Any) -> None:
     """Add ``tractionlab device`` and its subcommands to the main parser's ``subparsers``."""
     device = subparsers.add_parser(
@@ -127,3 +208,22 @@ def add_command(subparsers: Any) -> None:
     bus_options(sim)
     sim.add_argument("--seconds", type=float, default=None, help="stop after this long (default: Ctrl-C)")
     sim.set_defaults(run=_cmd_sim)
+    run = sub.add_parser(
+        "run",
+        help="check a prescription, then run its session on the drives in real time; write the record",
+        description="The checks of tractionlab run, then the session on the device over CANopen (on the virtual "
+        "bus: the simulated device in this process), at the prescription's rate on an absolute deadline clock. "
+        "Writes the record of tractionlab run plus device.toml (per-cycle timing, the device's faults). Ctrl-C "
+        "is a controlled stop (the traction ramps down). Exit 0: completed; 1: refused, stopped or a device "
+        "fault; 2: invalid input or no device.",
+    )
+    run.add_argument("prescription", help="prescription TOML file")
+    run.add_argument("--bus", default="virtual", help="virtual[:NAME] (default) or socketcan:CHANNEL")
+    run.add_argument("--plant", default="paper", help="the simulated plant on a virtual bus (paper)")
+    run.add_argument("--drives", nargs=2, default=None, metavar="TOML", help="drive files of cable 1 and 2")
+    run.add_argument("--out", default="results/device", help="record folder (default: results/device)")
+    run.add_argument("--trials", type=int, default=None, help="run only this many trials (default: all)")
+    run.add_argument("--max-deadline-misses", type=int, default=0, help="deadline misses tolerated per trial")
+    run.add_argument("--no-realtime", action="store_true", help="do not ask for SCHED_FIFO and one CPU")
+    run.add_argument("--exact", action="store_true", help="simulated drives without quantisation, REAL64 PDOs")
+    run.set_defaults(run=_cmd_run)

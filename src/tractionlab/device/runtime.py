@@ -358,8 +358,7 @@ def _place(master: DriveMaster, trial: int, gamma: float) -> None:
     sdo = master.sensor.sdo
     sdo[0x2F00][1].raw = float(gamma)
     sdo[0x2F00][2].raw = 0.0
-    sdo[0x2F00][3].raw = 0.0
-    sdo[0x2F00][5].raw = int(trial)
+    sdo[0x2F00][3].raw = int(trial)
     sdo[0x2F00][4].raw = 1
 
 

@@ -28,9 +28,11 @@ heartbeat (its consumer time, 0x1016): an EMCY, then the fault reaction (0x605E)
 connection option (0x6007, default 3: quick stop). Without SYNC the simulated plant keeps
 running in real time (a watchdog thread), so a drive's own quick stop is simulated too.
 
-The sensor node's object 0x2F00 ("simulation: place the leg") puts the leg at a state at the next
-SYNC instead of advancing it: it is how a runtime starts each trial of a simulated session where
-``tractionlab run`` starts it (the leg at rest at the plan's start pose), through the bus.
+The sensor node's object 0x2F00 ("simulation: place the leg": side bending, rate, trial, arm) puts
+the leg at a state at the next SYNC instead of advancing it: it is how a runtime starts each trial
+of a simulated session where ``tractionlab run`` starts it (the leg at rest at the plan's start
+pose), through the bus; the rig then adds that trial's initial error and draws its sensor noise
+as the session's simulation does (:class:`SimulationSettings`).
 """
 
 from __future__ import annotations
@@ -62,7 +64,15 @@ from tractionlab.device.config import DriveParameters, shipped
 from tractionlab.model.dynamics import Disturbance, LegPlant
 from tractionlab.model.robot import Robot
 
-__all__ = ["EMCY_CODES", "DriveFault", "SensorNode", "SimulatedDrive", "SimulatedRig", "SimulationNoise"]
+__all__ = [
+    "EMCY_CODES",
+    "EXACT_MAPPING",
+    "DriveFault",
+    "SensorNode",
+    "SimulatedDrive",
+    "SimulatedRig",
+    "SimulationSettings",
+]
 
 NMT_OPERATIONAL = "OPERATIONAL"
 #: Communication cycles (0x1006) without SYNC after which a drive reacts (0x6007): 50 ms at 5 ms, a
@@ -87,6 +97,17 @@ class DriveFault(StrEnum):
     NO_ENABLE = "no_enable"
 
 
+#: A drive mapping that carries the torques exactly (REAL64, N m at the motor): controlword and
+#: mode in RPDO 1, the target torque 0x2071 in RPDO 2; statusword, torque actual (INTEGER16), mode
+#: display and error register in TPDO 1, position and velocity in TPDO 2, the REAL64 torque actual
+#: 0x2077 in TPDO 3 (for :meth:`SimulatedRig.for_prescription` with ``exact``).
+EXACT_MAPPING: dict[int, Any] = {
+    0x1600: [(0x6040, 0, 16), (0x6060, 0, 8)],
+    0x1401: (0x300, 1),  # + node-ID
+    0x1601: [(0x2071, 0, 64)],
+    0x1802: (0x380, 1),  # + node-ID
+}
+
 #: EMCY error codes (CiA 301 / CiA 402) the simulated drives send.
 EMCY_CODES: dict[str, int] = {
     "following_error": 0x8611,
@@ -99,30 +120,47 @@ _REGISTER = {"following_error": 0x21, "over_current": 0x03, "heartbeat": 0x11, "
 
 
 @dataclass(frozen=True)
-class SimulationNoise:
-    """Bounds of the uniform noise of the simulated sensors (fresh every sample).
+class SimulationSettings:
+    """What the simulation adds to the device, trial by trial, as ``tractionlab run`` simulates it.
+
+    When a runtime places the leg for trial ``i`` (object 0x2F00), the rig draws from
+    ``numpy.random.default_rng([seed, i])``, in this order, the initial-state error
+    ``uniform(-initial_error, initial_error)`` added to the side bending, then the sensor noise
+    of ``samples`` samples, ``uniform(-b, b)`` for ``b = (gamma, gamma_dot, length, length,
+    traction)`` (:class:`tractionlab.clinic.session.SensorNoise`): the same numbers as the
+    session's simulation draws for that trial.
 
     Parameters
     ----------
-    gamma : float
-        rad.
-    gamma_dot : float
-        rad/s.
-    traction : float
-        N.
     seed : int
-        Seed of the generator.
+    initial_error : float
+        rad.
+    noise : tuple of 5 floats
+        Bounds (rad, rad/s, m, m, N).
+    samples : int
+        Noise rows drawn per trial (at least the trial's samples and its stop ramp).
     """
 
-    gamma: float = 0.0
-    gamma_dot: float = 0.0
-    traction: float = 0.0
     seed: int = 0
+    initial_error: float = 0.0
+    noise: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    samples: int = 1
 
     def __post_init__(self) -> None:
-        for name in ("gamma", "gamma_dot", "traction"):
-            object.__setattr__(self, name, v.nonnegative(f"noise.{name}", getattr(self, name)))
-        v.integer("noise.seed", self.seed, minimum=0)
+        v.integer("simulation.seed", self.seed, minimum=0)
+        object.__setattr__(self, "initial_error", v.nonnegative("simulation.initial_error", self.initial_error))
+        bounds = v.vector("simulation.noise", self.noise, 5)
+        for i, b in enumerate(bounds):
+            v.nonnegative(f"simulation.noise[{i}]", b)
+        object.__setattr__(self, "noise", bounds)
+        v.integer("simulation.samples", self.samples, minimum=1)
+
+    def draws(self, trial: int) -> tuple[float, np.ndarray]:
+        """The initial error and the noise table ``(samples, 5)`` of ``trial``."""
+        rng = np.random.default_rng([self.seed, int(trial)])
+        e0 = float(rng.uniform(-self.initial_error, self.initial_error))
+        bound = np.asarray(self.noise)
+        return e0, rng.uniform(-bound, bound, size=(self.samples, 5))
 
 
 # ---------------------------------------------------------------------------- PDOs of a local node
@@ -236,6 +274,8 @@ class SimulatedDrive:
     def _remap(self, index: int, entries: Any) -> None:
         if 0x1400 <= index <= 0x1401 or 0x1800 <= index <= 0x1803:
             cob_id, kind = entries
+            if cob_id & 0x7F == 0:  # a predefined base: add the node-ID
+                cob_id |= self.params.node_id
             self._set(index, 1, cob_id)
             self._set(index, 2, kind)
             return
@@ -433,14 +473,15 @@ class SensorNode:
     def _on_read(self, index: int, subindex: int, od: Any) -> Any:
         return {0x2120: self.values[0], 0x2121: self.values[1], 0x2110: self.values[2]}.get(index)
 
-    def placement(self) -> tuple[float, float, float] | None:
-        """The leg state (gamma, gamma_dot, t) armed by 0x2F00, once (the arm flag is cleared)."""
+    def placement(self) -> tuple[float, float, int] | None:
+        """The placement armed by 0x2F00 (side bending, rate, trial), once (the arm flag is cleared)."""
         store = self.node.data_store.get(0x2F00, {})
         if store.get(4, b"\x00") == b"\x00":
             return None
         store[4] = b"\x00"
-        vals = [struct.unpack("<d", store.get(i, bytes(8)))[0] for i in (1, 2, 3)]
-        return (vals[0], vals[1], vals[2])
+        gamma, rate = (struct.unpack("<d", store.get(i, bytes(8)))[0] for i in (1, 2))
+        trial = struct.unpack("<H", store.get(3, bytes(2)))[0]
+        return gamma, rate, trial
 
 
 # ---------------------------------------------------------------------------- the rig
@@ -462,8 +503,9 @@ class SimulatedRig:
         period 0x1006 to the sensor node (then that).
     quantise : bool
         Quantise the drives' torque and encoders and the sensors.
-    noise : SimulationNoise, optional
-        Bounded uniform sensor noise; default none.
+    simulation : SimulationSettings, optional
+        Initial errors and sensor noise per trial (default none: the leg where it is placed, exact
+        sensors).
     sensor : SensorNode, optional
         Default node-ID 10.
     mappings : dict, optional
@@ -481,7 +523,7 @@ class SimulatedRig:
         disturbance: Disturbance | None = None,
         dt: float = 0.005,
         quantise: bool = True,
-        noise: SimulationNoise | None = None,
+        simulation: SimulationSettings | None = None,
         sensor: SensorNode | None = None,
         mappings: dict[int, Any] | None = None,
         substeps: int = 2,
@@ -499,12 +541,12 @@ class SimulatedRig:
             raise ValidationError("sensor.node_id", self.sensor.node.id, "a node-ID no drive uses")
         self.dt = v.positive("dt", dt)
         self.quantise = bool(quantise)
-        self.noise = noise
-        self.rng = np.random.default_rng(noise.seed if noise else 0)
+        self.simulation = simulation or SimulationSettings()
+        self.noise = np.zeros((1, 5))
         self.substeps = v.integer("substeps", substeps, minimum=1)
         self.zero_length = robot.cable_lengths(0.0)
         self.x = np.zeros(2)
-        self.t = 0.0
+        self.k = 0  # periods since the leg was placed (the trial's sample)
         self.syncs = 0
         self.network: canopen.Network | None = None
         self.lock = threading.RLock()
@@ -514,6 +556,26 @@ class SimulatedRig:
         self._watchdog: threading.Thread | None = None
         self._running = threading.Event()
         self.on_step: Callable[[SimulatedRig], None] | None = None
+
+    @classmethod
+    def for_prescription(cls, prescription: Any, drives: Sequence[DriveParameters], *, exact: bool = False) -> Any:
+        """The device of ``tractionlab run``'s simulation of ``prescription``: its leg, extension,
+        disturbance, period, initial errors and sensor noise (:class:`SimulationSettings`).
+
+        ``exact``: no quantisation, and the drives mapped with the REAL64 target and torque
+        actual (:data:`EXACT_MAPPING`), so that the wire carries the tensions exactly.
+        """
+        from tractionlab.clinic.session import SensorNoise
+
+        p = prescription
+        n = SensorNoise(gamma=p.simulation.gamma_noise)
+        extra = math.ceil(p.supervisor().limits.stop_ramp / p.session.dt) + 1
+        settings = SimulationSettings(p.simulation.seed, p.simulation.initial_error,
+                                      (n.gamma, n.gamma_dot, n.length, n.length, n.traction),
+                                      p.session.n_steps + extra + 1)  # fmt: skip
+        mappings = {d.node_id: EXACT_MAPPING for d in drives} if exact else None
+        return cls(p.robot, p.alpha, drives, disturbance=p.simulation.disturbance, dt=p.session.dt,
+                   quantise=not exact, simulation=settings, mappings=mappings)  # fmt: skip
 
     # -- bus
     def nodes(self) -> list[canopen.LocalNode]:
@@ -593,11 +655,13 @@ class SimulatedRig:
             tensions[drive.params.cable] = drive.tension
         placed = self.sensor.placement()
         if placed is not None:
-            self.x, self.t = np.array(placed[:2]), placed[2]
+            gamma, rate, trial = placed
+            e0, self.noise = self.simulation.draws(trial)
+            self.x, self.k = np.array([gamma + e0, rate]), 0
         else:
             torque = float(self.robot.generalized_torque(tensions, self.x[0]))
-            self.x = self.plant.rk4_step(self.t, self.x, torque, dt, self.substeps)
-            self.t += dt
+            self.x = self.plant.rk4_step(self.k * dt, self.x, torque, dt, self.substeps)
+            self.k += 1
         self.syncs += 1
         self._last_step = time.monotonic()
         self._sample(tensions)
@@ -607,21 +671,19 @@ class SimulatedRig:
             self._answer()
 
     def _sample(self, tensions: np.ndarray) -> None:
+        """The drives' encoders and the sensor node read the leg (as the session's sensors do)."""
         gamma, rate = float(self.x[0]), float(self.x[1])
-        lengths = self.robot.cable_lengths(gamma)
+        row = self.noise[min(self.k, self.noise.shape[0] - 1)] if self.noise.shape[0] > 1 else self.noise[0]
+        lengths = self.robot.cable_lengths(gamma) + row[2:4]
         rates = self.robot.jacobian(gamma) * rate
         for drive in self.drives.values():
             c = drive.params.cable
             drive.sample(float(lengths[c]), float(rates[c]), float(self.zero_length[c]))
-        load = float(self.robot.traction_force(tensions, gamma))
-        values = np.array([gamma, rate, load])
-        if self.noise is not None:
-            n = self.noise
-            values += self.rng.uniform(-1.0, 1.0, 3) * np.array([n.gamma, n.gamma_dot, n.traction])
+        load = float(self.robot.traction_force(tensions, gamma)) + float(row[4])
+        values = (gamma + float(row[0]), rate + float(row[1]), load)
         if self.quantise:
-            step = np.asarray(self.sensor.resolution)
-            values = np.round(values / step) * step
-        self.sensor.values = (float(values[0]), float(values[1]), float(values[2]))
+            values = tuple(round(x / q) * q for x, q in zip(values, self.sensor.resolution, strict=True))
+        self.sensor.values = values
 
     def _answer(self) -> None:
         for drive in self.drives.values():

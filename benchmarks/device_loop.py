@@ -1,0 +1,119 @@
+"""Benchmark (not a test) of the real-time runtime: a 200 Hz session against simulated drives.
+
+The prescription is ``examples/prescription.toml`` (5 ms period, 20 s trials) run through
+``tractionlab.device.runtime.run_device_session`` on python-can's ``virtual`` bus, against the
+simulated device (:class:`tractionlab.device.simdrive.SimulatedRig`, lock-step with SYNC) in this
+process. ``--quick`` runs 3 trials (1 minute), the default 30 (10 minutes). Reported: the
+wake-up latency p50 / p99 / p99.9, the compute time p99 (the control blocks), the bus I/O time
+p99 (writing the targets and SYNC, and waiting for the answers: with the simulated device in this
+process that wait includes the device's simulation of the period, under the same interpreter
+lock), compute + I/O p99, and the deadline misses, with the machine (CPUs, model, load average
+before and after: the machine may be shared). Targets (issue 13): no missed 5 ms deadline,
+compute p99 under 1 ms including bus I/O. Written to ``benchmarks/_build/device_loop.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+import uuid
+import warnings
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _machine() -> dict[str, Any]:
+    model = ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"cpus": os.cpu_count(), "cpu_model": model, "python": platform.python_version(),
+            "platform": platform.platform()}  # fmt: skip
+
+
+def _prescription(trials: int) -> Any:
+    from tractionlab.clinic.prescription import parse_prescription
+    from tractionlab.core.files import read_toml
+
+    data = read_toml(ROOT / "examples" / "prescription.toml")
+    data["session"]["trials"] = trials
+    return parse_prescription(data, base_dir=ROOT / "examples", source="examples/prescription.toml")
+
+
+def run(trials: int, realtime: bool) -> dict[str, Any]:
+    """One session of ``trials`` trials on the simulated device; its timing report and the machine."""
+    from tractionlab.device.config import default_drives
+    from tractionlab.device.master import BusSpec, DriveMaster
+    from tractionlab.device.runtime import RuntimeSettings, run_device_session
+    from tractionlab.device.simdrive import SimulatedRig
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        p = _prescription(trials)
+    bus = BusSpec.parse(f"virtual:bench-{uuid.uuid4().hex[:8]}")
+    rig = SimulatedRig.for_prescription(p, default_drives())
+    rig_net, net = bus.network(), bus.network()
+    rig.start(rig_net)
+    master = DriveMaster(net, p.robot, default_drives(), period=p.session.dt)
+    load_before = os.getloadavg()
+    t0 = time.perf_counter()
+    try:
+        master.connect()
+        master.start()
+        session = run_device_session(p, master, settings=RuntimeSettings(max_deadline_misses=10**9,
+                                                                        realtime=realtime), simulated=True)  # fmt: skip
+    finally:
+        master.take_over()
+        master.disable()
+        master.close()
+        rig.stop()
+        net.disconnect()
+        rig_net.disconnect()
+    wall = time.perf_counter() - t0
+    return {
+        "machine": _machine(), "load_average_before": load_before, "load_average_after": os.getloadavg(),
+        "trials": len(session.record.trials), "stopped": session.record.stopped, "wall_s": wall,
+        "realtime": session.realtime, "device_events": [f"{e.kind}: {e.message}" for e in session.events],
+        "timing": session.timing(),
+    }  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="3 trials (1 minute) instead of 30 (10 minutes)")
+    parser.add_argument("--no-realtime", action="store_true", help="normal scheduling, any CPU")
+    parser.add_argument("--out", default=str(ROOT / "benchmarks" / "_build" / "device_loop.json"))
+    args = parser.parse_args(argv)
+    result = run(3 if args.quick else 30, not args.no_realtime)
+    t = result["timing"]
+    print(f"{result['trials']} trials, {t['cycles']} cycles in {result['wall_s']:.1f} s; {result['realtime']}")
+    print(f"machine: {result['machine']['cpus']} CPUs, {result['machine']['cpu_model']}; load average "
+          f"{result['load_average_before'][0]:.2f} before, {result['load_average_after'][0]:.2f} after")  # fmt: skip
+    for name, label in (("latency", "wake-up latency"), ("compute", "compute"), ("io", "bus I/O"),
+                        ("cycle", "compute + bus I/O")):  # fmt: skip
+        s = t[name]
+        print(f"  {label:<18} p50 {s['p50_us']:8.1f} us  p99 {s['p99_us']:8.1f} us  p99.9 {s['p999_us']:8.1f} us  "
+              f"max {s['max_us']:8.1f} us")  # fmt: skip
+    print(f"  deadline misses: {t['deadline_misses']} of {t['cycles']} (target 0)")
+    print(f"  compute + bus I/O p99 {t['cycle']['p99_us']:.0f} us (target under 1000 us)")
+    if result["device_events"]:
+        print("  device events: " + "; ".join(result["device_events"][:5]))
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=2), encoding="utf-8")
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
