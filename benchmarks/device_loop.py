@@ -69,9 +69,9 @@ def run(trials: int, realtime: bool) -> dict[str, Any]:
     t0 = time.perf_counter()
     try:
         master.connect()
-        master.start()
         session = run_device_session(p, master, settings=RuntimeSettings(max_deadline_misses=10**9,
-                                                                        realtime=realtime), simulated=True)  # fmt: skip
+                                                                        realtime=realtime), simulated=True,
+                                     threads=rig.threads())  # fmt: skip
     finally:
         master.take_over()
         master.disable()

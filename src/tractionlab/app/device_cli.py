@@ -157,7 +157,6 @@ def _run_on_bus(args: argparse.Namespace, p: Any, bus: Any) -> int:
     settings = RuntimeSettings(max_deadline_misses=args.max_deadline_misses, realtime=not args.no_realtime)
     try:
         infos = master.connect()
-        master.start()
         simulated = any(i.product_code == 0x404 and i.vendor_id == 0x544C4142 for i in infos)
         session = run_device_session(p, master, trials=args.trials, settings=settings, simulated=simulated,
                                      out=Path(args.out))  # fmt: skip

@@ -5,11 +5,11 @@ trial (garbage collector, scheduling, CPU affinity) and per-cycle timing statist
 deadline is the last one plus the period, never "now plus the period", so a late cycle does not
 shift every later one (it is counted as a deadline miss instead). :func:`realtime` freezes and
 disables the garbage collector for a trial (no collection pause inside the loop; objects made
-before the trial are moved out of the collector's reach), and asks for ``SCHED_FIFO`` and one
-CPU when the OS permits, saying in one line what it got. :class:`CycleTimes` records, per cycle,
-the wake-up latency (how late the loop woke after its deadline), the compute time (the control
-blocks), the bus I/O time (reading the PDOs, writing the targets and SYNC, waiting for the
-answers) and whether the cycle ended after its next deadline (a deadline miss).
+before the trial are moved out of the collector's reach, until the caller's ``gc.unfreeze()``),
+and asks for ``SCHED_FIFO`` and one CPU when the OS permits, saying in one line what it got.
+:class:`CycleTimes` records, per cycle, the wake-up latency (how late the loop woke after its
+deadline), the compute time (the control blocks), the bus I/O time (reading the PDOs, writing
+the targets and SYNC, waiting for the answers) and whether the cycle ended after its next deadline (a deadline miss).
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ from __future__ import annotations
 import gc
 import os
 import sys
+import threading
 import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
@@ -76,33 +77,43 @@ class RealtimeSetup:
     gc_frozen : bool
     notes : tuple of str
         One line per thing that was not permitted.
+    threads : int
+        Other threads raised to ``SCHED_FIFO``.
     """
 
     scheduler: str
     cpus: tuple[int, ...]
     gc_frozen: bool
     notes: tuple[str, ...]
+    threads: int = 0
 
     def line(self) -> str:
         """One line for a terminal."""
         sched = self.scheduler or "normal scheduling"
         text = f"real time: {sched}, CPU {','.join(map(str, self.cpus))}, garbage collector frozen and off"
+        if self.threads:
+            text += f", {self.threads} receive thread(s) at SCHED_FIFO"
         return text + ("; " + "; ".join(self.notes) if self.notes else "")
 
 
 @contextmanager
-def realtime(priority: int = 80, cpu: int | None = None, enable: bool = True) -> Iterator[RealtimeSetup]:
+def realtime(
+    priority: int = 80, cpu: int | None = None, enable: bool = True, threads: Sequence[threading.Thread] = ()
+) -> Iterator[RealtimeSetup]:
     """Set the calling thread up for a trial, and restore it afterwards.
 
-    The garbage collector is collected, frozen and disabled (always). With ``enable``, the thread
+    The garbage collector is disabled and every object alive is frozen (moved out of its reach;
+    no collection runs here: a full one may take long on a big heap, so a caller collects before
+    the device is enabled, and unfreezes when the session ends). With ``enable``, the thread
     asks for ``SCHED_FIFO`` at ``priority`` and to run on ``cpu`` (default the last CPU it may
-    use); what the OS refuses (no ``CAP_SYS_NICE`` or ``rtprio`` limit, a container) is said in
-    :attr:`RealtimeSetup.notes`, and the loop runs at normal priority.
+    use), and ``threads`` (the bus's receive threads, which the loop waits for) for
+    ``SCHED_FIFO`` one level below; what the OS refuses (no ``CAP_SYS_NICE`` or ``rtprio``
+    limit, a container) is said in :attr:`RealtimeSetup.notes`, and the loop runs at normal
+    priority.
     """
     notes: list[str] = []
-    gc.collect()
-    gc.freeze()
     gc.disable()
+    gc.freeze()
     old_policy = old_param = old_cpus = None
     scheduler = ""
     cpus: tuple[int, ...] = ()
@@ -126,15 +137,36 @@ def realtime(priority: int = 80, cpu: int | None = None, enable: bool = True) ->
             notes.append(f"real-time scheduling not permitted ({err.strerror}): normal priority")
     elif enable:
         notes.append("real-time scheduling and CPU affinity: Linux only")
+    raised = _raise_threads(threads, priority - 1, notes) if enable and linux and scheduler else []
     try:
-        yield RealtimeSetup(scheduler, cpus, True, tuple(notes))
+        yield RealtimeSetup(scheduler, cpus, True, tuple(notes), len(raised))
     finally:
+        for tid, policy, param in raised:
+            try:
+                os.sched_setscheduler(tid, policy, param)
+            except OSError:
+                pass  # the thread ended
         if old_policy is not None and old_param is not None:
             os.sched_setscheduler(0, old_policy, old_param)
         if old_cpus is not None:
             os.sched_setaffinity(0, old_cpus)
         gc.enable()
-        gc.unfreeze()
+
+
+def _raise_threads(threads: Sequence[threading.Thread], priority: int, notes: list[str]) -> list[tuple]:
+    """``SCHED_FIFO`` at ``priority`` for each live thread; returns what to restore."""
+    raised = []
+    for thread in threads:
+        tid = thread.native_id
+        if tid is None or not thread.is_alive():
+            continue
+        try:
+            old = (tid, os.sched_getscheduler(tid), os.sched_getparam(tid))
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(max(priority, 1)))
+            raised.append(old)
+        except OSError as err:
+            notes.append(f"thread {thread.name}: real-time scheduling not permitted ({err.strerror})")
+    return raised
 
 
 @dataclass(frozen=True)

@@ -51,7 +51,9 @@ __all__ = [
     "Feedback",
     "MasterEvent",
     "NodeInfo",
+    "receive_threads",
     "scan",
+    "task_thread",
 ]
 
 logger = logging.getLogger(__name__)
@@ -209,6 +211,21 @@ class Feedback:
     traction: float
 
 
+def receive_threads(network: canopen.Network) -> list[threading.Thread]:
+    """The threads python-can's notifier reads ``network``'s bus with (none for an asyncio loop)."""
+    notifier = network.notifier
+    readers = getattr(notifier, "_readers", []) if notifier is not None else []
+    return [r for r in readers if isinstance(r, threading.Thread)]
+
+
+def task_thread(task: Any) -> list[threading.Thread]:
+    """The thread of a periodic message (canopen's task over python-can's), if it has one (a
+    SocketCAN bus sends periodic messages from the kernel: no thread)."""
+    inner = getattr(task, "_task", task)
+    thread = getattr(inner, "thread", None)
+    return [thread] if isinstance(thread, threading.Thread) else []
+
+
 def _mode_names(bits: int) -> tuple[str, ...]:
     from canopen.profiles.p402 import OperationMode as Modes
 
@@ -309,10 +326,12 @@ class DriveMaster:
         self.drives = [_Drive(d, BaseNode402(d.node_id, d.eds)) for d in sorted(drives, key=lambda d: d.cable)]
         self.sensor = canopen.RemoteNode(sensor_id, str(shipped("sensor_node.eds")))
         self.events: list[MasterEvent] = []
+        self._seen = 0
         self._sensor_vars: dict[int, Any] = {}
         self._expected: set[int] = set()
         self._arrived: set[int] = set()
         self._answered = threading.Event()
+        self._missing: list[int] = []
         self._heartbeat: dict[int, float] = {}
         self._producer: Any = None
         self._cycler: threading.Thread | None = None
@@ -324,11 +343,16 @@ class DriveMaster:
         """The drives' nodes (cable 1, cable 2), then the sensor node."""
         return [d.node for d in self.drives] + [self.sensor]
 
+    def threads(self) -> list[threading.Thread]:
+        """The master's threads a trial depends on: the bus's receive thread(s), the heartbeat's."""
+        return receive_threads(self.network) + task_thread(self._producer)
+
     # -- set-up
     def connect(self, timeout: float = 2.0) -> list[NodeInfo]:
         """NMT PRE-OPERATIONAL, heartbeats, identity, PDO mappings read and checked, configuration."""
         for node in self.nodes:
             self.network.add_node(node)
+            node.sdo.RESPONSE_TIMEOUT = 1.0  # a shared machine: canopen's 0.3 s is tight
             node.nmt.add_heartbeat_callback(self._heartbeat_of(node.id))
             node.emcy.add_callback(self._emcy_of(node.id))
         infos = []
@@ -525,8 +549,12 @@ class DriveMaster:
         self.network.sync.transmit()
 
     def wait(self, timeout: float) -> bool:
-        """Wait until every expected TPDO answered the last SYNC; False at the timeout."""
-        return self._answered.wait(timeout)
+        """Wait until every expected TPDO answered the last SYNC; False at the timeout (the
+        COB-IDs missing then are kept for :meth:`faults`)."""
+        if self._answered.wait(timeout):
+            return True
+        self._missing = sorted(self._expected - self._arrived)
+        return False
 
     def read(self) -> Feedback:
         """The last PDOs received, in SI units."""
@@ -553,9 +581,8 @@ class DriveMaster:
             found += [e for e in self.events[self._seen :] if e.kind in ("emcy",)]
             self._seen = len(self.events)
         if not answered:
-            missing = sorted(self._expected - self._arrived)
-            found.append(MasterEvent(now, 0, "stale", "no answer to the last SYNC from COB-ID(s) "
-                                     + ", ".join(f"0x{c:03X}" for c in missing)))  # fmt: skip
+            missing = ", ".join(f"0x{c:03X}" for c in self._missing) or "none by then: they came late"
+            found.append(MasterEvent(now, 0, "stale", f"no answer in time to the last SYNC from COB-ID(s) {missing}"))
         for node in self.nodes:
             last = self._heartbeat.get(node.id)
             if last is not None and now - last > self.heartbeat_timeout:
@@ -572,8 +599,6 @@ class DriveMaster:
         with self.lock:
             self.events += [e for e in found if e.kind != "emcy"]
         return found
-
-    _seen = 0
 
     def close(self) -> None:
         """Stop the background cycle and the master's heartbeat (the network is the caller's)."""

@@ -31,9 +31,12 @@ watchdogs, abort connection option 0x6007).
 
 from __future__ import annotations
 
+import gc
+import math
 import signal
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from enum import StrEnum
 from pathlib import Path
@@ -57,6 +60,7 @@ from tractionlab.core import validation as v
 from tractionlab.core.blocks import Tick
 from tractionlab.core.files import write_toml_atomic
 from tractionlab.core.validation import ValidationError
+from tractionlab.device.cia402 import DriveState
 from tractionlab.device.clock import CycleTimes, DeadlineClock, realtime
 from tractionlab.device.master import DriveMaster, Feedback
 from tractionlab.sim.blocks import IdealActuators, LearningBlock
@@ -142,6 +146,11 @@ class RuntimeSettings:
         The ``SCHED_FIFO`` priority, 1-99.
     cpu : int or None
         The CPU to run on (default the last one).
+    deadlines : bool
+        Lateness is a fault (deadline misses, a late SYNC, an answer later than the wait). False
+        only for a simulated device in lock-step (refused otherwise): the loop then waits up to
+        a second for every answer and a late cycle is no fault, so that a session on a loaded
+        machine still runs sample for sample (the equivalence with ``tractionlab run``).
     """
 
     max_deadline_misses: int = 0
@@ -149,6 +158,7 @@ class RuntimeSettings:
     realtime: bool = True
     priority: int = 80
     cpu: int | None = None
+    deadlines: bool = True
 
     def __post_init__(self) -> None:
         v.integer("runtime.max_deadline_misses", self.max_deadline_misses, minimum=0)
@@ -202,8 +212,10 @@ class BusState(NamedTuple):
     x : numpy.ndarray
         Measured ``(gamma, gamma_dot)``, ``(2,)``.
     feedback : Feedback
+    fresh : bool
+        The answers to the last SYNC all came in time.
     time : float
-        Session time of the sample, s (the time of the last fresh answer when it is stale).
+        Session time of the last fresh sample, s (what a stale sample repeats).
     faults : tuple of DeviceFaultKind
         The device's faults seen at this sample.
     tensions : numpy.ndarray
@@ -212,6 +224,7 @@ class BusState(NamedTuple):
 
     x: np.ndarray
     feedback: Feedback
+    fresh: bool
     time: float
     faults: tuple[DeviceFaultKind, ...]
     tensions: np.ndarray
@@ -237,10 +250,11 @@ class BusSensors:
     the cable lengths of the drives' encoders (no state)."""
 
     def step(self, state: None, tick: Tick, plant: BusState) -> tuple[DeviceMeasurement, None]:
-        """The sample the last PDOs carry, time-stamped as it arrived."""
+        """The sample the last PDOs carry: stamped ``tick.now`` when fresh, else the last fresh stamp."""
         fb = plant.feedback
         lengths = (float(fb.lengths[0]), float(fb.lengths[1]))
-        return DeviceMeasurement(plant.time, fb.gamma, fb.gamma_dot, lengths, fb.traction, plant.faults), None
+        stamp = tick.now if plant.fresh else plant.time
+        return DeviceMeasurement(stamp, fb.gamma, fb.gamma_dot, lengths, fb.traction, plant.faults), None
 
 
 @dataclass(frozen=True, eq=False)
@@ -296,6 +310,7 @@ class _Loop:
     place: bool
     out: Path | None
     events: list[DeviceEvent] = field(default_factory=list)
+    seen: set[tuple[int, DeviceFaultKind, int]] = field(default_factory=set)
     operator_stop: bool = False
     bus_gone: bool = False
 
@@ -314,7 +329,10 @@ class _Loop:
         )
 
     def fault(self, t: float, trial: int, k: int, kind: DeviceFaultKind, node: int, message: str) -> None:
-        self.events.append(DeviceEvent(t, trial, k, kind, node, message))
+        """Log a fault of the device, once per trial, kind and node."""
+        if (trial, kind, node) not in self.seen:
+            self.seen.add((trial, kind, node))
+            self.events.append(DeviceEvent(t, trial, k, kind, node, message))
 
 
 def _exchange(loop: _Loop, tensions: np.ndarray, deadline_ns: int, period_ns: int) -> tuple[bool, bool]:
@@ -323,6 +341,8 @@ def _exchange(loop: _Loop, tensions: np.ndarray, deadline_ns: int, period_ns: in
     m.write(tensions)
     m.cycle()
     late = time.perf_counter_ns() - deadline_ns > period_ns
+    if not loop.settings.deadlines:
+        return m.wait(1.0), False
     wait = deadline_ns + round(loop.settings.answer_wait * period_ns) - time.perf_counter_ns()
     return m.wait(max(wait, 0) * 1e-9), late
 
@@ -339,7 +359,7 @@ def _bus_faults(loop: _Loop, answered: bool, late: bool, misses: int, t: float, 
         add(_MASTER_KINDS[event.kind], event.node_id, event.message)
     if late:
         add(DeviceFaultKind.MISSED_SYNC, 0, "the last SYNC went out more than one period after its deadline")
-    if misses > loop.settings.max_deadline_misses:
+    if loop.settings.deadlines and misses > loop.settings.max_deadline_misses:
         add(DeviceFaultKind.DEADLINE_MISSES, 0, f"{misses} deadline misses in this trial "
             f"(at most {loop.settings.max_deadline_misses})")  # fmt: skip
     if loop.operator_stop:
@@ -347,8 +367,8 @@ def _bus_faults(loop: _Loop, answered: bool, late: bool, misses: int, t: float, 
     return tuple(dict.fromkeys(kinds))
 
 
-def _state(fb: Feedback, t: float, faults: tuple, tensions: np.ndarray) -> BusState:
-    return BusState(np.array([fb.gamma, fb.gamma_dot]), fb, t, faults, tensions)
+def _state(fb: Feedback, fresh: bool, t: float, faults: tuple, tensions: np.ndarray) -> BusState:
+    return BusState(np.array([fb.gamma, fb.gamma_dot]), fb, fresh, t, faults, tensions)
 
 
 def _place(master: DriveMaster, trial: int, gamma: float) -> None:
@@ -365,14 +385,14 @@ def _place(master: DriveMaster, trial: int, gamma: float) -> None:
 def _first_sample(loop: _Loop, i: int, t0: float, pre: np.ndarray) -> BusState:
     """Take the loop over from the background cycle: the pre-trial tensions, and the sample k = 0."""
     m = loop.master
+    m.take_over()  # first: a background SYNC must not take the placement
     m.write(pre)
     if loop.place:
         _place(m, i, float(loop.plan.reference.gamma[0]))
-    m.take_over()
     m.cycle()
     if not m.wait(0.5):
         raise ValidationError("device", "no answer", "answers to the SYNC before the trial (is the device on?)")
-    return _state(m.read(), t0, (), pre)
+    return _state(m.read(), True, t0, (), pre)
 
 
 def _device_trial(
@@ -415,8 +435,8 @@ def _device_trial(
         except Exception as err:
             state = _bus_gone(loop, engine, state, tick, log, i, err)
             break
-        bus = _state(loop.master.read(), tick.now + dt if answered else state.plant.time, (), tensions)
-        period = Period(tensions, BusOutput(float(p.robot.traction_force(tensions, state.plant.x[0]))))
+        bus = _state(loop.master.read(), answered, decision.measurement.time, (), tensions)
+        period = Period(tensions, BusOutput(math.nan))  # its traction: after the trial (_end_trial)
         after = after._replace(plant=bus, actuation=tensions)
         c2 = time.perf_counter_ns()
         missed = c2 > clock.deadline_ns + clock.period_ns
@@ -446,6 +466,9 @@ def _end_trial(
     plan, n = loop.plan, loop.plan.prescription.session.n_steps
     sup = state.supervisor
     assert log.last is not None
+    if log.tas:  # the traction of each period's tensions at the measured pose, out of the loop
+        gammas = np.asarray(log.xs)[: len(log.tas), 0]
+        log.frs = [float(f) for f in plan.prescription.robot.traction_force(np.asarray(log.tas), gammas)]
     learned = log.stop_index is None and log.last.learning_allowed and bool(np.all(np.isfinite(log.errors)))
     if not loop.bus_gone:
         loop.master.write(plan.pre_tensions)
@@ -521,16 +544,19 @@ def run_device_session(
     simulated: bool = False,
     out: Any = None,
     on_cycle: Callable[[int, int], None] | None = None,
+    threads: Sequence[threading.Thread] = (),
 ) -> DeviceSession:
-    """Run a prescribed session on the device (module docstring); the drives must be enabled
-    (:meth:`DriveMaster.start`).
+    """Run a prescribed session on the device (module docstring).
+
+    The plan is checked and the loop's blocks are built (and compiled) first; only then are the
+    drives enabled (:meth:`DriveMaster.start`), so that nothing slow runs while they watch the SYNC.
 
     Parameters
     ----------
     prescription : Prescription
         Checked first, as ``tractionlab run`` does (a plan that fails its check is refused).
     master : DriveMaster
-        Connected and started.
+        Connected (:meth:`DriveMaster.connect`); this enables the drives.
     trials : int, optional
         The first ``trials`` of the prescription's.
     memory : LearningMemory, optional
@@ -543,6 +569,10 @@ def run_device_session(
         Where the memory is saved (``memory.npz``, atomically) after every trial that learned.
     on_cycle : callable, optional
         ``on_cycle(trial, k)`` at the start of every cycle (fault injection in tests and drills).
+    threads : sequence of threading.Thread
+        Other threads to run at real-time priority during a trial with the master's
+        (:meth:`DriveMaster.threads`): an in-process simulated device's (:meth:`SimulatedRig.threads`).
+        Every thread that takes the interpreter lock while the loop waits should be among them.
 
     Returns
     -------
@@ -550,9 +580,15 @@ def run_device_session(
     """
     plan = _session(prescription, (), trials, memory, True)
     settings = settings or RuntimeSettings()
+    if not settings.deadlines and not simulated:
+        raise ValidationError("runtime.deadlines", False, "True on a real device (False only for a simulated one)")
     n = prescription.session.n_steps
     times = CycleTimes(plan.n_trials * (n + plan.extra + 1))
     loop = _Loop(plan, master, settings, times, on_cycle, bool(simulated), None if out is None else Path(out))
+    _warm_up(loop, plan.memory)  # before the drives are enabled: first calls (and compiling) are slow
+    gc.collect()  # a full collection now, not while the drives watch the SYNC; then frozen (realtime)
+    gc.freeze()
+    master.start()
     previous = _catch_ctrl_c(loop)
     mem, memories, records, starts, line = plan.memory, [plan.memory], [], [], ""
     state = plan.supervisor.init_state(traction=plan.pre_traction)
@@ -561,7 +597,8 @@ def run_device_session(
         for i in range(plan.n_trials):
             if loop.operator_stop and records:
                 break
-            with realtime(settings.priority, settings.cpu, settings.realtime) as rt:
+            receivers = [*master.threads(), *threads]
+            with realtime(settings.priority, settings.cpu, settings.realtime, receivers) as rt:
                 line = line or rt.line()
                 record, mem, state, n_run = _device_trial(loop, i, mem, state, t0)
             records.append(record)
@@ -572,6 +609,7 @@ def run_device_session(
                 break
             state = replace(plan.supervisor.init_state(traction=plan.pre_traction), events=state.events)
     finally:
+        gc.unfreeze()
         if previous is not None:
             signal.signal(signal.SIGINT, previous)
     record = SessionRecord(
@@ -579,6 +617,26 @@ def run_device_session(
         events=state.events, trial_starts=tuple(starts), faults=(), trials_requested=plan.n_trials,
     )  # fmt: skip
     return DeviceSession(record, times, tuple(loop.events), line)
+
+
+def _warm_up(loop: _Loop, memory: LearningMemory, samples: int = 20) -> None:
+    """Run the loop's blocks on the pre-trial pose for a few samples (results discarded): the
+    first calls of the blocks (and the compiled stepper's loading) happen here, not in a trial."""
+    plan, p = loop.plan, loop.plan.prescription
+    dt, g0, pre = p.session.dt, float(plan.reference.gamma[0]), plan.pre_tensions
+    ok = DriveState.OPERATION_ENABLED
+    fb = Feedback((0x0237, 0x0237), (ok, ok), p.robot.cable_lengths(g0), np.zeros(2), pre.copy(), g0, 0.0,
+                  plan.pre_traction)  # fmt: skip
+    engine = loop.engine()
+    state = engine.state(
+        controller=engine.controller.init_state(memory),
+        supervisor=plan.supervisor.init_state(traction=plan.pre_traction),
+        plant=_state(fb, True, 0.0, (), pre),
+        actuation=pre,
+    )
+    for k in range(samples):
+        _, after = engine.control(state, Tick(k, k * dt, k * dt))
+        state = after._replace(plant=_state(fb, True, k * dt, (), pre))
 
 
 def _catch_ctrl_c(loop: _Loop) -> Any:

@@ -512,6 +512,9 @@ class SimulatedRig:
         ``{node_id: mapping}`` for :class:`SimulatedDrive` (a drive mapped differently).
     substeps : int
         RK4 substeps per period (2, as ``tractionlab run``).
+    sync_loss_cycles : int
+        Communication cycles (0x1006) without SYNC after which a drive reacts (default
+        :data:`SYNC_LOSS_CYCLES`; more for a lock-step run on a loaded machine).
     """
 
     def __init__(
@@ -527,7 +530,9 @@ class SimulatedRig:
         sensor: SensorNode | None = None,
         mappings: dict[int, Any] | None = None,
         substeps: int = 2,
+        sync_loss_cycles: int = SYNC_LOSS_CYCLES,
     ) -> None:
+        self.sync_loss_cycles = v.integer("sync_loss_cycles", sync_loss_cycles, minimum=1)
         self.plant = LegPlant(robot, alpha, disturbance or Disturbance())
         self.robot = robot
         if len(drives) != 2 or sorted(d.cable for d in drives) != [0, 1]:
@@ -558,12 +563,16 @@ class SimulatedRig:
         self.on_step: Callable[[SimulatedRig], None] | None = None
 
     @classmethod
-    def for_prescription(cls, prescription: Any, drives: Sequence[DriveParameters], *, exact: bool = False) -> Any:
+    def for_prescription(
+        cls, prescription: Any, drives: Sequence[DriveParameters], *, exact: bool = False, **options: Any
+    ) -> Any:
         """The device of ``tractionlab run``'s simulation of ``prescription``: its leg, extension,
-        disturbance, period, initial errors and sensor noise (:class:`SimulationSettings`).
+        disturbance, period, initial errors and sensor noise
+        (:class:`SimulationSettings`).
 
-        ``exact``: no quantisation, and the drives mapped with the REAL64 target and torque
-        actual (:data:`EXACT_MAPPING`), so that the wire carries the tensions exactly.
+        ``options`` go to the constructor. ``exact``: no quantisation, and the drives mapped with
+        the REAL64 target and torque actual (:data:`EXACT_MAPPING`), so that the wire carries the
+        tensions exactly.
         """
         from tractionlab.clinic.session import SensorNoise
 
@@ -575,7 +584,7 @@ class SimulatedRig:
                                       p.session.n_steps + extra + 1)  # fmt: skip
         mappings = {d.node_id: EXACT_MAPPING for d in drives} if exact else None
         return cls(p.robot, p.alpha, drives, disturbance=p.simulation.disturbance, dt=p.session.dt,
-                   quantise=not exact, simulation=settings, mappings=mappings)  # fmt: skip
+                   quantise=not exact, simulation=settings, mappings=mappings, **options)  # fmt: skip
 
     # -- bus
     def nodes(self) -> list[canopen.LocalNode]:
@@ -598,6 +607,16 @@ class SimulatedRig:
         self._running.set()
         self._watchdog = threading.Thread(target=self._watch, name="tractionlab-rig-watchdog", daemon=True)
         self._watchdog.start()
+
+    def threads(self) -> list[threading.Thread]:
+        """The rig's threads: the bus's receive thread(s), the watchdog, the heartbeat producers."""
+        from tractionlab.device.master import receive_threads, task_thread
+
+        found = receive_threads(self.network) if self.network is not None else []
+        found += [self._watchdog] if self._watchdog is not None else []
+        for node in self.nodes():
+            found += task_thread(node.nmt._send_task)  # canopen's heartbeat producer task
+        return found
 
     def stop(self) -> None:
         """Stop the watchdog and the heartbeats (the network is the caller's to disconnect)."""
@@ -710,9 +729,9 @@ class SimulatedRig:
         return int(struct.unpack("<I", raw)[0]) if raw else 0
 
     def _watch(self) -> None:
-        """Every millisecond: each drive's SYNC and heartbeat watchdogs, and the free-running plant."""
+        """Every 2 ms: each drive's SYNC and heartbeat watchdogs, and the free-running plant."""
         while self._running.is_set():
-            time.sleep(0.001)
+            time.sleep(0.002)
             now = time.monotonic()
             with self.lock:
                 silent = now - self._last_sync
@@ -720,12 +739,12 @@ class SimulatedRig:
                 for drive in self.drives.values():
                     cycle = self._u32(drive.node, 0x1006, 0) * 1e-6
                     armed = armed or cycle > 0.0
-                    if cycle > 0.0 and silent > SYNC_LOSS_CYCLES * cycle:
+                    if cycle > 0.0 and silent > self.sync_loss_cycles * cycle:
                         drive.lose_connection("sync")
                     consumer = self._u32(drive.node, 0x1016, 1)
                     node, timeout = (consumer >> 16) & 0x7F, (consumer & 0xFFFF) * 1e-3
                     if node and timeout and now - self._heartbeats.get(node, now) > timeout:
                         drive.lose_connection("heartbeat")
                 period = self._period()
-                if armed and silent > SYNC_LOSS_CYCLES * period and now - self._last_step >= period:
+                if armed and silent > self.sync_loss_cycles * period and now - self._last_step >= period:
                     self.step(answer=False)  # without SYNC the plant keeps running in real time
