@@ -227,7 +227,7 @@ def test_scenario_entry_point_equals_the_explicit_call():
     g = sc.cilc
     direct = simulate_traction(
         sc.robot, sc.alpha, ConstantTraction(**{k: v for k, v in table.items() if k != "mode"}),
-        CILC.paper(sc.dt, L=g.L, lam=g.lam, L2=g.L2, L3=g.L3, rate=g.rise), ref, 2, disturbance=sc.disturbance,
+        CILC.paper(sc.dt, L=g.L, lam=g.lam, L2=g.L2, L3=g.L3, rate=g.rate), ref, 2, disturbance=sc.disturbance,
         x0_bound=sc.initial_error, noise_bound=sc.noise, method=sc.plant, substeps=sc.substeps, seed=sc.seed,
     )  # fmt: skip
     np.testing.assert_array_equal(run.x, direct.x)

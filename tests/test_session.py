@@ -87,9 +87,9 @@ def test_check_matches_closed_forms_and_flags_a_start_in_motion():
     assert faded["acceleration"].ok
     assert faded["acceleration"].value == pytest.approx(np.rad2deg(np.max(np.abs(ref.gamma_ddot))), rel=0.02)
     # rho of eq. (19): max_k |1 - l2(k) dt / I| over the samples that learn (k >= 1), with this
-    # patient's inertia and the ramped gain l2(k) = (1 - exp(-decay k dt)) 70.
+    # patient's inertia and the ramped gain l2(k) = (1 - exp(-rate k dt)) 70.
     k = np.arange(1, p.session.n_steps)
-    l2 = -np.expm1(-p.gains.decay * k * DT) * 70.0
+    l2 = -np.expm1(-p.gains.rate * k * DT) * 70.0
     assert report.rho == pytest.approx(np.max(np.abs(1.0 - l2 * DT / p.robot.inertia)), rel=1e-9)
     assert report.converges
 
@@ -424,7 +424,7 @@ run_mutation = st.tuples(
         ("limits", "side_bending_deg"), ("limits", "velocity_deg_s"), ("limits", "acceleration_deg_s2"),
         ("limits", "tracking_error_deg"), ("motion", "amplitude_deg"), ("motion", "alpha_deg"),
         ("traction", "set_force"), ("traction", "max_n"), ("traction", "rate_n_s"), ("gains", "L2"),
-        ("gains", "lam"), ("gains", "decay"), ("safety", "stop_ramp_s"), ("safety", "jump_deg"),
+        ("gains", "lam"), ("gains", "rate"), ("safety", "stop_ramp_s"), ("safety", "jump_deg"),
         ("simulation", "gamma_noise_deg"), ("simulation", "initial_error_deg"), ("session", "dt_s"),
     ]),
     st.one_of(
