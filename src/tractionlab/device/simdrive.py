@@ -50,7 +50,9 @@ import canopen
 import numpy as np
 from canopen.sdo import SdoAbortedError
 
+from tractionlab.clinic.session import SensorNoise, SessionSensors, SessionSensorState
 from tractionlab.core import validation as v
+from tractionlab.core.blocks import Tick
 from tractionlab.core.validation import ValidationError
 from tractionlab.device.cia402 import (
     DriveCommand,
@@ -63,6 +65,7 @@ from tractionlab.device.cia402 import (
 from tractionlab.device.config import DriveParameters, shipped
 from tractionlab.model.dynamics import Disturbance, LegPlant
 from tractionlab.model.robot import Robot
+from tractionlab.sim.blocks import CablePlant, CableState
 
 __all__ = [
     "EMCY_CODES",
@@ -119,48 +122,42 @@ EMCY_CODES: dict[str, int] = {
 _REGISTER = {"following_error": 0x21, "over_current": 0x03, "heartbeat": 0x11, "sync": 0x11}
 
 
+#: Exact sensors.
+NO_NOISE = SensorNoise(0.0, 0.0, 0.0, 0.0)
+
+
 @dataclass(frozen=True)
 class SimulationSettings:
     """What the simulation adds to the device, trial by trial, as ``tractionlab run`` simulates it.
 
     When a runtime places the leg for trial ``i`` (object 0x2F00), the rig draws from
-    ``numpy.random.default_rng([seed, i])``, in this order, the initial-state error
-    ``uniform(-initial_error, initial_error)`` added to the side bending, then the sensor noise
-    of ``samples`` samples, ``uniform(-b, b)`` for ``b = (gamma, gamma_dot, length, length,
-    traction)`` (:class:`tractionlab.clinic.session.SensorNoise`): the same numbers as the
-    session's simulation draws for that trial.
+    ``numpy.random.default_rng([seed, i])`` the initial-state error
+    ``uniform(-initial_error, initial_error)`` added to the side bending, then the session's
+    sensors (:class:`tractionlab.clinic.session.SessionSensors`) draw their noise table of
+    ``samples`` samples: the same numbers, in the same order, as the session's simulation.
 
     Parameters
     ----------
     seed : int
     initial_error : float
         rad.
-    noise : tuple of 5 floats
-        Bounds (rad, rad/s, m, m, N).
+    noise : SensorNoise
+        The session's sensor noise (default none at all).
     samples : int
         Noise rows drawn per trial (at least the trial's samples and its stop ramp).
     """
 
     seed: int = 0
     initial_error: float = 0.0
-    noise: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    noise: SensorNoise = NO_NOISE
     samples: int = 1
 
     def __post_init__(self) -> None:
         v.integer("simulation.seed", self.seed, minimum=0)
         object.__setattr__(self, "initial_error", v.nonnegative("simulation.initial_error", self.initial_error))
-        bounds = v.vector("simulation.noise", self.noise, 5)
-        for i, b in enumerate(bounds):
-            v.nonnegative(f"simulation.noise[{i}]", b)
-        object.__setattr__(self, "noise", bounds)
+        if not isinstance(self.noise, SensorNoise):
+            raise ValidationError("simulation.noise", self.noise, "a tractionlab SensorNoise")
         v.integer("simulation.samples", self.samples, minimum=1)
-
-    def draws(self, trial: int) -> tuple[float, np.ndarray]:
-        """The initial error and the noise table ``(samples, 5)`` of ``trial``."""
-        rng = np.random.default_rng([self.seed, int(trial)])
-        e0 = float(rng.uniform(-self.initial_error, self.initial_error))
-        bound = np.asarray(self.noise)
-        return e0, rng.uniform(-bound, bound, size=(self.samples, 5))
 
 
 # ---------------------------------------------------------------------------- PDOs of a local node
@@ -533,7 +530,6 @@ class SimulatedRig:
         sync_loss_cycles: int = SYNC_LOSS_CYCLES,
     ) -> None:
         self.sync_loss_cycles = v.integer("sync_loss_cycles", sync_loss_cycles, minimum=1)
-        self.plant = LegPlant(robot, alpha, disturbance or Disturbance())
         self.robot = robot
         if len(drives) != 2 or sorted(d.cable for d in drives) != [0, 1]:
             raise ValidationError("drives", drives, "two drives, one for cable 1 and one for cable 2")
@@ -547,10 +543,13 @@ class SimulatedRig:
         self.dt = v.positive("dt", dt)
         self.quantise = bool(quantise)
         self.simulation = simulation or SimulationSettings()
-        self.noise = np.zeros((1, 5))
-        self.substeps = v.integer("substeps", substeps, minimum=1)
+        #: The simulator's own blocks: the leg under the cable tensions, and the session's sensors.
+        leg = LegPlant(robot, alpha, disturbance or Disturbance())
+        self.cables = CablePlant(leg, self.dt, "rk4", v.integer("substeps", substeps, minimum=1))
+        self.sensors = SessionSensors(robot, self.simulation.noise)
+        self.sensor_state: SessionSensorState = self.sensors.init_state(np.random.default_rng(0), 1)
         self.zero_length = robot.cable_lengths(0.0)
-        self.x = np.zeros(2)
+        self.state = CableState(np.zeros(2), np.zeros(2))
         self.k = 0  # periods since the leg was placed (the trial's sample)
         self.syncs = 0
         self.network: canopen.Network | None = None
@@ -574,14 +573,10 @@ class SimulatedRig:
         the REAL64 target and torque actual (:data:`EXACT_MAPPING`), so that the wire carries the
         tensions exactly.
         """
-        from tractionlab.clinic.session import SensorNoise
-
         p = prescription
-        n = SensorNoise(gamma=p.simulation.gamma_noise)
         extra = math.ceil(p.supervisor().limits.stop_ramp / p.session.dt) + 1
-        settings = SimulationSettings(p.simulation.seed, p.simulation.initial_error,
-                                      (n.gamma, n.gamma_dot, n.length, n.length, n.traction),
-                                      p.session.n_steps + extra + 1)  # fmt: skip
+        noise = SensorNoise(gamma=p.simulation.gamma_noise)
+        settings = SimulationSettings(p.simulation.seed, p.simulation.initial_error, noise, p.session.n_steps + extra)
         mappings = {d.node_id: EXACT_MAPPING for d in drives} if exact else None
         return cls(p.robot, p.alpha, drives, disturbance=p.simulation.disturbance, dt=p.session.dt,
                    quantise=not exact, simulation=settings, mappings=mappings, **options)  # fmt: skip
@@ -662,6 +657,11 @@ class SimulatedRig:
         us = struct.unpack("<I", raw)[0] if raw else 0
         return us * 1e-6 if us else self.dt
 
+    @property
+    def x(self) -> np.ndarray:
+        """The leg's true state ``(gamma, gamma_dot)``."""
+        return self.state.x
+
     def step(self, answer: bool) -> None:
         """One period of the rig (see the module docstring); ``answer``: send the TPDOs."""
         dt = self._period()
@@ -674,12 +674,10 @@ class SimulatedRig:
             tensions[drive.params.cable] = drive.tension
         placed = self.sensor.placement()
         if placed is not None:
-            gamma, rate, trial = placed
-            e0, self.noise = self.simulation.draws(trial)
-            self.x, self.k = np.array([gamma + e0, rate]), 0
+            self._place(*placed, tensions)
         else:
-            torque = float(self.robot.generalized_torque(tensions, self.x[0]))
-            self.x = self.plant.rk4_step(self.k * dt, self.x, torque, dt, self.substeps)
+            tick = Tick(self.k, self.k * dt, self.k * dt)
+            _, self.state = self.cables.period(self.state, tick, tensions, None)
             self.k += 1
         self.syncs += 1
         self._last_step = time.monotonic()
@@ -689,17 +687,23 @@ class SimulatedRig:
         if answer:
             self._answer()
 
+    def _place(self, gamma: float, rate: float, trial: int, tensions: np.ndarray) -> None:
+        """Trial ``trial`` starts: the leg at ``gamma`` plus the trial's initial error, at rest."""
+        sim = self.simulation
+        rng = np.random.default_rng([sim.seed, int(trial)])
+        e0 = float(rng.uniform(-sim.initial_error, sim.initial_error))
+        self.sensor_state = self.sensors.init_state(rng, sim.samples)
+        self.state, self.k = CableState(np.array([gamma + e0, rate]), tensions.copy()), 0
+
     def _sample(self, tensions: np.ndarray) -> None:
-        """The drives' encoders and the sensor node read the leg (as the session's sensors do)."""
-        gamma, rate = float(self.x[0]), float(self.x[1])
-        row = self.noise[min(self.k, self.noise.shape[0] - 1)] if self.noise.shape[0] > 1 else self.noise[0]
-        lengths = self.robot.cable_lengths(gamma) + row[2:4]
-        rates = self.robot.jacobian(gamma) * rate
+        """The session's sensors read the leg; the drives' encoders and the sensor node report it."""
+        k = min(self.k, self.sensor_state.noise.shape[0] - 1)
+        m, self.sensor_state = self.sensors.step(self.sensor_state, Tick(k, k * self.dt, k * self.dt), self.state)
+        rates = self.robot.jacobian(float(self.x[0])) * float(self.x[1])
         for drive in self.drives.values():
             c = drive.params.cable
-            drive.sample(float(lengths[c]), float(rates[c]), float(self.zero_length[c]))
-        load = float(self.robot.traction_force(tensions, gamma)) + float(row[4])
-        values = (gamma + float(row[0]), rate + float(row[1]), load)
+            drive.sample(float(m.lengths[c]), float(rates[c]), float(self.zero_length[c]))
+        values = (m.gamma, m.gamma_dot, m.traction)
         if self.quantise:
             values = tuple(round(x / q) * q for x, q in zip(values, self.sensor.resolution, strict=True))
         self.sensor.values = values
