@@ -1,0 +1,240 @@
+"""The real-time runtime over the virtual bus, against the simulated device.
+
+* With lock-step simulated drives, exact PDOs (REAL64 torques, no quantisation) and the
+  simulation's own draws, a session through the runtime gives the same measurements, inputs,
+  tensions, supervisor modes and learned feedforward as ``tractionlab run`` (run_session) on the
+  same prescription. Tolerance: 1e-12 rad, 1e-9 N m, 1e-9 N. The runtime runs the same blocks
+  (the CILC's step compiled, the same arithmetic) and the rig the simulator's own plant and
+  sensors, so the only difference is that a tension crosses the bus as a motor torque
+  ``tension * r / gear`` and back (one rounding each way, 1e-13 N measured); the measured
+  differences are 1e-16 rad and 1e-14 N m. The equivalence runs in lock-step without deadlines
+  (``RuntimeSettings(deadlines=False)``): the machine is shared, and a late cycle there would be
+  a (correct) fault, not a different number.
+* Each fault kind of the device is a protective stop at the first sample where it is seen, within
+  one period of its injection (the heartbeat: within one period of its timeout), with the
+  commanded traction never raised from the stop on; Ctrl-C is a controlled stop.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import time
+import uuid
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("canopen")
+
+from tractionlab.app.cli import main
+from tractionlab.clinic.prescription import load_prescription
+from tractionlab.clinic.session import run_session
+from tractionlab.control.ilc import LearningMemory
+from tractionlab.core.files import read_toml
+from tractionlab.core.validation import ValidationError
+from tractionlab.device.config import default_drives
+from tractionlab.device.master import BusSpec, DeviceError, DriveMaster
+from tractionlab.device.runtime import DeviceFaultKind, RuntimeSettings, run_device_session
+from tractionlab.device.simdrive import DriveFault, SimulatedRig
+
+SHORT = Path(__file__).parent / "data" / "device_short.toml"
+LOCK_STEP = RuntimeSettings(deadlines=False)
+
+
+@pytest.fixture(scope="module")
+def prescription():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return load_prescription(SHORT)
+
+
+def _session(p, *, trials=1, exact=True, settings=LOCK_STEP, on_cycle=None, before=None, out=None, **rig):
+    """A device session on a fresh virtual channel; returns (session, rig, true states per period)."""
+    bus = BusSpec.parse(f"virtual:rt-{uuid.uuid4().hex[:8]}")
+    rig_options = {"sync_loss_cycles": 400} if not settings.deadlines else {}
+    rig_options.update(rig)
+    device = SimulatedRig.for_prescription(p, default_drives(), exact=exact, **rig_options)
+    rig_net, net = bus.network(), bus.network()
+    device.start(rig_net)
+    truth: list[tuple[int, np.ndarray]] = []
+    device.on_step = lambda r: truth.append((r.k, r.x.copy()))
+    master = DriveMaster(net, p.robot, default_drives(), period=p.session.dt)
+    try:
+        master.connect()
+        if before is not None:
+            before(device, master)
+        session = run_device_session(p, master, trials=trials, settings=settings, simulated=True, out=out,
+                                     on_cycle=None if on_cycle is None else on_cycle(device, master),
+                                     threads=device.threads())  # fmt: skip
+    finally:
+        master.take_over()
+        try:
+            master.disable()
+        except Exception:
+            pass
+        master.close()
+        device.stop()
+        net.disconnect()
+        rig_net.disconnect()
+    return session, device, truth
+
+
+def test_same_trajectories_and_feedforward_as_tractionlab_run(prescription, tmp_path):
+    p = prescription
+    reference = run_session(p, trials=3)
+    session, _, _ = _session(p, trials=3, out=tmp_path)
+    record = session.record
+    assert not record.stopped and len(record.trials) == 3 and session.events == ()
+    for a, b in zip(reference.trials, record.trials, strict=True):
+        assert b.learned == a.learned is True
+        np.testing.assert_allclose(b.y, a.y, rtol=0, atol=1e-12)  # measured gamma, gamma_dot (rad, rad/s)
+        np.testing.assert_allclose(b.u, a.u, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(b.u_b, a.u_b, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(b.tensions_command, a.tensions_command, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(b.tensions, a.tensions, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(b.traction_supervisor, a.traction_supervisor, rtol=0, atol=1e-9)
+        assert list(b.mode) == list(a.mode)
+    for ma, mb in zip(reference.memories, record.memories, strict=True):
+        np.testing.assert_allclose(mb.u_f, ma.u_f, rtol=0, atol=1e-9)
+    saved = LearningMemory.load(tmp_path / "memory.npz")  # saved atomically after every trial that learned
+    np.testing.assert_array_equal(saved.u_f, record.memory.u_f)
+    assert session.times.count == sum(len(tr.u) for tr in record.trials)
+
+
+def test_the_true_leg_follows_the_simulated_one(prescription):
+    """The rig's true leg is the session's: x of run_session equals the rig's state, period by period."""
+    p = prescription
+    reference = run_session(p, trials=1)
+    _, _, truth = _session(p, trials=1)
+    placed = max(i for i, (k, _) in enumerate(truth) if k == 0)  # the trial's first sample (the placement)
+    n = len(reference.trials[0].x)
+    true = np.asarray([x for _, x in truth[placed : placed + n]])
+    np.testing.assert_allclose(true, reference.trials[0].x, rtol=0, atol=1e-12)
+
+
+def _inject(node, fault, at):
+    def hook(device, master):
+        def on_cycle(trial, k):
+            if k == at:
+                device.inject(node, fault)
+
+        return on_cycle
+
+    return hook
+
+
+def _sleep(seconds, at):
+    def hook(device, master):
+        def on_cycle(trial, k):
+            if k == at:
+                time.sleep(seconds)
+
+        return on_cycle
+
+    return hook
+
+
+def _shut_the_bus(at):
+    def hook(device, master):
+        def on_cycle(trial, k):
+            if k == at:
+                master.network.bus.shutdown()
+
+        return on_cycle
+
+    return hook
+
+
+def _ctrl_c(at):
+    def hook(device, master):
+        def on_cycle(trial, k):
+            if k == at:
+                signal.raise_signal(signal.SIGINT)  # the real handler: a controlled stop, no exception
+
+        return on_cycle
+
+    return hook
+
+
+AT = 20
+DEADLINES = RuntimeSettings(answer_wait=1.0)
+FAULTS = [
+    ("following_error", _inject(1, DriveFault.FOLLOWING_ERROR, AT), LOCK_STEP, DeviceFaultKind.EMCY, 1),
+    ("over_current", _inject(2, DriveFault.OVER_CURRENT, AT), LOCK_STEP, DeviceFaultKind.EMCY, 1),
+    ("leaves_operation_enabled", _inject(1, DriveFault.DISABLE, AT), LOCK_STEP, DeviceFaultKind.DRIVE_STATE, 1),
+    ("stale_pdo", _inject(2, DriveFault.SILENT, AT), LOCK_STEP, DeviceFaultKind.STALE_PDO, 1),
+    ("heartbeat", _inject(1, DriveFault.NO_HEARTBEAT, AT), LOCK_STEP, DeviceFaultKind.HEARTBEAT, None),
+    ("bus_error", _shut_the_bus(AT), LOCK_STEP, DeviceFaultKind.BUS_ERROR, 0),
+    ("ctrl_c", _ctrl_c(AT), LOCK_STEP, DeviceFaultKind.OPERATOR_STOP, 0),
+    ("deadline_misses", _sleep(0.0125, 5), DEADLINES, DeviceFaultKind.DEADLINE_MISSES, 1),
+    ("missed_sync", _sleep(0.0075, 5), RuntimeSettings(answer_wait=1.0, max_deadline_misses=50),
+     DeviceFaultKind.MISSED_SYNC, 1),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("name", "hook", "settings", "kind", "within"), FAULTS, ids=[f[0] for f in FAULTS])
+def test_each_device_fault_is_a_protective_stop_within_one_period(prescription, name, hook, settings, kind, within):
+    p = prescription
+    session, _, _ = _session(p, exact=False, settings=settings, on_cycle=hook)
+    trial = session.record.trials[0]
+    first = next(e for e in session.events if e.kind == kind)
+    injected = 5 if name in ("deadline_misses", "missed_sync") else AT
+    assert trial.stopped and trial.stop_index == min(e.k for e in session.events)  # at the first sample seen
+    assert trial.stop_index <= first.k
+    if within is not None:
+        assert first.k - injected <= within  # within one period of the injection (0: at that sample)
+    else:  # the heartbeat: the stop within one period of its 0.3 s timeout
+        dt = p.session.dt
+        assert first.k * dt - injected * dt <= 0.3 + 2 * 0.1 + dt  # timeout + the producer's period (x2 jitter)
+    assert not trial.learned
+    traction = trial.traction_supervisor[trial.stop_index :]
+    assert np.all(np.diff(traction) <= 1e-9), "the traction rose during the stop"
+    rob = p.robot
+    assert np.all(trial.tensions >= rob.tension_min - 1e-9) and np.all(trial.tensions <= rob.tension_max + 1e-9)
+    if kind is DeviceFaultKind.BUS_ERROR:
+        assert len(trial.u) == trial.stop_index  # nothing sent after the bus went: the drives stop themselves
+    else:
+        stop_ramp = p.supervisor().limits.stop_ramp
+        assert trial.mode[-1] == "stopped" or len(trial.u) - trial.stop_index >= math.floor(stop_ramp / p.session.dt)
+
+
+def test_a_drive_that_never_enables_refuses_the_session(prescription):
+    with pytest.raises(DeviceError, match=r"node 2: .*READY TO SWITCH ON"):
+        _session(prescription, before=lambda device, master: device.inject(2, DriveFault.NO_ENABLE))
+
+
+def test_no_deadlines_only_on_a_simulated_device(prescription):
+    with pytest.raises(ValidationError, match=r"runtime\.deadlines"):
+        run_device_session(prescription, None, settings=LOCK_STEP, simulated=False)  # type: ignore[arg-type]
+
+
+def test_record_with_timing_written_summary_last(prescription, tmp_path):
+    session, _, _ = _session(prescription)
+    paths = session.write(tmp_path / "rec")
+    names = [path.name for path in paths]
+    assert names[0] == "device.toml" and names[-1] == "summary.toml"
+    device = read_toml(tmp_path / "rec" / "device.toml")
+    timing = device["timing"]
+    assert timing["cycles"] == len(session.record.trials[0].u) > 0
+    for name in ("latency", "compute", "io", "cycle"):
+        summary = timing[name]
+        assert 0 <= summary["p50_us"] <= summary["p99_us"] <= summary["p999_us"] <= summary["max_us"]
+        assert sum(summary["histogram"]) == timing["cycles"]
+    assert "real time:" in device["realtime"]
+
+
+def test_cli_device_run(tmp_path, capsys):
+    status = main(
+        ["device", "run", str(SHORT), "--trials", "1", "--out", str(tmp_path), "--max-deadline-misses", "100"]
+    )
+    out = capsys.readouterr().out
+    assert (tmp_path / "summary.toml").is_file() and (tmp_path / "device.toml").is_file()
+    assert "feasible" in out and "wake-up latency" in out
+    assert status in (0, 1)  # 1 only if the shared machine made a cycle late: then an event is listed
+    if status == 1:
+        assert read_toml(tmp_path / "device.toml")["event"]
+    assert main(["device", "run", str(SHORT), "--plant", "mujoco", "--out", str(tmp_path)]) == 2
+    assert "--plant" in capsys.readouterr().err
