@@ -54,7 +54,7 @@ def run(trials: int, realtime: bool) -> dict[str, Any]:
     """One session of ``trials`` trials on the simulated device; its timing report and the machine."""
     from tractionlab.device.config import default_drives
     from tractionlab.device.master import BusSpec, DriveMaster
-    from tractionlab.device.runtime import RuntimeSettings, run_device_session
+    from tractionlab.device.runtime import RuntimeSettings, plan_session, run_device_session
     from tractionlab.device.simdrive import SimulatedRig
 
     with warnings.catch_warnings():
@@ -69,7 +69,7 @@ def run(trials: int, realtime: bool) -> dict[str, Any]:
     t0 = time.perf_counter()
     try:
         master.connect()
-        session = run_device_session(p, master, settings=RuntimeSettings(max_deadline_misses=10**9,
+        session = run_device_session(plan_session(p), master, settings=RuntimeSettings(max_deadline_misses=10**9,
                                                                         realtime=realtime), simulated=True,
                                      threads=rig.threads())  # fmt: skip
     finally:

@@ -37,7 +37,7 @@ from tractionlab.core.files import read_toml
 from tractionlab.core.validation import ValidationError
 from tractionlab.device.config import default_drives
 from tractionlab.device.master import BusSpec, DeviceError, DriveMaster
-from tractionlab.device.runtime import DeviceFaultKind, RuntimeSettings, run_device_session
+from tractionlab.device.runtime import DeviceFaultKind, RuntimeSettings, plan_session, run_device_session
 from tractionlab.device.simdrive import DriveFault, SimulatedRig
 
 SHORT = Path(__file__).parent / "data" / "device_short.toml"
@@ -51,8 +51,15 @@ def prescription():
         return load_prescription(SHORT)
 
 
-def _session(p, *, trials=1, exact=True, settings=LOCK_STEP, on_cycle=None, before=None, out=None, **rig):
-    """A device session on a fresh virtual channel; returns (session, rig, true states per period)."""
+@pytest.fixture(scope="module")
+def plans(prescription):
+    """The session plan (checked once: the check is the slow part) by number of trials."""
+    return {n: plan_session(prescription, trials=n) for n in (1, 3)}
+
+
+def _session(plan, *, exact=True, settings=LOCK_STEP, on_cycle=None, before=None, out=None, **rig):
+    """A device session on a fresh virtual channel; returns (session, rig, (k, true state) per period)."""
+    p = plan.prescription
     bus = BusSpec.parse(f"virtual:rt-{uuid.uuid4().hex[:8]}")
     rig_options = {"sync_loss_cycles": 400} if not settings.deadlines else {}
     rig_options.update(rig)
@@ -66,7 +73,7 @@ def _session(p, *, trials=1, exact=True, settings=LOCK_STEP, on_cycle=None, befo
         master.connect()
         if before is not None:
             before(device, master)
-        session = run_device_session(p, master, trials=trials, settings=settings, simulated=True, out=out,
+        session = run_device_session(plan, master, settings=settings, simulated=True, out=out,
                                      on_cycle=None if on_cycle is None else on_cycle(device, master),
                                      threads=device.threads())  # fmt: skip
     finally:
@@ -82,15 +89,18 @@ def _session(p, *, trials=1, exact=True, settings=LOCK_STEP, on_cycle=None, befo
     return session, device, truth
 
 
-def test_same_trajectories_and_feedforward_as_tractionlab_run(prescription, tmp_path):
-    p = prescription
+def test_same_trajectories_and_feedforward_as_tractionlab_run(plans, tmp_path):
+    p = plans[3].prescription
     reference = run_session(p, trials=3)
-    session, _, _ = _session(p, trials=3, out=tmp_path)
+    session, _, truth = _session(plans[3], out=tmp_path)
     record = session.record
     assert not record.stopped and len(record.trials) == 3 and session.events == ()
-    for a, b in zip(reference.trials, record.trials, strict=True):
+    placements = [i for i, (k, _) in enumerate(truth) if k == 0]  # each trial's first sample
+    for a, b, start in zip(reference.trials, record.trials, placements[-3:], strict=True):
         assert b.learned == a.learned is True
         np.testing.assert_allclose(b.y, a.y, rtol=0, atol=1e-12)  # measured gamma, gamma_dot (rad, rad/s)
+        true = np.asarray([x for _, x in truth[start : start + len(a.x)]])
+        np.testing.assert_allclose(true, a.x, rtol=0, atol=1e-12)  # the rig's true leg is the simulated one
         np.testing.assert_allclose(b.u, a.u, rtol=0, atol=1e-9)
         np.testing.assert_allclose(b.u_b, a.u_b, rtol=0, atol=1e-9)
         np.testing.assert_allclose(b.tensions_command, a.tensions_command, rtol=0, atol=1e-9)
@@ -102,17 +112,6 @@ def test_same_trajectories_and_feedforward_as_tractionlab_run(prescription, tmp_
     saved = LearningMemory.load(tmp_path / "memory.npz")  # saved atomically after every trial that learned
     np.testing.assert_array_equal(saved.u_f, record.memory.u_f)
     assert session.times.count == sum(len(tr.u) for tr in record.trials)
-
-
-def test_the_true_leg_follows_the_simulated_one(prescription):
-    """The rig's true leg is the session's: x of run_session equals the rig's state, period by period."""
-    p = prescription
-    reference = run_session(p, trials=1)
-    _, _, truth = _session(p, trials=1)
-    placed = max(i for i, (k, _) in enumerate(truth) if k == 0)  # the trial's first sample (the placement)
-    n = len(reference.trials[0].x)
-    true = np.asarray([x for _, x in truth[placed : placed + n]])
-    np.testing.assert_allclose(true, reference.trials[0].x, rtol=0, atol=1e-12)
 
 
 def _inject(node, fault, at):
@@ -176,9 +175,9 @@ FAULTS = [
 
 
 @pytest.mark.parametrize(("name", "hook", "settings", "kind", "within"), FAULTS, ids=[f[0] for f in FAULTS])
-def test_each_device_fault_is_a_protective_stop_within_one_period(prescription, name, hook, settings, kind, within):
-    p = prescription
-    session, _, _ = _session(p, exact=False, settings=settings, on_cycle=hook)
+def test_each_device_fault_is_a_protective_stop_within_one_period(plans, name, hook, settings, kind, within):
+    p = plans[1].prescription
+    session, _, _ = _session(plans[1], exact=False, settings=settings, on_cycle=hook)
     trial = session.record.trials[0]
     first = next(e for e in session.events if e.kind == kind)
     injected = 5 if name in ("deadline_misses", "missed_sync") else AT
@@ -201,18 +200,18 @@ def test_each_device_fault_is_a_protective_stop_within_one_period(prescription, 
         assert trial.mode[-1] == "stopped" or len(trial.u) - trial.stop_index >= math.floor(stop_ramp / p.session.dt)
 
 
-def test_a_drive_that_never_enables_refuses_the_session(prescription):
+def test_a_drive_that_never_enables_refuses_the_session(plans):
     with pytest.raises(DeviceError, match=r"node 2: .*READY TO SWITCH ON"):
-        _session(prescription, before=lambda device, master: device.inject(2, DriveFault.NO_ENABLE))
+        _session(plans[1], before=lambda device, master: device.inject(2, DriveFault.NO_ENABLE))
 
 
-def test_no_deadlines_only_on_a_simulated_device(prescription):
+def test_no_deadlines_only_on_a_simulated_device(plans):
     with pytest.raises(ValidationError, match=r"runtime\.deadlines"):
-        run_device_session(prescription, None, settings=LOCK_STEP, simulated=False)  # type: ignore[arg-type]
+        run_device_session(plans[1], None, settings=LOCK_STEP, simulated=False)  # type: ignore[arg-type]
 
 
-def test_record_with_timing_written_summary_last(prescription, tmp_path):
-    session, _, _ = _session(prescription)
+def test_record_with_timing_written_summary_last(plans, tmp_path):
+    session, _, _ = _session(plans[1])
     paths = session.write(tmp_path / "rec")
     names = [path.name for path in paths]
     assert names[0] == "device.toml" and names[-1] == "summary.toml"

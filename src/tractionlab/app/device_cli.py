@@ -118,27 +118,27 @@ def _plant(name: str) -> str:
 def _cmd_run(args: argparse.Namespace) -> int:
     _need_device()
     from tractionlab.clinic.prescription import load_prescription
-    from tractionlab.clinic.session import check_prescription
     from tractionlab.device.master import BusInterface, BusSpec
+    from tractionlab.device.runtime import plan_session
 
     bus = BusSpec.parse(args.bus)
     _plant(args.plant)
     p = load_prescription(args.prescription)
-    report = check_prescription(p)
-    print(report.text())
-    if not report.ok:
-        print("tractionlab device run: the plan fails its check; nothing was run", file=sys.stderr)
-        return 1
     if args.trials is not None and not 1 <= args.trials <= p.session.trials:
         raise ValidationError(
             "--trials", args.trials, f"a number of trials in [1, {p.session.trials}] (the prescription's)"
         )
+    plan = plan_session(p, trials=args.trials)  # the checks of tractionlab run
+    print(plan.check.text())
+    if not plan.check.ok:
+        print("tractionlab device run: the plan fails its check; nothing was run", file=sys.stderr)
+        return 1
     if bus.interface is BusInterface.VIRTUAL:
         print(f"bus {bus}: a virtual bus reaches only this process; the simulated device runs here ({args.plant})")
-    return _run_on_bus(args, p, bus)
+    return _run_on_bus(args, plan, bus)
 
 
-def _run_on_bus(args: argparse.Namespace, p: Any, bus: Any) -> int:
+def _run_on_bus(args: argparse.Namespace, plan: Any, bus: Any) -> int:
     from pathlib import Path
 
     from tractionlab.device.config import default_drives, load_drive_parameters
@@ -146,6 +146,7 @@ def _run_on_bus(args: argparse.Namespace, p: Any, bus: Any) -> int:
     from tractionlab.device.runtime import RuntimeSettings, run_device_session
     from tractionlab.device.simdrive import SimulatedRig
 
+    p = plan.prescription
     drives = tuple(load_drive_parameters(f) for f in args.drives) if args.drives else default_drives()
     rig = rig_net = None
     if bus.interface is BusInterface.VIRTUAL:
@@ -158,8 +159,9 @@ def _run_on_bus(args: argparse.Namespace, p: Any, bus: Any) -> int:
     try:
         infos = master.connect()
         simulated = any(i.product_code == 0x404 and i.vendor_id == 0x544C4142 for i in infos)
-        session = run_device_session(p, master, trials=args.trials, settings=settings, simulated=simulated,
-                                     out=Path(args.out))  # fmt: skip
+        threads = rig.threads() if rig is not None else []
+        session = run_device_session(plan, master, settings=settings, simulated=simulated, out=Path(args.out),
+                                     threads=threads)  # fmt: skip
     except DeviceError as err:
         print(f"tractionlab device run: error: {err}", file=sys.stderr)
         return 2

@@ -77,6 +77,7 @@ __all__ = [
     "DeviceFaultKind",
     "DeviceSession",
     "RuntimeSettings",
+    "plan_session",
     "run_device_session",
 ]
 
@@ -534,33 +535,34 @@ class DeviceSession:
         return [first, *self.record.write(folder)]
 
 
+def plan_session(prescription: Prescription, *, trials: int | None = None, memory: LearningMemory | None = None) -> Any:
+    """Check ``prescription`` and build its session plan, as ``tractionlab run`` does (the check's
+    report is ``plan.check``; :func:`run_device_session` refuses a plan that fails it). A plan is
+    immutable and may run several times."""
+    return _session(prescription, (), trials, memory, False)
+
+
 def run_device_session(
-    prescription: Prescription,
+    plan: Any,
     master: DriveMaster,
     *,
-    trials: int | None = None,
-    memory: LearningMemory | None = None,
     settings: RuntimeSettings | None = None,
     simulated: bool = False,
     out: Any = None,
     on_cycle: Callable[[int, int], None] | None = None,
     threads: Sequence[threading.Thread] = (),
 ) -> DeviceSession:
-    """Run a prescribed session on the device (module docstring).
+    """Run a planned session on the device (module docstring).
 
-    The plan is checked and the loop's blocks are built (and compiled) first; only then are the
-    drives enabled (:meth:`DriveMaster.start`), so that nothing slow runs while they watch the SYNC.
+    The loop's blocks are built (and compiled) first; only then are the drives enabled
+    (:meth:`DriveMaster.start`), so that nothing slow runs while they watch the SYNC.
 
     Parameters
     ----------
-    prescription : Prescription
-        Checked first, as ``tractionlab run`` does (a plan that fails its check is refused).
+    plan : session plan
+        :func:`plan_session` of the prescription (its check must pass).
     master : DriveMaster
         Connected (:meth:`DriveMaster.connect`); this enables the drives.
-    trials : int, optional
-        The first ``trials`` of the prescription's.
-    memory : LearningMemory, optional
-        The learned feedforward to start from.
     settings : RuntimeSettings, optional
     simulated : bool
         The device is simulated (:class:`~tractionlab.device.simdrive.SimulatedRig`): before each
@@ -578,10 +580,9 @@ def run_device_session(
     -------
     DeviceSession
     """
-    plan = _session(prescription, (), trials, memory, True)
+    prescription = plan.prescription
     settings = settings or RuntimeSettings()
-    if not settings.deadlines and not simulated:
-        raise ValidationError("runtime.deadlines", False, "True on a real device (False only for a simulated one)")
+    _refuse(plan, settings, simulated)
     n = prescription.session.n_steps
     times = CycleTimes(plan.n_trials * (n + plan.extra + 1))
     loop = _Loop(plan, master, settings, times, on_cycle, bool(simulated), None if out is None else Path(out))
@@ -617,6 +618,16 @@ def run_device_session(
         events=state.events, trial_starts=tuple(starts), faults=(), trials_requested=plan.n_trials,
     )  # fmt: skip
     return DeviceSession(record, times, tuple(loop.events), line)
+
+
+def _refuse(plan: Any, settings: RuntimeSettings, simulated: bool) -> None:
+    """A plan that fails its check, or no deadlines on a real device: a ValidationError."""
+    if not plan.check.ok:
+        failed = ", ".join(it.name for it in plan.check.items if not it.ok)
+        where = plan.prescription.source or "(in memory)"
+        raise ValidationError("prescription", where, f"a plan that passes its check; failed: {failed}")
+    if not settings.deadlines and not simulated:
+        raise ValidationError("runtime.deadlines", False, "True on a real device (False only for a simulated one)")
 
 
 def _warm_up(loop: _Loop, memory: LearningMemory, samples: int = 20) -> None:
