@@ -314,6 +314,7 @@ class _Loop:
     seen: set[tuple[int, DeviceFaultKind, int]] = field(default_factory=set)
     operator_stop: bool = False
     bus_gone: bool = False
+    silent: bool = False
 
     def engine(self) -> Engine:
         """The session's blocks around the bus: the same controller, command and supervisor."""
@@ -342,8 +343,10 @@ def _exchange(loop: _Loop, tensions: np.ndarray, deadline_ns: int, period_ns: in
     m.write(tensions)
     m.cycle()
     late = time.perf_counter_ns() - deadline_ns > period_ns
-    if not loop.settings.deadlines:
-        return m.wait(1.0), False
+    if not loop.settings.deadlines and not loop.silent:  # lock-step: every answer, however late
+        answered = m.wait(1.0)
+        loop.silent = not answered  # then a node is silent: no more waiting a second a period
+        return answered, False
     wait = deadline_ns + round(loop.settings.answer_wait * period_ns) - time.perf_counter_ns()
     return m.wait(max(wait, 0) * 1e-9), late
 
