@@ -9,7 +9,10 @@ p99 (writing the targets and SYNC, and waiting for the answers: with the simulat
 process that wait includes the device's simulation of the period, under the same interpreter
 lock), compute + I/O p99, and the deadline misses, with the machine (CPUs, model, load average
 before and after: the machine may be shared). Targets (issue 13): no missed 5 ms deadline,
-compute p99 under 1 ms including bus I/O. Written to ``benchmarks/_build/device_loop.json``.
+compute p99 under 1 ms including bus I/O. The run is lock-step without deadline faults
+(``RuntimeSettings(deadlines=False)``), so that the whole duration is measured: a late cycle is
+counted, and so are the cycles whose answers came after the 0.8-period window (each would be a
+stale-PDO protective stop with deadlines on). Written to ``benchmarks/_build/device_loop.json``.
 """
 
 from __future__ import annotations
@@ -69,9 +72,10 @@ def run(trials: int, realtime: bool) -> dict[str, Any]:
     t0 = time.perf_counter()
     try:
         master.connect()
-        session = run_device_session(plan_session(p), master, settings=RuntimeSettings(max_deadline_misses=10**9,
-                                                                        realtime=realtime), simulated=True,
-                                     threads=rig.threads())  # fmt: skip
+        # Lock-step (no fault on lateness) so that the whole run is measured: a late cycle is
+        # counted (deadline misses, late answers), not ended by its protective stop.
+        settings = RuntimeSettings(deadlines=False, realtime=realtime)
+        session = run_device_session(plan_session(p), master, settings=settings, simulated=True, threads=rig.threads())
     finally:
         master.take_over()
         master.disable()
@@ -80,7 +84,12 @@ def run(trials: int, realtime: bool) -> dict[str, Any]:
         net.disconnect()
         rig_net.disconnect()
     wall = time.perf_counter() - t0
+    times = session.times
+    n = min(times.count, times.io.size)
+    window = 0.8 * p.session.dt * 1e9  # the answer window of a run with deadlines (RuntimeSettings.answer_wait)
+    late = int(((times.latency[:n] + times.compute[:n] + times.io[:n]) > window).sum())
     return {
+        "late_answers": late,
         "machine": _machine(), "load_average_before": load_before, "load_average_after": os.getloadavg(),
         "trials": len(session.record.trials), "stopped": session.record.stopped, "wall_s": wall,
         "realtime": session.realtime, "device_events": [f"{e.kind}: {e.message}" for e in session.events],
@@ -104,7 +113,8 @@ def main(argv: list[str] | None = None) -> int:
         s = t[name]
         print(f"  {label:<18} p50 {s['p50_us']:8.1f} us  p99 {s['p99_us']:8.1f} us  p99.9 {s['p999_us']:8.1f} us  "
               f"max {s['max_us']:8.1f} us")  # fmt: skip
-    print(f"  deadline misses: {t['deadline_misses']} of {t['cycles']} (target 0)")
+    print(f"  deadline misses: {t['deadline_misses']} of {t['cycles']} (target 0); answers after 0.8 of the period "
+          f"(stale PDO faults with deadlines on): {result['late_answers']}")  # fmt: skip
     print(f"  compute + bus I/O p99 {t['cycle']['p99_us']:.0f} us (target under 1000 us)")
     if result["device_events"]:
         print("  device events: " + "; ".join(result["device_events"][:5]))

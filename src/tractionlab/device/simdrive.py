@@ -44,7 +44,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import Any
+from typing import Any, ClassVar
 
 import canopen
 import numpy as np
@@ -282,18 +282,27 @@ class SimulatedDrive:
         self._set(index, 0, len(entries))
 
     def _on_read(self, index: int, subindex: int, od: Any) -> Any:
-        values = {
-            0x6041: self.statusword,
-            0x6061: self._mode,
-            0x6064: self._position,
-            0x606C: self._velocity,
-            0x6077: round(max(min(self.params.per_mille(self.torque), 32767), -32768)),
-            0x2077: self.torque,
-            0x6078: round(max(min(1000.0 * self.current / self.params.rated_current, 32767), -32768)),
-            0x603F: EMCY_CODES.get(self.error, 0),
-            0x1001: _REGISTER.get(self.error, 0),
-        }
-        return values.get(index)
+        read = self._READ.get(index)
+        return None if read is None else read(self)
+
+    def _torque_per_mille(self) -> int:
+        return round(max(min(self.params.per_mille(self.torque), 32767), -32768))
+
+    def _current_per_mille(self) -> int:
+        return round(max(min(1000.0 * self.current / self.params.rated_current, 32767), -32768))
+
+    #: The objects the drive computes when read (the others are stored).
+    _READ: ClassVar[dict[int, Callable[[SimulatedDrive], Any]]] = {
+        0x6041: lambda d: d.statusword,
+        0x6061: lambda d: d._mode,
+        0x6064: lambda d: d._position,
+        0x606C: lambda d: d._velocity,
+        0x6077: lambda d: d._torque_per_mille(),
+        0x2077: lambda d: d.torque,
+        0x6078: lambda d: d._current_per_mille(),
+        0x603F: lambda d: EMCY_CODES.get(d.error, 0),
+        0x1001: lambda d: _REGISTER.get(d.error, 0),
+    }
 
     def _on_write(self, index: int, subindex: int, od: Any, data: bytes) -> None:
         if index == 0x6040:
