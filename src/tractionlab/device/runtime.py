@@ -54,7 +54,7 @@ from tractionlab.clinic.session import (
     _session,  # the validated session plan run_session builds (shared, not duplicated)
     _TrialLog,  # the per-sample record run_session keeps (the same record)
 )
-from tractionlab.control.ilc import CILC, ControlStep, LearningMemory
+from tractionlab.control.ilc import CILC, ControlStep, LearningMemory, TrialState
 from tractionlab.control.safety import Measurement, Supervisor, SupervisorOutput, SupervisorState
 from tractionlab.core import validation as v
 from tractionlab.core.blocks import Tick
@@ -191,14 +191,15 @@ class CompiledCILC:
         """:meth:`CILC.init_memory`."""
         return self.cilc.init_memory(n_steps, m, r, batch_shape)
 
-    def start_trial(self, memory: LearningMemory) -> np.ndarray:
+    def start_trial(self, memory: LearningMemory) -> TrialState:
         """``Z(0) = 0`` of the compiled feedback."""
-        return self.stepper.start()
+        return TrialState(z=self.stepper.start())
 
-    def step(self, k: int, e_k: Any, memory: LearningMemory, state: np.ndarray) -> ControlStep:
+    def step(self, k: int, e_k: Any, memory: LearningMemory, state: TrialState) -> ControlStep:
         """``u(k) = u_f(k) + u_b(k)`` on the compiled stepper."""
-        out = self.stepper.step(float(memory.u_f[k, 0]), e_k, state)
-        return ControlStep(u=np.array([out.u]), u_f=np.array([out.u_f]), u_b=np.array([out.u_b]), state=out.z)
+        out = self.stepper.step(float(memory.u_f[k, 0]), e_k, state.z)
+        u, u_f, u_b = np.array([out.u]), np.array([out.u_f]), np.array([out.u_b])
+        return ControlStep(u=u, u_f=u_f, u_b=u_b, state=TrialState(z=out.z))
 
     def learn(self, memory: LearningMemory, errors: Any, u_b: Any) -> LearningMemory:
         """:meth:`CILC.learn` (eq. 17)."""
@@ -319,7 +320,8 @@ class _Loop:
     def engine(self) -> Engine:
         """The session's blocks around the bus: the same controller, command and supervisor."""
         p = self.plan.prescription
-        learner = LearningBlock(CompiledCILC(self.plan.learner.controller), self.plan.learner.y_d)
+        compiled: Any = CompiledCILC(self.plan.learner.controller)  # a Controller (structurally)
+        learner = LearningBlock(compiled, self.plan.learner.y_d)
         command = SessionCommand(p.robot, p.alpha, self.plan.demand, self.plan.reference.gamma, TrialFaults())
         return Engine(
             sensors=BusSensors(),
@@ -337,7 +339,7 @@ class _Loop:
             self.events.append(DeviceEvent(t, trial, k, kind, node, message))
 
 
-def _exchange(loop: _Loop, tensions: np.ndarray, deadline_ns: int, period_ns: int) -> tuple[bool, bool]:
+def _exchange(loop: _Loop, tensions: Any, deadline_ns: int, period_ns: int) -> tuple[bool, bool]:
     """Write the targets, RPDOs and SYNC, wait for the answers: (answered, SYNC more than a period late)."""
     m = loop.master
     m.write(tensions)
@@ -386,7 +388,7 @@ def _place(master: DriveMaster, trial: int, gamma: float) -> None:
     sdo[0x2F00][4].raw = 1
 
 
-def _first_sample(loop: _Loop, i: int, t0: float, pre: np.ndarray) -> BusState:
+def _first_sample(loop: _Loop, i: int, t0: float, pre: Any) -> BusState:
     """Take the loop over from the background cycle: the pre-trial tensions, and the sample k = 0."""
     m = loop.master
     m.take_over()  # first: a background SYNC must not take the placement
@@ -406,9 +408,10 @@ def _device_trial(
     plan, p = loop.plan, loop.plan.prescription
     n, dt = p.session.n_steps, p.session.dt
     engine = loop.engine()
+    motion: Any = engine.controller
     pre = plan.pre_tensions.copy()
     state = engine.state(
-        controller=engine.controller.init_state(memory),
+        controller=motion.init_state(memory),
         supervisor=sup_state,
         plant=_first_sample(loop, i, t0, pre),
         actuation=pre,
@@ -594,33 +597,43 @@ def run_device_session(
     gc.freeze()
     master.start()
     previous = _catch_ctrl_c(loop)
-    mem, memories, records, starts, line = plan.memory, [plan.memory], [], [], ""
-    state = plan.supervisor.init_state(traction=plan.pre_traction)
-    t0 = 0.0
     try:
-        for i in range(plan.n_trials):
-            if loop.operator_stop and records:
-                break
-            receivers = [*master.threads(), *threads]
-            with realtime(settings.priority, settings.cpu, settings.realtime, receivers) as rt:
-                line = line or rt.line()
-                record, mem, state, n_run = _device_trial(loop, i, mem, state, t0)
-            records.append(record)
-            starts.append(t0)
-            memories.append(mem)
-            t0 += (n_run + 1) * prescription.session.dt
-            if record.stopped or loop.bus_gone:
-                break
-            state = replace(plan.supervisor.init_state(traction=plan.pre_traction), events=state.events)
+        records, memories, starts, state, line = _trials(loop, threads)
     finally:
         gc.unfreeze()
         if previous is not None:
             signal.signal(signal.SIGINT, previous)
-    record = SessionRecord(
+    whole = SessionRecord(
         prescription=prescription, check=plan.check, trials=tuple(records), memories=tuple(memories),
         events=state.events, trial_starts=tuple(starts), faults=(), trials_requested=plan.n_trials,
     )  # fmt: skip
-    return DeviceSession(record, times, tuple(loop.events), line)
+    return DeviceSession(whole, times, tuple(loop.events), line)
+
+
+def _trials(loop: _Loop, threads: Sequence[threading.Thread]) -> tuple[list, list, list, SupervisorState, str]:
+    """The session's trials, as ``run_session`` runs them (one stop ends the session)."""
+    plan, settings, master = loop.plan, loop.settings, loop.master
+    mem, line = plan.memory, ""
+    memories: list[LearningMemory] = [mem]
+    records: list[TrialRecord] = []
+    starts: list[float] = []
+    state = plan.supervisor.init_state(traction=plan.pre_traction)
+    t0 = 0.0
+    for i in range(plan.n_trials):
+        if loop.operator_stop and records:
+            break
+        receivers = [*master.threads(), *threads]
+        with realtime(settings.priority, settings.cpu, settings.realtime, receivers) as rt:
+            line = line or rt.line()
+            record, mem, state, n_run = _device_trial(loop, i, mem, state, t0)
+        records.append(record)
+        starts.append(t0)
+        memories.append(mem)
+        t0 += (n_run + 1) * plan.prescription.session.dt
+        if record.stopped or loop.bus_gone:
+            break
+        state = replace(plan.supervisor.init_state(traction=plan.pre_traction), events=state.events)
+    return records, memories, starts, state, line
 
 
 def _refuse(plan: Any, settings: RuntimeSettings, simulated: bool) -> None:
@@ -642,8 +655,9 @@ def _warm_up(loop: _Loop, memory: LearningMemory, samples: int = 20) -> None:
     fb = Feedback((0x0237, 0x0237), (ok, ok), p.robot.cable_lengths(g0), np.zeros(2), pre.copy(), g0, 0.0,
                   plan.pre_traction)  # fmt: skip
     engine = loop.engine()
+    motion: Any = engine.controller
     state = engine.state(
-        controller=engine.controller.init_state(memory),
+        controller=motion.init_state(memory),
         supervisor=plan.supervisor.init_state(traction=plan.pre_traction),
         plant=_state(fb, True, 0.0, (), pre),
         actuation=pre,

@@ -714,7 +714,8 @@ class SimulatedRig:
             drive.sample(float(m.lengths[c]), float(rates[c]), float(self.zero_length[c]))
         values = (m.gamma, m.gamma_dot, m.traction)
         if self.quantise:
-            values = tuple(round(x / q) * q for x, q in zip(values, self.sensor.resolution, strict=True))
+            q = self.sensor.resolution
+            values = (round(values[0] / q[0]) * q[0], round(values[1] / q[1]) * q[1], round(values[2] / q[2]) * q[2])
         self.sensor.values = values
 
     def _answer(self) -> None:
