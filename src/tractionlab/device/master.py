@@ -50,7 +50,9 @@ __all__ = [
     "DriveMaster",
     "Feedback",
     "MasterEvent",
+    "MasterEventKind",
     "NodeInfo",
+    "PdoDirection",
     "receive_threads",
     "scan",
     "task_thread",
@@ -58,14 +60,33 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-#: Objects the master needs in the drives' PDOs: (direction, alternatives).
-REQUIRED_DRIVE_OBJECTS: tuple[tuple[str, tuple[int, ...], str], ...] = (
-    ("rpdo", (0x6040,), "controlword"),
-    ("rpdo", (0x2071, 0x6071), "target torque"),
-    ("tpdo", (0x6041,), "statusword"),
-    ("tpdo", (0x6064,), "position actual value"),
-    ("tpdo", (0x606C,), "velocity actual value"),
-    ("tpdo", (0x2077, 0x6077), "torque actual value"),
+
+class PdoDirection(StrEnum):
+    """Which way a PDO goes, seen from the drive."""
+
+    RPDO = "rpdo"
+    TPDO = "tpdo"
+
+
+class MasterEventKind(StrEnum):
+    """What the master saw on the bus (:class:`MasterEvent`)."""
+
+    EMCY = "emcy"
+    EMCY_RESET = "emcy reset"
+    HEARTBEAT = "heartbeat"
+    STATE = "state"
+    STALE = "stale"
+    BUS = "bus"
+
+
+#: Objects the master needs in the drives' PDOs: (direction, alternatives, name).
+REQUIRED_DRIVE_OBJECTS: tuple[tuple[PdoDirection, tuple[int, ...], str], ...] = (
+    (PdoDirection.RPDO, (0x6040,), "controlword"),
+    (PdoDirection.RPDO, (0x2071, 0x6071), "target torque"),
+    (PdoDirection.TPDO, (0x6041,), "statusword"),
+    (PdoDirection.TPDO, (0x6064,), "position actual value"),
+    (PdoDirection.TPDO, (0x606C,), "velocity actual value"),
+    (PdoDirection.TPDO, (0x2077, 0x6077), "torque actual value"),
 )
 #: Objects of the sensor node: load cell force, side bending and its rate.
 REQUIRED_SENSOR_OBJECTS: tuple[tuple[int, str], ...] = (
@@ -164,8 +185,7 @@ class MasterEvent:
         ``time.monotonic()``, s.
     node_id : int
         The node (0 for the bus).
-    kind : str
-        ``"emcy"``, ``"heartbeat"``, ``"state"``, ``"stale"``, ``"bus"``.
+    kind : MasterEventKind
     message : str
     code : int
         EMCY error code (0 otherwise).
@@ -173,7 +193,7 @@ class MasterEvent:
 
     time: float
     node_id: int
-    kind: str
+    kind: MasterEventKind
     message: str
     code: int = 0
 
@@ -386,7 +406,7 @@ class DriveMaster:
         rx: dict[int, Any] = node.rpdo_pointers
         tx: dict[int, Any] = node.tpdo_pointers
         for direction, indices, name in REQUIRED_DRIVE_OBJECTS:
-            found = rx if direction == "rpdo" else tx
+            found = rx if direction is PdoDirection.RPDO else tx
             if not any(i in found for i in indices):
                 raise DeviceError(f"node {node.id}: the {name} ({' or '.join(f'0x{i:04X}' for i in indices)}) "
                                   f"is in none of its enabled {direction.upper()}s; map it")  # fmt: skip
@@ -439,7 +459,7 @@ class DriveMaster:
 
     def _emcy_of(self, node_id: int) -> Any:
         def on_emcy(entry: Any) -> None:
-            kind = "emcy" if entry.code else "emcy reset"
+            kind = MasterEventKind.EMCY if entry.code else MasterEventKind.EMCY_RESET
             with self.lock:
                 self.events.append(MasterEvent(time.monotonic(), node_id, kind, str(entry), entry.code))
 
@@ -578,26 +598,32 @@ class DriveMaster:
         now = time.monotonic()
         found: list[MasterEvent] = []
         with self.lock:
-            found += [e for e in self.events[self._seen :] if e.kind in ("emcy",)]
+            found += [e for e in self.events[self._seen :] if e.kind is MasterEventKind.EMCY]
             self._seen = len(self.events)
         if not answered:
             missing = ", ".join(f"0x{c:03X}" for c in self._missing) or "none by then: they came late"
-            found.append(MasterEvent(now, 0, "stale", f"no answer in time to the last SYNC from COB-ID(s) {missing}"))
+            found.append(
+                MasterEvent(
+                    now, 0, MasterEventKind.STALE, f"no answer in time to the last SYNC from COB-ID(s) {missing}"
+                )
+            )
         for node in self.nodes:
             last = self._heartbeat.get(node.id)
             if last is not None and now - last > self.heartbeat_timeout:
-                found.append(MasterEvent(now, node.id, "heartbeat", f"no heartbeat for {now - last:.3f} s"))
+                found.append(
+                    MasterEvent(now, node.id, MasterEventKind.HEARTBEAT, f"no heartbeat for {now - last:.3f} s")
+                )
         for drive in self.drives:
             word = int(drive.node.tpdo_values.get(0x6041, 0))
             if state_of(word) is not DriveState.OPERATION_ENABLED:
                 message = f"left OPERATION ENABLED: {state_of(word)} (statusword 0x{word:04X})"
-                found.append(MasterEvent(now, drive.params.node_id, "state", message))
+                found.append(MasterEvent(now, drive.params.node_id, MasterEventKind.STATE, message))
         try:
             self.network.check()
         except Exception as err:  # the receive thread died: the bus is gone
-            found.append(MasterEvent(now, 0, "bus", f"bus error: {err}"))
+            found.append(MasterEvent(now, 0, MasterEventKind.BUS, f"bus error: {err}"))
         with self.lock:
-            self.events += [e for e in found if e.kind != "emcy"]
+            self.events += [e for e in found if e.kind is not MasterEventKind.EMCY]
         return found
 
     def close(self) -> None:

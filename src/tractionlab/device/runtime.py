@@ -62,7 +62,7 @@ from tractionlab.core.files import write_toml_atomic
 from tractionlab.core.validation import ValidationError
 from tractionlab.device.cia402 import DriveState
 from tractionlab.device.clock import CycleTimes, DeadlineClock, realtime
-from tractionlab.device.master import DriveMaster, Feedback
+from tractionlab.device.master import DriveMaster, Feedback, MasterEventKind
 from tractionlab.sim.blocks import IdealActuators, LearningBlock
 from tractionlab.sim.engine import Engine, LoopState, Period, SupervisedHorizon
 from tractionlab.sim.fast import FastStepper, fast_stepper
@@ -97,11 +97,11 @@ class DeviceFaultKind(StrEnum):
 
 #: The master's event kinds as device faults.
 _MASTER_KINDS = {
-    "stale": DeviceFaultKind.STALE_PDO,
-    "state": DeviceFaultKind.DRIVE_STATE,
-    "emcy": DeviceFaultKind.EMCY,
-    "heartbeat": DeviceFaultKind.HEARTBEAT,
-    "bus": DeviceFaultKind.BUS_ERROR,
+    MasterEventKind.STALE: DeviceFaultKind.STALE_PDO,
+    MasterEventKind.STATE: DeviceFaultKind.DRIVE_STATE,
+    MasterEventKind.EMCY: DeviceFaultKind.EMCY,
+    MasterEventKind.HEARTBEAT: DeviceFaultKind.HEARTBEAT,
+    MasterEventKind.BUS: DeviceFaultKind.BUS_ERROR,
 }
 
 
@@ -353,7 +353,9 @@ def _exchange(loop: _Loop, tensions: Any, deadline_ns: int, period_ns: int) -> t
     return m.wait(max(wait, 0) * 1e-9), late
 
 
-def _bus_faults(loop: _Loop, answered: bool, late: bool, misses: int, t: float, i: int, k: int) -> tuple:
+def _bus_faults(
+    loop: _Loop, answered: bool, late: bool, misses: int, t: float, i: int, k: int
+) -> tuple[DeviceFaultKind, ...]:
     """The device's faults seen at sample ``k`` (each logged once, at the sample it appears)."""
     kinds: list[DeviceFaultKind] = []
 
