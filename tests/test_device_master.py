@@ -219,3 +219,5 @@ def test_cli_scan_and_sim(capsys):
     assert main(["device", "sim", "--seconds", "0.2"]) == 0
     assert main(["device", "sim", "--bus", "can:0"]) == 2
     assert "--bus" in capsys.readouterr().err
+    assert main(["device", "scan", "--bus", "socketcan:tlnone0"]) == 2  # no such interface: one line
+    assert "cannot open the CAN bus socketcan:tlnone0" in capsys.readouterr().err

@@ -149,11 +149,15 @@ def _run_on_bus(args: argparse.Namespace, plan: Any, bus: Any) -> int:
     p = plan.prescription
     drives = tuple(load_drive_parameters(f) for f in args.drives) if args.drives else default_drives()
     rig = rig_net = None
+    try:
+        net = bus.network()
+    except DeviceError as err:
+        print(f"tractionlab device run: error: {err}", file=sys.stderr)
+        return 2
     if bus.interface is BusInterface.VIRTUAL:
         rig = SimulatedRig.for_prescription(p, drives, exact=args.exact)
         rig_net = bus.network()
         rig.start(rig_net)
-    net = bus.network()
     master = DriveMaster(net, p.robot, drives, period=p.session.dt)
     settings = RuntimeSettings(max_deadline_misses=args.max_deadline_misses, realtime=not args.no_realtime)
     try:
