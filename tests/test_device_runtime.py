@@ -57,7 +57,7 @@ def plans(prescription):
     return {n: plan_session(prescription, trials=n) for n in (1, 3)}
 
 
-def _session(plan, *, exact=True, settings=LOCK_STEP, on_cycle=None, before=None, out=None, **rig):
+def _session(plan, *, exact=True, settings=LOCK_STEP, on_cycle=None, before=None, after=None, out=None, **rig):
     """A device session on a fresh virtual channel; returns (session, rig, (k, true state) per period)."""
     p = plan.prescription
     bus = BusSpec.parse(f"virtual:rt-{uuid.uuid4().hex[:8]}")
@@ -76,6 +76,8 @@ def _session(plan, *, exact=True, settings=LOCK_STEP, on_cycle=None, before=None
         session = run_device_session(plan, master, settings=settings, simulated=True, out=out,
                                      on_cycle=None if on_cycle is None else on_cycle(device, master),
                                      threads=device.threads())  # fmt: skip
+        if after is not None:
+            after(device)
     finally:
         master.take_over()
         try:
@@ -198,6 +200,23 @@ def test_each_device_fault_is_a_protective_stop_within_one_period(plans, name, h
     else:
         stop_ramp = p.supervisor().limits.stop_ramp
         assert trial.mode[-1] == "stopped" or len(trial.u) - trial.stop_index >= math.floor(stop_ramp / p.session.dt)
+
+
+def test_when_the_bus_is_gone_the_drives_quick_stop_by_themselves(plans):
+    """The runtime can send nothing more: each drive's SYNC watchdog runs its own quick stop
+    (0x6007 = 3: transition 11, the torque ramping down at 0x6087, then 12)."""
+    seen = {}
+
+    def after(device):
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline and not all(12 in d.transitions for d in device.drives.values()):
+            time.sleep(0.01)
+        seen.update({node: list(d.transitions) for node, d in device.drives.items()})
+
+    session, _, _ = _session(plans[1], exact=False, on_cycle=_shut_the_bus(AT), after=after, sync_loss_cycles=40)
+    assert any(e.kind is DeviceFaultKind.BUS_ERROR for e in session.events)
+    for transitions in seen.values():
+        assert transitions[-2:] == [11, 12], transitions
 
 
 def test_a_drive_that_never_enables_refuses_the_session(plans):
