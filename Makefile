@@ -6,7 +6,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 OUT ?= results
-EXTRAS := test,bench,clinic,docs,sweep,mujoco
+EXTRAS := test,bench,clinic,docs,sweep,mujoco,device
 CORE := $(VENV)/.installed-core
 ALL := $(VENV)/.installed-all
 
