@@ -26,7 +26,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("clinic",),
     ("device",),
     ("viz",),
-    ("paper", "sweep"),
+    ("paper", "sweep", "ui"),
     ("app",),
 )
 FOLDERS = {folder: rank for rank, peers in enumerate(LAYERS) for folder in peers}
