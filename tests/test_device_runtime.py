@@ -191,6 +191,9 @@ def test_each_device_fault_is_a_protective_stop_within_one_period(plans, name, h
         dt = p.session.dt
         assert first.k * dt - injected * dt <= 0.3 + 2 * 0.1 + dt  # timeout + the producer's period (x2 jitter)
     assert not trial.learned
+    # the supervisor's log names it: a fault of the device, or the operator's stop for Ctrl-C
+    logged = "emergency_stop" if kind is DeviceFaultKind.OPERATOR_STOP else "device_fault"
+    assert [e.kind for e in trial.events][:1] == [logged], trial.events
     traction = trial.traction_supervisor[trial.stop_index :]
     assert np.all(np.diff(traction) <= 1e-9), "the traction rose during the stop"
     rob = p.robot

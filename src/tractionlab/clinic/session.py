@@ -90,6 +90,7 @@ __all__ = [
     "FaultInjector",
     "FaultKind",
     "FaultSite",
+    "PreparedSession",
     "SensorNoise",
     "SessionCommand",
     "SessionControl",
@@ -100,10 +101,12 @@ __all__ = [
     "SessionSensors",
     "SpasmPlant",
     "TrialFaults",
+    "TrialLog",
     "TrialRecord",
     "check_prescription",
     "check_record_folder",
     "fault_injector",
+    "prepare_session",
     "run_session",
 ]
 
@@ -488,7 +491,7 @@ def _noise_items(p: Prescription, limits: SafetyLimits) -> list[CheckItem]:
 
 def _dry_run(p: Prescription) -> CheckItem:
     """The first trial on the model with the prescription's noise: largest measured tracking error, margins, stop."""
-    s = _session(p, (), 1, None, None)  # the dry run is part of the check: it has no report of its own
+    s = prepare_session(p, (), 1, None, None)  # the dry run is part of the check: it has no report of its own
     state = s.supervisor.init_state(traction=s.pre_traction)
     record = _trial(s, 0, s.memory, state, 0.0)[0]
     lim, dt = s.supervisor.supervisor.limits, p.session.dt
@@ -1132,8 +1135,31 @@ class SpasmPlant:
 
 # ---------------------------------------------------------------------------- the run
 @dataclass(frozen=True, eq=False)
-class _Session:
-    """What :func:`run_session` validated and built before the first trial."""
+class PreparedSession:
+    """What :func:`run_session` validated and built before the first trial (:func:`prepare_session`):
+    the plan of a session that a runtime runs trial by trial (the simulator's, or the drives').
+
+    Attributes
+    ----------
+    prescription : Prescription
+    check : CheckReport or None
+        The plan's check (None when it was not run).
+    faults : tuple of Fault
+    n_trials : int
+    memory : LearningMemory
+        The learning memory the first trial starts from.
+    reference : SampledTrajectory
+    demand : numpy.ndarray
+        The traction demand per sample, N.
+    learner, supervisor, cables
+        The session's blocks: learning controller, safety supervisor, cable plant.
+    pre_tensions : numpy.ndarray
+        The pre-trial hold's tensions, N.
+    pre_traction : float
+        Their traction, N.
+    extra : int
+        Periods a protective stop may add to a trial (its ramp).
+    """
 
     prescription: Prescription
     check: CheckReport | None
@@ -1163,11 +1189,32 @@ class _Session:
         )
 
 
-def _session(
+def prepare_session(
     p: Prescription, faults: Any, trials: int | None, memory: LearningMemory | None, check: CheckReport | None
-) -> _Session:
-    """Validate the arguments of :func:`run_session` and build what every trial shares (``check``: the plan's
-    report, None for the check's own dry run)."""
+) -> PreparedSession:
+    """Validate the arguments of :func:`run_session` and build what every trial shares.
+
+    Parameters
+    ----------
+    p : Prescription
+    faults : iterable of Fault
+        Faults to inject (the simulator's; a runtime on drives passes none).
+    trials : int or None
+        Trials to run, at most the prescription's (None: all of them).
+    memory : LearningMemory or None
+        Learning memory to start from (None: zero feedforward).
+    check : CheckReport or None
+        The plan's check report, None for the check's own dry run.
+
+    Returns
+    -------
+    PreparedSession
+
+    Raises
+    ------
+    ValidationError
+        A fault, the trials or the memory that does not fit the prescription (named).
+    """
     faults = tuple(faults)
     for f in faults:
         if not isinstance(f, Fault):
@@ -1187,7 +1234,7 @@ def _session(
     g0 = float(ref.gamma[0])
     pre = _pre_trial(p, g0)  # the pre-trial hold: leg load taken up, no spine traction
     pre_tensions = np.clip(pre.tensions, robot.tension_min, robot.tension_max)
-    return _Session(
+    return PreparedSession(
         prescription=p, check=check, faults=faults, n_trials=n_trials, memory=mem, reference=ref,
         demand=p.traction_profile(), learner=LearningBlock(controller, np.stack([ref.gamma, ref.gamma_dot], axis=-1)),
         supervisor=SupervisorBlock(supervisor),
@@ -1197,8 +1244,19 @@ def _session(
     )  # fmt: skip
 
 
-class _TrialLog:
-    """What one supervised trial records, sample by sample (the observer of :func:`run_horizon`)."""
+class TrialLog:
+    """What one supervised trial records, sample by sample: the observer of
+    :func:`~tractionlab.sim.engine.run_horizon` that the simulator and the drives' runtime share.
+
+    Parameters
+    ----------
+    x0 : numpy.ndarray
+        The leg's state at the trial's start, ``(gamma, gamma_dot)``.
+    n : int
+        Samples of the trial.
+    dt : float
+        Sample period, s.
+    """
 
     def __init__(self, x0: np.ndarray, n: int, dt: float) -> None:
         self.n, self.dt = n, dt
@@ -1260,7 +1318,7 @@ class _TrialLog:
 
 
 def _trial(
-    s: _Session, i: int, memory: LearningMemory, state: SupervisorState, t0: float
+    s: PreparedSession, i: int, memory: LearningMemory, state: SupervisorState, t0: float
 ) -> tuple[TrialRecord, LearningMemory, SupervisorState, int]:
     """Trial ``i`` from session time ``t0``: its record, the memory after it, the supervisor's state, its periods."""
     p, ref = s.prescription, s.reference
@@ -1279,7 +1337,7 @@ def _trial(
         plant=s.cables.init_state(x, tau),
         actuation=tau,
     )
-    log = _TrialLog(x, n, dt)
+    log = TrialLog(x, n, dt)
     n_events = len(state.events)
     end = run_horizon(engine, loop, SimulatedClock(dt, t0), SupervisedHorizon(n, s.extra), log)
     state = end.state.supervisor
@@ -1336,7 +1394,7 @@ def run_session(
             "prescription", prescription.source or "(in memory)",
             "a plan that passes its check; failed: " + ", ".join(failed),
         )  # fmt: skip
-    s = _session(prescription, faults, trials, memory, check)
+    s = prepare_session(prescription, faults, trials, memory, check)
     mem = s.memory
     memories, records, starts = [mem], [], []
     pre = s.pre_traction

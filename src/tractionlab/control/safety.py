@@ -31,7 +31,10 @@ their traction is at most ``traction_max``. At every control period it checks
   tolerance in :meth:`Supervisor.velocity_tolerance`);
 * the limits (:data:`LIMIT_KINDS`): the side bending ``gamma``, its rate and acceleration, the
   commanded cable tensions, the traction force (commanded and measured) and the rate of the
-  commanded traction, and the tracking error ``gamma_d - gamma``.
+  commanded traction, and the tracking error ``gamma_d - gamma``;
+* the device (:data:`DEVICE_KINDS`): a ``"fault"`` request, which the runtime that drives the
+  motors makes when the drives or the bus report a fault (an EMCY, a drive that left OPERATION
+  ENABLED, a stale PDO, a missed SYNC or heartbeat, a bus error), is a ``device_fault``.
 
 The traction is the **cable traction at the brace** (the pull of the cables along the leg, what
 the load cell measures). The traction on the spine is less by the leg's own axial load
@@ -103,6 +106,7 @@ from tractionlab.model.device import (
 from tractionlab.model.robot import Robot
 
 __all__ = [
+    "DEVICE_KINDS",
     "EVENT_KINDS",
     "INPUT_KINDS",
     "LIMIT_KINDS",
@@ -141,6 +145,7 @@ class EventKind(StrEnum):
     IMPLAUSIBLE_VELOCITY = "implausible_velocity"
     CLOCK = "clock"
     MALFORMED = "malformed"
+    DEVICE_FAULT = "device_fault"
     EMERGENCY_STOP = "emergency_stop"
     PAUSE = "pause"
     RESUME = "resume"
@@ -157,10 +162,12 @@ SENSOR_KINDS = (_K.NON_FINITE, _K.STALE, _K.OUT_OF_RANGE, _K.JUMP, _K.LENGTH_MIS
 TIME_KINDS = (_K.CLOCK,)
 #: A malformed measurement, command or request.
 INPUT_KINDS = (_K.MALFORMED,)
+#: A fault the drives or the bus reported (a ``"fault"`` request of the runtime).
+DEVICE_KINDS = (_K.DEVICE_FAULT,)
 #: Operator actions (logged too).
 OPERATOR_KINDS = (_K.EMERGENCY_STOP, _K.PAUSE, _K.RESUME, _K.RESET)
 #: Every kind of event in the log.
-EVENT_KINDS = LIMIT_KINDS + SENSOR_KINDS + TIME_KINDS + INPUT_KINDS + OPERATOR_KINDS
+EVENT_KINDS = LIMIT_KINDS + SENSOR_KINDS + TIME_KINDS + INPUT_KINDS + DEVICE_KINDS + OPERATOR_KINDS
 
 
 class Mode(StrEnum):
@@ -173,11 +180,14 @@ class Mode(StrEnum):
 
 
 class Request(StrEnum):
-    """An operator's or patient's request at one sample (``STOP``: the emergency switch)."""
+    """A request at one sample: the operator's or patient's (``STOP``: the emergency switch), or the
+    runtime's when the device reports a fault (``FAULT``: a protective stop, logged as a
+    ``device_fault``)."""
 
     PAUSE = "pause"
     RESUME = "resume"
     STOP = "stop"
+    FAULT = "fault"
 
 
 #: A problem found at one sample: its kind, the values that triggered it, a message for a person.
@@ -807,9 +817,9 @@ class Supervisor:
             The sensor sample that arrived for this period.
         command : Command
             The controllers' tensions and the prescribed ``gamma_d``.
-        request : {None, "pause", "resume", "stop"}
-            Operator or patient request (:class:`Request`; ``"stop"``: the emergency switch).
-            Anything else is a ``malformed`` fault, and stops.
+        request : {None, "pause", "resume", "stop", "fault"}
+            Operator or patient request (:class:`Request`; ``"stop"``: the emergency switch), or
+            ``"fault"``: the device reported a fault. Anything else is a ``malformed`` fault, and stops.
         """
         s = _read_measurement(measurement)
         tau, gamma_d, bad_command = _read_command(command)
@@ -828,6 +838,8 @@ class Supervisor:
             problems += self._check_command(state, s, tau, trusted)
         if req == Request.STOP and not unknown:
             problems.append((EventKind.EMERGENCY_STOP, {}, "stop requested (emergency switch)"))
+        if req == Request.FAULT:
+            problems.append((EventKind.DEVICE_FAULT, {}, "the device reported a fault (the runtime's events name it)"))
         new_last = self._remember(state, clock, s, trusted)
         if problems:
             return self._stop(state, new_last, clock, s, problems, trusted)

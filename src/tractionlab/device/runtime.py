@@ -50,12 +50,13 @@ from tractionlab.clinic.session import (
     SessionMotion,
     SessionRecord,
     TrialFaults,
+    TrialLog,  # the per-sample record run_session keeps (the same record)
     TrialRecord,
-    _session,  # the validated session plan run_session builds (shared, not duplicated)
-    _TrialLog,  # the per-sample record run_session keeps (the same record)
+    check_prescription,
+    prepare_session,  # the validated session plan run_session builds (shared, not duplicated)
 )
 from tractionlab.control.ilc import CILC, ControlStep, LearningMemory, TrialState
-from tractionlab.control.safety import Measurement, Supervisor, SupervisorOutput, SupervisorState
+from tractionlab.control.safety import Measurement, Request, Supervisor, SupervisorOutput, SupervisorState
 from tractionlab.core import validation as v
 from tractionlab.core.blocks import Tick
 from tractionlab.core.files import write_toml_atomic
@@ -259,10 +260,20 @@ class BusSensors:
         return DeviceMeasurement(stamp, fb.gamma, fb.gamma_dot, lengths, fb.traction, plant.faults), None
 
 
+def _request(faults: tuple[DeviceFaultKind, ...]) -> Request | None:
+    """The supervisor's request for the device's faults of a sample: ``FAULT`` for any fault of the
+    drives or the bus (a ``device_fault`` event), ``STOP`` for the operator's Ctrl-C alone (an
+    ``emergency_stop`` event), None for none."""
+    if not faults:
+        return None
+    return Request.STOP if set(faults) == {DeviceFaultKind.OPERATOR_STOP} else Request.FAULT
+
+
 @dataclass(frozen=True, eq=False)
 class BusSupervisor:
     """The session's :class:`~tractionlab.control.safety.Supervisor` as the supervisor stage, with
-    the device's faults as a stop request (a protective stop at the sample that carries them).
+    the device's faults as a request (a protective stop at the sample that carries them, logged as a
+    ``device_fault``; the operator's Ctrl-C as an ``emergency_stop``).
 
     Parameters
     ----------
@@ -283,7 +294,7 @@ class BusSupervisor:
         self, state: SupervisorState, tick: Tick, measurement: DeviceMeasurement, command: Any
     ) -> tuple[SupervisorOutput, SupervisorState]:
         """Check the sample; a fault of the device requests the stop."""
-        request = "stop" if measurement.faults else None
+        request = _request(measurement.faults)
         out = self.supervisor.step(state, tick.now, measurement, command.command, request)
         return out, out.state
 
@@ -418,7 +429,7 @@ def _device_trial(
         plant=_first_sample(loop, i, t0, pre),
         actuation=pre,
     )
-    log = _TrialLog(state.plant.x, n, dt)
+    log = TrialLog(state.plant.x, n, dt)
     n_events = len(sup_state.events)
     horizon, clock = SupervisedHorizon(n, plan.extra), DeadlineClock(dt)
     misses, k, answered, late = 0, 0, True, False
@@ -457,7 +468,7 @@ def _device_trial(
     return _end_trial(loop, i, memory, state, log, k, n_events)
 
 
-def _bus_gone(loop: _Loop, engine: Engine, state: LoopState, tick: Tick, log: _TrialLog, i: int, err: Exception) -> Any:
+def _bus_gone(loop: _Loop, engine: Engine, state: LoopState, tick: Tick, log: TrialLog, i: int, err: Exception) -> Any:
     """The bus failed at ``tick``: the stop at this sample (logged; nothing more can be sent)."""
     loop.bus_gone = True
     loop.fault(tick.now, i, tick.k, DeviceFaultKind.BUS_ERROR, 0,
@@ -469,7 +480,7 @@ def _bus_gone(loop: _Loop, engine: Engine, state: LoopState, tick: Tick, log: _T
 
 
 def _end_trial(
-    loop: _Loop, i: int, memory: LearningMemory, state: LoopState, log: _TrialLog, periods: int, n_events: int
+    loop: _Loop, i: int, memory: LearningMemory, state: LoopState, log: TrialLog, periods: int, n_events: int
 ) -> tuple[TrialRecord, LearningMemory, SupervisorState, int]:
     """Between trials: learn, save the memory atomically, hold the pre-trial tensions."""
     plan, n = loop.plan, loop.plan.prescription.session.n_steps
@@ -547,7 +558,7 @@ def plan_session(prescription: Prescription, *, trials: int | None = None, memor
     """Check ``prescription`` and build its session plan, as ``tractionlab run`` does (the check's
     report is ``plan.check``; :func:`run_device_session` refuses a plan that fails it). A plan is
     immutable and may run several times."""
-    return _session(prescription, (), trials, memory, False)
+    return prepare_session(prescription, (), trials, memory, check_prescription(prescription))
 
 
 def run_device_session(
