@@ -54,7 +54,10 @@ from tractionlab.core.validation import ValidationError
 from tractionlab.model.device import (
     DEVICE_ACCELERATION,
     DEVICE_EXTENSION,
+    DEVICE_JUMP,
+    DEVICE_LENGTH_TOLERANCE,
     DEVICE_SIDE_BENDING,
+    DEVICE_STALE,
     DEVICE_TENSION_MAX,
     DEVICE_TENSION_MIN,
     DEVICE_TRACTION_MAX,
@@ -81,8 +84,9 @@ __all__ = [
     "parse_prescription",
 ]
 
-#: The device's sensor thresholds (SI): a prescription may only make them stricter (SafetySettings).
-SAFETY_DEFAULTS = {"stale": 0.02, "jump": deg(2.0), "length_tolerance": 0.005}
+#: The device's sensor thresholds (SI, from :mod:`tractionlab.model.device`): a prescription may
+#: only make them stricter (SafetySettings).
+SAFETY_DEFAULTS = {"stale": DEVICE_STALE, "jump": DEVICE_JUMP, "length_tolerance": DEVICE_LENGTH_TOLERANCE}
 #: Largest number of samples in one trial (memory and time bound of a simulated session).
 MAX_STEPS_PER_TRIAL = 200_000
 
@@ -480,9 +484,9 @@ class SafetySettings:
     """
 
     stop_ramp: float = 2.0
-    stale: float = 0.02
-    jump: float = deg(2.0)
-    length_tolerance: float = 0.005
+    stale: float = DEVICE_STALE
+    jump: float = DEVICE_JUMP
+    length_tolerance: float = DEVICE_LENGTH_TOLERANCE
     tension_min: float | None = None
     tension_max: float | None = None
 
