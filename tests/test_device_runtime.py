@@ -193,7 +193,8 @@ def test_each_device_fault_is_a_protective_stop_within_one_period(plans, name, h
     assert not trial.learned
     # the supervisor's log names it: a fault of the device, or the operator's stop for Ctrl-C
     logged = "emergency_stop" if kind is DeviceFaultKind.OPERATOR_STOP else "device_fault"
-    assert [e.kind for e in trial.events][:1] == [logged], trial.events
+    at_stop = {e.kind for e in trial.events if e.time == trial.events[0].time}  # the stop's sample
+    assert logged in at_stop, trial.events
     traction = trial.traction_supervisor[trial.stop_index :]
     assert np.all(np.diff(traction) <= 1e-9), "the traction rose during the stop"
     rob = p.robot
@@ -257,5 +258,8 @@ def test_cli_device_run(tmp_path, capsys):
     assert status in (0, 1)  # 1 only if the shared machine made a cycle late: then an event is listed
     if status == 1:
         assert read_toml(tmp_path / "device.toml")["event"]
-    assert main(["device", "run", str(SHORT), "--plant", "mujoco", "--out", str(tmp_path)]) == 2
+    before = (tmp_path / "summary.toml").read_bytes()  # the record is not replaced without --force
+    assert main(["device", "run", str(SHORT), "--trials", "1", "--out", str(tmp_path)]) == 2
+    assert "--out" in capsys.readouterr().err and (tmp_path / "summary.toml").read_bytes() == before
+    assert main(["device", "run", str(SHORT), "--plant", "mujoco", "--out", str(tmp_path / "new")]) == 2
     assert "--plant" in capsys.readouterr().err

@@ -98,6 +98,26 @@ def test_a_folder_with_other_files_is_never_replaced(tmp_path, records):
         check_record_folder(out / "summary.toml")
 
 
+def test_a_runtime_adds_its_own_files_to_the_record_atomically(tmp_path, records):
+    """``extra`` TOML files (the drives' ``device.toml``) are written inside the same atomic folder,
+    before ``summary.toml``, and belong to the record: a rewrite replaces them, other files are still
+    refused, and a bad name is refused before anything is written."""
+    old, new = records
+    out = tmp_path / "rec"
+    paths = old.write(out, extra={"device.toml": {"timing": {"cycles": 3}}})
+    assert paths[0].name == "device.toml" and paths[-1].name == "summary.toml"
+    assert tomllib.loads((out / "device.toml").read_text())["timing"]["cycles"] == 3
+    with pytest.raises(ValidationError, match=r"device\.toml"):  # not a record's file unless named
+        new.write(out, overwrite=True)
+    check_record_folder(out, overwrite=True, also=("device.toml",))
+    new.write(out, overwrite=True, extra={"device.toml": {"timing": {"cycles": 4}}})
+    assert tomllib.loads((out / "device.toml").read_text())["timing"]["cycles"] == 4 and _complete(out) == 2
+    for bad in ("events.csv", "sub/device.toml", "device.json"):
+        with pytest.raises(ValidationError, match=r"extra"):
+            new.write(tmp_path / "other", extra={bad: {}})
+    assert not (tmp_path / "other").exists()
+
+
 def test_a_failed_write_leaves_nothing_half_written(tmp_path, records, monkeypatch):
     from tractionlab.clinic import session as session_module
 

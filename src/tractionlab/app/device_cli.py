@@ -118,12 +118,14 @@ def _plant(name: str) -> str:
 def _cmd_run(args: argparse.Namespace) -> int:
     _need_device()
     from tractionlab.clinic.prescription import load_prescription
+    from tractionlab.clinic.session import check_record_folder
     from tractionlab.device.master import BusInterface, BusSpec
     from tractionlab.device.runtime import plan_session
 
     bus = BusSpec.parse(args.bus)
     _plant(args.plant)
     p = load_prescription(args.prescription)
+    check_record_folder(args.out, overwrite=args.force, field="--out", also=("device.toml",))
     if args.trials is not None and not 1 <= args.trials <= p.session.trials:
         raise ValidationError(
             "--trials", args.trials, f"a number of trials in [1, {p.session.trials}] (the prescription's)"
@@ -171,7 +173,7 @@ def _run_on_bus(args: argparse.Namespace, plan: Any, bus: Any) -> int:
         return 2
     finally:
         _shut_down(master, net, rig, rig_net)
-    paths = session.write(Path(args.out))
+    paths = session.write(Path(args.out), overwrite=args.force)
     print(session.summary())
     print("wrote " + ", ".join(str(x) for x in paths))
     return 1 if session.record.stopped or session.events else 0
@@ -227,6 +229,7 @@ def add_command(subparsers: Any) -> None:
     run.add_argument("--plant", default="paper", help="the simulated plant on a virtual bus (paper)")
     run.add_argument("--drives", nargs=2, default=None, metavar="TOML", help="drive files of cable 1 and 2")
     run.add_argument("--out", default="results/device", help="record folder (default: results/device)")
+    run.add_argument("--force", action="store_true", help="replace a record already in --out")
     run.add_argument("--trials", type=int, default=None, help="run only this many trials (default: all)")
     run.add_argument("--max-deadline-misses", type=int, default=0, help="deadline misses tolerated per trial")
     run.add_argument("--no-realtime", action="store_true", help="do not ask for SCHED_FIFO and one CPU")

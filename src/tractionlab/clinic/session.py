@@ -48,7 +48,7 @@ import math
 import os
 import shutil
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 from enum import StrEnum
 from pathlib import Path
@@ -737,7 +737,13 @@ class SessionRecord:
             rows.append(f"session ended after {len(self.trials)} of {planned} trials (protective stop; reset required)")
         return "\n".join(rows)
 
-    def write(self, out: str | os.PathLike[str], *, overwrite: bool = False) -> list[Path]:
+    def write(
+        self,
+        out: str | os.PathLike[str],
+        *,
+        overwrite: bool = False,
+        extra: Mapping[str, Mapping[str, Any]] | None = None,
+    ) -> list[Path]:
         """Write the record to folder ``out``: ``events.csv``, ``trials.npz``, ``memory.npz``, ``summary.toml``.
 
         The record is written into a fresh sibling folder (``.NAME.partial-*``), each file synced,
@@ -749,14 +755,28 @@ class SessionRecord:
         leaves no ``out`` folder, with both complete records in the hidden siblings. A folder
         holding anything but a record's files (:data:`RECORD_FILES`, :data:`PLOT_FILES`) is
         refused. Raises :class:`ValidationError` when the folder is refused or cannot be written.
+
+        ``extra`` maps the names of TOML files that a runtime adds to the record (for example the
+        drives' ``device.toml``: timing and bus events) to their tables; they are written first,
+        inside the same atomic folder, and belong to the record from then on.
+
+        Returns
+        -------
+        list of Path
+            The files written, ``summary.toml`` (the mark of a whole record) last.
         """
-        folder = check_record_folder(out, overwrite=overwrite)
+        extra = dict(extra or {})
+        for name in extra:
+            if not name.endswith(".toml") or Path(name).name != name or name in RECORD_FILES + PLOT_FILES:
+                raise ValidationError("extra", name, "the name of a TOML file of its own (NAME.toml, no folder)")
+        folder = check_record_folder(out, overwrite=overwrite, also=tuple(extra))
         try:
             folder.parent.mkdir(parents=True, exist_ok=True)
             tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.partial-", dir=folder.parent))
             try:
                 os.chmod(tmp, 0o777 & ~_umask())
-                names = [
+                names = [write_toml_atomic(tmp / name, dict(table)).name for name, table in extra.items()]
+                names += [
                     self._write_events(tmp / "events.csv").name,
                     self._write_trials(tmp / "trials.npz").name,
                     self.memory.save(tmp / "memory.npz").name,
@@ -825,9 +845,34 @@ RECORD_FILES = ("events.csv", "trials.npz", "memory.npz", "summary.toml")
 PLOT_FILES = ("session.png", "session.svg")
 
 
-def check_record_folder(out: str | os.PathLike[str], *, overwrite: bool = False, field: str = "out") -> Path:
+def check_record_folder(
+    out: str | os.PathLike[str], *, overwrite: bool = False, field: str = "out", also: tuple[str, ...] = ()
+) -> Path:
     """Refuse a record folder before anything is simulated: a file, a folder holding a record (unless
-    ``overwrite``) or holding files that are not a record's (never replaced: they are someone's)."""
+    ``overwrite``) or holding files that are not a record's (never replaced: they are someone's).
+
+    Parameters
+    ----------
+    out : path-like
+        The record's folder.
+    overwrite : bool
+        Accept a folder that holds a record (it will be replaced).
+    field : str
+        The name the error gives the folder (a flag or a key).
+    also : tuple of str
+        Names of files a runtime adds to its records (e.g. ``device.toml``), a record's too.
+
+    Returns
+    -------
+    Path
+        The folder.
+
+    Raises
+    ------
+    ValidationError
+        The folder is a file, cannot be read, holds a record (without ``overwrite``) or holds
+        files that are not a record's.
+    """
     folder = Path(out)
     if folder.exists() and not folder.is_dir():
         raise ValidationError(field, str(folder), "a folder for the record (it is a file)")
@@ -837,7 +882,7 @@ def check_record_folder(out: str | os.PathLike[str], *, overwrite: bool = False,
         names = sorted(p.name for p in folder.iterdir())
     except OSError as err:
         raise ValidationError(field, str(folder), f"a folder that can be read ({err.strerror or err})") from None
-    foreign = [n for n in names if n not in RECORD_FILES + PLOT_FILES]
+    foreign = [n for n in names if n not in RECORD_FILES + PLOT_FILES + also]
     if foreign:
         shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
         raise ValidationError(field, str(folder), f"a new or empty folder, or a record's (it holds {shown})")

@@ -59,7 +59,6 @@ from tractionlab.control.ilc import CILC, ControlStep, LearningMemory, TrialStat
 from tractionlab.control.safety import Measurement, Request, Supervisor, SupervisorOutput, SupervisorState
 from tractionlab.core import validation as v
 from tractionlab.core.blocks import Tick
-from tractionlab.core.files import write_toml_atomic
 from tractionlab.core.validation import ValidationError
 from tractionlab.device.cia402 import DriveState
 from tractionlab.device.clock import CycleTimes, DeadlineClock, realtime
@@ -540,18 +539,16 @@ class DeviceSession:
         )
         return "\n".join(lines)
 
-    def write(self, out: Any) -> list[Path]:
-        """``device.toml`` (timing, events), then the session record (its ``summary.toml`` last)."""
+    def write(self, out: Any, *, overwrite: bool = False) -> list[Path]:
+        """The session record (:meth:`SessionRecord.write`, atomic) with ``device.toml`` (timing,
+        the device's events) in it; ``summary.toml`` last. A folder that holds only the memory the
+        run saved between its trials (``memory.npz``) is this run's own, and is replaced."""
         folder = Path(out)
+        own = folder.is_dir() and [p.name for p in folder.iterdir()] == ["memory.npz"]
         events = [{"time_s": e.time, "trial": e.trial, "k": e.k, "kind": str(e.kind), "node_id": e.node_id,
                    "message": e.message} for e in self.events]  # fmt: skip
-        try:
-            folder.mkdir(parents=True, exist_ok=True)
-            first = write_toml_atomic(folder / "device.toml", {"realtime": self.realtime, "timing": self.timing(),
-                                                                "event": events})  # fmt: skip
-        except OSError as err:
-            raise ValidationError("out", str(folder), f"a folder that can be written ({err.strerror or err})") from None
-        return [first, *self.record.write(folder)]
+        device = {"realtime": self.realtime, "timing": self.timing(), "event": events}
+        return self.record.write(out, overwrite=overwrite or own, extra={"device.toml": device})
 
 
 def plan_session(prescription: Prescription, *, trials: int | None = None, memory: LearningMemory | None = None) -> Any:
