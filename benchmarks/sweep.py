@@ -85,12 +85,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="cores used (default: all)")
     parser.add_argument("--cache", default=None, help="the workers' numba cache folder (default: the sweep's)")
     parser.add_argument("--json", default=None, metavar="FILE", help="also write the results as JSON")
+    parser.add_argument("--memory-only", type=int, nargs="+", default=None, metavar="PATIENTS",
+                        help="only the peak RSS per worker, for these sweep sizes")  # fmt: skip
     args = parser.parse_args(argv)
     big, memory_sizes, scaling_size = (1000, (300, 1000), 600) if args.quick else (10_000, (2000, 10_000), 2000)
     cache = Path(args.cache) if args.cache else Path.home() / ".cache" / "tractionlab" / "numba-workers"
     W = args.workers
     print(f"load average before: {os.getloadavg()}; warm-up {warm_up():.2f} s; {W} workers")
     out: dict[str, Any] = {"quick": args.quick, "workers": W, "load_before": os.getloadavg()}
+    if args.memory_only:
+        out["memory"] = [_memory(size, W, cache) for size in args.memory_only]
+        return _finish(out, args.json)
 
     spec = paper_sweep(big)
     samples = spec.population.size * spec.trials * spec.n_steps
@@ -106,11 +111,7 @@ def main(argv: list[str] | None = None) -> int:
           f"(overhead {overhead:+.1%}), "
           f"{sweep['wall_time_s']:.2f} s end to end (warm-up {sweep['warm_up_s']:.2f} s)")  # fmt: skip
 
-    out["memory"] = []
-    for size in memory_sizes:
-        m = sweep if size == big else time_sweep(paper_sweep(size), W, cache)
-        out["memory"].append({"patients": size, "peak_rss_mib": m["peak_rss_mib"], "chunks": m["chunks"]})
-        print(f"  peak RSS per worker, {size} patients: " + ", ".join(f"{r:.0f} MiB" for r in m["peak_rss_mib"]))
+    out["memory"] = [_memory(size, W, cache, sweep if size == big else None) for size in memory_sizes]
 
     spec = paper_sweep(scaling_size)
     one, two = time_sweep(spec, 1, cache), time_sweep(spec, 2, cache)
@@ -123,10 +124,21 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  scaling, {scaling_size} patients: 1 worker {one['run_time_s']:.2f} s, "
           f"2 workers {two['run_time_s']:.2f} s "
           f"(x{out['scaling']['speedup']:.2f})")  # fmt: skip
+    return _finish(out, args.json)
+
+
+def _memory(size: int, workers: int, cache: Path, done: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The peak RSS of each worker in a sweep of ``size`` patients (``done``: that sweep's figures, if run)."""
+    m = done if done is not None else time_sweep(paper_sweep(size), workers, cache)
+    print(f"  peak RSS per worker, {size} patients: " + ", ".join(f"{r:.0f} MiB" for r in m["peak_rss_mib"]))
+    return {"patients": size, "peak_rss_mib": m["peak_rss_mib"], "chunks": m["chunks"]}
+
+
+def _finish(out: dict[str, Any], json_file: str | None) -> int:
     out["load_after"] = os.getloadavg()
     print(f"load average after: {out['load_after']}")
-    if args.json:
-        Path(args.json).write_text(json.dumps(out, indent=2) + "\n", encoding="utf-8")
+    if json_file:
+        Path(json_file).write_text(json.dumps(out, indent=2) + "\n", encoding="utf-8")
     return 0
 
 
