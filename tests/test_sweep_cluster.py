@@ -112,3 +112,22 @@ def test_a_killed_sweep_resumes_to_the_result_of_an_uninterrupted_one(tmp_path: 
     for name in COLUMNS:
         assert same(a[name], b[name]), name
     assert (out / "summary.md").is_file() and (out / "figures" / "convergence.png").is_file()
+
+
+def _worker_logs(dask_worker) -> tuple[int, int]:
+    import dask
+
+    return dask.config.get("distributed.admin.low-level-log-length"), dask_worker.state.stimulus_log.maxlen
+
+
+def test_the_local_workers_keep_a_short_log_of_their_tasks() -> None:
+    """A Dask worker keeps its last task events with their arguments (1000 by default: up to about
+    200 MB over a long sweep); the local cluster's workers keep 20, whatever the client's setting."""
+    import dask
+
+    from tractionlab.sweep._dask import local_cluster
+
+    assert dask.config.get("distributed.admin.low-level-log-length") == 1000  # Dask's default, here
+    with local_cluster(1, CACHE) as client:
+        assert list(client.run(_worker_logs).values()) == [(20, 20)]
+    assert dask.config.get("distributed.admin.low-level-log-length") == 1000  # restored after the cluster

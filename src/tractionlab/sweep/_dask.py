@@ -32,6 +32,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
 
+import dask
 from distributed import Client, LocalCluster
 from distributed.diagnostics.plugin import WorkerPlugin
 
@@ -43,6 +44,11 @@ __all__ = ["WarmUp", "local_cluster", "task"]
 
 #: Environment of every worker process: one thread for numba and the BLAS.
 WORKER_ENV = {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+#: Dask configuration of the local cluster's workers (a nanny hands its process's configuration to
+#: its worker): a worker keeps its last ``low-level-log-length`` task events (1000 by default), each
+#: with its task's arguments, about 200 kB a chunk, so its memory would grow by up to 200 MB over its
+#: first 1000 chunks; 20 of them are enough to debug a chunk.
+WORKER_CONFIG = {"distributed.admin.low-level-log-length": 20}
 
 
 def _cache_key() -> str:
@@ -147,6 +153,7 @@ def local_cluster(workers: int, cache: Path | None = None) -> Iterator[Client]:
     """A ``LocalCluster`` of ``workers`` processes of one thread, each with its numba cache; its client."""
     with contextlib.ExitStack() as stack:
         slots = _claim_slots(cache or default_cache(), workers, stack)
+        stack.enter_context(dask.config.set(WORKER_CONFIG))
         envs = {i: {**WORKER_ENV, "NUMBA_CACHE_DIR": str(slot)} for i, slot in enumerate(slots)}
 
         class _Cluster(LocalCluster):
