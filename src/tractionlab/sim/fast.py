@@ -86,8 +86,7 @@ from tractionlab.sim._fast_records import (
     plant_spec,
     streams,
 )
-from tractionlab.sim.trials import TrialDraws, TrialResults, state_bounds_array
-from tractionlab.sim.trials import _bound as draw_bound  # how trial_draws reads b_x0 and b_v (one reader)
+from tractionlab.sim.trials import TrialDraws, TrialResults, draw_bound, state_bounds_array
 
 __all__ = [
     "BatchResult",

@@ -42,7 +42,7 @@ from tractionlab.model.systems import Plant, Reference
 from tractionlab.sim.blocks import LearningBlock, OutputSensor, SystemPlant
 from tractionlab.sim.engine import Decision, Engine, FixedHorizon, LoopState, Observer, Period, run_horizon
 
-__all__ = ["TrialDraws", "TrialResults", "run_trials", "trial_draws"]
+__all__ = ["TrialDraws", "TrialResults", "draw_bound", "run_trials", "trial_draws"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -84,8 +84,8 @@ def trial_draws(
     seed = v.integer("seed", seed, minimum=0)
     trials = v.integer("trials", trials, minimum=0)
     start = v.integer("start", start, minimum=0)
-    bx = _bound("x0_bound", x0_bound, p)
-    bv = _bound("noise_bound", noise_bound, m)
+    bx = draw_bound("x0_bound", x0_bound, p)
+    bv = draw_bound("noise_bound", noise_bound, m)
     rng = np.random.default_rng(seed)
     x0e = np.empty((trials, p))
     noise = np.empty((trials, n_steps + 1, m))
@@ -98,8 +98,32 @@ def trial_draws(
     return TrialDraws(x0_error=x0e, noise=noise)
 
 
-def _bound(name: str, value: Any, size: int) -> np.ndarray:
-    """A bound >= 0, scalar or per component, as a ``(size,)`` array."""
+def draw_bound(name: str, value: Any, size: int) -> np.ndarray:
+    """A bound of the uniform draws (``b_x0`` or ``b_v``), checked, as a ``(size,)`` array.
+
+    The one reader of the bounds of :func:`trial_draws` (the fast core reads them with it too,
+    so that both refuse the same values with the same message).
+
+    Parameters
+    ----------
+    name : str
+        The field named in the error (``"x0_bound"``, ``"noise_bound"``).
+    value : float or array_like
+        The bound, >= 0 and finite, in the units of the drawn quantity (rad, rad/s for the
+        robot's states and outputs): a scalar for every component or one per component.
+    size : int
+        Components of the drawn vector (``p`` states for ``b_x0``, ``m`` outputs for ``b_v``).
+
+    Returns
+    -------
+    numpy.ndarray
+        The bound of each component, ``(size,)``, a new array (``-0.0`` made ``0.0``).
+
+    Raises
+    ------
+    ValidationError
+        If ``value`` is not finite, negative, or neither a scalar nor of shape ``(size,)``.
+    """
     arr = v.finite_array(name, value)
     if arr.ndim > 1 or (arr.ndim == 1 and arr.shape[0] != size) or np.any(arr < 0):
         raise ValidationError(name, arr, f"a bound >= 0, a scalar or one per component ({size},)")
