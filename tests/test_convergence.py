@@ -262,3 +262,66 @@ def test_whole_trial_norm_by_riccati_equals_the_dense_norm() -> None:
     # An unstable loop over a long trial: the norm exceeds what the recursion can represent.
     long_ref = sine_reference(dt=DT, n_steps=6000)
     assert lifted_norm(linearize(model, long_ref), CILC.p_type([[100.0, 70.0]])) == float("inf")
+
+
+def _random_realization(rng: np.random.Generator, N: int, n: int, r: int) -> tuple[np.ndarray, ...]:
+    """A random LTV system ``(A_k, B_k, C_k, D_k)`` of ``N`` steps, ``n`` states, ``r`` inputs and outputs."""
+    A = rng.normal(size=(N, n, n)) * rng.uniform(0.2, 1.2)
+    return A, rng.normal(size=(N, n, r)), rng.normal(size=(N, r, n)), rng.normal(size=(N, r, r))
+
+
+def _threshold(kernel, system: tuple[np.ndarray, ...]) -> float:
+    """The smallest ``gamma`` (to the last bit) that ``kernel`` accepts: the norm as that kernel sees it."""
+    lo, hi = 0.0, 1e-3
+    while not kernel(*system, hi * hi):
+        lo, hi = hi, 2.0 * hi
+    while (mid := 0.5 * (lo + hi)) not in (lo, hi):
+        lo, hi = (lo, mid) if kernel(*system, mid * mid) else (mid, hi)
+    return hi
+
+
+def test_the_scalar_riccati_kernel_is_the_matrix_kernel_for_one_input() -> None:
+    """r = 1 (the robot) has a kernel of its own, quick to compile: it must give the same norms."""
+    from tractionlab.control._riccati import bounded_real_matrix, bounded_real_scalar
+
+    rng = np.random.default_rng(7)
+    for _ in range(40):
+        system = _random_realization(rng, int(rng.integers(1, 40)), int(rng.integers(1, 5)), 1)
+        gamma = _threshold(bounded_real_matrix, system)
+        # The same norm up to the rounding of the recursion (the matrix kernel's products are BLAS's).
+        assert _threshold(bounded_real_scalar, system) == pytest.approx(gamma, rel=1e-12)
+        for factor in (0.5, 0.999, 1.001, 3.0):  # and the same answer on both sides of it
+            g2 = (factor * gamma) ** 2
+            assert bounded_real_scalar(*system, g2) == bounded_real_matrix(*system, g2) == (factor > 1.0)
+    # A static gain (A = 0, B = 0): the map is diagonal, its norm max_k |D_k| = 2, exactly (the test
+    # is strict: gamma = 2 is refused, the next number up accepted).
+    D = np.array([[[0.5]], [[-2.0]], [[1.5]]])
+    static = (np.zeros((3, 2, 2)), np.zeros((3, 2, 1)), np.ones((3, 1, 2)), D)
+    above = np.nextafter(2.0, 3.0)
+    assert _threshold(bounded_real_scalar, static) == _threshold(bounded_real_matrix, static) == above
+    assert not bounded_real_scalar(*static, 4.0) and bounded_real_scalar(*static, np.nextafter(4.0, 5.0))
+    assert not bounded_real_scalar(*static, np.nan)
+
+
+def test_lifted_norm_uses_the_scalar_kernel_for_one_input_and_the_matrix_one_for_two(monkeypatch) -> None:
+    """Both kernels against the dense ``||T_u||_2``; the robot's r = 1 never compiles the matrix kernel."""
+    from tractionlab.control import _riccati
+
+    rng = np.random.default_rng(3)
+    for r in (1, 2):
+        A = rng.normal(size=(3, 3))
+        A *= 0.9 / np.max(np.abs(np.linalg.eigvals(A)))
+        sysm = DiscreteSystem.linear(A, rng.normal(size=(3, r)), rng.normal(size=(2, 3)))
+        n = 30
+        ref = tl.Reference.from_array(rng.normal(size=(n + 1, 2)), 0.01)
+        fb = LinearFeedback(0.3 * rng.normal(size=(r, 2)), 0.3 * rng.normal(size=(r, 2)))
+        ctrl = CILC(L=0.5 * rng.normal(size=(r, 2)), lam=0.2 * rng.normal(size=(r, r)), feedback=fb)
+        lin = linearize(sysm, ref, X_d=np.zeros((n + 1, 3)))
+        other = "bounded_real_matrix" if r == 1 else "bounded_real_scalar"
+        with monkeypatch.context() as mp:
+            message = f"{other} called for r = {r}"
+            mp.setattr(_riccati, other, lambda *a, why=message: pytest.fail(why))
+            norm = lifted_norm(lin, ctrl)
+        maps = lifted_maps(lin, ctrl)
+        idx = np.flatnonzero(np.repeat(maps.learned, r))
+        assert norm == pytest.approx(np.linalg.norm(maps.T_u[np.ix_(idx, idx)], 2), rel=2e-9)

@@ -65,7 +65,6 @@ from typing import Any
 
 import numpy as np
 import scipy.linalg as sla
-from numba import njit
 
 from tractionlab.control.ilc import CILC, FeedbackLinearization
 from tractionlab.core import validation as v
@@ -344,34 +343,19 @@ def lifted_maps(
     return LiftedMaps(T_u=T_u, R_e=R_e, R_b=R_b, K=K, T_e=T_e, learned=_learned(*gains))
 
 
-@njit(cache=True)
 def _bounded_real(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, gamma2: float) -> bool:
     """Finite-horizon bounded-real test: is the 2-norm of the LTV operator below ``sqrt(gamma2)``?
 
     ``xi(k+1) = A_k xi + B_k w``, ``y = C_k xi + D_k w``, ``xi(0) = 0``, ``k = 0..N-1``. Backward
     Riccati recursion of ``max sum ||y||^2 - gamma2 ||w||^2`` (dynamic programming): the norm is
-    below ``sqrt(gamma2)`` if and only if ``gamma2 I - D^T D - B^T X B > 0`` at every step.
+    below ``sqrt(gamma2)`` if and only if ``gamma2 I - D^T D - B^T X B > 0`` at every step. A
+    compiled kernel of :mod:`tractionlab.control._riccati`: the scalar one for one input (the
+    robot's case, quick to compile), the matrix one otherwise.
     """
-    N, n, r = B.shape
-    X = np.zeros((n, n))
-    eye = np.eye(r)
-    for k in range(N - 1, -1, -1):
-        Ak = A[k]
-        Bk = B[k]
-        Ck = C[k]
-        Dk = D[k]
-        XB = X @ Bk
-        Rm = gamma2 * eye - Dk.T @ Dk - Bk.T @ XB
-        Rm = 0.5 * (Rm + Rm.T)
-        w = np.linalg.eigvalsh(Rm)
-        if not (w[0] > 0.0):
-            return False
-        M = Ak.T @ XB + Ck.T @ Dk
-        X = Ak.T @ X @ Ak + Ck.T @ Ck + M @ np.linalg.solve(Rm, M.T)
-        X = 0.5 * (X + X.T)
-        if not np.all(np.isfinite(X)):
-            return False
-    return True
+    from tractionlab.control import _riccati  # numba, imported when the first norm is computed
+
+    kernel = _riccati.bounded_real_scalar if B.shape[2] == 1 else _riccati.bounded_real_matrix
+    return bool(kernel(A, B, C, D, gamma2))
 
 
 def _realization(lin: LinearizedSystem, controller: CILC) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
