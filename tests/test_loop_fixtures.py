@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from _builders import FAULT_CASES, session_prescription
 from tractionlab.clinic.prescription import parse_prescription
 from tractionlab.clinic.session import Fault, SessionRecord, run_session
 from tractionlab.control.force import ForceController
@@ -132,49 +133,13 @@ def run_traction_case(name: str) -> TractionRun:
 
 TRACTION_CASES = [*_traction_cases(), "resumed"]
 
-BASE: dict[str, Any] = {
-    "patient": {"body_mass": 70.0, "height": 1.70, "sex": "male"},
-    "limits": {
-        "side_bending_deg": 9.0,
-        "extension_deg": 20.0,
-        "velocity_deg_s": 25.0,
-        "acceleration_deg_s2": 180.0,
-        "tracking_error_deg": 3.0,
-    },
-    "motion": {"alpha_deg": 10.0, "type": "pendulum", "amplitude_deg": 8.0, "period_s": 3.0, "fade_in_s": 1.5},
-    "traction": {
-        "mode": "constant",
-        "set_force": 120.0,
-        "max_n": 200.0,
-        "ramp_up": 0.5,
-        "hold": 2.0,
-        "ramp_down": 0.5,
-        "rate_n_s": 300.0,
-    },
-    "session": {"trials": 3, "trial_duration_s": 3.0},
-    "safety": {"stop_ramp_s": 1.0},
-}
+BASE: dict[str, Any] = session_prescription(trials=3)
 SHORT = copy.deepcopy(BASE)
 SHORT["session"] = {"trials": 3, "trial_duration_s": 1.4}
 SHORT["traction"].update(ramp_up=0.5, hold=0.4, ramp_down=0.5)
 
-#: The faults of tests/test_session.py (there in trial 1, here in trial 0).
-FAULT_CASES = {
-    "non_finite": (1.0, None),
-    "stale": (1.0, None),
-    "out_of_range": (1.0, None),
-    "jump": (1.0, None),
-    "length_mismatch": (1.0, None),
-    "tension": (1.0, None),
-    "traction": (1.0, None),
-    "traction_rate": (1.0, 30.0),
-    "velocity": (1.35, -150.0),
-    "acceleration": (1.0, None),
-    "side_bending": (1.8, -40.0),
-    "tracking_error": (1.2, 40.0),
-}
 
-
+# The faults (FAULT_CASES, tests/_builders.py) are those of tests/test_session.py: there in trial 1, here in trial 0.
 def run_session_case(name: str) -> SessionRecord:
     """The session of case ``name``: ``short_*`` on a 1.4 s plan, ``fault_<kind>`` on the test suite's plan."""
     if name == "short_clean":

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import replace
 
@@ -11,6 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from _builders import ALPHA, DT, F0, GAMMA0, LIMITS, ROBOT, SUP, hold_tensions, lengths_at, nominal, running
 from tractionlab.control.safety import (
     EVENT_KINDS,
     INPUT_KINDS,
@@ -19,66 +19,14 @@ from tractionlab.control.safety import (
     TIME_KINDS,
     Command,
     Measurement,
-    SafetyLimits,
     Supervisor,
 )
 from tractionlab.core.units import deg
 from tractionlab.core.validation import ValidationError
-from tractionlab.model.patient import Patient
-
-DT = 0.005
-ALPHA = deg(20.0)
-ROBOT = Patient(body_mass=75.0, height=1.75, sex="male").robot()
-LIMITS = SafetyLimits(
-    side_bending=deg(10.0),
-    velocity=deg(20.0),
-    acceleration=deg(120.0),
-    tracking_error=deg(3.0),
-    traction_max=200.0,
-    traction_rate=400.0,
-    stop_ramp=1.0,
-)
-SUP = Supervisor(ROBOT, LIMITS, ALPHA, DT)
-GAMMA0 = deg(5.0)
-F0 = 150.0
-
-
-@functools.lru_cache(maxsize=4096)
-def _hold_tensions(gamma: float, traction: float) -> tuple[float, float]:
-    tau = ROBOT.tensions(float(ROBOT.gravity_torque(gamma, ALPHA)), traction, gamma).tensions
-    return float(tau[0]), float(tau[1])
-
-
-def hold_tensions(gamma: float, traction: float) -> np.ndarray:
-    """Tensions that hold the leg still at gamma (u = G, eq. 11) with a traction."""
-    return np.array(_hold_tensions(float(gamma), float(traction)))
-
-
-def nominal(k: int, gamma: float = GAMMA0, traction: float = F0) -> tuple[Measurement, Command]:
-    lengths = ROBOT.cable_lengths(gamma)
-    m = Measurement(k * DT, gamma, 0.0, (float(lengths[0]), float(lengths[1])), traction)
-    tau = hold_tensions(gamma, traction)
-    return m, Command((float(tau[0]), float(tau[1])), gamma)
-
-
-def running_state(n: int = 5):
-    """A supervisor that has run n nominal samples holding F0."""
-    tau = hold_tensions(GAMMA0, F0)
-    state = SUP.init_state(traction=float(ROBOT.traction_force(tau, GAMMA0)))
-    for k in range(n):
-        out = SUP.step(state, k * DT, *nominal(k))
-        assert out.mode == "run" and not out.events
-        state = out.state
-    return state
 
 
 def _m(k, **changes) -> Measurement:
     return replace(nominal(k)[0], **changes)
-
-
-def _lengths(gamma):
-    lengths = ROBOT.cable_lengths(gamma)
-    return (float(lengths[0]), float(lengths[1]))
 
 
 K = 5
@@ -99,16 +47,16 @@ FAULTS = {
     # The pose moves 0.5 deg in one period (100 deg/s, under the 2 deg jump) while the velocity reads 0.
     "implausible_velocity": (
         "implausible_velocity",
-        _m(K, gamma=GAMMA0 + deg(0.5), lengths=_lengths(GAMMA0 + deg(0.5))),
+        _m(K, gamma=GAMMA0 + deg(0.5), lengths=lengths_at(GAMMA0 + deg(0.5))),
         Command(nominal(K)[1].tensions, GAMMA0 + deg(0.5)),
         None,
     ),
     "out_of_range load cell": ("out_of_range", _m(K, traction=-500.0), None, None),
     "out_of_range gamma": ("out_of_range", _m(K, gamma=deg(40.0)), None, None),
-    "jump": ("jump", _m(K, gamma=GAMMA0 + deg(3.0), lengths=_lengths(GAMMA0 + deg(3.0))), None, None),
+    "jump": ("jump", _m(K, gamma=GAMMA0 + deg(3.0), lengths=lengths_at(GAMMA0 + deg(3.0))), None, None),
     "length_mismatch": (
         "length_mismatch",
-        _m(K, lengths=(_lengths(GAMMA0)[0] + 0.01, _lengths(GAMMA0)[1])),
+        _m(K, lengths=(lengths_at(GAMMA0)[0] + 0.01, lengths_at(GAMMA0)[1])),
         None,
         None,
     ),
@@ -126,16 +74,16 @@ FAULTS = {
 
 def _fault_sample(name: str):
     kind, m, c, request = FAULTS[name]
-    state = running_state(K)
+    state = running(K)
     m0, c0 = nominal(K)
     if name == "stale old sample":
         state = replace(state, last_sample_time=K * DT - 0.05, window=())
     if name == "side_bending":
         # The leg already near the limit (no jump), then just beyond it; gamma_d follows.
         g = deg(10.2)
-        state = running_state(K)
-        state = replace(state, last_gamma=deg(10.0), last_lengths=_lengths(deg(10.0)), window=())
-        m = _m(K, gamma=g, lengths=_lengths(g))
+        state = running(K)
+        state = replace(state, last_gamma=deg(10.0), last_lengths=lengths_at(deg(10.0)), window=())
+        m = _m(K, gamma=g, lengths=lengths_at(g))
         c = Command(tuple(hold_tensions(g, F0)), g)
     if name == "velocity":
         state = replace(state, last_gamma_dot=deg(20.5))
@@ -183,10 +131,10 @@ def test_every_sensor_and_limit_kind_has_a_fault_test():
 
 def test_no_false_alarm_on_a_nominal_motion_with_noise():
     rng = np.random.default_rng(3)
-    state = running_state(1)
+    state = running(1)
     t = np.arange(1, 600) * DT
     w = 2 * np.pi / 3.0
-    gamma = GAMMA0 - deg(6.0) * (1.0 - np.cos(w * t))  # starts where running_state holds, at rest
+    gamma = GAMMA0 - deg(6.0) * (1.0 - np.cos(w * t))  # starts where running holds, at rest
     gdot = -deg(6.0) * w * np.sin(w * t)
     for k in range(t.size):
         g = gamma[k] + rng.uniform(-1e-4, 1e-4)
@@ -201,7 +149,7 @@ def test_no_false_alarm_on_a_nominal_motion_with_noise():
 
 
 def test_stop_ramps_traction_down_linearly_and_holds_the_leg():
-    state = running_state(K)
+    state = running(K)
     applied = state.last_traction
     out = SUP.step(state, K * DT, *nominal(K), request="stop")
     ts = K * DT
@@ -224,7 +172,7 @@ def test_stop_ramps_traction_down_linearly_and_holds_the_leg():
 
 
 def test_hold_after_a_sensor_fault_ignores_the_sensors():
-    state = running_state(K)
+    state = running(K)
     out = SUP.step(state, K * DT, _m(K, gamma=math.nan), nominal(K)[1])
     # Later samples claim another pose: the hold stays open loop at the last trusted pose.
     o = SUP.step(out.state, (K + 1) * DT, *nominal(K + 1, gamma=deg(9.0)))
@@ -232,13 +180,13 @@ def test_hold_after_a_sensor_fault_ignores_the_sensors():
 
 
 def test_hold_after_a_gamma_sensor_jump_uses_the_cable_lengths():
-    state = running_state(K)
+    state = running(K)
     jumped = _m(K, gamma=GAMMA0 + deg(3.0))  # the lengths still say GAMMA0
     out = SUP.step(state, K * DT, jumped, nominal(K)[1])
     assert {"jump", "length_mismatch"} <= {e.kind for e in out.events}
     # Next sample: the sensor still reads 3 deg too much, the lengths give the true pose 5.5 deg.
     true = GAMMA0 + deg(0.5)
-    o = SUP.step(out.state, (K + 1) * DT, _m(K + 1, gamma=true + deg(3.0), lengths=_lengths(true)), nominal(K + 1)[1])
+    o = SUP.step(out.state, (K + 1) * DT, _m(K + 1, gamma=true + deg(3.0), lengths=lengths_at(true)), nominal(K + 1)[1])
     kp, kd = LIMITS.hold_gains
     gdot = (true - GAMMA0) / DT  # from successive pose estimates
     expected = float(ROBOT.gravity_torque(true, ALPHA)) + kp * (GAMMA0 - true) - kd * gdot
@@ -247,7 +195,7 @@ def test_hold_after_a_gamma_sensor_jump_uses_the_cable_lengths():
 
 
 def test_reset_needs_a_completed_stop_and_is_logged():
-    state = running_state(K)
+    state = running(K)
     with pytest.raises(ValidationError, match=r"supervisor\.reset"):
         SUP.reset(state, K * DT)  # running: nothing to reset
     out = SUP.step(state, K * DT, *nominal(K), request="stop")
@@ -273,7 +221,7 @@ def test_reset_needs_a_completed_stop_and_is_logged():
 
 
 def test_pause_holds_the_force_and_resume_continues():
-    state = running_state(K)
+    state = running(K)
     held = state.last_traction
     out = SUP.step(state, K * DT, *nominal(K), request="pause")
     assert out.mode == "pause" and [e.kind for e in out.events] == ["pause"]
@@ -290,7 +238,7 @@ def test_pause_holds_the_force_and_resume_continues():
 
 
 def test_a_violation_during_a_pause_stops():
-    state = running_state(K)
+    state = running(K)
     st_ = SUP.step(state, K * DT, *nominal(K), request="pause").state
     o = SUP.step(st_, (K + 1) * DT, _m(K + 1, traction=-500.0), nominal(K + 1)[1])
     assert o.mode == "stopping" and o.events[0].kind == "out_of_range"
@@ -319,12 +267,12 @@ finite_or_not = st.one_of(
     )
 )  # fmt: skip
 def test_actuators_never_get_out_of_limit_commands(samples):
-    state = running_state(2)
+    state = running(2)
     stopped = False
     for j, (g, gd, tau1, tau2, load, gamma_d, request) in enumerate(samples):
         k = 2 + j
         gg = g if abs(g) < 1.0 else GAMMA0
-        m = Measurement(k * DT, g, gd, _lengths(gg), load)
+        m = Measurement(k * DT, g, gd, lengths_at(gg), load)
         out = SUP.step(state, k * DT, m, Command((tau1, tau2), gamma_d), request)
         assert np.all(np.isfinite(out.tensions))
         assert np.all(out.tensions >= ROBOT.tension_min) and np.all(out.tensions <= ROBOT.tension_max)
@@ -338,7 +286,7 @@ def test_actuators_never_get_out_of_limit_commands(samples):
 @pytest.mark.parametrize(("change", "stops"), [(3.5, False), (4.5, True)])
 def test_traction_rate_tolerates_a_single_small_step(change, stops):
     # One step from a settled reference: rate * dt + traction_step = 400 * 0.005 + 2 = 4 N.
-    state = running_state(K)
+    state = running(K)
     tau = hold_tensions(GAMMA0, F0)
     base = float(ROBOT.traction_force(tau, GAMMA0))
     state = replace(state, last_traction=base - change, traction_reference=base - change)
@@ -349,13 +297,13 @@ def test_traction_rate_tolerates_a_single_small_step(change, stops):
 
 def _ramp(per_period: float, n: int):
     """Command a traction rising by per_period N every period from F0; return (outputs, state)."""
-    state = running_state(K)
+    state = running(K)
     start = state.last_traction
     outs = []
     for j in range(n):
         k = K + j
         f = start + per_period * (j + 1)
-        m = Measurement(k * DT, GAMMA0, 0.0, _lengths(GAMMA0), f)
+        m = Measurement(k * DT, GAMMA0, 0.0, lengths_at(GAMMA0), f)
         tau = hold_tensions(GAMMA0, f)
         out = SUP.step(state, k * DT, m, Command((float(tau[0]), float(tau[1])), GAMMA0))
         outs.append(out)
@@ -393,7 +341,7 @@ def test_stop_never_raises_the_traction_and_follows_the_ramp():
     tau = hold_tensions(GAMMA0, f)
     state = SUP.init_state(traction=float(ROBOT.traction_force(tau, GAMMA0)))
     for k in range(5):
-        m = Measurement(k * DT, GAMMA0, 0.0, _lengths(GAMMA0), f)
+        m = Measurement(k * DT, GAMMA0, 0.0, lengths_at(GAMMA0), f)
         state = SUP.step(state, k * DT, m, Command(tuple(tau), GAMMA0)).state
     applied = state.last_traction
     seen = [applied]
@@ -401,7 +349,7 @@ def test_stop_never_raises_the_traction_and_follows_the_ramp():
     outs = []
     for k in range(5, 5 + round(1.2 / DT)):
         gd = deg(60.0) if k == 5 else deg(40.0)
-        m = Measurement(k * DT, GAMMA0, gd, _lengths(GAMMA0), f)
+        m = Measurement(k * DT, GAMMA0, gd, lengths_at(GAMMA0), f)
         o = SUP.step(state, k * DT, m, Command(tuple(tau), GAMMA0))
         state = o.state
         outs.append(o)
@@ -436,6 +384,6 @@ def test_supervisor_refuses_an_extension_or_tension_beyond_the_device():
 
 
 def test_a_sample_from_the_future_is_a_clock_fault():
-    state = running_state(K)
+    state = running(K)
     out = SUP.step(state, K * DT, _m(K, time=(K + 3) * DT), nominal(K)[1])
     assert out.mode == "stopping" and "clock" in {e.kind for e in out.events}

@@ -16,6 +16,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from _builders import ALPHA, DT, F0, GAMMA0, LIMITS, ROBOT, SUP, hold_tensions, lengths_at, running
 from tractionlab.control.safety import (
     Command,
     EventKind,
@@ -28,53 +29,15 @@ from tractionlab.control.safety import (
 from tractionlab.core.units import deg
 from tractionlab.core.validation import ValidationError
 from tractionlab.model import device
-from tractionlab.model.patient import Patient
 
-DT = 0.005
-ALPHA = deg(20.0)
-ROBOT = Patient(body_mass=75.0, height=1.75, sex="male").robot()
-LIMITS = SafetyLimits(
-    side_bending=deg(10.0),
-    velocity=deg(20.0),
-    acceleration=deg(120.0),
-    tracking_error=deg(3.0),
-    traction_max=200.0,
-    traction_rate=400.0,
-    stop_ramp=1.0,
-)
-SUP = Supervisor(ROBOT, LIMITS, ALPHA, DT)
-GAMMA0 = deg(5.0)
-F0 = 150.0
 STEP = LIMITS.traction_rate * DT  # the most the traction may change in one period, N
 TOL = 1e-9 * LIMITS.traction_max
-
-
-def lengths_at(gamma: float) -> tuple[float, float]:
-    lengths = ROBOT.cable_lengths(gamma)
-    return float(lengths[0]), float(lengths[1])
-
-
-def hold_tensions(gamma: float, traction: float) -> tuple[float, float]:
-    tau = ROBOT.tensions(float(ROBOT.gravity_torque(gamma, ALPHA)), traction, gamma).tensions
-    return float(tau[0]), float(tau[1])
-
-
 TAU0 = hold_tensions(GAMMA0, F0)
 
 
 def sample(t: float, g: float = GAMMA0, gdot: float = 0.0, **changes) -> Measurement:
     """A sample at pose g (lengths that agree), then ``changes`` to its fields."""
     return replace(Measurement(t, g, gdot, lengths_at(g), F0), **changes)
-
-
-def running(n: int = 8) -> SupervisorState:
-    """A supervisor that has run n nominal samples at GAMMA0 holding F0 (samples 0..n-1)."""
-    state = SUP.init_state(traction=float(ROBOT.traction_force(TAU0, GAMMA0)))
-    for k in range(n):
-        out = SUP.step(state, k * DT, sample(k * DT), Command(TAU0, GAMMA0))
-        assert out.mode == Mode.RUN and not out.events
-        state = out.state
-    return state
 
 
 def stopped_at(k: int = 8) -> SupervisorState:

@@ -17,6 +17,7 @@ import tomli_w
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from _builders import FAULT_CASES, session_prescription
 from tractionlab.app import cli
 from tractionlab.clinic.prescription import parse_prescription
 from tractionlab.clinic.session import FAULT_KINDS, Fault, check_prescription, run_session
@@ -24,28 +25,7 @@ from tractionlab.control.ilc import LearningMemory
 from tractionlab.core.units import deg
 from tractionlab.core.validation import ValidationError
 
-BASE = {
-    "patient": {"body_mass": 70.0, "height": 1.70, "sex": "male"},
-    "limits": {
-        "side_bending_deg": 9.0,
-        "extension_deg": 20.0,
-        "velocity_deg_s": 25.0,
-        "acceleration_deg_s2": 180.0,
-        "tracking_error_deg": 3.0,
-    },
-    "motion": {"alpha_deg": 10.0, "type": "pendulum", "amplitude_deg": 8.0, "period_s": 3.0, "fade_in_s": 1.5},
-    "traction": {
-        "mode": "constant",
-        "set_force": 120.0,
-        "max_n": 200.0,  # cable traction at the brace: 120 N on the spine + the leg's load (~48 N)
-        "ramp_up": 0.5,
-        "hold": 2.0,
-        "ramp_down": 0.5,
-        "rate_n_s": 300.0,
-    },
-    "session": {"trials": 2, "trial_duration_s": 3.0},
-    "safety": {"stop_ramp_s": 1.0},
-}
+BASE = session_prescription(trials=2)
 
 
 def prescription(**changes):
@@ -216,22 +196,6 @@ def test_plant_sees_only_the_supervisors_tensions(one_trial):
 
 
 # ---------------------------------------------------------------------------- fault injection
-FAULT_CASES = {
-    "non_finite": (1.0, None),
-    "stale": (1.0, None),
-    "out_of_range": (1.0, None),
-    "jump": (1.0, None),
-    "length_mismatch": (1.0, None),
-    "tension": (1.0, None),
-    "traction": (1.0, None),
-    "traction_rate": (1.0, 30.0),
-    "velocity": (1.35, -150.0),
-    "acceleration": (1.0, None),
-    "side_bending": (1.8, -40.0),
-    "tracking_error": (1.2, 40.0),
-}
-
-
 def test_every_fault_kind_is_tested():
     assert set(FAULT_CASES) == set(FAULT_KINDS)
 
