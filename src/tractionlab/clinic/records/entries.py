@@ -162,7 +162,26 @@ class PrescriptionInfo:
 
 
 @dataclass(frozen=True)
-class TrialData:
+class _TrialMetrics:
+    """The metrics of one trial, the fields :class:`TrialData` (what a trial writes) and
+    :class:`TrialInfo` (what the store gives back) share, in this order (see :class:`TrialData`).
+    """
+
+    index: int
+    start_time: float
+    n_samples: int
+    rms_error: float
+    max_error: float
+    mse_gamma: float | None
+    mse_gamma_dot: float | None
+    max_tensions: tuple[float, float]
+    max_traction: float
+    outcome: TrialOutcome
+    stop_time: float | None
+
+
+@dataclass(frozen=True)
+class TrialData(_TrialMetrics):
     """What one trial writes to the store (one transaction: all of it or nothing).
 
     Attributes
@@ -192,17 +211,6 @@ class TrialData:
         trial, or one the supervisor did not let learn, teaches nothing).
     """
 
-    index: int
-    start_time: float
-    n_samples: int
-    rms_error: float
-    max_error: float
-    mse_gamma: float | None
-    mse_gamma_dot: float | None
-    max_tensions: tuple[float, float]
-    max_traction: float
-    outcome: TrialOutcome
-    stop_time: float | None
     events: tuple[SafetyEvent, ...] = ()
     traces: Mapping[str, np.ndarray] = field(default_factory=dict)
     memory: LearningMemory | None = None
@@ -247,26 +255,26 @@ class EventInfo:
     values: dict[str, float]
 
 
-@dataclass(frozen=True)
-class TrialInfo:
-    """A stored trial (see :class:`TrialData` for the metrics' meaning).
+@dataclass(frozen=True, kw_only=True)
+class TrialInfo(_TrialMetrics):
+    """A stored trial: its metrics (those of :class:`TrialData`, same names and meaning) and where it is.
 
-    ``feedforward_version`` is the version of the feedforward it produced (None if it did not learn).
+    The store builds it; the metrics' fields come first, the four below are keyword-only.
+
+    Attributes
+    ----------
+    id : int
+        The trial's id in the store.
+    session_id : int
+        The id of its session.
+    events : tuple of EventInfo
+        Its safety events, in order.
+    feedforward_version : int or None
+        The version of the feedforward it produced (None if it did not learn).
     """
 
     id: int
     session_id: int
-    index: int
-    start_time: float
-    n_samples: int
-    rms_error: float
-    max_error: float
-    mse_gamma: float | None
-    mse_gamma_dot: float | None
-    max_tensions: tuple[float, float]
-    max_traction: float
-    outcome: TrialOutcome
-    stop_time: float | None
     events: tuple[EventInfo, ...]
     feedforward_version: int | None
 
