@@ -129,7 +129,19 @@ class RampGain:
         object.__setattr__(self, "dt", v.positive("gain.dt", self.dt))
 
     def envelope(self, k: Any) -> np.ndarray:
-        """``1 - exp(-rate k dt)`` at sample(s) ``k``."""
+        """``1 - exp(-rate k dt)`` at sample(s) ``k``.
+
+        Parameters
+        ----------
+        k : int or array_like
+            Sample index or indices.
+
+        Returns
+        -------
+        numpy.ndarray
+            The envelope in [0, 1), of the shape of ``k`` (0 at ``k = 0``; 1 for ``k > 0`` when ``rate`` is
+            inf).
+        """
         k = np.asarray(k, dtype=float)
         if math.isinf(self.rate):
             return np.where(k > 0, 1.0, 0.0)
@@ -141,7 +153,18 @@ class RampGain:
         return env.reshape(env.shape + (1,) * self.value.ndim) * self.value
 
     def table(self, n_steps: int) -> np.ndarray:
-        """The gain at ``k = 0 .. n_steps - 1``, ``(n_steps, *value.shape)``."""
+        """The gain at ``k = 0 .. n_steps - 1``, ``(n_steps, *value.shape)``.
+
+        Parameters
+        ----------
+        n_steps : int
+            Number of samples ``N``.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``G(0) .. G(N - 1)``, ``(N, *value.shape)``, in the units of ``value``.
+        """
         return self(np.arange(n_steps))
 
 
@@ -159,6 +182,11 @@ def gain_table(name: str, gain: Any, n_steps: int, shape: tuple[int, int]) -> np
         Number of inputs per trial, ``N``.
     shape : tuple of int
         ``(r, m)`` for ``L``, ``(r, r)`` for ``lam``.
+
+    Returns
+    -------
+    numpy.ndarray
+        The gain at ``k = 0 .. n_steps - 1``, ``(n_steps, *shape)``, a new array.
     """
     if isinstance(gain, RampGain):
         tab = gain.table(n_steps)
@@ -299,7 +327,24 @@ class LearningMemory:
 
     @classmethod
     def zeros(cls, n_steps: int, m: int, r: int, batch_shape: tuple[int, ...] = ()) -> LearningMemory:
-        """A fresh memory: no feedforward, no previous errors, trial 0."""
+        """A fresh memory: no feedforward, no previous errors, trial 0.
+
+        Parameters
+        ----------
+        n_steps : int
+            Inputs per trial, ``N`` (the errors have ``N + 1`` samples).
+        m : int
+            Outputs per sample (the length of the error ``e``).
+        r : int
+            Inputs per sample (the length of ``u_b``).
+        batch_shape : tuple of int
+            Leading batch axes of the memory (``()`` for a single run).
+
+        Returns
+        -------
+        LearningMemory
+            ``u_f = 0`` ``B + (N, r)``, ``e_prev = 0`` ``B + (N + 1, m)``, ``u_b_prev = 0``, trial 0.
+        """
         n_steps = v.integer("n_steps", n_steps, minimum=1)
         m = v.integer("m", m, minimum=1)
         r = v.integer("r", r, minimum=1)
@@ -321,7 +366,18 @@ class LearningMemory:
         return self.u_f.shape[:-2]
 
     def index(self, i: Any) -> LearningMemory:
-        """The memory of batch element(s) ``i`` (numpy indexing on the batch axes)."""
+        """The memory of batch element(s) ``i`` (numpy indexing on the batch axes).
+
+        Parameters
+        ----------
+        i : int, slice or array_like
+            Numpy index on the batch axes.
+
+        Returns
+        -------
+        LearningMemory
+            The memory of those batch elements (each array indexed as numpy does; the trial count kept).
+        """
         return replace(
             self,
             u_f=self.u_f[i],
@@ -335,7 +391,18 @@ class LearningMemory:
         )
 
     def save(self, path: str | os.PathLike[str]) -> Path:
-        """Write the memory to an ``.npz`` file atomically (temporary file and rename)."""
+        """Write the memory to an ``.npz`` file atomically (temporary file and rename).
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            The ``.npz`` file to write (replaced atomically if it exists).
+
+        Returns
+        -------
+        pathlib.Path
+            The path written.
+        """
         p = Path(path)
         write_npz_atomic(
             p,
@@ -365,6 +432,11 @@ class LearningMemory:
         values: finite, inputs and errors within +-:data:`MEMORY_VALUE_BOUND`, scores >= 0,
         ``trial`` in ``[0, MAX_TRIALS_LEARNED]``, ``growth`` in ``[0, trial]``. Anything else
         raises one :class:`ValidationError` naming the file or the field (``memory.trial``).
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            A ``.npz`` file written by :meth:`save`.
         """
         source = os.fspath(path)
         limit = MAX_MEMORY_BYTES + 2**20
@@ -525,7 +597,18 @@ class LearningGuard:
             object.__setattr__(self, "weights", w)
 
     def score(self, errors: np.ndarray) -> np.ndarray:
-        """RMS of the weighted errors ``e(1..N)``, batch shape."""
+        """RMS of the weighted errors ``e(1..N)``, batch shape.
+
+        Parameters
+        ----------
+        errors : numpy.ndarray
+            A trial's errors ``e(0..N)``, ``B + (N + 1, m)``; ``e(0)`` is left out (no input can change it).
+
+        Returns
+        -------
+        numpy.ndarray
+            The RMS of the weighted ``e(1..N)`` per batch element, ``B``, in the outputs' (weighted) units.
+        """
         e = errors[..., 1:, :]
         if self.weights is not None:
             if len(self.weights) != e.shape[-1]:
@@ -564,15 +647,57 @@ class Feedback(Protocol):
     """A feedback controller of the general form (18) with state ``Z`` (``Z(0) = 0``)."""
 
     def state_size(self, m: int, r: int) -> int:
-        """``nz``, the length of the state ``Z``."""
+        """``nz``, the length of the state ``Z``.
+
+        Parameters
+        ----------
+        m : int
+            Outputs per sample (the length of the error ``e``).
+        r : int
+            Inputs per sample (the length of ``u_b``).
+
+        Returns
+        -------
+        int
+            ``nz`` (0 for a static feedback).
+        """
         ...
 
     def step(self, k: int, e: np.ndarray, z: np.ndarray) -> FeedbackStep:
-        """``u_b(k)`` from the current error ``e(k)`` (``(..., m)``) and ``Z(k)`` (``(..., nz)``)."""
+        """``u_b(k)`` from the current error ``e(k)`` (``(..., m)``) and ``Z(k)`` (``(..., nz)``).
+
+        Parameters
+        ----------
+        k : int
+            Sample index in the trial, ``0 .. N - 1``.
+        e : numpy.ndarray
+            The current error ``e(k) = y_d(k) - y(k)``, ``(..., m)``, in the outputs' units (rad, rad/s for the
+            robot).
+        z : numpy.ndarray
+            The feedback state ``Z(k)``, ``(..., nz)``.
+
+        Returns
+        -------
+        FeedbackStep
+            ``u_b(k)`` (``(..., r)``, in the inputs' units, N m for the robot) and ``Z(k+1)``.
+        """
         ...
 
     def linearization(self, m: int, r: int) -> FeedbackLinearization:
-        """The linear part at ``Z = 0, e = 0`` (for the convergence analysis)."""
+        """The linear part at ``Z = 0, e = 0`` (for the convergence analysis).
+
+        Parameters
+        ----------
+        m : int
+            Outputs per sample (the length of the error ``e``).
+        r : int
+            Inputs per sample (the length of ``u_b``).
+
+        Returns
+        -------
+        FeedbackLinearization
+            ``P``, ``Q``, ``R``, ``S`` of ``Z(k+1) = P Z + Q e``, ``u_b = R Z + S e`` at ``Z = 0, e = 0``.
+        """
         ...
 
 
@@ -581,19 +706,72 @@ class NoFeedback:
     """No feedback: ``u_b = 0`` (pure ILC)."""
 
     def state_size(self, m: int, r: int) -> int:
-        """No state."""
+        """No state.
+
+        Parameters
+        ----------
+        m : int
+            Outputs per sample (the length of the error ``e``).
+        r : int
+            Inputs per sample (the length of ``u_b``).
+
+        Returns
+        -------
+        int
+            0.
+        """
         return 0
 
     def inputs(self, m: int) -> int | None:
-        """The number of inputs this feedback produces, if it fixes it (it does not)."""
+        """The number of inputs this feedback produces, if it fixes it (it does not).
+
+        Parameters
+        ----------
+        m : int
+            Outputs per sample (the length of the error ``e``).
+
+        Returns
+        -------
+        None
+            Any number of inputs.
+        """
         return None
 
     def step(self, k: int, e: np.ndarray, z: np.ndarray) -> FeedbackStep:
-        """Not used: a controller with no feedback knows ``r`` and returns ``u_b = 0`` itself."""
+        """Not used: a controller with no feedback knows ``r`` and returns ``u_b = 0`` itself.
+
+        Parameters
+        ----------
+        k : int
+            Sample index in the trial, ``0 .. N - 1``.
+        e : numpy.ndarray
+            The current error ``e(k) = y_d(k) - y(k)``, ``(..., m)``, in the outputs' units (rad, rad/s for the
+            robot).
+        z : numpy.ndarray
+            The feedback state ``Z(k)``, ``(..., nz)``.
+
+        Raises
+        ------
+        TypeError
+            Always: :class:`CILC` gives ``u_b = 0`` itself.
+        """
         raise TypeError("NoFeedback has no output of its own; CILC returns u_b = 0 for it")
 
     def linearization(self, m: int, r: int) -> FeedbackLinearization:
-        """All zero."""
+        """All zero.
+
+        Parameters
+        ----------
+        m : int
+            Outputs per sample (the length of the error ``e``).
+        r : int
+            Inputs per sample (the length of ``u_b``).
+
+        Returns
+        -------
+        FeedbackLinearization
+            Empty ``P``, ``Q``, ``R`` (no state) and ``S = 0`` ``(r, m)``.
+        """
         return FeedbackLinearization(np.zeros((0, 0)), np.zeros((0, m)), np.zeros((r, 0)), np.zeros((r, m)))
 
 
@@ -624,12 +802,36 @@ class LinearFeedback:
         object.__setattr__(self, "L3", L3)
 
     def state_size(self, m: int, r: int) -> int:
-        """``nz = r``."""
+        """``nz = r``.
+
+        Parameters
+        ----------
+        m : int
+            Outputs per sample (the length of the error ``e``).
+        r : int
+            Inputs per sample (the length of ``u_b``).
+
+        Returns
+        -------
+        int
+            ``r`` (``Z`` holds ``L3 e(k - 1)``).
+        """
         self._check(m, r)
         return r
 
     def inputs(self, m: int) -> int:
-        """``r``, the number of inputs."""
+        """``r``, the number of inputs.
+
+        Parameters
+        ----------
+        m : int
+            Outputs per sample (the length of the error ``e``).
+
+        Returns
+        -------
+        int
+            ``r``, the rows of ``L2``.
+        """
         return self.L2.shape[0]
 
     def _check(self, m: int, r: int) -> None:
@@ -637,11 +839,40 @@ class LinearFeedback:
             raise ValidationError("feedback.L2", self.L2, f"a gain of shape (r, m) = ({r}, {m})")
 
     def step(self, k: int, e: np.ndarray, z: np.ndarray) -> FeedbackStep:
-        """``u_b = Z + L2 e``, ``Z' = L3 e``."""
+        """``u_b = Z + L2 e``, ``Z' = L3 e``.
+
+        Parameters
+        ----------
+        k : int
+            Sample index in the trial, ``0 .. N - 1``.
+        e : numpy.ndarray
+            The current error ``e(k) = y_d(k) - y(k)``, ``(..., m)``, in the outputs' units (rad, rad/s for the
+            robot).
+        z : numpy.ndarray
+            The feedback state ``Z(k)``, ``(..., nz)``.
+
+        Returns
+        -------
+        FeedbackStep
+            ``u_b(k)`` (``(..., r)``, in the inputs' units, N m for the robot) and ``Z(k+1)``.
+        """
         return FeedbackStep(u_b=z + e @ self.L2.T, z=e @ self.L3.T)
 
     def linearization(self, m: int, r: int) -> FeedbackLinearization:
-        """Exact: ``P = 0, Q = L3, R = I, S = L2``."""
+        """Exact: ``P = 0, Q = L3, R = I, S = L2``.
+
+        Parameters
+        ----------
+        m : int
+            Outputs per sample (the length of the error ``e``).
+        r : int
+            Inputs per sample (the length of ``u_b``).
+
+        Returns
+        -------
+        FeedbackLinearization
+            ``P``, ``Q``, ``R``, ``S`` of ``Z(k+1) = P Z + Q e``, ``u_b = R Z + S e`` at ``Z = 0, e = 0``.
+        """
         self._check(m, r)
         return FeedbackLinearization(np.zeros((r, r)), self.L3.copy(), np.eye(r), self.L2.copy())
 
@@ -677,21 +908,74 @@ class GeneralFeedback:
         object.__setattr__(self, "nz", v.integer("feedback.nz", self.nz, minimum=1))
 
     def state_size(self, m: int, r: int) -> int:
-        """``nz``."""
+        """``nz``.
+
+        Parameters
+        ----------
+        m : int
+            Outputs per sample (the length of the error ``e``).
+        r : int
+            Inputs per sample (the length of ``u_b``).
+
+        Returns
+        -------
+        int
+            ``nz``.
+        """
         return self.nz
 
     def inputs(self, m: int) -> int:
-        """``r`` from ``r(0)``."""
+        """``r`` from ``r(0)``.
+
+        Parameters
+        ----------
+        m : int
+            Outputs per sample (the length of the error ``e``).
+
+        Returns
+        -------
+        int
+            ``r``, the length of ``r(0)``.
+        """
         return int(np.asarray(self.r(np.zeros(self.nz))).shape[-1])
 
     def step(self, k: int, e: np.ndarray, z: np.ndarray) -> FeedbackStep:
-        """Eq. (18)."""
+        """Eq. (18).
+
+        Parameters
+        ----------
+        k : int
+            Sample index in the trial, ``0 .. N - 1``.
+        e : numpy.ndarray
+            The current error ``e(k) = y_d(k) - y(k)``, ``(..., m)``, in the outputs' units (rad, rad/s for the
+            robot).
+        z : numpy.ndarray
+            The feedback state ``Z(k)``, ``(..., nz)``.
+
+        Returns
+        -------
+        FeedbackStep
+            ``u_b(k)`` (``(..., r)``, in the inputs' units, N m for the robot) and ``Z(k+1)``.
+        """
         u_b = np.asarray(self.r(z)) + np.einsum("...rm,...m->...r", np.asarray(self.s(z)), e)
         z_next = np.asarray(self.p(z)) + np.einsum("...zm,...m->...z", np.asarray(self.q(z)), e)
         return FeedbackStep(u_b=u_b, z=z_next)
 
     def linearization(self, m: int, r: int) -> FeedbackLinearization:
-        """Central differences of ``p``, ``r`` at ``Z = 0``; ``q(0)``, ``s(0)``."""
+        """Central differences of ``p``, ``r`` at ``Z = 0``; ``q(0)``, ``s(0)``.
+
+        Parameters
+        ----------
+        m : int
+            Outputs per sample (the length of the error ``e``).
+        r : int
+            Inputs per sample (the length of ``u_b``).
+
+        Returns
+        -------
+        FeedbackLinearization
+            ``P``, ``Q``, ``R``, ``S`` of ``Z(k+1) = P Z + Q e``, ``u_b = R Z + S e`` at ``Z = 0, e = 0``.
+        """
         z0 = np.zeros(self.nz)
         h = 1e-6
         eye = np.eye(self.nz)
@@ -755,21 +1039,80 @@ class PID:
 
     @classmethod
     def robot(cls, Kp: float, Ki: float, Kd: float, dt: float, u_max: float = math.inf) -> PID:
-        """PID on ``gamma`` for outputs ``(gamma, gamma_dot)``: ``u = Kp e1 + Ki sum(e1) dt + Kd e2``."""
+        """PID on ``gamma`` for outputs ``(gamma, gamma_dot)``: ``u = Kp e1 + Ki sum(e1) dt + Kd e2``.
+
+        Parameters
+        ----------
+        Kp : float
+            Proportional gain on ``gamma``, N m/rad.
+        Ki : float
+            Integral gain on ``gamma``, N m/(rad s).
+        Kd : float
+            Derivative gain, on the measured ``gamma_dot``, N m s/rad.
+        dt : float
+            Sample time, s.
+        u_max : float
+            Limit of ``|u_b|``, N m (> 0; inf for none).
+
+        Returns
+        -------
+        PID
+            ``kp = [[Kp, Kd]]``, ``ki = [[Ki, 0]]``, ``kd = 0``.
+        """
         return cls(kp=[[Kp, Kd]], ki=[[Ki, 0.0]], kd=[[0.0, 0.0]], dt=dt, u_max=u_max)
 
     def state_size(self, m: int, r: int) -> int:
-        """``nz = r + m``."""
+        """``nz = r + m``.
+
+        Parameters
+        ----------
+        m : int
+            Outputs per sample (the length of the error ``e``).
+        r : int
+            Inputs per sample (the length of ``u_b``).
+
+        Returns
+        -------
+        int
+            ``nz = r + m`` (the integrator and the last error).
+        """
         if self.kp.shape != (r, m):
             raise ValidationError("pid.kp", self.kp, f"a gain of shape (r, m) = ({r}, {m})")
         return r + m
 
     def inputs(self, m: int) -> int:
-        """``r``."""
+        """``r``.
+
+        Parameters
+        ----------
+        m : int
+            Outputs per sample (the length of the error ``e``).
+
+        Returns
+        -------
+        int
+            ``r``, the rows of ``kp``.
+        """
         return self.kp.shape[0]
 
     def step(self, k: int, e: np.ndarray, z: np.ndarray) -> FeedbackStep:
-        """One PID step with conditional integration."""
+        """One PID step with conditional integration.
+
+        Parameters
+        ----------
+        k : int
+            Sample index in the trial, ``0 .. N - 1``.
+        e : numpy.ndarray
+            The current error ``e(k) = y_d(k) - y(k)``, ``(..., m)``, in the outputs' units (rad, rad/s for the
+            robot).
+        z : numpy.ndarray
+            The feedback state ``Z(k)``, ``(..., nz)``.
+
+        Returns
+        -------
+        FeedbackStep
+            ``u_b(k)`` (``(..., r)``, in the inputs' units, N m for the robot) and ``Z(k+1)``.
+        """
         r = self.kp.shape[0]
         integ, e_last = z[..., :r], z[..., r:]
         raw = e @ self.kp.T + integ + (e - e_last) @ self.kd.T / self.dt
@@ -780,7 +1123,20 @@ class PID:
         return FeedbackStep(u_b=u_b, z=np.concatenate([integ_next, e], axis=-1))
 
     def linearization(self, m: int, r: int) -> FeedbackLinearization:
-        """The unsaturated PID."""
+        """The unsaturated PID.
+
+        Parameters
+        ----------
+        m : int
+            Outputs per sample (the length of the error ``e``).
+        r : int
+            Inputs per sample (the length of ``u_b``).
+
+        Returns
+        -------
+        FeedbackLinearization
+            ``P``, ``Q``, ``R``, ``S`` of ``Z(k+1) = P Z + Q e``, ``u_b = R Z + S e`` at ``Z = 0, e = 0``.
+        """
         self.state_size(m, r)
         P = np.zeros((r + m, r + m))
         P[:r, :r] = np.eye(r)
@@ -821,19 +1177,59 @@ class Controller(Protocol):
     """What every simulator needs of a learning controller (see the module docstring)."""
 
     def init_memory(self, n_steps: int, m: int, r: int, batch_shape: tuple[int, ...] = ()) -> LearningMemory:
-        """A fresh memory."""
+        """A fresh memory.
+
+        Parameters
+        ----------
+        n_steps : int
+            Inputs per trial, ``N`` (the errors have ``N + 1`` samples).
+        m : int
+            Outputs per sample (the length of the error ``e``).
+        r : int
+            Inputs per sample (the length of ``u_b``).
+        batch_shape : tuple of int
+            Leading batch axes of the memory (``()`` for a single run).
+        """
         ...
 
     def start_trial(self, memory: LearningMemory) -> TrialState:
-        """The run-time state at ``k = 0``."""
+        """The run-time state at ``k = 0``.
+
+        Parameters
+        ----------
+        memory : LearningMemory
+            The learning memory of this trial (its ``u_f`` is applied).
+        """
         ...
 
     def step(self, k: int, e_k: Any, memory: LearningMemory, state: TrialState) -> ControlStep:
-        """``u(k)`` from the current error ``e(k)``."""
+        """``u(k)`` from the current error ``e(k)``.
+
+        Parameters
+        ----------
+        k : int
+            Sample index in the trial, ``0 .. N - 1``.
+        e_k : array_like
+            The current error ``e(k)``, ``B + (m,)``, in the outputs' units (rad, rad/s for the robot).
+        memory : LearningMemory
+            The learning memory of this trial (its ``u_f`` is applied).
+        state : TrialState
+            The run-time state at sample ``k`` (the feedback state ``Z(k)``).
+        """
         ...
 
     def learn(self, memory: LearningMemory, errors: Any, u_b: Any) -> LearningMemory:
-        """The next trial's memory from this trial's errors ``(N+1, m)`` and feedback ``(N, r)``."""
+        """The next trial's memory from this trial's errors ``(N+1, m)`` and feedback ``(N, r)``.
+
+        Parameters
+        ----------
+        memory : LearningMemory
+            The learning memory of this trial (its ``u_f`` is applied).
+        errors : array_like
+            This trial's errors ``e_i(0..N) = y_d - y_i``, ``B + (N + 1, m)``.
+        u_b : array_like
+            This trial's feedback ``u_b,i(0..N-1)``, ``B + (N, r)``.
+        """
         ...
 
 
@@ -946,6 +1342,30 @@ class CILC:
         ``L2 = [300, 120]``, ``L3 = [60, 24]``, ``rate = 0.5`` 1/s. Study 2 of the paper is
         ``paper(L=(0, 0), L3=(0, 0))``, ``paper(lam=0, L3=(0, 0))``, ``paper(L3=(0, 0))``;
         study 3 is ``paper(L=(50, 25))`` and ``paper(L=(200, 140))``.
+
+        Parameters
+        ----------
+        dt : float
+            Sample time, s.
+        L : tuple of 2 floats
+            Learning gain ``[l1, l2]``, N m/rad and N m s/rad.
+        lam : float
+            Weight of the last trial's feedback (dimensionless).
+        L2 : tuple of 2 floats
+            Feedback gain on ``e(k)``, N m/rad and N m s/rad.
+        L3 : tuple of 2 floats
+            Feedback gain on ``e(k - 1)``, N m/rad and N m s/rad.
+        rate : float
+            Ramp rate of ``L(k)`` and ``lam(k)``, 1/s.
+        scale : float
+            Factor on ``L`` (dimensionless).
+        guard : LearningGuard or None
+            Optional learning guard.
+
+        Returns
+        -------
+        CILC
+            The controller.
         """
         L_vec = _matrix("L", L) * v.real("scale", scale)
         return cls(
@@ -957,24 +1377,80 @@ class CILC:
 
     @classmethod
     def from_gains(cls, gains: CILCGains, dt: float, *, guard: LearningGuard | None = None) -> CILC:
-        """The paper's CILC (:meth:`paper`) with the gains of a scenario or a prescription."""
+        """The paper's CILC (:meth:`paper`) with the gains of a scenario or a prescription.
+
+        Parameters
+        ----------
+        gains : CILCGains
+            The gains (a scenario's ``[cilc]``, a prescription's ``[gains]``).
+        dt : float
+            Sample time, s.
+        guard : LearningGuard or None
+            Optional learning guard.
+
+        Returns
+        -------
+        CILC
+            The controller.
+        """
         if not isinstance(gains, CILCGains):
             raise ValidationError("gains", gains, "a tractionlab.CILCGains")
         return cls.paper(dt, L=gains.L, lam=gains.lam, L2=gains.L2, L3=gains.L3, rate=gains.rate, guard=guard)
 
     @classmethod
     def feedback_only(cls, feedback: Any) -> CILC:
-        """The feedback alone, no learning (``L = 0``, ``lam = 0``): the first trial, repeated."""
+        """The feedback alone, no learning (``L = 0``, ``lam = 0``): the first trial, repeated.
+
+        Parameters
+        ----------
+        feedback : Feedback or None
+            The feedback of form (18).
+
+        Returns
+        -------
+        CILC
+            The controller.
+        """
         return cls(L=0.0, lam=0.0, feedback=feedback)
 
     @classmethod
     def p_type(cls, L: Any, guard: LearningGuard | None = None) -> CILC:
-        """Arimoto's P-type ILC without feedback: ``u_i(k) = u_i-1(k) + L(k) e_i-1(k+1)``."""
+        """Arimoto's P-type ILC without feedback: ``u_i(k) = u_i-1(k) + L(k) e_i-1(k+1)``.
+
+        Parameters
+        ----------
+        L : array_like or callable
+            Learning gain ``L(k)``, ``(r, m)`` (the forms of :class:`CILC`).
+        guard : LearningGuard or None
+            Optional learning guard.
+
+        Returns
+        -------
+        CILC
+            The controller.
+        """
         return cls(L=L, lam=0.0, feedback=None, guard=guard)
 
     # ---------------------------------------------------------------- gains
     def gains(self, n_steps: int, m: int, r: int) -> tuple[np.ndarray, np.ndarray]:
-        """The tables ``L (N, r, m)`` and ``lam (N, r, r)``."""
+        """The tables ``L (N, r, m)`` and ``lam (N, r, r)``.
+
+        Parameters
+        ----------
+        n_steps : int
+            Inputs per trial, ``N``.
+        m : int
+            Outputs per sample (the length of the error ``e``).
+        r : int
+            Inputs per sample (the length of ``u_b``).
+
+        Returns
+        -------
+        L : numpy.ndarray
+            ``L(0..N-1)``, ``(N, r, m)``.
+        lam : numpy.ndarray
+            ``lam(0..N-1)``, ``(N, r, r)``.
+        """
         if not (callable(self.L) or isinstance(self.L, RampGain)) and np.ndim(self.L) == 0 and float(self.L) == 0.0:
             L = np.zeros((n_steps, r, m))  # a scalar 0 means no learning whatever the shape
         else:
@@ -984,7 +1460,24 @@ class CILC:
 
     # ---------------------------------------------------------------- the interface
     def init_memory(self, n_steps: int, m: int, r: int, batch_shape: tuple[int, ...] = ()) -> LearningMemory:
-        """A fresh :class:`LearningMemory` (``u_f = 0``, trial 0)."""
+        """A fresh :class:`LearningMemory` (``u_f = 0``, trial 0).
+
+        Parameters
+        ----------
+        n_steps : int
+            Inputs per trial, ``N`` (the errors have ``N + 1`` samples).
+        m : int
+            Outputs per sample (the length of the error ``e``).
+        r : int
+            Inputs per sample (the length of ``u_b``).
+        batch_shape : tuple of int
+            Leading batch axes of the memory (``()`` for a single run).
+
+        Returns
+        -------
+        LearningMemory
+            Fresh, for these sizes.
+        """
         self._check_sizes(m, r)
         return LearningMemory.zeros(n_steps, m, r, batch_shape)
 
@@ -996,14 +1489,43 @@ class CILC:
             self.feedback.state_size(m, r)
 
     def start_trial(self, memory: LearningMemory) -> TrialState:
-        """``Z(0) = 0`` for every batch element."""
+        """``Z(0) = 0`` for every batch element.
+
+        Parameters
+        ----------
+        memory : LearningMemory
+            The learning memory of this trial (its ``u_f`` is applied).
+
+        Returns
+        -------
+        TrialState
+            ``Z(0) = 0``, ``B + (nz,)``.
+        """
         r = memory.u_f.shape[-1]
         m = memory.e_prev.shape[-1]
         nz = self.feedback.state_size(m, r)
         return TrialState(z=np.zeros((*memory.batch_shape, nz)))
 
     def step(self, k: int, e_k: Any, memory: LearningMemory, state: TrialState) -> ControlStep:
-        """``u(k) = u_f(k) + u_b(k)`` with ``u_b`` from the current error ``e_k`` (eq. 17-18)."""
+        """``u(k) = u_f(k) + u_b(k)`` with ``u_b`` from the current error ``e_k`` (eq. 17-18).
+
+        Parameters
+        ----------
+        k : int
+            Sample index in the trial, ``0 .. N - 1``.
+        e_k : array_like
+            The current error ``e(k)``, ``B + (m,)``, in the outputs' units (rad, rad/s for the robot).
+        memory : LearningMemory
+            The learning memory of this trial (its ``u_f`` is applied).
+        state : TrialState
+            The run-time state at sample ``k`` (the feedback state ``Z(k)``).
+
+        Returns
+        -------
+        ControlStep
+            ``u(k) = u_f(k) + u_b(k)``, its two parts (``B + (r,)``, N m for the robot) and the state at ``k +
+            1``.
+        """
         e_k = np.asarray(e_k, dtype=float)
         u_f = memory.u_f[..., k, :]
         if isinstance(self.feedback, NoFeedback):
@@ -1201,6 +1723,15 @@ class NormOptimalILC:
         R : array_like
             Input-change weight ``(r, r)``, ``(r,)`` or a scalar (> 0). Smaller is faster and
             less robust; for the robot (N m against rad) ``1e-6`` is a fair default.
+        guard : LearningGuard or None
+            Optional learning guard.
+        X_d, u_d : array_like, optional
+            The linearisation trajectory (see :func:`tractionlab.model.systems.linearize`).
+
+        Returns
+        -------
+        NormOptimalILC
+            The controller, its recursion's arrays read-only.
         """
         from tractionlab.model.systems import linearize
 
@@ -1226,7 +1757,24 @@ class NormOptimalILC:
         return CILC(L=0.0, lam=0.0, feedback=self.feedback)
 
     def init_memory(self, n_steps: int, m: int, r: int, batch_shape: tuple[int, ...] = ()) -> LearningMemory:
-        """A fresh memory (``n_steps`` must be the model's ``N``)."""
+        """A fresh memory (``n_steps`` must be the model's ``N``).
+
+        Parameters
+        ----------
+        n_steps : int
+            Inputs per trial, ``N`` (the errors have ``N + 1`` samples).
+        m : int
+            Outputs per sample (the length of the error ``e``).
+        r : int
+            Inputs per sample (the length of ``u_b``).
+        batch_shape : tuple of int
+            Leading batch axes of the memory (``()`` for a single run).
+
+        Returns
+        -------
+        LearningMemory
+            Fresh, for these sizes.
+        """
         if n_steps != self.n_steps or m != self.C_cl.shape[0] or r != self.B_cl.shape[2]:
             raise ValidationError(
                 "n_steps", (n_steps, m, r), f"(N, m, r) = {(self.n_steps, self.C_cl.shape[0], self.B_cl.shape[2])}"
@@ -1234,15 +1782,55 @@ class NormOptimalILC:
         return self._cilc().init_memory(n_steps, m, r, batch_shape)
 
     def start_trial(self, memory: LearningMemory) -> TrialState:
-        """``Z(0) = 0``."""
+        """``Z(0) = 0``.
+
+        Parameters
+        ----------
+        memory : LearningMemory
+            The learning memory of this trial (its ``u_f`` is applied).
+
+        Returns
+        -------
+        TrialState
+            ``Z(0) = 0``.
+        """
         return self._cilc().start_trial(memory)
 
     def step(self, k: int, e_k: Any, memory: LearningMemory, state: TrialState) -> ControlStep:
-        """``u = u_f + u_b`` as in :class:`CILC`."""
+        """``u = u_f + u_b`` as in :class:`CILC`.
+
+        Parameters
+        ----------
+        k : int
+            Sample index in the trial, ``0 .. N - 1``.
+        e_k : array_like
+            The current error ``e(k)``, ``B + (m,)``, in the outputs' units (rad, rad/s for the robot).
+        memory : LearningMemory
+            The learning memory of this trial (its ``u_f`` is applied).
+        state : TrialState
+            The run-time state at sample ``k`` (the feedback state ``Z(k)``).
+
+        Returns
+        -------
+        ControlStep
+            ``u(k) = u_f(k) + u_b(k)``, its two parts (``B + (r,)``, N m for the robot) and the state at ``k +
+            1``.
+        """
         return self._cilc().step(k, e_k, memory, state)
 
     def update(self, errors: Any) -> np.ndarray:
-        """The optimal feedforward change ``du`` for the trial errors ``errors`` (``B + (N + 1, m)``)."""
+        """The optimal feedforward change ``du`` for the trial errors ``errors`` (``B + (N + 1, m)``).
+
+        Parameters
+        ----------
+        errors : array_like
+            The trial's errors ``e_i(0..N)``, ``B + (N + 1, m)``.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``du(0..N-1)``, ``B + (N, r)``, in the inputs' units (N m for the robot).
+        """
         e = v.finite_array("errors", errors)
         N = self.n_steps
         if e.ndim < 2 or e.shape[-2] != N + 1:
@@ -1264,7 +1852,23 @@ class NormOptimalILC:
         return du
 
     def learn(self, memory: LearningMemory, errors: Any, u_b: Any) -> LearningMemory:
-        """``u_f,i+1 = u_f,i + du`` (the lifted norm-optimal update), with the guard if set."""
+        """``u_f,i+1 = u_f,i + du`` (the lifted norm-optimal update), with the guard if set.
+
+        Parameters
+        ----------
+        memory : LearningMemory
+            The learning memory of this trial (its ``u_f`` is applied).
+        errors : array_like
+            This trial's errors ``e_i(0..N) = y_d - y_i``, ``B + (N + 1, m)``.
+        u_b : array_like
+            This trial's feedback ``u_b,i(0..N-1)``, ``B + (N, r)``.
+
+        Returns
+        -------
+        LearningMemory
+            ``u_f,i+1``, with the errors and feedback kept and ``trial + 1``; if a guard fires, ``u_f`` falls
+            back to the best so far.
+        """
         errors = v.finite_array("errors", errors)
         u_b = v.finite_array("u_b", u_b)
         if u_b.shape != memory.u_f.shape:

@@ -64,11 +64,33 @@ class Block(Protocol):
     """
 
     def init_state(self, *args: Any, **kwargs: Any) -> Any:
-        """The state at the start of a run or trial."""
+        """The state at the start of a run or trial.
+
+        Parameters
+        ----------
+        *args, **kwargs : Any
+            The block's own arguments (each block documents them).
+
+        Returns
+        -------
+        Any
+            The block's state.
+        """
         ...
 
     def step(self, *args: Any, **kwargs: Any) -> tuple[Any, Any]:
-        """``step(state, tick, *inputs) -> (output, state)``, pure."""
+        """``step(state, tick, *inputs) -> (output, state)``, pure.
+
+        Parameters
+        ----------
+        *args, **kwargs : Any
+            The state, the :class:`Tick` and the block's inputs, in that order.
+
+        Returns
+        -------
+        tuple
+            The block's output and its next state.
+        """
         ...
 
 
@@ -77,7 +99,18 @@ class Clock(Protocol):
     """What drives the loop: the tick of sample ``k`` (a wall clock returns it when the period starts)."""
 
     def tick(self, k: int) -> Tick:
-        """The tick of sample ``k``."""
+        """The tick of sample ``k``.
+
+        Parameters
+        ----------
+        k : int
+            Sample index (>= 0).
+
+        Returns
+        -------
+        Tick
+            The tick of sample ``k``.
+        """
         ...
 
 
@@ -101,6 +134,17 @@ class SimulatedClock:
         object.__setattr__(self, "start", v.real("clock.start", self.start))
 
     def tick(self, k: int) -> Tick:
-        """``Tick(k, k dt, start + k dt)``."""
+        """``Tick(k, k dt, start + k dt)``.
+
+        Parameters
+        ----------
+        k : int
+            Sample index (>= 0).
+
+        Returns
+        -------
+        Tick
+            ``k``, ``t = k dt`` (s) and ``now = start + t`` (s).
+        """
         t = k * self.dt
         return _new(Tick, (k, t, self.start + t))

@@ -57,7 +57,23 @@ def _umask() -> int:
 
 @contextmanager
 def atomic_open(path: str | os.PathLike[str], mode: str = "wb", **kwargs: Any) -> Iterator[IO[Any]]:
-    """Open ``path`` for writing so that it appears whole or not at all (see the module docstring)."""
+    """Open ``path`` for writing so that it appears whole or not at all (see the module docstring).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file (its folder is created if missing).
+    mode : str
+        A writing mode of :func:`open` (``"wb"``, ``"w"``).
+    **kwargs : Any
+        Passed to :func:`os.fdopen` (e.g. ``encoding``).
+
+    Yields
+    ------
+    IO
+        The temporary file's handle; on a normal exit it is flushed, synced and renamed to
+        ``path``, on an exception removed.
+    """
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
@@ -74,21 +90,62 @@ def atomic_open(path: str | os.PathLike[str], mode: str = "wb", **kwargs: Any) -
 
 
 def write_text_atomic(path: str | os.PathLike[str], text: str) -> Path:
-    """Write a UTF-8 text file atomically."""
+    """Write a UTF-8 text file atomically.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file (its folder is created if missing).
+    text : str
+        The text, written as UTF-8.
+
+    Returns
+    -------
+    pathlib.Path
+        The file written.
+    """
     with atomic_open(path, "w", encoding="utf-8") as fh:
         fh.write(text)
     return Path(path)
 
 
 def write_toml_atomic(path: str | os.PathLike[str], data: dict[str, Any]) -> Path:
-    """Write a TOML file atomically."""
+    """Write a TOML file atomically.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file (its folder is created if missing).
+    data : dict
+        The document (tables as dicts).
+
+    Returns
+    -------
+    pathlib.Path
+        The file written.
+    """
     with atomic_open(path, "wb") as fh:
         tomli_w.dump(data, fh)
     return Path(path)
 
 
 def write_npz_atomic(path: str | os.PathLike[str], arrays: dict[str, np.ndarray], *, compressed: bool = True) -> Path:
-    """Write arrays to an ``.npz`` file atomically."""
+    """Write arrays to an ``.npz`` file atomically.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file (its folder is created if missing).
+    arrays : dict of str to numpy.ndarray
+        The arrays, by name.
+    compressed : bool
+        Compress (:func:`numpy.savez_compressed`) or not.
+
+    Returns
+    -------
+    pathlib.Path
+        The file written.
+    """
     with atomic_open(path, "wb") as fh:
         save: Callable[..., None] = np.savez_compressed if compressed else np.savez
         save(fh, **arrays)
@@ -122,6 +179,22 @@ def open_input(
     The file is opened non-blocking (a named pipe cannot hang the open) and checked on the open
     descriptor (no race between the check and the read). ``what`` names the kind of file in
     messages (``"TOML file"``).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The input file.
+    limit : int
+        The most bytes accepted.
+    field : str
+        The field named in a :class:`ValidationError` (``"file"``, ``"--out"``).
+    what : str
+        The kind of file in messages (``"TOML file"``).
+
+    Yields
+    ------
+    BinaryIO
+        The file, open for reading in binary mode (closed on exit).
     """
     name = os.fspath(path)
     if name == "" or "\x00" in name:
@@ -151,7 +224,24 @@ def open_input(
 def read_input(
     path: str | os.PathLike[str], *, limit: int = MAX_TEXT_BYTES, field: str = "file", what: str = "file"
 ) -> bytes:
-    """The bytes of an input file (see :func:`open_input`), at most ``limit`` of them."""
+    """The bytes of an input file (see :func:`open_input`), at most ``limit`` of them.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The input file.
+    limit : int
+        The most bytes accepted.
+    field : str
+        The field named in a :class:`ValidationError` (``"file"``, ``"--out"``).
+    what : str
+        The kind of file in messages (``"TOML file"``).
+
+    Returns
+    -------
+    bytes
+        The file's content.
+    """
     name = os.fspath(path)
     try:
         with open_input(name, limit=limit, field=field, what=what) as fh:
@@ -167,6 +257,18 @@ def read_toml(path: str | os.PathLike[str], *, field: str = "file") -> dict[str,
     """Read a TOML file (see :func:`read_input`); a bad file raises one :class:`ValidationError` naming it.
 
     Integers outside the 64-bit range of TOML are refused, naming their key.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The TOML file.
+    field : str
+        The field named in a :class:`ValidationError` (``"file"``, ``"--out"``).
+
+    Returns
+    -------
+    dict
+        The document.
     """
     name = os.fspath(path)
     data = read_input(name, field=field, what="TOML file")
@@ -219,6 +321,23 @@ def check_output_folder(path: str | os.PathLike[str], *, field: str = "--out") -
 
     Nothing is created: the nearest existing folder at or above ``path`` is probed with a
     temporary file, removed at once.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The output folder (it may not exist yet).
+    field : str
+        The field named in a :class:`ValidationError` (``"file"``, ``"--out"``).
+
+    Returns
+    -------
+    pathlib.Path
+        ``path``, unchanged.
+
+    Raises
+    ------
+    ValidationError
+        Naming ``field`` when the folder could not be written.
     """
     name = os.fspath(path)
     if not name.strip() or "\x00" in name:
@@ -229,7 +348,27 @@ def check_output_folder(path: str | os.PathLike[str], *, field: str = "--out") -
 
 
 def check_output_file(path: str | os.PathLike[str], *, field: str = "--out", overwrite: bool = False) -> Path:
-    """Refuse an output file that could not be written (or exists, unless ``overwrite``)."""
+    """Refuse an output file that could not be written (or exists, unless ``overwrite``).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The output file.
+    field : str
+        The field named in a :class:`ValidationError` (``"file"``, ``"--out"``).
+    overwrite : bool
+        Accept an existing file.
+
+    Returns
+    -------
+    pathlib.Path
+        ``path``, unchanged.
+
+    Raises
+    ------
+    ValidationError
+        Naming ``field`` when the file could not be written or exists.
+    """
     name = os.fspath(path)
     if not name.strip() or "\x00" in name:
         raise ValidationError(field, name, "a file name")

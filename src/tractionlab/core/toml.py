@@ -76,6 +76,18 @@ def check_integers(data: Any, where: str = "") -> None:
     """Refuse integers outside the 64-bit range of TOML anywhere in ``data`` (naming the field).
 
     Iterative, so that a deeply nested document cannot exhaust the stack.
+
+    Parameters
+    ----------
+    data : Any
+        A parsed TOML document or part of one (dicts, lists, values).
+    where : str
+        Its dotted path, the prefix of the field in the error.
+
+    Raises
+    ------
+    ValidationError
+        At the first integer outside ``[INT64_MIN, INT64_MAX]``.
     """
     stack: list[tuple[str, Any]] = [(where, data)]
     while stack:
@@ -123,7 +135,18 @@ class Table:
         return self._data
 
     def name(self, key: str) -> str:
-        """The dotted path of ``key`` in this table."""
+        """The dotted path of ``key`` in this table.
+
+        Parameters
+        ----------
+        key : str
+            The key in this table.
+
+        Returns
+        -------
+        str
+            ``where.key`` (``key`` for the document itself).
+        """
         return _dotted(self.where, key)
 
     def _present(self, key: str) -> str | None:
@@ -137,16 +160,55 @@ class Table:
         return key if key in self._data else None
 
     def has(self, key: str) -> bool:
-        """Whether ``key`` (or its old name) is given; the key becomes known."""
+        """Whether ``key`` (or its old name) is given; the key becomes known.
+
+        Parameters
+        ----------
+        key : str
+            The key in this table.
+
+        Returns
+        -------
+        bool
+            True when the key or its old name is given.
+        """
         return self._present(key) is not None
 
     def raw(self, key: str, default: Any = None) -> Any:
-        """The unchecked value of ``key`` (or ``default``); the key becomes known."""
+        """The unchecked value of ``key`` (or ``default``); the key becomes known.
+
+        Parameters
+        ----------
+        key : str
+            The key in this table.
+        default : Any
+            The value when the key is absent.
+
+        Returns
+        -------
+        Any
+            The value as parsed, unchecked.
+        """
         present = self._present(key)
         return default if present is None else self._data[present]
 
     def get(self, key: str, check: Check[T], default: Any = REQUIRED) -> T:
-        """The value of ``key`` checked by ``check``, or ``default`` when absent (REQUIRED: refused)."""
+        """The value of ``key`` checked by ``check``, or ``default`` when absent (REQUIRED: refused).
+
+        Parameters
+        ----------
+        key : str
+            The key in this table.
+        check : Check
+            ``check(field, value) -> value``: raises :class:`ValidationError` for a bad value.
+        default : Any
+            The value when the key is absent; :data:`REQUIRED` refuses the absence.
+
+        Returns
+        -------
+        Any
+            The checked (converted) value, or ``default``.
+        """
         present = self._present(key)
         if present is None:
             if default is REQUIRED:
@@ -159,18 +221,59 @@ class Table:
             raise ValidationError(self.name(present), value, "numbers within the range of a float") from None
 
     def angle(self, key: str, check: Check[float], default: Any = REQUIRED) -> float:
-        """A ``*_deg`` value (``default`` in degrees too) checked in degrees, returned in radians."""
+        """A ``*_deg`` value (``default`` in degrees too) checked in degrees, returned in radians.
+
+        Parameters
+        ----------
+        key : str
+            The key in this table (a ``*_deg`` name).
+        check : Check
+            The check of the value in degrees.
+        default : Any
+            The value in degrees when the key is absent; :data:`REQUIRED` refuses the absence.
+
+        Returns
+        -------
+        float
+            The angle, rad (``default`` converted too).
+        """
         return deg(self.get(key, check, default))
 
     def table(self, key: str, *, renamed: Mapping[str, str] | None = None) -> Table | None:
-        """The sub-table ``key`` as a :class:`Table`, or None when absent."""
+        """The sub-table ``key`` as a :class:`Table`, or None when absent.
+
+        Parameters
+        ----------
+        key : str
+            The key in this table.
+        renamed : mapping, optional
+            Old key -> new key in the sub-table.
+
+        Returns
+        -------
+        Table or None
+            The sub-table, its path ``where.key``.
+        """
         present = self._present(key)
         if present is None:
             return None
         return Table(self._data[present], self.name(present), renamed=renamed)
 
     def required_table(self, key: str, *, renamed: Mapping[str, str] | None = None) -> Table:
-        """The sub-table ``key``; its absence is refused."""
+        """The sub-table ``key``; its absence is refused.
+
+        Parameters
+        ----------
+        key : str
+            The key in this table.
+        renamed : mapping, optional
+            Old key -> new key in the sub-table.
+
+        Returns
+        -------
+        Table
+            The sub-table, its path ``where.key``.
+        """
         tab = self.table(key, renamed=renamed)
         if tab is None:
             raise ValidationError(self.name(key), None, "a table (the table is required)")
@@ -194,7 +297,22 @@ def _interval(low: float, high: float, low_open: bool, high_open: bool) -> str:
 def number(
     low: float = -math.inf, high: float = math.inf, unit: str = "", *, low_open: bool = False, high_open: bool = False
 ) -> Check[float]:
-    """A finite real number in ``[low, high]`` (ends open where told), in ``unit``."""
+    """A finite real number in ``[low, high]`` (ends open where told), in ``unit``.
+
+    Parameters
+    ----------
+    low, high : float
+        The bounds, in ``unit``.
+    unit : str
+        The unit named in the error message (``"N"``, ``"deg"``).
+    low_open, high_open : bool
+        Whether each bound is excluded.
+
+    Returns
+    -------
+    Check
+        ``check(field, value)``: the value converted, or a :class:`ValidationError` naming ``field``.
+    """
     where = _interval(low, high, low_open, high_open)
 
     def check(field: str, value: Any) -> float:
@@ -209,7 +327,18 @@ def number(
 
 
 def whole(low: int | None = None, high: int | None = None) -> Check[int]:
-    """A whole number in ``[low, high]`` (either end may be None)."""
+    """A whole number in ``[low, high]`` (either end may be None).
+
+    Parameters
+    ----------
+    low, high : int or None
+        The bounds (None: unbounded).
+
+    Returns
+    -------
+    Check
+        ``check(field, value)``: the value converted, or a :class:`ValidationError` naming ``field``.
+    """
 
     def check(field: str, value: Any) -> int:
         n = v.integer(field, value)
@@ -223,7 +352,18 @@ def whole(low: int | None = None, high: int | None = None) -> Check[int]:
 
 
 def choice(options: type[E]) -> Check[E]:
-    """One of the values of the StrEnum ``options``, returned as its member."""
+    """One of the values of the StrEnum ``options``, returned as its member.
+
+    Parameters
+    ----------
+    options : type of enum.StrEnum
+        The enumeration whose values are accepted.
+
+    Returns
+    -------
+    Check
+        ``check(field, value)``: the value converted, or a :class:`ValidationError` naming ``field``.
+    """
 
     def check(field: str, value: Any) -> E:
         if isinstance(value, str):
@@ -236,7 +376,22 @@ def choice(options: type[E]) -> Check[E]:
 
 
 def vector(size: int, low: float = -math.inf, high: float = math.inf, unit: str = "") -> Check[tuple[float, ...]]:
-    """A list of ``size`` finite numbers, each in ``[low, high]``."""
+    """A list of ``size`` finite numbers, each in ``[low, high]``.
+
+    Parameters
+    ----------
+    size : int
+        The number of elements.
+    low, high : float
+        The bounds of each element, in ``unit``.
+    unit : str
+        The unit named in the error message.
+
+    Returns
+    -------
+    Check
+        ``check(field, value)``: a tuple of ``size`` floats.
+    """
     element = number(low, high, unit)
 
     def check(field: str, value: Any) -> tuple[float, ...]:
@@ -247,7 +402,20 @@ def vector(size: int, low: float = -math.inf, high: float = math.inf, unit: str 
 
 
 def pair(low: float = -math.inf, high: float = math.inf, unit: str = "") -> Check[tuple[float, float]]:
-    """A list of 2 finite numbers, each in ``[low, high]``."""
+    """A list of 2 finite numbers, each in ``[low, high]``.
+
+    Parameters
+    ----------
+    low, high : float
+        The bounds of each element, in ``unit``.
+    unit : str
+        The unit named in the error message.
+
+    Returns
+    -------
+    Check
+        ``check(field, value)``: a tuple of 2 floats.
+    """
     two = vector(2, low, high, unit)
 
     def check(field: str, value: Any) -> tuple[float, float]:
@@ -260,7 +428,22 @@ def pair(low: float = -math.inf, high: float = math.inf, unit: str = "") -> Chec
 def pairs(
     low: float = -math.inf, high: float = math.inf, *, min_len: int = 1, max_len: int = 10_000, what: str = "[a, b]"
 ) -> Check[tuple[tuple[float, float], ...]]:
-    """A list of ``min_len`` to ``max_len`` pairs (``what`` says what one pair is)."""
+    """A list of ``min_len`` to ``max_len`` pairs (``what`` says what one pair is).
+
+    Parameters
+    ----------
+    low, high : float
+        The bounds of each number.
+    min_len, max_len : int
+        The bounds of the number of pairs.
+    what : str
+        What one pair is, in the error message (``"[t, deg]"``).
+
+    Returns
+    -------
+    Check
+        ``check(field, value)``: a tuple of pairs of floats.
+    """
     one = pair(low, high)
 
     def check(field: str, value: Any) -> tuple[tuple[float, float], ...]:
@@ -272,7 +455,20 @@ def pairs(
 
 
 def text(max_len: int = 4096, what: str = "a non-empty text") -> Check[str]:
-    """A non-empty string without NUL, at most ``max_len`` characters."""
+    """A non-empty string without NUL, at most ``max_len`` characters.
+
+    Parameters
+    ----------
+    max_len : int
+        The most characters.
+    what : str
+        What is expected, in the error message.
+
+    Returns
+    -------
+    Check
+        ``check(field, value)``: the string.
+    """
 
     def check(field: str, value: Any) -> str:
         if not isinstance(value, str) or not value.strip() or len(value) > max_len or "\x00" in value:

@@ -118,7 +118,20 @@ class Leg:
 
     @classmethod
     def slender_rod(cls, mass: float, length: float) -> Leg:
-        """A uniform slender rod about its end: ``I = m L^2 / 3``, centre of mass at ``L / 2``."""
+        """A uniform slender rod about its end: ``I = m L^2 / 3``, centre of mass at ``L / 2``.
+
+        Parameters
+        ----------
+        mass : float
+            Mass of the leg, kg (> 0).
+        length : float
+            Hip to brace, m (> 0).
+
+        Returns
+        -------
+        Leg
+            ``inertia = m L^2 / 3`` (kg m^2), ``com_distance = L / 2`` (m).
+        """
         mass = v.positive("leg.mass", mass)
         length = v.positive("leg.length", length)
         return cls(mass=mass, length=length, inertia=mass * length**2 / 3.0, com_distance=length / 2.0)
@@ -128,6 +141,11 @@ class Leg:
 
         The two-leg mass must lie in what the tables give for a body-mass index of 14-60 at the
         stature that ``length`` implies (either sex).
+
+        Returns
+        -------
+        str or None
+            The message of the :class:`AnthropometryWarning` (masses in kg, the length in m), or None.
         """
         lows, highs = [], []
         for sex in ("male", "female"):
@@ -309,6 +327,16 @@ class Robot:
         ``A1 = (-0.6, 1.3, 0)`` m, ``A2 = (0.6, 1.3, 0)`` m, ``I = m L^2 / 3 = 3.78 kg m^2``,
         side bending +-15 deg, extension 0-50 deg. Keyword arguments replace fields. The leg
         is lighter than anthropometric tables give (an :class:`AnthropometryWarning`).
+
+        Parameters
+        ----------
+        **overrides : Any
+            Fields of :class:`Robot` to replace (validated as usual).
+
+        Returns
+        -------
+        Robot
+            The paper's robot.
         """
         base: dict[str, Any] = {
             "anchor_1": PAPER_ANCHOR_1,
@@ -319,7 +347,18 @@ class Robot:
         return cls(**base)
 
     def replace(self, **changes: Any) -> Robot:
-        """A copy with some fields changed (validated again)."""
+        """A copy with some fields changed (validated again).
+
+        Parameters
+        ----------
+        **changes : Any
+            Fields of :class:`Robot` and their new values.
+
+        Returns
+        -------
+        Robot
+            The new robot (the original is unchanged).
+        """
         return replace(self, **changes)
 
     # ------------------------------------------------------------------ read-only views
@@ -350,7 +389,18 @@ class Robot:
 
     # ------------------------------------------------------------------ kinematics
     def brace_position(self, gamma: Any) -> np.ndarray:
-        """``R_z(gamma) B0``: the brace in the holder frame, ``S + (3,)``, m."""
+        """``R_z(gamma) B0``: the brace in the holder frame, ``S + (3,)``, m.
+
+        Parameters
+        ----------
+        gamma : array_like
+            Side bending, rad, any shape ``S``.
+
+        Returns
+        -------
+        numpy.ndarray
+            The brace point, m, ``S + (3,)`` (z = 0).
+        """
         g = v.finite_array("gamma", gamma)
         c, s = np.cos(g), np.sin(g)
         bx, by = self._b0[0], self._b0[1]
@@ -365,12 +415,37 @@ class Robot:
 
         ``alpha`` rotates anchors and brace together, so it does not change the lengths; it is
         accepted (and broadcast) so that a pose is always given the same way.
+
+        Parameters
+        ----------
+        gamma : array_like
+            Side bending, rad, any shape ``S``.
+        alpha : array_like
+            Extension, rad, broadcast with ``gamma``.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(L_1, L_2)``, m, ``S + (2,)``.
         """
         g, _a = np.broadcast_arrays(v.finite_array("gamma", gamma), v.finite_array("alpha", alpha))
         return np.linalg.norm(self._cable_vectors(g), axis=-1)
 
     def cable_directions(self, gamma: Any, alpha: Any = 0.0) -> np.ndarray:
-        """Unit vectors ``S_i`` from ``A_i`` to the brace in the world frame (eq. 4), ``S + (2, 3)``."""
+        """Unit vectors ``S_i`` from ``A_i`` to the brace in the world frame (eq. 4), ``S + (2, 3)``.
+
+        Parameters
+        ----------
+        gamma : array_like
+            Side bending, rad, any shape ``S``.
+        alpha : array_like
+            Extension, rad, broadcast with ``gamma``.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(S_1, S_2)``, unit vectors, ``S + (2, 3)``.
+        """
         g, a = np.broadcast_arrays(v.finite_array("gamma", gamma), v.finite_array("alpha", alpha))
         vec = self._cable_vectors(g)
         s = vec / np.linalg.norm(vec, axis=-1, keepdims=True)
@@ -383,6 +458,16 @@ class Robot:
 
         The holder-frame z component of eq. (10): with omega = (0, 0, gamma_dot) the other two
         components multiply zero. ``|J_i|`` is cable i's moment arm about the hip.
+
+        Parameters
+        ----------
+        gamma : array_like
+            Side bending, rad, any shape ``S``.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(J_1, J_2)``, m (m/rad), ``S + (2,)``.
         """
         g = v.finite_array("gamma", gamma)
         b = self.brace_position(g)
@@ -392,7 +477,20 @@ class Robot:
         return cross_z / length
 
     def leg_axis(self, gamma: Any, alpha: Any = 0.0) -> np.ndarray:
-        """Unit vector from the hip to the brace in the world frame, ``S + (3,)``."""
+        """Unit vector from the hip to the brace in the world frame, ``S + (3,)``.
+
+        Parameters
+        ----------
+        gamma : array_like
+            Side bending, rad, any shape ``S``.
+        alpha : array_like
+            Extension, rad, broadcast with ``gamma``.
+
+        Returns
+        -------
+        numpy.ndarray
+            The unit vector, ``S + (3,)``.
+        """
         g, a = np.broadcast_arrays(v.finite_array("gamma", gamma), v.finite_array("alpha", alpha))
         b = self.brace_position(g) / np.linalg.norm(self._b0)
         ca, sa = np.cos(a), np.sin(a)
@@ -405,6 +503,20 @@ class Robot:
         ``S + (2,)`` (least squares) when ``cable`` is None, from one cable's lengths ``S`` when
         it is 0 or 1. Raises :class:`KinematicsError` when a length fits no pose in the range
         of motion (``margin`` rad beyond ``gamma_limits`` accepted).
+
+        Parameters
+        ----------
+        lengths : array_like
+            Cable lengths, m: ``S + (2,)`` for both cables, ``S`` for one.
+        cable : int or None
+            None for both cables, 0 or 1 for that cable alone.
+        margin : float
+            How far beyond ``gamma_limits`` a pose is still accepted, rad.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``gamma``, rad, shape ``S``.
         """
         return side_bending(self, lengths, cable, margin=margin)
 
@@ -413,6 +525,20 @@ class Robot:
 
         :func:`tractionlab.model.kinematics.forward_kinematics` of this robot (Gauss-Newton from
         the single-cable solutions, ``iterations`` steps).
+
+        Parameters
+        ----------
+        lengths : array_like
+            Both cable lengths, m, ``S + (2,)``.
+        margin : float
+            How far beyond ``gamma_limits`` a pose is still accepted, rad.
+        iterations : int
+            Gauss-Newton steps.
+
+        Returns
+        -------
+        ForwardKinematics
+            The side bending (rad) and the residual of the lengths (m).
         """
         return forward_kinematics(self, lengths, margin=margin, iterations=iterations)
 
@@ -423,8 +549,15 @@ class Robot:
         ----------
         gamma : array_like, optional
             Angles to analyse, rad; default ``n`` points over ``gamma_limits``.
+        n : int
+            Number of angles when ``gamma`` is not given (>= 1).
         tol : float
             A singular value below ``tol`` (m) counts as rank loss.
+
+        Returns
+        -------
+        SingularityReport
+            The singular values and moment arms (m) at each angle and the smallest arm.
         """
         if gamma is None:
             g = np.linspace(*self.gamma_limits, v.integer("n", n, minimum=1))
@@ -454,6 +587,18 @@ class Robot:
 
         The centre of mass ``R_x(alpha) R_z(gamma) (0, d, 0)`` is at height
         ``d cos(gamma) sin(alpha)``.
+
+        Parameters
+        ----------
+        gamma : array_like
+            Side bending, rad, any shape ``S``.
+        alpha : array_like
+            Extension, rad, broadcast with ``gamma``.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``p``, J, of the broadcast shape of ``gamma`` and ``alpha``.
         """
         g, a = np.broadcast_arrays(v.finite_array("gamma", gamma), v.finite_array("alpha", alpha))
         return self.leg.mass * self.gravity * self.leg.com_distance * np.sin(a) * np.cos(g)
@@ -463,6 +608,18 @@ class Robot:
 
         G is on the left of ``I gamma_ddot + G + T_d = u``: with alpha > 0 it pushes the leg
         away from gamma = 0, an inverted pendulum on a tilted plane.
+
+        Parameters
+        ----------
+        gamma : array_like
+            Side bending, rad, any shape ``S``.
+        alpha : array_like
+            Extension, rad, broadcast with ``gamma``.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``G``, N m, of the broadcast shape of ``gamma`` and ``alpha``.
         """
         g, a = np.broadcast_arrays(v.finite_array("gamma", gamma), v.finite_array("alpha", alpha))
         return -self.leg.mass * self.gravity * self.leg.com_distance * np.sin(a) * np.sin(g)
@@ -478,6 +635,18 @@ class Robot:
 
         Cable i pulls the brace with ``-tau_i S_i``; its moment about the hip z axis is
         ``-tau_i J_i`` (NOTES.md on the paper's sign).
+
+        Parameters
+        ----------
+        tensions : array_like
+            Cable tensions ``(tau_1, tau_2)``, N (>= 0), ``S + (2,)``.
+        gamma : array_like
+            Side bending, rad, any shape ``S``.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``u``, N m, shape ``S``.
         """
         tau = self._tensions_array(tensions)
         return -np.sum(tau * self.jacobian(gamma), axis=-1)
@@ -486,6 +655,16 @@ class Robot:
         """``-S_i . e``: the traction along the leg per newton of tension in cable i, ``S + (2,)``.
 
         ``e`` is the unit vector from the hip to the brace (holder frame).
+
+        Parameters
+        ----------
+        gamma : array_like
+            Side bending, rad, any shape ``S``.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``-S_i . e`` per cable (N of traction per N of tension), ``S + (2,)``.
         """
         b = self.brace_position(gamma)
         e = b / np.linalg.norm(self._b0)
@@ -497,6 +676,18 @@ class Robot:
         """The pull of the cables along the leg, away from the hip: ``F = -sum tau_i S_i . e``, N.
 
         This force, reacted at the hip, is the traction on the lumbar spine.
+
+        Parameters
+        ----------
+        tensions : array_like
+            Cable tensions ``(tau_1, tau_2)``, N (>= 0), ``S + (2,)``.
+        gamma : array_like
+            Side bending, rad, any shape ``S``.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``F``, N, shape ``S``.
         """
         tau = self._tensions_array(tensions)
         return np.sum(tau * self.traction_coefficients(gamma), axis=-1)
@@ -528,12 +719,20 @@ class Robot:
         Returns
         -------
         TensionDistribution
+            The tensions (N), the torque and traction they give, and whether the demand was met.
         """
         return tension_distribution(self, torque, traction, gamma, alpha, priority=priority)
 
     # ------------------------------------------------------------------ files
     def to_dict(self) -> dict[str, Any]:
-        """The robot as plain TOML-ready data (degrees for the angle limits)."""
+        """The robot as plain TOML-ready data (degrees for the angle limits).
+
+        Returns
+        -------
+        dict
+            The ``[robot]`` table: anchors, brace (or None), gravity and tension limits in SI units,
+            ``gamma_limits_deg``, ``alpha_limits_deg`` and the ``leg`` table.
+        """
         return {
             "anchor_1": list(self.anchor_1),
             "anchor_2": list(self.anchor_2),
@@ -584,7 +783,18 @@ class Robot:
             raise ValidationError(f"{where}.{name}", err.value, err.expected) from None
 
     def save(self, path: str | os.PathLike[str]) -> Path:
-        """Write the robot to a TOML file, atomically (a crash never leaves half a file)."""
+        """Write the robot to a TOML file, atomically (a crash never leaves half a file).
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            The TOML file.
+
+        Returns
+        -------
+        pathlib.Path
+            The file written.
+        """
         data = self.to_dict()
         if data["brace"] is None:
             del data["brace"]
@@ -592,7 +802,13 @@ class Robot:
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> Robot:
-        """Read a robot from a TOML file written by :meth:`save` (or by hand)."""
+        """Read a robot from a TOML file written by :meth:`save` (or by hand).
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            The TOML file.
+        """
         data = read_toml(path)
         if "robot" not in data:
             raise ValidationError("robot", None, f"a [robot] table in {path}")

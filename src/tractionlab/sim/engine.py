@@ -75,7 +75,22 @@ class SensorStage(Protocol):
     """Sensors: ``step(state, tick, plant_state) -> (measurement, state)``."""
 
     def step(self, state: Any, tick: Tick, plant: Any) -> tuple[Any, Any]:
-        """Read the plant."""
+        """Read the plant.
+
+        Parameters
+        ----------
+        state : Any
+            The block's own state (from its ``init_state``).
+        tick : Tick
+            The sample: its index ``k``, its time ``t`` (s) and the clock's ``now``.
+        plant : Any
+            The plant's state (what the sensors read).
+
+        Returns
+        -------
+        tuple
+            The measurement and the sensors' next state.
+        """
         ...
 
 
@@ -84,7 +99,24 @@ class ControllerStage(Protocol):
     """Motion controller: ``step(state, tick, measurement, enabled) -> (control, state)``."""
 
     def step(self, state: Any, tick: Tick, measurement: Any, enabled: bool) -> tuple[Any, Any]:
-        """The control output of this sample."""
+        """The control output of this sample.
+
+        Parameters
+        ----------
+        state : Any
+            The block's own state (from its ``init_state``).
+        tick : Tick
+            The sample: its index ``k``, its time ``t`` (s) and the clock's ``now``.
+        measurement : Any
+            What the sensors read at this sample.
+        enabled : bool
+            False while a supervisor holds the device: the controller then commands nothing.
+
+        Returns
+        -------
+        tuple
+            The control output and the controller's next state.
+        """
         ...
 
 
@@ -95,7 +127,28 @@ class CommandStage(Protocol):
     def step(
         self, state: Any, tick: Tick, measurement: Any, control: Any, enabled: bool, actuation: Any
     ) -> tuple[Any, Any]:
-        """``actuation`` is what the actuators did in the last period."""
+        """``actuation`` is what the actuators did in the last period.
+
+        Parameters
+        ----------
+        state : Any
+            The block's own state (from its ``init_state``).
+        tick : Tick
+            The sample: its index ``k``, its time ``t`` (s) and the clock's ``now``.
+        measurement : Any
+            What the sensors read at this sample.
+        control : Any
+            The controller's output at this sample.
+        enabled : bool
+            False while a supervisor holds the device.
+        actuation : Any
+            What the actuators did in the last period.
+
+        Returns
+        -------
+        tuple
+            The command and the stage's next state.
+        """
         ...
 
 
@@ -104,11 +157,39 @@ class SupervisorStage(Protocol):
     """The safety supervisor: checks every sample and gives what may reach the actuators."""
 
     def enabled(self, state: Any) -> bool:
-        """False while the supervisor holds the device (the controllers command nothing)."""
+        """False while the supervisor holds the device (the controllers command nothing).
+
+        Parameters
+        ----------
+        state : Any
+            The supervisor's state.
+
+        Returns
+        -------
+        bool
+            True when the controllers may command.
+        """
         ...
 
     def step(self, state: Any, tick: Tick, measurement: Any, command: Any) -> tuple[Any, Any]:
-        """What the actuators get."""
+        """What the actuators get.
+
+        Parameters
+        ----------
+        state : Any
+            The block's own state (from its ``init_state``).
+        tick : Tick
+            The sample: its index ``k``, its time ``t`` (s) and the clock's ``now``.
+        measurement : Any
+            What the sensors read at this sample.
+        command : Any
+            The command stage's (or the controller's) command.
+
+        Returns
+        -------
+        tuple
+            What may reach the actuators and the supervisor's next state.
+        """
         ...
 
 
@@ -117,7 +198,22 @@ class ActuatorStage(Protocol):
     """Actuators: ``step(state, tick, applied) -> (actuation, state)``."""
 
     def step(self, state: Any, tick: Tick, applied: Any) -> tuple[Any, Any]:
-        """What the actuators do over this period."""
+        """What the actuators do over this period.
+
+        Parameters
+        ----------
+        state : Any
+            The block's own state (from its ``init_state``).
+        tick : Tick
+            The sample: its index ``k``, its time ``t`` (s) and the clock's ``now``.
+        applied : Any
+            What the supervisor let through (or the command, without one).
+
+        Returns
+        -------
+        tuple
+            The actuation over this period and the actuators' next state.
+        """
         ...
 
 
@@ -126,7 +222,22 @@ class PlantStage(Protocol):
     """The plant: ``step(state, tick, actuation) -> (output, state)``; the sensors read its state."""
 
     def step(self, state: Any, tick: Tick, actuation: Any) -> tuple[Any, Any]:
-        """One period."""
+        """One period.
+
+        Parameters
+        ----------
+        state : Any
+            The block's own state (from its ``init_state``).
+        tick : Tick
+            The sample: its index ``k``, its time ``t`` (s) and the clock's ``now``.
+        actuation : Any
+            What the actuators do over this period.
+
+        Returns
+        -------
+        tuple
+            The plant's output and its next state.
+        """
         ...
 
 
@@ -226,15 +337,54 @@ class Engine:
         actuators: Any = None,
         actuation: Any = None,
     ) -> LoopState:
-        """The loop's state from each stage's state (built with that block's ``init_state``)."""
+        """The loop's state from each stage's state (built with that block's ``init_state``).
+
+        Parameters
+        ----------
+        sensors, controller, plant, command, supervisor, actuators : Any
+            Each stage's state (None for a stage left out or without state).
+        actuation : Any
+            The actuation before the first period (e.g. the pre-trial tensions).
+
+        Returns
+        -------
+        LoopState
+            The loop's state.
+        """
         return LoopState(sensors, controller, command, supervisor, actuators, plant, actuation)
 
     def enabled(self, state: LoopState) -> bool:
-        """True unless a supervisor holds the device."""
+        """True unless a supervisor holds the device.
+
+        Parameters
+        ----------
+        state : LoopState
+            The loop's state.
+
+        Returns
+        -------
+        bool
+            False while the supervisor holds the device.
+        """
         return True if self.supervisor is None else self.supervisor.enabled(state.supervisor)
 
     def control(self, state: LoopState, tick: Tick) -> tuple[Decision, LoopState]:
-        """Sensors, controller, command, supervisor: what reaches the actuators at ``tick``."""
+        """Sensors, controller, command, supervisor: what reaches the actuators at ``tick``.
+
+        Parameters
+        ----------
+        state : LoopState
+            The loop's state before the sample.
+        tick : Tick
+            The sample: its index ``k``, its time ``t`` (s) and the clock's ``now``.
+
+        Returns
+        -------
+        Decision
+            What was read, controlled, commanded and applied at ``tick``.
+        LoopState
+            The state after the decision (actuators and plant not yet advanced).
+        """
         measurement, s_sensors = self.sensors.step(state.sensors, tick, state.plant)
         enabled = self.enabled(state)
         control, s_controller = self.controller.step(state.controller, tick, measurement, enabled)
@@ -252,7 +402,24 @@ class Engine:
         return _new(Decision, (measurement, control, command, applied)), after
 
     def advance(self, state: LoopState, tick: Tick, decision: Decision) -> tuple[Period, LoopState]:
-        """Actuators and plant over the period of ``tick``, from what :meth:`control` decided."""
+        """Run the actuators and the plant over the period of ``tick``, from what :meth:`control` decided.
+
+        Parameters
+        ----------
+        state : LoopState
+            The state after :meth:`control`.
+        tick : Tick
+            The sample: its index ``k``, its time ``t`` (s) and the clock's ``now``.
+        decision : Decision
+            What :meth:`control` decided at ``tick``.
+
+        Returns
+        -------
+        Period
+            What the actuators and the plant did over the period.
+        LoopState
+            The state at the next sample.
+        """
         if self.actuators is None:
             actuation, s_actuators = decision.applied, state.actuators
         else:
@@ -265,7 +432,24 @@ class Engine:
         return _new(Period, (actuation, output)), after
 
     def step(self, state: LoopState, tick: Tick) -> tuple[Decision, Period, LoopState]:
-        """One whole period: :meth:`control`, then :meth:`advance`."""
+        """One whole period: :meth:`control`, then :meth:`advance`.
+
+        Parameters
+        ----------
+        state : LoopState
+            The loop's state before the sample.
+        tick : Tick
+            The sample: its index ``k``, its time ``t`` (s) and the clock's ``now``.
+
+        Returns
+        -------
+        Decision
+            The first half of the period.
+        Period
+            The second half.
+        LoopState
+            The state at the next sample.
+        """
         decision, state = self.control(state, tick)
         period, state = self.advance(state, tick, decision)
         return decision, period, state
@@ -279,11 +463,39 @@ class Horizon(Protocol):
     """When a run goes on: before each sample, and between deciding and applying it."""
 
     def runs(self, k: int, state: LoopState) -> bool:
-        """Whether sample ``k`` is read and decided at all."""
+        """Whether sample ``k`` is read and decided at all.
+
+        Parameters
+        ----------
+        k : int
+            The sample index.
+        state : LoopState
+            The loop's state before it.
+
+        Returns
+        -------
+        bool
+            True when sample ``k`` is read and decided.
+        """
         ...
 
     def applies(self, k: int, before: LoopState, after: LoopState) -> bool:
-        """Whether the period of sample ``k`` is run once it is decided (False ends the run)."""
+        """Whether the period of sample ``k`` is run once it is decided (False ends the run).
+
+        Parameters
+        ----------
+        k : int
+            The sample index.
+        before : LoopState
+            The loop's state before the sample.
+        after : LoopState
+            The state once it is decided.
+
+        Returns
+        -------
+        bool
+            True when its period runs; False ends the run.
+        """
         ...
 
 
@@ -303,11 +515,37 @@ class FixedHorizon:
         object.__setattr__(self, "n_steps", v.integer("horizon.n_steps", self.n_steps, minimum=1))
 
     def runs(self, k: int, state: LoopState) -> bool:
-        """``k <= N``."""
+        """``k <= N``.
+
+        Parameters
+        ----------
+        k : int
+            The sample index.
+        state : LoopState
+            The loop's state (not used).
+
+        Returns
+        -------
+        bool
+            ``k <= N``.
+        """
         return k <= self.n_steps
 
     def applies(self, k: int, before: LoopState, after: LoopState) -> bool:
-        """``k < N``."""
+        """``k < N``.
+
+        Parameters
+        ----------
+        k : int
+            The sample index.
+        before, after : LoopState
+            The loop's states (not used).
+
+        Returns
+        -------
+        bool
+            ``k < N``.
+        """
         return k < self.n_steps
 
 
@@ -338,12 +576,38 @@ class SupervisedHorizon:
         object.__setattr__(self, "extra", v.integer("horizon.extra", self.extra, minimum=1))
 
     def runs(self, k: int, state: LoopState) -> bool:
-        """Inside the horizon, or while a stop ramps down; never once the ramp has ended."""
+        """Inside the horizon, or while a stop ramps down; never once the ramp has ended.
+
+        Parameters
+        ----------
+        k : int
+            The sample index.
+        state : LoopState
+            The loop's state; its supervisor state has ``mode``.
+
+        Returns
+        -------
+        bool
+            True inside the horizon or while a stop ramps down, within ``N + extra`` samples.
+        """
         mode = state.supervisor.mode
         return (k <= self.n_steps or mode == Mode.STOPPING) and mode != Mode.STOPPED and k < self.n_steps + self.extra
 
     def applies(self, k: int, before: LoopState, after: LoopState) -> bool:
-        """Every period but the one after ``e(N)`` when ``e(N)`` passed the checks."""
+        """Every period but the one after ``e(N)`` when ``e(N)`` passed the checks.
+
+        Parameters
+        ----------
+        k : int
+            The sample index.
+        before, after : LoopState
+            The loop's states before and after the decision (their supervisor states have ``stopped``).
+
+        Returns
+        -------
+        bool
+            False only at ``k = N`` when neither state is stopped.
+        """
         return not (k == self.n_steps and not before.supervisor.stopped and not after.supervisor.stopped)
 
 
@@ -365,6 +629,19 @@ def run_horizon(engine: Engine, state: LoopState, clock: Clock, horizon: Horizon
     For ``k = 0, 1, ...`` while ``horizon.runs(k, state)``: :meth:`Engine.control` at
     ``clock.tick(k)``; if ``horizon.applies(k, before, after)``, :meth:`Engine.advance` too, else the
     run ends after this sample. Every sample is shown to ``observe`` (see :data:`Observer`).
+
+    Parameters
+    ----------
+    engine : Engine
+        The loop.
+    state : LoopState
+        Its state at ``k = 0``.
+    clock : Clock
+        Gives the tick of each sample (simulated or wall time).
+    horizon : Horizon
+        Says which samples run and apply.
+    observe : Observer
+        Called with every sample (see :data:`Observer`).
 
     Returns
     -------
