@@ -84,7 +84,24 @@ def _deep_problems(conn: Connection) -> list[str]:
 
 
 def integrity_problems(conn: Connection, *, deep: bool = False) -> tuple[list[str], int, int]:
-    """Every problem found (empty when all holds), the number of trials and of feedforwards."""
+    """Every problem found (empty when all holds), the number of trials and of feedforwards.
+
+    Parameters
+    ----------
+    conn : sqlalchemy.engine.Connection
+        A connection to the store's database.
+    deep : bool
+        Also decode every trace and feedforward.
+
+    Returns
+    -------
+    problems : list of str
+        One line per problem.
+    trials : int
+        Trials in the store.
+    feedforwards : int
+        Feedforwards in the store.
+    """
     problems = _sqlite_problems(conn) if conn.dialect.name == "sqlite" else []
     problems += _count_mismatches(conn, db.safety_events, "n_events", "events")
     problems += _count_mismatches(conn, db.traces, "n_traces", "traces")

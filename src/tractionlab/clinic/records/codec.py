@@ -21,14 +21,36 @@ _MEMORY_FORMAT = 1
 
 
 def array_to_bytes(array: np.ndarray) -> bytes:
-    """An array as zlib-compressed ``.npy`` bytes (dtype and shape kept; no pickles)."""
+    """An array as zlib-compressed ``.npy`` bytes (dtype and shape kept; no pickles).
+
+    Parameters
+    ----------
+    array : numpy.ndarray
+        Any array of numbers, booleans or fixed-width strings (no objects).
+
+    Returns
+    -------
+    bytes
+        The compressed ``.npy`` bytes.
+    """
     buf = io.BytesIO()
     np.save(buf, np.ascontiguousarray(array), allow_pickle=False)
     return zlib.compress(buf.getvalue(), 6)
 
 
 def array_from_bytes(data: bytes) -> np.ndarray:
-    """The array of :func:`array_to_bytes`."""
+    """The array of :func:`array_to_bytes`.
+
+    Parameters
+    ----------
+    data : bytes
+        Bytes of :func:`array_to_bytes`.
+
+    Returns
+    -------
+    numpy.ndarray
+        The array, its dtype and shape as saved.
+    """
     return np.load(io.BytesIO(zlib.decompress(data)), allow_pickle=False)
 
 
@@ -36,7 +58,18 @@ _MEMORY_ARRAYS = ("u_f", "e_prev", "u_b_prev", "best_u_f", "best_score", "last_s
 
 
 def memory_to_bytes(memory: LearningMemory) -> bytes:
-    """A learning memory as compressed ``.npz`` bytes (every field, and the format number)."""
+    """A learning memory as compressed ``.npz`` bytes (every field, and the format number).
+
+    Parameters
+    ----------
+    memory : LearningMemory
+        The memory.
+
+    Returns
+    -------
+    bytes
+        The compressed ``.npz`` bytes.
+    """
     arrays: dict[str, Any] = {name: np.asarray(getattr(memory, name)) for name in _MEMORY_ARRAYS}
     buf = io.BytesIO()
     np.savez_compressed(buf, format=np.array(_MEMORY_FORMAT), trial=np.array(memory.trial), **arrays)
@@ -44,7 +77,18 @@ def memory_to_bytes(memory: LearningMemory) -> bytes:
 
 
 def memory_from_bytes(data: bytes) -> LearningMemory:
-    """The memory of :func:`memory_to_bytes` (validated again by LearningMemory)."""
+    """The memory of :func:`memory_to_bytes` (validated again by LearningMemory).
+
+    Parameters
+    ----------
+    data : bytes
+        Bytes of :func:`memory_to_bytes`.
+
+    Returns
+    -------
+    LearningMemory
+        The memory.
+    """
     with np.load(io.BytesIO(data), allow_pickle=False) as z:
         if int(z["format"]) != _MEMORY_FORMAT:
             raise ValidationError("feedforward.memory", int(z["format"]), f"a stored memory of format {_MEMORY_FORMAT}")

@@ -74,7 +74,18 @@ class Exercise:
     geometry: dict[str, Any]
 
     def differences(self, other: Exercise) -> tuple[str, ...]:
-        """What differs from ``other``, in words (empty when the keys agree)."""
+        """What differs from ``other``, in words (empty when the keys agree).
+
+        Parameters
+        ----------
+        other : Exercise
+            The exercise to compare with (e.g. the one a stored feedforward was learned for).
+
+        Returns
+        -------
+        tuple of str
+            One phrase per difference (sample time, reference trajectory, robot geometry).
+        """
         if not isinstance(other, Exercise):
             raise ValidationError("exercise", other, "a tractionlab Exercise")
         if self.key == other.key:
@@ -94,7 +105,18 @@ class Exercise:
 
 
 def exercise_of(prescription: Prescription) -> Exercise:
-    """The :class:`Exercise` of a prescription's session."""
+    """The :class:`Exercise` of a prescription's session.
+
+    Parameters
+    ----------
+    prescription : Prescription
+        The prescription.
+
+    Returns
+    -------
+    Exercise
+        Its fingerprint.
+    """
     if not isinstance(prescription, Prescription):
         raise ValidationError("prescription", prescription, "a tractionlab Prescription")
     p = prescription

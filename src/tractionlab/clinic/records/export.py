@@ -191,7 +191,22 @@ def _trace_observation(pid: str, s: SessionInfo, t: TrialInfo, arrays: dict[str,
 
 
 def fhir_bundle(store: Store, pid: str, *, traces: bool = True) -> Any:
-    """The patient's records as a validated ``fhir.resources`` R5 ``Bundle`` (see the module docstring)."""
+    """The patient's records as a validated ``fhir.resources`` R5 ``Bundle`` (see the module docstring).
+
+    Parameters
+    ----------
+    store : Store
+        An open record store.
+    pid : str
+        The patient's pseudonymous id.
+    traces : bool
+        Include the per-sample traces of every trial.
+
+    Returns
+    -------
+    fhir.resources.bundle.Bundle
+        The validated bundle.
+    """
     from fhir.resources.bundle import Bundle
 
     history = store.history(pid)
@@ -215,7 +230,24 @@ def _private(out: str | Path) -> Path:
 
 
 def export_fhir(store: Store, pid: str, out: str | Path, *, traces: bool = True) -> list[Path]:
-    """Write ``<out>/<pid>.fhir.json`` (a Bundle, readable by its owner only); returns the files written."""
+    """Write ``<out>/<pid>.fhir.json`` (a Bundle, readable by its owner only); returns the files written.
+
+    Parameters
+    ----------
+    store : Store
+        An open record store.
+    pid : str
+        The patient's pseudonymous id.
+    out : str or pathlib.Path
+        The export folder (created owner-only if new).
+    traces : bool
+        Include the per-sample traces.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The bundle's file.
+    """
     bundle = fhir_bundle(store, pid, traces=traces)
     path = write_text_atomic(_private(out) / f"{pid}.fhir.json", bundle.model_dump_json(indent=1))
     path.chmod(0o600)
@@ -251,7 +283,18 @@ def _sampled_array(sd: Any) -> np.ndarray:
 
 
 def read_fhir(path: str | Path) -> FhirRecords:
-    """Read (and validate again) a bundle written by :func:`export_fhir`."""
+    """Read (and validate again) a bundle written by :func:`export_fhir`.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        A bundle of :func:`export_fhir`.
+
+    Returns
+    -------
+    FhirRecords
+        The patient, procedures, metrics and traces found.
+    """
     from fhir.resources.bundle import Bundle
 
     bundle = Bundle.model_validate_json(Path(path).read_text(encoding="utf-8"))
@@ -365,7 +408,24 @@ def _feedforward_frame(store: Store, history: History) -> Any:
 
 
 def export_tables(store: Store, pid: str, out: str | Path, fmt: ExportFormat | str = ExportFormat.CSV) -> list[Path]:
-    """Write the patient's tables as ``<out>/<pid>_<table>.csv`` or ``.parquet`` (owner-only); returns the files."""
+    """Write the patient's tables as ``<out>/<pid>_<table>.csv`` or ``.parquet`` (owner-only); returns the files.
+
+    Parameters
+    ----------
+    store : Store
+        An open record store.
+    pid : str
+        The patient's pseudonymous id.
+    out : str or pathlib.Path
+        The export folder (created owner-only if new).
+    fmt : ExportFormat or str
+        ``csv`` or ``parquet``.
+
+    Returns
+    -------
+    list of pathlib.Path
+        One file per table.
+    """
     fmt = ExportFormat(fmt) if fmt in EXPORT_FORMATS else fmt
     if fmt not in (ExportFormat.CSV, ExportFormat.PARQUET):
         raise ValidationError("--format", fmt, "csv or parquet for tables")
@@ -385,7 +445,24 @@ def export_tables(store: Store, pid: str, out: str | Path, fmt: ExportFormat | s
 
 
 def export(store: Store, pid: str, out: str | Path, fmt: ExportFormat | str) -> list[Path]:
-    """Export in one of :data:`EXPORT_FORMATS` (an explicit mapping: an unknown name lists the known ones)."""
+    """Export in one of :data:`EXPORT_FORMATS` (an explicit mapping: an unknown name lists the known ones).
+
+    Parameters
+    ----------
+    store : Store
+        An open record store.
+    pid : str
+        The patient's pseudonymous id.
+    out : str or pathlib.Path
+        The export folder (created owner-only if new).
+    fmt : ExportFormat or str
+        One of :data:`EXPORT_FORMATS`.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The files written.
+    """
     if fmt not in EXPORT_FORMATS:
         raise ValidationError("--format", fmt, f"one of {list(EXPORT_FORMATS)}")
     writers = {

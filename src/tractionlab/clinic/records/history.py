@@ -41,11 +41,24 @@ class History:
         return tuple(t for s in self.sessions for t in s.trials)
 
     def mse(self) -> np.ndarray:
-        """The MSE of gamma of every trial in order, rad^2 (NaN for a stopped trial)."""
+        """The MSE of gamma of every trial in order, rad^2 (NaN for a stopped trial).
+
+        Returns
+        -------
+        numpy.ndarray
+            One value per trial, rad^2, ``(trials,)``.
+        """
         return np.array([math.nan if t.mse_gamma is None else t.mse_gamma for t in self.trials], dtype=float)
 
     def table(self) -> str:
-        """The history as lines for a terminal."""
+        """The history as lines for a terminal.
+
+        Returns
+        -------
+        str
+            The patient, then per session its trials (MSE in rad^2, errors in deg, traction in N, outcome,
+            events).
+        """
         p = self.patient
         rows = [
             f"patient {p.id}: {p.sex}, body mass {_num(p.body_mass, 'kg')}, height {_num(p.height, 'm')}; "
@@ -72,7 +85,18 @@ class History:
         return "\n".join(rows)
 
     def plot(self, stem: str | Path) -> list[Path]:
-        """Write the figure as ``stem.png`` and ``stem.svg`` (see :func:`plot_history`)."""
+        """Write the figure as ``stem.png`` and ``stem.svg`` (see :func:`plot_history`).
+
+        Parameters
+        ----------
+        stem : str or pathlib.Path
+            The files' path without suffix.
+
+        Returns
+        -------
+        list of pathlib.Path
+            The PNG and the SVG.
+        """
         return plot_history(self, stem)
 
 
@@ -81,7 +105,20 @@ def _num(value: float | None, unit: str) -> str:
 
 
 def plot_history(history: History, stem: str | Path) -> list[Path]:
-    """The progress figure of a patient (see the module docstring); returns the files written."""
+    """The progress figure of a patient (see the module docstring); returns the files written.
+
+    Parameters
+    ----------
+    history : History
+        The patient's history (at least one trial).
+    stem : str or pathlib.Path
+        The files' path without suffix.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The PNG and the SVG.
+    """
     from matplotlib.figure import Figure
 
     if not isinstance(history, History):

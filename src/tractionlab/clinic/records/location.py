@@ -68,14 +68,33 @@ class Location:
 
 
 def default_path() -> Path:
-    """``records.sqlite`` in the user's data folder."""
+    """``records.sqlite`` in the user's data folder.
+
+    Returns
+    -------
+    pathlib.Path
+        The default SQLite file (it may not exist yet).
+    """
     import platformdirs
 
     return Path(platformdirs.user_data_path("tractionlab", appauthor=False)) / "records.sqlite"
 
 
 def resolve_location(db: str | os.PathLike[str] | None = None, *, env: Mapping[str, str] | None = None) -> Location:
-    """The database ``db`` names, else ``TRACTIONLAB_DB`` of ``env`` (default ``os.environ``), else the default."""
+    """The database ``db`` names, else ``TRACTIONLAB_DB`` of ``env`` (default ``os.environ``), else the default.
+
+    Parameters
+    ----------
+    db : str or os.PathLike, optional
+        A SQLite file path or a database URL (the ``--db`` flag).
+    env : mapping, optional
+        The environment to read ``TRACTIONLAB_DB`` from.
+
+    Returns
+    -------
+    Location
+        The URL, where it came from and, for SQLite, the file.
+    """
     env = os.environ if env is None else env
     if db is not None:
         text, origin = os.fspath(db), "--db"
@@ -125,7 +144,18 @@ def _masked(text: str) -> str:
 
 
 def prepare_sqlite_file(path: Path) -> tuple[str, ...]:
-    """Create the SQLite file owner-only if it does not exist; return warnings about an existing one."""
+    """Create the SQLite file owner-only if it does not exist; return warnings about an existing one.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        The SQLite file.
+
+    Returns
+    -------
+    tuple of str
+        Warnings for the operator (empty: none).
+    """
     try:
         path.parent.mkdir(parents=True, exist_ok=True, mode=0o700)
         fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)

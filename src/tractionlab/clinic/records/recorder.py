@@ -47,6 +47,22 @@ def trial_data(
     Errors are of the true side bending ``gamma_d - gamma``; RMS and maximum run up to a stop
     (then the leg is held), the MSE of each output over the whole horizon ``k = 0..N``
     (undefined for a stopped trial).
+
+    Parameters
+    ----------
+    prescription : Prescription
+        The prescription that runs.
+    trial : TrialRecord
+        The trial as :func:`run_session` recorded it.
+    memory : LearningMemory
+        The learning memory after the trial (kept only if the trial learned).
+    start_time : float
+        Session time at the trial's start, s.
+
+    Returns
+    -------
+    TrialData
+        What the store writes for the trial.
     """
     if not isinstance(trial, TrialRecord):
         raise ValidationError("trial", trial, "a tractionlab TrialRecord")
@@ -89,6 +105,18 @@ def prescription_text(prescription: Prescription, text: str | None = None) -> st
 
     The text is parsed again and must give the same :class:`Exercise`, so that the record never
     keeps another plan than the one that ran.
+
+    Parameters
+    ----------
+    prescription : Prescription
+        The prescription that runs.
+    text : str, optional
+        Its TOML text (default: read from ``prescription.source``).
+
+    Returns
+    -------
+    str
+        The text, checked to describe the same exercise.
     """
     if text is None:
         source = Path(prescription.source) if prescription.source else None
@@ -146,7 +174,32 @@ class SessionRecorder:
         trials: int | None = None,
         recorded_by: str = "",
     ) -> SessionRecorder:
-        """Record the prescription (once per text) and open a running session of ``patient_id``."""
+        """Record the prescription (once per text) and open a running session of ``patient_id``.
+
+        Parameters
+        ----------
+        store : Store
+            An open record store.
+        patient_id : str
+            The patient's pseudonymous id.
+        prescription : Prescription
+            The prescription that runs.
+        start : StartingPoint, optional
+            Where the session's learning starts (the note kept with it).
+        text : str, optional
+            The prescription's TOML text (default: its source file's).
+        device : str
+            The device it runs on (``"simulation"`` by default).
+        trials : int, optional
+            Trials planned (default the prescription's).
+        recorded_by : str
+            Who records it (default the operating-system user).
+
+        Returns
+        -------
+        SessionRecorder
+            The recorder of the running session.
+        """
         if not isinstance(store, Store):
             raise ValidationError("store", store, "a tractionlab records Store")
         toml = prescription_text(prescription, text)
@@ -160,7 +213,20 @@ class SessionRecorder:
         return cls(store, session_id, prescription, exercise)
 
     def on_trial(self, trial: TrialRecord, memory: LearningMemory) -> int:
-        """Store one trial (call it after each trial with the memory after it); returns the trial's id."""
+        """Store one trial (call it after each trial with the memory after it); returns the trial's id.
+
+        Parameters
+        ----------
+        trial : TrialRecord
+            The next trial of the session.
+        memory : LearningMemory
+            The learning memory after it.
+
+        Returns
+        -------
+        int
+            The stored trial's id.
+        """
         if self._closed:
             raise ValidationError("session", self.session_id, "a session still open (it was finished)")
         if trial.index != self.recorded:
@@ -172,14 +238,36 @@ class SessionRecorder:
         return trial_id
 
     def finish(self, record: SessionRecord | None = None) -> SessionOutcome:
-        """Close the session: stopped if a protective stop ended a trial, completed otherwise."""
+        """Close the session: stopped if a protective stop ended a trial, completed otherwise.
+
+        Parameters
+        ----------
+        record : SessionRecord, optional
+            The session's record (its trials must be those recorded).
+
+        Returns
+        -------
+        SessionOutcome
+            ``stopped`` or ``completed``.
+        """
         if record is not None and len(record.trials) != self.recorded:
             raise ValidationError("record", len(record.trials), f"the {self.recorded} trials recorded")
         stopped = record.stopped if record is not None else False
         return self.close(SessionOutcome.STOPPED if stopped else SessionOutcome.COMPLETED)
 
     def close(self, outcome: SessionOutcome) -> SessionOutcome:
-        """Close the session with ``outcome`` (e.g. ``interrupted`` when the run raised)."""
+        """Close the session with ``outcome`` (e.g. ``interrupted`` when the run raised).
+
+        Parameters
+        ----------
+        outcome : SessionOutcome
+            How the session ended.
+
+        Returns
+        -------
+        SessionOutcome
+            ``outcome``.
+        """
         self.store.end_session(self.session_id, outcome)
         self._closed = True
         return SessionOutcome(outcome)
@@ -199,6 +287,28 @@ def record_session(
 
     ``start`` says where its learning started (the note kept with the session); without it the
     note tells a fresh memory from one handed to :func:`run_session` by other means.
+
+    Parameters
+    ----------
+    store : Store
+        An open record store.
+    patient_id : str
+        The patient's pseudonymous id.
+    prescription : Prescription
+        The prescription that runs.
+    record : SessionRecord
+        The finished session.
+    start : StartingPoint, optional
+        Where its learning started.
+    text : str, optional
+        The prescription's TOML text (default: its source file's).
+    device : str
+        The device it ran on.
+
+    Returns
+    -------
+    int
+        The session's id.
     """
     if not isinstance(record, SessionRecord):
         raise ValidationError("record", record, "a tractionlab SessionRecord")

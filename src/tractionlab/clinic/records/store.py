@@ -103,7 +103,20 @@ class Store:
     # ------------------------------------------------------------------ opening
     @classmethod
     def open(cls, db_name: str | os.PathLike[str] | None = None, *, env: Mapping[str, str] | None = None) -> Store:
-        """Open the database ``db_name``, ``TRACTIONLAB_DB`` or the default names (created and migrated as needed)."""
+        """Open the database ``db_name``, ``TRACTIONLAB_DB`` or the default names (created and migrated as needed).
+
+        Parameters
+        ----------
+        db_name : str or os.PathLike, optional
+            A SQLite file or a database URL (default ``TRACTIONLAB_DB``, then the default file).
+        env : mapping, optional
+            The environment to read ``TRACTIONLAB_DB`` and the default folders from (default ``os.environ``).
+
+        Returns
+        -------
+        Store
+            The open store, migrated to the newest schema.
+        """
         location = resolve_location(db_name, env=env)
         warnings = prepare_sqlite_file(location.path) if location.path is not None else ()
         engine = make_engine(location)
@@ -119,7 +132,13 @@ class Store:
         return cls(engine, location, warnings)
 
     def revision(self) -> str | None:
-        """The database's schema revision (``"0002"`` today)."""
+        """The database's schema revision (``"0002"`` today).
+
+        Returns
+        -------
+        str or None
+            The revision (None for an empty database).
+        """
         from alembic.runtime.migration import MigrationContext
 
         with self.engine.connect() as conn:
@@ -137,7 +156,18 @@ class Store:
 
     # ------------------------------------------------------------------ patients and prescriptions
     def add_patient(self, patient: PatientInfo) -> PatientInfo:
-        """Add a patient; an id already in the store is refused."""
+        """Add a patient; an id already in the store is refused.
+
+        Parameters
+        ----------
+        patient : PatientInfo
+            The patient (its ``created_at`` is ignored).
+
+        Returns
+        -------
+        PatientInfo
+            The patient as stored, with ``created_at``.
+        """
         if not isinstance(patient, PatientInfo):
             raise ValidationError("patient", patient, "a PatientInfo")
         added = replace(patient, created_at=_now())
@@ -152,18 +182,52 @@ class Store:
         return added
 
     def patient(self, pid: str) -> PatientInfo:
-        """The patient ``pid`` (ValidationError if unknown)."""
+        """The patient ``pid`` (ValidationError if unknown).
+
+        Parameters
+        ----------
+        pid : str
+            The patient's pseudonymous id.
+
+        Returns
+        -------
+        PatientInfo
+            The patient.
+        """
         with self.engine.connect() as conn:
             return _patient(conn, pid)
 
     def patients(self) -> tuple[PatientInfo, ...]:
-        """Every patient, by id."""
+        """Every patient, by id.
+
+        Returns
+        -------
+        tuple of PatientInfo
+            Every patient in the store, sorted by id.
+        """
         with self.engine.connect() as conn:
             rows = conn.execute(sa.select(db.patients).order_by(db.patients.c.id)).mappings().all()
         return tuple(_patient_from(r) for r in rows)
 
     def add_prescription(self, pid: str, text: str, *, source: str = "", created_by: str = "") -> PrescriptionInfo:
-        """Record a prescription's TOML text for a patient (a text recorded before is returned as it was)."""
+        """Record a prescription's TOML text for a patient (a text recorded before is returned as it was).
+
+        Parameters
+        ----------
+        pid : str
+            The patient's pseudonymous id.
+        text : str
+            The prescription's TOML text.
+        source : str
+            The file it was read from.
+        created_by : str
+            Who records it (default the operating-system user).
+
+        Returns
+        -------
+        PrescriptionInfo
+            The stored prescription (its version per patient).
+        """
         if not isinstance(text, str) or not text.strip():
             raise ValidationError("prescription_text", text, "the prescription's TOML text")
         import hashlib
@@ -197,7 +261,30 @@ class Store:
         trials_planned: int,
         start: StartingPoint,
     ) -> int:
-        """Open a session (outcome ``running``) that starts learning from ``start``; returns its id."""
+        """Open a session (outcome ``running``) that starts learning from ``start``; returns its id.
+
+        Parameters
+        ----------
+        pid : str
+            The patient's pseudonymous id.
+        prescription_id : int
+            The id of a prescription recorded for this patient.
+        exercise : Exercise
+            The exercise of the prescription (:func:`exercise_of`).
+        device : str
+            The device (``"simulation"``, a rig's name).
+        software_version : str
+            The tractionlab version.
+        trials_planned : int
+            Trials the session plans.
+        start : StartingPoint
+            Where learning starts (:meth:`starting_point`).
+
+        Returns
+        -------
+        int
+            The session's id.
+        """
         if not isinstance(exercise, Exercise):
             raise ValidationError("exercise", exercise, "a tractionlab Exercise")
         with self.engine.begin() as conn:
@@ -223,7 +310,20 @@ class Store:
             ).scalar_one()  # fmt: skip
 
     def record_trial(self, session_id: int, trial: TrialData) -> int:
-        """Write one trial with its events, traces and feedforward, in one transaction; returns its id."""
+        """Write one trial with its events, traces and feedforward, in one transaction; returns its id.
+
+        Parameters
+        ----------
+        session_id : int
+            A running session.
+        trial : TrialData
+            The next trial of that session (its ``index`` the number already recorded).
+
+        Returns
+        -------
+        int
+            The trial's id.
+        """
         if not isinstance(trial, TrialData):
             raise ValidationError("trial", trial, "a TrialData")
         with self.engine.begin() as conn:
@@ -252,7 +352,15 @@ class Store:
         return int(trial_id)
 
     def end_session(self, session_id: int, outcome: SessionOutcome | str) -> None:
-        """Close a running session with its outcome."""
+        """Close a running session with its outcome.
+
+        Parameters
+        ----------
+        session_id : int
+            A running session.
+        outcome : SessionOutcome or str
+            How it ended (not ``running``).
+        """
         ending: SessionOutcome = parse_enum(SessionOutcome, "outcome", outcome)
         if ending is SessionOutcome.RUNNING:
             raise ValidationError("outcome", ending.value, "how the session ended (not running)")
@@ -264,7 +372,20 @@ class Store:
 
     # ------------------------------------------------------------------ learning across sessions
     def starting_point(self, pid: str, exercise: Exercise) -> StartingPoint:
-        """The patient's last learned feedforward for this exercise, or a fresh start and why."""
+        """The patient's last learned feedforward for this exercise, or a fresh start and why.
+
+        Parameters
+        ----------
+        pid : str
+            The patient's pseudonymous id.
+        exercise : Exercise
+            The exercise about to be run.
+
+        Returns
+        -------
+        StartingPoint
+            The memory to start from (None: fresh) and the reason in words.
+        """
         if not isinstance(exercise, Exercise):
             raise ValidationError("exercise", exercise, "a tractionlab Exercise")
         with self.engine.connect() as conn:
@@ -290,7 +411,18 @@ class Store:
         )
 
     def feedforward(self, feedforward_id: int) -> LearningMemory:
-        """The learning memory stored as feedforward ``feedforward_id``."""
+        """The learning memory stored as feedforward ``feedforward_id``.
+
+        Parameters
+        ----------
+        feedforward_id : int
+            A stored feedforward's id.
+
+        Returns
+        -------
+        LearningMemory
+            The memory.
+        """
         with self.engine.connect() as conn:
             blob = conn.execute(sa.select(db.feedforwards.c.memory).where(db.feedforwards.c.id == feedforward_id))
             data = blob.scalar()
@@ -299,7 +431,18 @@ class Store:
         return memory_from_bytes(data)
 
     def feedforward_of_trial(self, trial_id: int) -> LearningMemory:
-        """The learning memory a learned trial produced."""
+        """The learning memory a learned trial produced.
+
+        Parameters
+        ----------
+        trial_id : int
+            A stored trial that learned.
+
+        Returns
+        -------
+        LearningMemory
+            The memory after that trial.
+        """
         with self.engine.connect() as conn:
             data = conn.execute(sa.select(db.feedforwards.c.memory).where(db.feedforwards.c.trial_id == trial_id))
             blob = data.scalar()
@@ -309,19 +452,52 @@ class Store:
 
     # ------------------------------------------------------------------ reading
     def sessions(self, pid: str) -> tuple[SessionInfo, ...]:
-        """The patient's sessions, oldest first, each with its trials and their events."""
+        """The patient's sessions, oldest first, each with its trials and their events.
+
+        Parameters
+        ----------
+        pid : str
+            The patient's pseudonymous id.
+
+        Returns
+        -------
+        tuple of SessionInfo
+            The sessions, oldest first.
+        """
         with self.engine.connect() as conn:
             return _sessions(conn, pid)
 
     def history(self, pid: str) -> History:
-        """The patient and their sessions (a table and a figure of their progress)."""
+        """The patient and their sessions (a table and a figure of their progress).
+
+        Parameters
+        ----------
+        pid : str
+            The patient's pseudonymous id.
+
+        Returns
+        -------
+        History
+            The patient and their sessions.
+        """
         from tractionlab.clinic.records.history import History
 
         with self.engine.connect() as conn:
             return History(patient=_patient(conn, pid), sessions=_sessions(conn, pid))
 
     def prescription(self, prescription_id: int) -> PrescriptionInfo:
-        """A stored prescription."""
+        """A stored prescription.
+
+        Parameters
+        ----------
+        prescription_id : int
+            A stored prescription's id.
+
+        Returns
+        -------
+        PrescriptionInfo
+            The prescription with its TOML text.
+        """
         with self.engine.connect() as conn:
             row = conn.execute(sa.select(db.prescriptions).where(db.prescriptions.c.id == prescription_id))
             found = row.mappings().first()
@@ -330,7 +506,18 @@ class Store:
         return _prescription_from(found)
 
     def traces(self, trial_id: int) -> dict[str, np.ndarray]:
-        """The per-sample arrays of a stored trial (the names of :data:`TRACE_NAMES`)."""
+        """The per-sample arrays of a stored trial (the names of :data:`TRACE_NAMES`).
+
+        Parameters
+        ----------
+        trial_id : int
+            A stored trial's id.
+
+        Returns
+        -------
+        dict of str to numpy.ndarray
+            The arrays by name, SI units (the shapes of the trial record).
+        """
         with self.engine.connect() as conn:
             rows = conn.execute(sa.select(db.traces.c.name, db.traces.c.data).where(db.traces.c.trial_id == trial_id))
             found = {name: array_from_bytes(data) for name, data in rows}
@@ -342,6 +529,16 @@ class Store:
         """Check the store: the database's own checks (SQLite) and that every committed trial is complete.
 
         With ``deep`` every trace and feedforward is also decoded.
+
+        Parameters
+        ----------
+        deep : bool
+            Also decode every trace and feedforward.
+
+        Returns
+        -------
+        IntegrityReport
+            The problems found (none: ``ok``) and the counts of trials and feedforwards.
         """
         from tractionlab.clinic.records.checks import integrity_problems
 
@@ -352,7 +549,18 @@ class Store:
 
 # ---------------------------------------------------------------------------- engine and migrations
 def make_engine(location: Location) -> Engine:
-    """The engine of a resolved database (SQLite: WAL, FULL sync, foreign keys, BEGIN IMMEDIATE)."""
+    """The engine of a resolved database (SQLite: WAL, FULL sync, foreign keys, BEGIN IMMEDIATE).
+
+    Parameters
+    ----------
+    location : Location
+        From :func:`resolve_location`.
+
+    Returns
+    -------
+    sqlalchemy.engine.Engine
+        The engine (SQLite with its pragmas, PostgreSQL with pre-ping).
+    """
     if location.backend == "sqlite":
         engine = sa.create_engine(location.url, hide_parameters=True)
         _sqlite_events(engine)
@@ -364,6 +572,22 @@ def migrate(engine: Engine, *, target: str = "head", scripts: Path = MIGRATIONS,
     """Bring the database to revision ``target`` in one transaction; returns the revision it was at.
 
     A revision the scripts do not know (a newer tractionlab wrote the database) is refused.
+
+    Parameters
+    ----------
+    engine : sqlalchemy.engine.Engine
+        The database.
+    target : str
+        The revision to reach (``"head"``: the newest).
+    scripts : pathlib.Path
+        The Alembic scripts folder.
+    shown : str
+        The database as named in messages (no password).
+
+    Returns
+    -------
+    str or None
+        The revision the database was at (None for an empty one).
     """
     from alembic import command
     from alembic.config import Config
