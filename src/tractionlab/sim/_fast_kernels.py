@@ -303,6 +303,21 @@ def run_lanes(streams: np.ndarray, plan: Any, runs: Any, gains: Any, memory: Any
     ``streams (L, 4)`` uint64 is each lane's random generator (the PCG64 state of
     ``numpy.random.default_rng(seed)``), advanced in place. ``memory`` is updated in place;
     ``out`` receives what ``plan.record`` says (see :class:`~tractionlab.sim._fast_records.Outputs`).
+
+    Parameters
+    ----------
+    streams : numpy.ndarray
+        ``(L, 4)`` uint64, each lane's PCG64 state (advanced in place).
+    plan : Plan
+        What every lane shares: the reference, the draws' bounds, the state bounds, what to record.
+    runs : Runs
+        Each lane's plant, controller and gain records (row ``j``: lane ``j``).
+    gains : Gains
+        The gain tables ``L(k)``, ``lam(k)`` the lanes index.
+    memory : Memory
+        The lanes' learning memories, updated in place.
+    out : Outputs
+        Filled in place with what ``plan.record`` asks for.
     """
     lanes = streams.shape[0]
     n = plan.y_d.shape[0] - 1
@@ -320,6 +335,27 @@ def run_lanes(streams: np.ndarray, plan: Any, runs: Any, gains: Any, memory: Any
 
 @njit(cache=True)
 def control_step(feedback: np.ndarray, u_f_k: float, e0: float, e1: float, z: np.ndarray) -> tuple:  # pragma: no cover
-    """One controller step: ``(u(k), u_b(k), Z(k+1))`` from ``u_f(k)``, ``e(k)``, ``Z(k) (3,)``; ``feedback (1,)``."""
+    """One controller step: ``(u(k), u_b(k), Z(k+1))`` from ``u_f(k)``, ``e(k)``, ``Z(k) (3,)``; ``feedback (1,)``.
+
+    Parameters
+    ----------
+    feedback : numpy.ndarray
+        The feedback's record, ``(1,)``.
+    u_f_k : float
+        The feedforward ``u_f(k)``, N m.
+    e0, e1 : float
+        The current error ``e(k)``: rad and rad/s.
+    z : numpy.ndarray
+        The feedback state ``Z(k)``, ``(3,)``.
+
+    Returns
+    -------
+    u : float
+        ``u(k) = u_f(k) + u_b(k)``, N m.
+    u_b : float
+        The feedback ``u_b(k)``, N m.
+    z : numpy.ndarray
+        ``Z(k+1)``, ``(3,)``.
+    """
     u_b, z0, z1, z2 = _feedback(feedback[0], e0, e1, z[0], z[1], z[2])
     return u_f_k + u_b, u_b, np.array([z0, z1, z2])

@@ -197,8 +197,37 @@ def run_trials_fast(
 ) -> TrialResults:
     """:func:`tractionlab.run_trials`, compiled: the same arguments, draws and result.
 
-    Parameters are those of :func:`tractionlab.run_trials` (see there); ``x0`` must be a single
-    initial state ``(2,)`` (for many runs use :func:`run_batch`).
+    The parameters are those of :func:`tractionlab.run_trials`, for the robot (``p = m = 2``,
+    ``r = 1``) and one run.
+
+    Parameters
+    ----------
+    system : RobotPlant
+        The robot's leg (Euler or RK4, any ``substeps``).
+    controller : CILC
+        With a LinearFeedback (eq. 50), a PID or no feedback.
+    reference : Reference
+        ``y_d (N + 1, 2)``.
+    trials : int
+        Number of trials (>= 1).
+    x0 : array_like, optional
+        A single nominal initial state ``(2,)``, rad and rad/s (default ``y_d(0)``; for many runs
+        use :func:`run_batch`).
+    x0_bound : float or array_like
+        ``b_x0``, rad and rad/s: each trial starts at ``x0 + U(-b_x0, b_x0)``.
+    noise_bound : float or array_like
+        ``b_v``, rad and rad/s: output noise ``U(-b_v, b_v)``, fresh each trial.
+    disturbance : array_like, optional
+        The additive ``w(k)``, ``(N, 2)``, the same in every trial.
+    seed : int
+        Seed of the draws (:func:`tractionlab.trial_draws`).
+    memory : LearningMemory, optional
+        Resume from this memory (one run, ``N`` inputs); its ``trial`` count selects the draws.
+    initial_error, noise, disturb : bool
+        Switch the initial-state error, the output noise, the disturbance off (the draws are
+        still made).
+    state_bounds : array_like, optional
+        ``(2, 2)`` lower and upper bound per state: trials that leave them are flagged.
 
     Returns
     -------
@@ -329,7 +358,18 @@ class BatchResult:
         return self.mse.shape[0]
 
     def mse_reduction(self, output: int = 0) -> np.ndarray:
-        """``mse[first trial] / mse[last trial]`` of one output per run, ``(B,)``."""
+        """``mse[first trial] / mse[last trial]`` of one output per run, ``(B,)``.
+
+        Parameters
+        ----------
+        output : int
+            The output (0: ``gamma``, 1: ``gamma_dot``).
+
+        Returns
+        -------
+        numpy.ndarray
+            The ratio per run (dimensionless), ``(B,)``.
+        """
         return self.mse[:, 0, output] / self.mse[:, -1, output]
 
 
@@ -421,9 +461,13 @@ def run_batch(
         The seed of each run (:func:`tractionlab.trial_draws`).
     x0 : array_like, optional
         Nominal initial states ``(2,)`` or ``(B, 2)``; default ``y_d(0)``.
-    x0_bound, noise_bound, disturbance, initial_error, noise, state_bounds
-        As in :func:`tractionlab.run_trials` (the same for every run; ``disturbance`` is the
-        additive ``w(k)`` ``(N, 2)``; ``state_bounds`` only flag the trials that leave them).
+    x0_bound, noise_bound : float or array_like
+        ``b_x0`` and ``b_v``, rad and rad/s, as in :func:`tractionlab.run_trials` (the same for
+        every run).
+    disturbance : array_like, optional
+        The additive ``w(k)``, ``(N, 2)``, the same in every trial and run.
+    initial_error, noise : bool
+        Switch the initial-state error or the output noise off (the draws are still made).
     keep : Keep or {"summary", "full"}
         ``"summary"``: only the per-trial summaries, memory ``O(threads * chunk)`` whatever
         ``B``; ``"full"``: also the trajectories, ``B * T * (N + 1) * 5 * 8`` bytes.
@@ -433,10 +477,14 @@ def run_batch(
         numbers are drawn inside the compiled loop and take no memory).
     trace_memory : bool
         Measure the peak of numpy's allocations with :mod:`tracemalloc` (slightly slower).
+    state_bounds : array_like, optional
+        ``(2, 2)`` lower and upper bound per state: the trials that leave them are flagged.
 
     Returns
     -------
     BatchResult
+        The per-trial summaries of every run (and with ``keep="full"`` the trajectories), the
+        seeds, the wall time and the memory used.
 
     Raises
     ------
@@ -580,17 +628,49 @@ class FastStepper:
     feedback: np.ndarray
 
     def start(self) -> np.ndarray:
-        """``Z(0) = 0``, ``(3,)``."""
+        """``Z(0) = 0``, ``(3,)``.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``Z(0) = 0``, ``(3,)``.
+        """
         return np.zeros(3)
 
     def step(self, u_f_k: float, e_k: Any, z: np.ndarray) -> FastStep:
-        """``u(k)`` from ``u_f(k)``, ``e(k) = (e1, e2)`` and ``Z(k)``."""
+        """``u(k)`` from ``u_f(k)``, ``e(k) = (e1, e2)`` and ``Z(k)``.
+
+        Parameters
+        ----------
+        u_f_k : float
+            The feedforward of this sample, ``u_f(k)``, N m.
+        e_k : array_like
+            The current error ``(e_gamma, e_gamma_dot)``, rad and rad/s.
+        z : numpy.ndarray
+            The feedback state ``Z(k)``, ``(3,)``.
+
+        Returns
+        -------
+        FastStep
+            ``u(k)``, ``u_f(k)``, ``u_b(k)`` (N m) and ``Z(k+1)``.
+        """
         u, u_b, z_next = _kernels().control_step(self.feedback, float(u_f_k), float(e_k[0]), float(e_k[1]), z)
         return FastStep(u=u, u_f=float(u_f_k), u_b=u_b, z=z_next)
 
 
 def fast_stepper(controller: CILC) -> FastStepper:
-    """A :class:`FastStepper` for ``controller`` (raises :class:`NotCoveredError` if not covered)."""
+    """A :class:`FastStepper` for ``controller`` (raises :class:`NotCoveredError` if not covered).
+
+    Parameters
+    ----------
+    controller : CILC
+        A CILC with a LinearFeedback, a PID or no feedback, for one input.
+
+    Returns
+    -------
+    FastStepper
+        Its compiled step, already compiled (or loaded from the cache).
+    """
     spec = controller_spec(controller, 1)
     stepper = FastStepper(feedback=spec.feedback.reshape(1).copy())
     stepper.step(0.0, (0.0, 0.0), stepper.start())  # compile (or load from the cache) now, not in the loop
@@ -606,6 +686,11 @@ def warm_up() -> float:
     The first call in a fresh environment compiles the kernel and the controller step (a few
     seconds) and writes the cache; later processes load them in about a second. Without it,
     each is compiled when first used.
+
+    Returns
+    -------
+    float
+        The seconds it took (wall clock).
     """
     import warnings
 

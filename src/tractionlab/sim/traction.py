@@ -164,12 +164,34 @@ class TractionRun:
         return self.x.shape[0]
 
     def traction_rms(self, phase: str = "hold") -> np.ndarray:
-        """RMS of ``traction_error`` per trial over the hold phase (or ``"all"`` samples), N."""
+        """RMS of ``traction_error`` per trial over the hold phase (or ``"all"`` samples), N.
+
+        Parameters
+        ----------
+        phase : str
+            ``"hold"`` (the hold phase of the profile) or ``"all"`` samples.
+
+        Returns
+        -------
+        numpy.ndarray
+            One RMS per trial, N, ``(trials,)``.
+        """
         sel = self._phase(phase)
         return np.sqrt(np.mean(self.traction_error[:, sel] ** 2, axis=-1))
 
     def traction_max(self, phase: str = "hold") -> np.ndarray:
-        """Largest ``|traction_error|`` per trial over the hold phase (or ``"all"``), N."""
+        """Largest ``|traction_error|`` per trial over the hold phase (or ``"all"``), N.
+
+        Parameters
+        ----------
+        phase : str
+            ``"hold"`` (the hold phase of the profile) or ``"all"`` samples.
+
+        Returns
+        -------
+        numpy.ndarray
+            One maximum per trial, N, ``(trials,)``.
+        """
         sel = self._phase(phase)
         return np.max(np.abs(self.traction_error[:, sel]), axis=-1)
 
@@ -182,7 +204,14 @@ class TractionRun:
         raise ValidationError("phase", phase, '"hold" or "all"')
 
     def summary(self) -> dict[str, Any]:
-        """Plain numbers for a report: motion MSE per trial, traction errors, margins, limits."""
+        """Plain numbers for a report: motion MSE per trial, traction errors, margins, limits.
+
+        Returns
+        -------
+        dict
+            Plain numbers (floats, ints, lists) by name, the unit in the name (``_N``, ``_rad2``,
+            ``_percent_of_peak``).
+        """
         peak = float(np.max(self.traction_set))
         rms, mx = self.traction_rms(), self.traction_max()
         return {
@@ -249,17 +278,48 @@ class TractionSensors:
     robot : Robot
         The true robot (the load cell measures the cable traction its tensions give).
     load_cell : LoadCell
+        The load cell's noise and bias.
     """
 
     robot: Robot
     load_cell: LoadCell
 
     def init_state(self, noise: np.ndarray, load_cell: np.ndarray) -> TractionSensorState:
-        """The trial's motion noise ``(N + 1, 2)`` and load-cell noise (:meth:`LoadCell.init_state`)."""
+        """The trial's motion noise ``(N + 1, 2)`` and load-cell noise (:meth:`LoadCell.init_state`).
+
+        Parameters
+        ----------
+        noise : numpy.ndarray
+            The motion noise ``v(0..N)``, rad and rad/s, ``(N + 1, 2)``.
+        load_cell : numpy.ndarray
+            The load cell's noise of the trial, N (:meth:`LoadCell.init_state`).
+
+        Returns
+        -------
+        TractionSensorState
+            The two noise tables.
+        """
         return TractionSensorState(noise, load_cell)
 
     def step(self, state: TractionSensorState, tick: Tick, plant: CableState) -> tuple[TractionMeasurement, Any]:
-        """Read the pose and the load cell."""
+        """Read the pose and the load cell.
+
+        Parameters
+        ----------
+        state : TractionSensorState
+            The trial's noise.
+        tick : Tick
+            The sample (its index ``k``).
+        plant : CableState
+            The true pose and the tensions in the cables.
+
+        Returns
+        -------
+        TractionMeasurement
+            The measured pose and the load cell's reading (N).
+        TractionSensorState
+            ``state``, unchanged.
+        """
         x = plant.x
         y = x + state.noise[tick.k]
         traction = float(self.robot.traction_force(plant.tensions, x[0]))
@@ -311,13 +371,20 @@ class TractionCommand:
     robot : Robot
         The controller's model.
     force : ForceLoop
+        The force controller, discretised along the traction profile (:meth:`ForceController.discretize`).
     """
 
     robot: Robot
     force: ForceLoop
 
     def init_state(self) -> TractionCommandState:
-        """At the start of a trial."""
+        """At the start of a trial.
+
+        Returns
+        -------
+        TractionCommandState
+            The force loop's initial state, no traction achieved yet.
+        """
         return TractionCommandState(self.force.init_state())
 
     def step(
@@ -329,7 +396,30 @@ class TractionCommand:
         enabled: bool,
         actuation: Any,
     ) -> tuple[TractionCommandOutput | None, TractionCommandState]:
-        """The tension command of this sample (None when the motion controller gave no torque)."""
+        """The tension command of this sample (None when the motion controller gave no torque).
+
+        Parameters
+        ----------
+        state : TractionCommandState
+            The force loop's state and the traction achieved at the last sample.
+        tick : Tick
+            The sample (its index ``k``).
+        measurement : TractionMeasurement
+            The measured pose and load-cell traction.
+        control : LearningOutput
+            The motion controller's output (its torque ``u``, N m).
+        enabled : bool
+            Not used: the supervisor-free loop always commands.
+        actuation : Any
+            Not used.
+
+        Returns
+        -------
+        TractionCommandOutput or None
+            The torque, the traction demand and the tension distribution.
+        TractionCommandState
+            The next state.
+        """
         if control.u is None:
             return None, state
         u = float(np.asarray(control.u).reshape(-1)[0])
@@ -579,6 +669,8 @@ def simulate_traction(
     Returns
     -------
     TractionRun
+        Every trial's motion (rad, rad/s), tensions (N), tractions (N) and the learning memory
+        after the last trial.
     """
     s = _setup(
         robot, alpha, profile, controller, reference, trials, disturbance=disturbance, true_robot=true_robot,

@@ -80,6 +80,12 @@ def trial_draws(
         ``b_v`` (>= 0), scalar or ``(m,)``.
     start : int
         Index of the first trial returned (earlier trials are drawn and discarded).
+
+    Returns
+    -------
+    TrialDraws
+        ``x0_error`` ``(trials, p)`` and ``noise`` ``(trials, N + 1, m)``, in the units of the states and
+        outputs.
     """
     seed = v.integer("seed", seed, minimum=0)
     trials = v.integer("trials", trials, minimum=0)
@@ -208,7 +214,18 @@ class TrialResults:
         return self.x.shape[-3]
 
     def mse_reduction(self, output: int = 0) -> np.ndarray:
-        """``mse[first] / mse[last]`` of one output (batch shape)."""
+        """``mse[first] / mse[last]`` of one output (batch shape).
+
+        Parameters
+        ----------
+        output : int
+            The output (0: ``gamma`` for the robot).
+
+        Returns
+        -------
+        numpy.ndarray
+            The ratio (dimensionless, > 1 when the error fell), of the batch shape.
+        """
         return self.mse[..., 0, output] / self.mse[..., -1, output]
 
 
@@ -291,6 +308,8 @@ def run_trials(
     Returns
     -------
     TrialResults
+        Every trial's states, outputs, errors, inputs and summaries, the learning memory after
+        the last trial and the draws.
     """
     s = _setup(system, controller, reference, trials, x0, memory, disturbance if disturb else None)
     bounds = state_bounds_array(state_bounds, s.p)
