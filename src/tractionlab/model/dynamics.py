@@ -35,7 +35,20 @@ class Integrator(StrEnum):
 
 
 def integrator(field: str, value: Any) -> Integrator:
-    """``value`` as an :class:`Integrator`, or a :class:`ValidationError` naming ``field``."""
+    """``value`` as an :class:`Integrator`, or a :class:`ValidationError` naming ``field``.
+
+    Parameters
+    ----------
+    field : str
+        The field named in the error.
+    value : Any
+        ``"euler"``, ``"rk4"`` or an :class:`Integrator`.
+
+    Returns
+    -------
+    Integrator
+        The member.
+    """
     try:
         return Integrator(value)
     except (ValueError, TypeError):
@@ -91,7 +104,20 @@ class Disturbance:
         return cls()
 
     def torque(self, t: Any, gamma_dot: Any) -> np.ndarray:
-        """``T_d`` at time ``t`` (s) and velocity ``gamma_dot`` (rad/s), N m."""
+        """``T_d`` at time ``t`` (s) and velocity ``gamma_dot`` (rad/s), N m.
+
+        Parameters
+        ----------
+        t : float or array_like
+            Time, s.
+        gamma_dot : array_like
+            Side-bending velocity, rad/s.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``T_d``, N m, of the broadcast shape.
+        """
         t = np.asarray(t, dtype=float)
         w = np.asarray(gamma_dot, dtype=float)
         return (
@@ -156,29 +182,106 @@ class LegPlant:
         return leg.mass * self.robot.gravity * leg.com_distance * math.sin(self.alpha)
 
     def acceleration(self, t: Any, x: Any, u: Any) -> np.ndarray:
-        """``gamma_ddot = (u - G(gamma) - T_d(t, gamma_dot)) / I``, rad/s^2."""
+        """``gamma_ddot = (u - G(gamma) - T_d(t, gamma_dot)) / I``, rad/s^2.
+
+        Parameters
+        ----------
+        t : float or array_like
+            Time, s.
+        x : array_like
+            State ``(gamma, gamma_dot)``, rad and rad/s, ``(..., 2)``.
+        u : array_like
+            Generalised torque, N m, ``(...)``.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``gamma_ddot``, rad/s^2, ``(...)``.
+        """
         x = np.asarray(x, dtype=float)
         gamma, gamma_dot = x[..., 0], x[..., 1]
         gravity = -self._mgd_sin_alpha * np.sin(gamma)
         return (np.asarray(u, dtype=float) - gravity - self.disturbance.torque(t, gamma_dot)) / self.robot.inertia
 
     def derivative(self, t: Any, x: Any, u: Any) -> np.ndarray:
-        """The continuous model ``dX/dt`` of eq. (47), ``(..., 2)``."""
+        """The continuous model ``dX/dt`` of eq. (47), ``(..., 2)``.
+
+        Parameters
+        ----------
+        t : float or array_like
+            Time, s.
+        x : array_like
+            State ``(gamma, gamma_dot)``, rad and rad/s, ``(..., 2)``.
+        u : array_like
+            Generalised torque, N m, ``(...)``.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(gamma_dot, gamma_ddot)``, rad/s and rad/s^2, ``(..., 2)``.
+        """
         x = np.asarray(x, dtype=float)
         return np.stack([x[..., 1], self.acceleration(t, x, u)], axis=-1)
 
     def energy(self, x: Any) -> np.ndarray:
-        """Kinetic plus potential energy ``I gamma_dot^2 / 2 + m g d sin(alpha) cos(gamma)``, J."""
+        """Kinetic plus potential energy ``I gamma_dot^2 / 2 + m g d sin(alpha) cos(gamma)``, J.
+
+        Parameters
+        ----------
+        x : array_like
+            State ``(gamma, gamma_dot)``, rad and rad/s, ``(..., 2)``.
+
+        Returns
+        -------
+        numpy.ndarray
+            The energy, J, ``(...)``.
+        """
         x = np.asarray(x, dtype=float)
         return 0.5 * self.robot.inertia * x[..., 1] ** 2 + self._mgd_sin_alpha * np.cos(x[..., 0])
 
     def euler_step(self, t: Any, x: Any, u: Any, dt: float) -> np.ndarray:
-        """The paper's discrete model (eq. 48): one explicit Euler step of length ``dt``."""
+        """The paper's discrete model (eq. 48): one explicit Euler step of length ``dt``.
+
+        Parameters
+        ----------
+        t : float or array_like
+            Time, s.
+        x : array_like
+            State ``(gamma, gamma_dot)``, rad and rad/s, ``(..., 2)``.
+        u : array_like
+            Generalised torque, N m, ``(...)``.
+        dt : float
+            The step, s.
+
+        Returns
+        -------
+        numpy.ndarray
+            The state after ``dt``, ``(..., 2)``.
+        """
         x = np.asarray(x, dtype=float)
         return x + dt * self.derivative(t, x, u)
 
     def rk4_step(self, t: Any, x: Any, u: Any, dt: float, substeps: int = 1) -> np.ndarray:
-        """Classical fourth-order Runge-Kutta over ``dt`` in ``substeps`` steps, ``u`` held."""
+        """Classical fourth-order Runge-Kutta over ``dt`` in ``substeps`` steps, ``u`` held.
+
+        Parameters
+        ----------
+        t : float or array_like
+            Time, s.
+        x : array_like
+            State ``(gamma, gamma_dot)``, rad and rad/s, ``(..., 2)``.
+        u : array_like
+            Generalised torque, N m, ``(...)``.
+        dt : float
+            The step, s.
+        substeps : int
+            Runge-Kutta steps within ``dt`` (>= 1).
+
+        Returns
+        -------
+        numpy.ndarray
+            The state after ``dt``, ``(..., 2)``.
+        """
         x = np.asarray(x, dtype=float)
         h = dt / substeps
         for j in range(substeps):
@@ -209,6 +312,11 @@ class LegPlant:
             The integrator.
         substeps : int
             RK4 substeps (ignored by Euler).
+
+        Returns
+        -------
+        numpy.ndarray
+            The state at the end of the period, ``(..., 2)``.
         """
         if integrator("method", method) is Integrator.EULER:
             return self.euler_step(t, x, u, dt)
@@ -223,7 +331,26 @@ class LegPlant:
         method: Integrator | str = Integrator.RK4,
         substeps: int = 4,
     ) -> PlantTrajectory:
-        """Simulate from ``x0`` (``(..., 2)``) under torques ``u`` (``(..., n)``, held over each ``dt``)."""
+        """Simulate from ``x0`` (``(..., 2)``) under torques ``u`` (``(..., n)``, held over each ``dt``).
+
+        Parameters
+        ----------
+        x0 : array_like
+            Initial state ``(gamma, gamma_dot)``, rad and rad/s, ``(..., 2)``.
+        u : array_like
+            Torques, N m, ``(..., n)``: ``u[..., k]`` held over ``[k dt, (k + 1) dt)``.
+        dt : float
+            The sample period, s (> 0).
+        method : Integrator or {"euler", "rk4"}
+            The integrator.
+        substeps : int
+            RK4 substeps per period (>= 1).
+
+        Returns
+        -------
+        PlantTrajectory
+            The sample times, the states ``(..., n + 1, 2)`` and the torques.
+        """
         dt = v.positive("dt", dt)
         method = integrator("method", method)
         substeps = v.integer("substeps", substeps, minimum=1)
@@ -247,6 +374,22 @@ def leg_axial_load(robot: Robot, gamma: Any, alpha: Any, gamma_dot: Any = 0.0) -
     tilted. The centripetal term is what the hip must pull to keep the swinging leg's centre
     of mass (at ``d``) on its circle. The cables must supply this load before any traction
     reaches the spine: in steady state ``F_spine = F_c - leg_axial_load``.
+
+    Parameters
+    ----------
+    robot : Robot
+        The robot (its leg and gravity).
+    gamma : array_like
+        Side bending, rad.
+    alpha : array_like
+        Extension, rad.
+    gamma_dot : array_like
+        Side-bending velocity, rad/s.
+
+    Returns
+    -------
+    numpy.ndarray
+        The load, N, of the broadcast shape.
     """
     g, a, w = np.broadcast_arrays(
         v.finite_array("gamma", gamma), v.finite_array("alpha", alpha), v.finite_array("gamma_dot", gamma_dot)

@@ -53,11 +53,33 @@ class Actuators:
         object.__setattr__(self, "gain", _gains(self.gain))
 
     def pole(self, dt: float) -> float:
-        """``a = exp(-dt / time_constant)`` (0 for an instantaneous actuator)."""
+        """``a = exp(-dt / time_constant)`` (0 for an instantaneous actuator).
+
+        Parameters
+        ----------
+        dt : float
+            The sample period, s.
+
+        Returns
+        -------
+        float
+            ``a`` in [0, 1).
+        """
         return 0.0 if self.time_constant == 0.0 else math.exp(-dt / self.time_constant)
 
     def discretize(self, dt: float) -> DiscreteActuators:
-        """The block of these actuators sampled at ``dt`` (s)."""
+        """The block of these actuators sampled at ``dt`` (s).
+
+        Parameters
+        ----------
+        dt : float
+            The sample period, s (> 0).
+
+        Returns
+        -------
+        DiscreteActuators
+            The block.
+        """
         return DiscreteActuators(self.pole(v.positive("dt", dt)), self.gain)
 
 
@@ -92,11 +114,39 @@ class DiscreteActuators:
         object.__setattr__(self, "_gain", gain)
 
     def init_state(self, command: Any) -> np.ndarray:
-        """The steady tensions under a command held for long, ``max(gain * command, 0)``, N."""
+        """The steady tensions under a command held for long, ``max(gain * command, 0)``, N.
+
+        Parameters
+        ----------
+        command : array_like
+            The commanded tensions, N, ``(2,)``.
+
+        Returns
+        -------
+        numpy.ndarray
+            The tensions, N, ``(2,)``.
+        """
         return np.clip(self._gain * np.asarray(command, dtype=float), 0.0, None)
 
     def step(self, state: np.ndarray, tick: Tick, command: Any) -> tuple[np.ndarray, np.ndarray]:
-        """The tensions over this period under ``command.tensions``."""
+        """The tensions over this period under ``command.tensions``.
+
+        Parameters
+        ----------
+        state : numpy.ndarray
+            The tensions in the cables, N, ``(2,)``.
+        tick : Tick
+            The sample (its index ``k``).
+        command : Any
+            The command: its ``tensions`` (N, ``(2,)``).
+
+        Returns
+        -------
+        numpy.ndarray
+            The tensions over this period, N, ``(2,)``.
+        numpy.ndarray
+            The same, the next state.
+        """
         a = self.pole
         tau = a * state + (1.0 - a) * np.maximum(self._gain * command.tensions, 0.0)
         return tau, tau
@@ -124,13 +174,43 @@ class LoadCell:
         object.__setattr__(self, "bias", v.real("load_cell.bias", self.bias))
 
     def init_state(self, rng: np.random.Generator, n_steps: int) -> np.ndarray:
-        """The noise of one trial, ``U(-noise, noise)`` at ``k = 0 .. n_steps - 1`` (one draw of ``rng``)."""
+        """The noise of one trial, ``U(-noise, noise)`` at ``k = 0 .. n_steps - 1`` (one draw of ``rng``).
+
+        Parameters
+        ----------
+        rng : numpy.random.Generator
+            The trial's generator (one draw).
+        n_steps : int
+            The samples of the trial, ``N``.
+
+        Returns
+        -------
+        numpy.ndarray
+            The noise, N, ``(n_steps,)``, read-only.
+        """
         table = rng.uniform(-self.noise, self.noise, size=v.integer("n_steps", n_steps, minimum=0))
         table.flags.writeable = False
         return table
 
     def step(self, state: np.ndarray, tick: Tick, traction: float) -> tuple[float, np.ndarray]:
-        """The reading ``F_c + bias + noise(k)`` of the true traction ``F_c`` (N); NaN past the noise table."""
+        """The reading ``F_c + bias + noise(k)`` of the true traction ``F_c`` (N); NaN past the noise table.
+
+        Parameters
+        ----------
+        state : numpy.ndarray
+            The trial's noise table, N.
+        tick : Tick
+            The sample (its index ``k``).
+        traction : float
+            The true cable traction ``F_c``, N.
+
+        Returns
+        -------
+        float
+            The reading, N (NaN past the table).
+        numpy.ndarray
+            ``state``, unchanged.
+        """
         if tick.k >= state.shape[0]:
             return math.nan, state
         return traction + self.bias + state[tick.k], state

@@ -48,11 +48,35 @@ class CableKinematics(Protocol):
         ...
 
     def cable_lengths(self, gamma: Any, alpha: Any = 0.0) -> np.ndarray:
-        """Cable lengths ``L_i``, ``S + (2,)``, m."""
+        """Cable lengths ``L_i``, ``S + (2,)``, m.
+
+        Parameters
+        ----------
+        gamma : array_like
+            Side bending, rad, shape ``S``.
+        alpha : array_like
+            Extension, rad (it does not change the lengths).
+
+        Returns
+        -------
+        numpy.ndarray
+            The lengths, m, ``S + (2,)``.
+        """
         ...
 
     def jacobian(self, gamma: Any) -> np.ndarray:
-        """``J_i = dL_i/dgamma``, ``S + (2,)``, m."""
+        """``J_i = dL_i/dgamma``, ``S + (2,)``, m.
+
+        Parameters
+        ----------
+        gamma : array_like
+            Side bending, rad, shape ``S``.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``J``, m, ``S + (2,)``.
+        """
         ...
 
 
@@ -151,7 +175,7 @@ def side_bending(robot: CableKinematics, lengths: Any, cable: int | None = None,
     Returns
     -------
     numpy.ndarray
-        gamma, rad, shape ``S``.
+        The side bending ``gamma``, rad, shape ``S``.
 
     Raises
     ------
@@ -201,6 +225,8 @@ def forward_kinematics(
     Returns
     -------
     ForwardKinematics
+        The fitted side bending (rad), each cable's own solution and the residual of the
+        lengths (m).
 
     Raises
     ------

@@ -47,13 +47,40 @@ class SpineModel:
         object.__setattr__(self, "damping", v.positive("spine.damping", self.damping))
 
     def force(self, s: Any, s_dot: Any) -> np.ndarray:
-        """Spine traction ``k s + c s_dot``, N (positive: the spine is pulled)."""
+        """Spine traction ``k s + c s_dot``, N (positive: the spine is pulled).
+
+        Parameters
+        ----------
+        s : array_like
+            Stretch of the spine, m.
+        s_dot : array_like
+            Its rate, m/s.
+
+        Returns
+        -------
+        numpy.ndarray
+            The traction, N, of the broadcast shape.
+        """
         return self.stiffness * np.asarray(s, dtype=float) + self.damping * np.asarray(s_dot, dtype=float)
 
     def discrete(self, mass: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """Exact zero-order-hold model of ``m s_ddot = w - k s - c s_dot``: ``z+ = Ad z + Bd w``.
 
         ``z = (s, s_dot)``; returns ``(Ad (2, 2), Bd (2,))``.
+
+        Parameters
+        ----------
+        mass : float
+            The mass the spine is loaded through (the leg's), kg (> 0).
+        dt : float
+            The sample period, s (> 0).
+
+        Returns
+        -------
+        Ad : numpy.ndarray
+            ``(2, 2)``.
+        Bd : numpy.ndarray
+            ``(2,)``, (m, m/s) per N.
         """
         m = v.positive("leg.mass", mass)
         dt = v.positive("dt", dt)
@@ -65,7 +92,20 @@ class SpineModel:
         return e[:2, :2], e[:2, 2]
 
     def discretize(self, mass: float, dt: float) -> DiscreteSpine:
-        """The block of this spine loaded through the leg's axial ``mass`` (kg), sampled at ``dt`` (s)."""
+        """The block of this spine loaded through the leg's axial ``mass`` (kg), sampled at ``dt`` (s).
+
+        Parameters
+        ----------
+        mass : float
+            The mass the spine is loaded through (the leg's), kg (> 0).
+        dt : float
+            The sample period, s (> 0).
+
+        Returns
+        -------
+        DiscreteSpine
+            The block.
+        """
         ad, bd = self.discrete(mass, dt)
         return DiscreteSpine(self.stiffness, self.damping, ad, bd)
 
@@ -103,9 +143,37 @@ class DiscreteSpine:
             object.__setattr__(self, name, arr)
 
     def init_state(self, force: float) -> np.ndarray:
-        """At rest under the traction ``force`` (N): ``z = (force / k, 0)``."""
+        """At rest under the traction ``force`` (N): ``z = (force / k, 0)``.
+
+        Parameters
+        ----------
+        force : float
+            The steady traction, N.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``z = (s, s_dot)``, m and m/s.
+        """
         return np.array([force / self.stiffness, 0.0])
 
     def step(self, state: np.ndarray, tick: Tick, load: float) -> tuple[float, np.ndarray]:
-        """The traction ``k s + c s_dot`` now (N), and the state after the period under ``load``."""
+        """The traction ``k s + c s_dot`` now (N), and the state after the period under ``load``.
+
+        Parameters
+        ----------
+        state : numpy.ndarray
+            ``z = (s, s_dot)``, m and m/s.
+        tick : Tick
+            The sample (its index ``k``).
+        load : float
+            The net axial load on the leg's mass over the period, N.
+
+        Returns
+        -------
+        float
+            The spine's traction at the start of the period, N.
+        numpy.ndarray
+            ``z`` after the period.
+        """
         return self.stiffness * state[0] + self.damping * state[1], self.ad @ state + self.bd * load

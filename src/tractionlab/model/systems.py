@@ -79,7 +79,17 @@ class Plant(Protocol):
         ...
 
     def step(self, k: int, X: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """``X(k+1)`` from ``X(k)`` ``(..., p)`` and ``u(k)`` ``(..., r)``."""
+        """``X(k+1)`` from ``X(k)`` ``(..., p)`` and ``u(k)`` ``(..., r)``.
+
+        Parameters
+        ----------
+        k : int
+            The sample index.
+        X : numpy.ndarray
+            The state ``X(k)``, ``(..., p)``.
+        u : numpy.ndarray
+            The input ``u(k)``, ``(..., r)``.
+        """
         ...
 
 
@@ -153,7 +163,24 @@ class DiscreteSystem:
     # ---------------------------------------------------------------- constructors
     @classmethod
     def linear(cls, A: Any, B: Any, C: Any, *, name: str = "linear") -> DiscreteSystem:
-        """A linear time-invariant system ``X(k+1) = A X + B u``, ``y = C X``."""
+        """A linear time-invariant system ``X(k+1) = A X + B u``, ``y = C X``.
+
+        Parameters
+        ----------
+        A : array_like
+            ``(p, p)``.
+        B : array_like
+            ``(p, r)``.
+        C : array_like
+            ``(m, p)``.
+        name : str
+            A label for reports.
+
+        Returns
+        -------
+        DiscreteSystem
+            The system (its ``f`` and Jacobian linear in ``X``).
+        """
         A = v.finite_array("system.A", A)
         if A.ndim != 2 or A.shape[0] != A.shape[1]:
             raise ValidationError("system.A", A, "a square matrix (p, p)")
@@ -180,13 +207,41 @@ class DiscreteSystem:
         return self.C.shape[0]
 
     def input_matrix(self, X: Any, k: Any) -> np.ndarray:
-        """``B(X, k)``, ``(..., p, r)``."""
+        """``B(X, k)``, ``(..., p, r)``.
+
+        Parameters
+        ----------
+        X : array_like
+            States, ``(..., p)``.
+        k : int or array_like
+            Sample index or indices.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``B(X, k)``, ``(..., p, r)``.
+        """
         if callable(self.B):
             return np.asarray(self.B(X, k), dtype=float)
         return np.broadcast_to(self.B, np.shape(X)[:-1] + self.B.shape)
 
     def step(self, k: int, X: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """``f(X, k) + B(X, k) u`` (eq. 15 without ``w``)."""
+        """``f(X, k) + B(X, k) u`` (eq. 15 without ``w``).
+
+        Parameters
+        ----------
+        k : int
+            The sample index.
+        X : numpy.ndarray
+            The state ``X(k)``, ``(..., p)``.
+        u : numpy.ndarray
+            The input ``u(k)``, ``(..., r)``.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``X(k+1)``, ``(..., p)``.
+        """
         X = np.asarray(X, dtype=float)
         if callable(self.B):
             Bu = np.einsum("...pr,...r->...p", self.B(X, k), u)
@@ -195,7 +250,18 @@ class DiscreteSystem:
         return np.asarray(self.f(X, k), dtype=float) + Bu
 
     def output(self, X: Any) -> np.ndarray:
-        """``C X``, ``(..., m)``."""
+        """``C X``, ``(..., m)``.
+
+        Parameters
+        ----------
+        X : array_like
+            States, ``(..., p)``.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``y = C X``, ``(..., m)``.
+        """
         return np.asarray(X, dtype=float) @ self.C.T
 
 
@@ -238,7 +304,22 @@ class RobotPlant:
     m = 2
 
     def step(self, k: int, X: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """One sample of the leg under the held torque ``u`` (``(..., 1)``)."""
+        """One sample of the leg under the held torque ``u`` (``(..., 1)``).
+
+        Parameters
+        ----------
+        k : int
+            The sample index.
+        X : numpy.ndarray
+            The state ``(gamma, gamma_dot)``, rad and rad/s, ``(..., 2)``.
+        u : numpy.ndarray
+            The torque, N m, ``(..., 1)``.
+
+        Returns
+        -------
+        numpy.ndarray
+            The state one period later, ``(..., 2)``.
+        """
         return self.plant.step(k * self.dt, X, np.asarray(u)[..., 0], self.dt, self.method, self.substeps)
 
 
@@ -344,7 +425,20 @@ class Reference:
 
     @classmethod
     def from_array(cls, y_d: Any, dt: float) -> Reference:
-        """A reference from samples ``y_d (N + 1, m)`` at spacing ``dt``."""
+        """A reference from samples ``y_d (N + 1, m)`` at spacing ``dt``.
+
+        Parameters
+        ----------
+        y_d : array_like
+            The desired outputs, ``(N + 1, m)`` (or ``(N + 1,)`` for one output).
+        dt : float
+            Sample spacing, s (> 0).
+
+        Returns
+        -------
+        Reference
+            The reference, ``t = k dt``.
+        """
         y = v.finite_array("reference.y_d", y_d)
         if y.ndim == 1:
             y = y[:, None]
@@ -361,7 +455,18 @@ class Reference:
         return self.y_d.shape[1]
 
     def states(self, C: Any) -> np.ndarray:
-        """A state trajectory consistent with ``y_d``: ``X_d = pinv(C) y_d``, ``(N + 1, p)``."""
+        """A state trajectory consistent with ``y_d``: ``X_d = pinv(C) y_d``, ``(N + 1, p)``.
+
+        Parameters
+        ----------
+        C : array_like
+            The output matrix ``(m, p)``.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``X_d``, ``(N + 1, p)``.
+        """
         return self.y_d @ np.linalg.pinv(np.asarray(C, dtype=float)).T
 
 
@@ -376,6 +481,24 @@ def sine_reference(
 
     ``y_d = (gamma_d, gamma_dot_d)`` with the exact derivative ``A (2 pi / P) cos(...)``, ``(N + 1, 2)``.
     Defaults: 15 deg, 10 s, 5 ms, 6000 steps (30 s).
+
+    Parameters
+    ----------
+    amplitude : float
+        ``A``, rad.
+    period : float
+        ``P``, s (> 0).
+    dt : float
+        Sample spacing, s (> 0).
+    n_steps : int
+        ``N`` (>= 1): ``N + 1`` samples.
+    phase : float
+        Phase at ``t = 0``, rad.
+
+    Returns
+    -------
+    Reference
+        ``y_d = (gamma_d, gamma_dot_d)``, rad and rad/s.
     """
     amplitude = v.real("amplitude", amplitude)
     period = v.positive("period", period)
@@ -446,6 +569,11 @@ def linearize(
         ``u_d(k) = pinv(C B) (y_d(k+1) - C f(X_d(k), k))`` (Assumption 1).
     step : float
         Finite-difference step (relative to ``max(1, |X|)``).
+
+    Returns
+    -------
+    LinearizedSystem
+        ``A(k)``, ``B(k)``, ``C`` and the trajectory linearised about.
     """
     if not isinstance(system, DiscreteSystem):
         raise ValidationError("system", system, "a tractionlab.DiscreteSystem (the model of the analysis)")
