@@ -327,6 +327,7 @@ def lifted_maps(
     Returns
     -------
     LiftedMaps
+        ``T_u`` (and ``R_e``, ``R_b``, ``K``, ``T_e`` when asked) and the mask of learned samples.
     """
     controller = _check(controller)
     N, _, r = lin.B.shape
@@ -394,6 +395,22 @@ def lifted_norm(lin: LinearizedSystem, controller: CILC, *, lower: float = 0.0, 
     real lemma) stays positive, so bisection on ``gamma`` gives the norm to relative ``rtol`` in
     ``O(N n^3)`` per test (a compiled kernel). Returns ``inf`` if the norm exceeds ``1e15``
     times ``max(lower, 1)`` (an unstable loop over a long trial).
+
+    Parameters
+    ----------
+    lin : LinearizedSystem
+        The model linearised along the reference.
+    controller : CILC
+        The learning law and its feedback.
+    lower : float
+        A known lower bound of the norm (e.g. a window's dense norm): the search starts there.
+    rtol : float
+        Relative tolerance of the bisection.
+
+    Returns
+    -------
+    float
+        An upper estimate of ``||T_u||_2`` within ``rtol`` (dimensionless), or inf.
     """
     A, B, C, D = _realization(lin, controller)
     lo = max(float(lower), 0.0)
@@ -696,6 +713,7 @@ def convergence_verdict(report: ConvergenceReport) -> str:
     Returns
     -------
     str
+        One line: the outcome in words with the spectral radius, the 2-norm and eq. (19)'s span.
     """
     verdict = _SENTENCES[report.code](report)
     if report.code is not ConvergenceOutcome.DIVERGES and report.spectral_radius > 0.999:

@@ -65,7 +65,18 @@ class ForceController:
         object.__setattr__(self, "preview", v.nonnegative("force.preview", self.preview))
 
     def filter_pole(self, dt: float) -> float:
-        """Discrete pole of the load-cell filter, ``exp(-2 pi cutoff dt)``."""
+        """Discrete pole of the load-cell filter, ``exp(-2 pi cutoff dt)``.
+
+        Parameters
+        ----------
+        dt : float
+            The sample period, s.
+
+        Returns
+        -------
+        float
+            The pole, in (0, 1).
+        """
         return math.exp(-2.0 * math.pi * self.cutoff * dt)
 
     def discretize(self, robot: Robot, alpha: float, profile: TractionProfile, dt: float, n_steps: int) -> ForceLoop:
@@ -74,6 +85,24 @@ class ForceController:
         ``robot`` is the controller's model (its :func:`leg_axial_load` at the measured pose) at
         the extension ``alpha`` (rad); the set force is ``profile.force(k dt)``, the
         feedforward reads it ``preview`` seconds ahead.
+
+        Parameters
+        ----------
+        robot : Robot
+            The controller's model.
+        alpha : float
+            Extension, rad.
+        profile : TractionProfile
+            The set traction force.
+        dt : float
+            The sample period, s (> 0).
+        n_steps : int
+            Samples per trial (>= 1).
+
+        Returns
+        -------
+        ForceLoop
+            The block, with the set force and its preview sampled at ``k dt``.
         """
         if not isinstance(robot, Robot):
             raise ValidationError("robot", robot, "a tractionlab.Robot")
@@ -160,7 +189,13 @@ class ForceLoop:
     feedforward: np.ndarray
 
     def init_state(self) -> ForceLoopState:
-        """The state at the start of a trial (filters empty, no integral)."""
+        """The state at the start of a trial (filters empty, no integral).
+
+        Returns
+        -------
+        ForceLoopState
+            The initial state.
+        """
         return ForceLoopState()
 
     def _integrate(self, state: ForceLoopState, achieved: float | None) -> float:
@@ -176,7 +211,28 @@ class ForceLoop:
     def step(
         self, state: ForceLoopState, tick: Tick, measured: float, y: np.ndarray, achieved: float | None
     ) -> tuple[ForceDemand, ForceLoopState]:
-        """The demanded cable traction of sample ``tick.k`` (see the class docstring)."""
+        """The demanded cable traction of sample ``tick.k`` (see the class docstring).
+
+        Parameters
+        ----------
+        state : ForceLoopState
+            The loop's state.
+        tick : Tick
+            The sample (its index ``k``).
+        measured : float
+            The load cell's reading, N.
+        y : numpy.ndarray
+            The measured ``(gamma, gamma_dot)``, rad and rad/s.
+        achieved : float or None
+            The cable traction the distribution gave for the last demand, N (None at the first sample).
+
+        Returns
+        -------
+        ForceDemand
+            The demanded cable traction, the leg's axial load and the error, N.
+        ForceLoopState
+            The next state.
+        """
         k, a, lim = tick.k, self.pole, self.limit
         integ = self._integrate(state, achieved)
         load = float(leg_axial_load(self.robot, y[0], self.alpha, y[1]))

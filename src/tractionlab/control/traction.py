@@ -125,7 +125,18 @@ class TractionProfile:
         raise NotImplementedError
 
     def force(self, t: Any) -> np.ndarray:
-        """The set traction force at times ``t`` (s, any shape), N, same shape as ``t``."""
+        """The set traction force at times ``t`` (s, any shape), N, same shape as ``t``.
+
+        Parameters
+        ----------
+        t : array_like
+            Times from the start of the trial, s, any shape.
+
+        Returns
+        -------
+        numpy.ndarray
+            The set force, N, of the shape of ``t`` (0 outside the profile).
+        """
         t = v.finite_array("t", t)
         tau = np.clip(t - self.ramp_up, 0.0, self.hold)
         pattern = self._pattern(tau)
@@ -143,6 +154,16 @@ class TractionProfile:
 
         A string array of the shape of ``t`` (``"off"``, ``"ramp-up"``, ``"hold"`` or
         ``"ramp-down"``), so that ``profile.phase(t) == TractionPhase.HOLD`` is a mask.
+
+        Parameters
+        ----------
+        t : array_like
+            Times from the start of the trial, s, any shape.
+
+        Returns
+        -------
+        numpy.ndarray
+            The phase names, a string array of the shape of ``t``.
         """
         t = v.finite_array("t", t)
         t_end = self.ramp_up + self.hold
@@ -154,7 +175,13 @@ class TractionProfile:
         return np.where((t < 0.0) | (t > self.duration), TractionPhase.OFF.value, out)
 
     def to_dict(self) -> dict[str, Any]:
-        """The profile as a TOML ``[traction]`` table: ``mode`` and every field (SI units)."""
+        """The profile as a TOML ``[traction]`` table: ``mode`` and every field (SI units).
+
+        Returns
+        -------
+        dict
+            ``mode`` and the fields, in SI units.
+        """
         out: dict[str, Any] = {"mode": self.mode}
         for f in fields(self):
             out[f.name] = getattr(self, f.name)
@@ -162,7 +189,22 @@ class TractionProfile:
 
     @classmethod
     def from_dict(cls, data: Any, *, body_mass: float | None = None, where: str = "traction") -> TractionProfile:
-        """A profile from a ``[traction]`` table (see :func:`traction_profile_from_dict`)."""
+        """A profile from a ``[traction]`` table (see :func:`traction_profile_from_dict`).
+
+        Parameters
+        ----------
+        data : dict
+            The ``[traction]`` table.
+        body_mass : float, optional
+            Body mass, kg, for forces given in percent of body weight.
+        where : str
+            The table's name in error messages.
+
+        Returns
+        -------
+        TractionProfile
+            The profile of the table's ``mode``.
+        """
         return traction_profile_from_dict(data, body_mass=body_mass, where=where)
 
 
@@ -172,6 +214,8 @@ class ConstantTraction(TractionProfile):
 
     Parameters
     ----------
+    ramp_up, hold, ramp_down : float
+        The durations of the ramp-up, the hold and the ramp-down, s (see :class:`TractionProfile`).
     set_force : float
         The set traction force, N, in [0, DEVICE_TRACTION_MAX].
     """
@@ -200,6 +244,8 @@ class IntermittentTraction(TractionProfile):
 
     Parameters
     ----------
+    ramp_up, hold, ramp_down : float
+        The durations of the ramp-up, the hold and the ramp-down, s (see :class:`TractionProfile`).
     hold_force, rest_force : float
         Forces of the hold and the rest part of a cycle, N, ``0 <= rest_force <= hold_force``.
     hold_time, rest_time : float
@@ -253,6 +299,8 @@ class HarmonicTraction(TractionProfile):
 
     Parameters
     ----------
+    ramp_up, hold, ramp_down : float
+        The durations of the ramp-up, the hold and the ramp-down, s (see :class:`TractionProfile`).
     mean : float
         Mean force, N.
     amplitude : float
@@ -302,6 +350,8 @@ class StepTraction(TractionProfile):
 
     Parameters
     ----------
+    ramp_up, hold, ramp_down : float
+        The durations of the ramp-up, the hold and the ramp-down, s (see :class:`TractionProfile`).
     start_force, end_force : float
         First and last step, N. ``end_force > start_force``: progressive; ``<``: regressive.
     steps : int
@@ -379,6 +429,11 @@ def traction_profile_from_dict(
         Body mass, kg, for the percent-of-body-weight form when the table has none.
     where : str
         The table's name in error messages.
+
+    Returns
+    -------
+    TractionProfile
+        The profile of the table's ``mode`` (forces in N).
 
     Raises
     ------

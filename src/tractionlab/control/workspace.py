@@ -110,6 +110,16 @@ class WrenchWorkspace:
         """The spine traction range allowed at every pose for every ``|u| <= torque_bound``, N.
 
         Returns ``(nan, nan)`` when no traction is allowed everywhere.
+
+        Parameters
+        ----------
+        torque_bound : float
+            The largest ``|u|`` the motion needs, N m (>= 0).
+
+        Returns
+        -------
+        tuple of 2 floats
+            The lowest and highest spine traction allowed everywhere, N (NaN, NaN when none is).
         """
         b = v.nonnegative("torque_bound", torque_bound)
         sel = np.abs(self.torque) <= b
@@ -147,6 +157,15 @@ def wrench_workspace(
         prescription's narrower ranges here).
     torque, traction : array_like, optional
         The demand grid, N m and N; default +-250 N m and 0 to ``tension_max`` N.
+    n_gamma, n_alpha : int
+        Points of the default grids of ``gamma`` and ``alpha``.
+    n_torque, n_traction : int
+        Points of the default grids of the torque and the traction.
+
+    Returns
+    -------
+    WrenchWorkspace
+        The tensions' margins (N) and feasibility over the grid, and the traction range of each pose and torque.
     """
     g, a = _pose_grid(robot, gamma, alpha, n_gamma, n_alpha)
     u = np.linspace(-250.0, 250.0, n_torque) if torque is None else np.atleast_1d(v.finite_array("torque", torque))
@@ -199,7 +218,13 @@ class WrenchDemand:
         object.__setattr__(self, "traction", tr)
 
     def corners(self) -> np.ndarray:
-        """The four corners ``(motion torque, traction)``, ``(4, 2)``."""
+        """The four corners ``(motion torque, traction)``, ``(4, 2)``.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(4, 2)``: N m and N.
+        """
         (u0, u1), (f0, f1) = self.motion_torque, self.traction
         return np.array([[u0, f0], [u0, f1], [u1, f0], [u1, f1]])
 
@@ -211,6 +236,24 @@ def demand_margin(
 
     Returns ``(margin, corner)``, both ``(n_alpha, n_gamma)``; margin in N (negative: a
     limit is violated, ``-inf``: the cables cannot give the demand at all).
+
+    Parameters
+    ----------
+    robot : Robot
+        Geometry, leg and tension limits.
+    demand : WrenchDemand
+        The box of motion torques and tractions.
+    gamma : numpy.ndarray
+        Side-bending poses, rad, ``(n_gamma,)``.
+    alpha : numpy.ndarray
+        Extensions, rad, ``(n_alpha,)``.
+
+    Returns
+    -------
+    margin : numpy.ndarray
+        The worst corner's margin, N, ``(n_alpha, n_gamma)``.
+    corner : numpy.ndarray
+        Its index in :meth:`WrenchDemand.corners`, ``(n_alpha, n_gamma)``.
     """
     c = demand.corners()
     gg, aa = np.meshgrid(gamma, alpha)
@@ -283,6 +326,13 @@ def rank_anchor_placements(
         What the robot must do at every pose.
     gamma, alpha : array_like, optional
         The prescription's poses, rad; default grids over the robot's limits.
+    n_gamma, n_alpha : int
+        Points of the default grids of ``gamma`` and ``alpha``.
+
+    Returns
+    -------
+    AnchorRanking
+        The candidates' margins (N), their order (best first) and why an invalid one is refused.
     """
     if not isinstance(demand, WrenchDemand):
         raise ValidationError("demand", demand, "a tractionlab.WrenchDemand")
@@ -321,7 +371,20 @@ def rank_anchor_placements(
 
 
 def symmetric_anchor_grid(x: Any, y: Any) -> list[np.ndarray]:
-    """Symmetric candidates ``A1 = (-x, y, 0)``, ``A2 = (x, y, 0)`` for every ``x``, ``y`` (m)."""
+    """Symmetric candidates ``A1 = (-x, y, 0)``, ``A2 = (x, y, 0)`` for every ``x``, ``y`` (m).
+
+    Parameters
+    ----------
+    x : float or array_like
+        Half the anchors' spacing, m.
+    y : float or array_like
+        The anchors' height above the hip, m.
+
+    Returns
+    -------
+    list of numpy.ndarray
+        One ``(2, 3)`` anchor pair per ``(x, y)``, m.
+    """
     xs = np.atleast_1d(v.finite_array("x", x))
     ys = np.atleast_1d(v.finite_array("y", y))
     return [np.array([[-xi, yi, 0.0], [xi, yi, 0.0]]) for yi in ys for xi in xs]
@@ -371,6 +434,13 @@ def check_traction_profile(
         The largest ``|u|`` the motion needs, N m (gravity included).
     gamma : array_like, optional
         The side-bending poses of the session, rad; default the robot's range.
+    n_gamma : int
+        Points of the default grid of ``gamma``.
+
+    Returns
+    -------
+    ProfileCheck
+        Whether the profile fits the traction allowed everywhere, its peak and floor, the headroom (N) and why.
     """
     from tractionlab.control.traction import TractionProfile
 

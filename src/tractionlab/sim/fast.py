@@ -179,26 +179,11 @@ def _plan(packed: Packed, reference: Reference, trials: int, record: Record, *, 
 # One run: the signature and result of run_trials
 # =============================================================================================
 def run_trials_fast(
-    system: RobotPlant,
-    controller: CILC,
-    reference: Reference,
-    trials: int,
-    *,
-    x0: Any = None,
-    x0_bound: Any = 0.0,
-    noise_bound: Any = 0.0,
-    disturbance: Any = None,
-    seed: int = 0,
-    memory: LearningMemory | None = None,
-    initial_error: bool = True,
-    noise: bool = True,
-    disturb: bool = True,
-    state_bounds: Any = None,
-) -> TrialResults:
-    """:func:`tractionlab.run_trials`, compiled: the same arguments, draws and result.
-
-    The parameters are those of :func:`tractionlab.run_trials`, for the robot (``p = m = 2``,
-    ``r = 1``) and one run.
+    system: RobotPlant, controller: CILC, reference: Reference, trials: int, *, x0: Any = None, x0_bound: Any = 0.0,
+    noise_bound: Any = 0.0, disturbance: Any = None, seed: int = 0, memory: LearningMemory | None = None,
+    initial_error: bool = True, noise: bool = True, disturb: bool = True, state_bounds: Any = None,
+) -> TrialResults:  # fmt: skip
+    """:func:`tractionlab.run_trials`, compiled, for one run of the robot: the same arguments, draws and result.
 
     Parameters
     ----------
@@ -211,12 +196,10 @@ def run_trials_fast(
     trials : int
         Number of trials (>= 1).
     x0 : array_like, optional
-        A single nominal initial state ``(2,)``, rad and rad/s (default ``y_d(0)``; for many runs
-        use :func:`run_batch`).
-    x0_bound : float or array_like
-        ``b_x0``, rad and rad/s: each trial starts at ``x0 + U(-b_x0, b_x0)``.
-    noise_bound : float or array_like
-        ``b_v``, rad and rad/s: output noise ``U(-b_v, b_v)``, fresh each trial.
+        One nominal initial state ``(2,)``, rad and rad/s (default ``y_d(0)``; many: :func:`run_batch`).
+    x0_bound, noise_bound : float or array_like
+        ``b_x0`` and ``b_v``, rad and rad/s: the initial-state error ``U(-b_x0, b_x0)`` and the
+        output noise ``U(-b_v, b_v)``, fresh each trial.
     disturbance : array_like, optional
         The additive ``w(k)``, ``(N, 2)``, the same in every trial.
     seed : int
@@ -224,8 +207,7 @@ def run_trials_fast(
     memory : LearningMemory, optional
         Resume from this memory (one run, ``N`` inputs); its ``trial`` count selects the draws.
     initial_error, noise, disturb : bool
-        Switch the initial-state error, the output noise, the disturbance off (the draws are
-        still made).
+        Switch the initial-state error, the output noise, the disturbance off (still drawn).
     state_bounds : array_like, optional
         ``(2, 2)`` lower and upper bound per state: trials that leave them are flagged.
 
@@ -425,23 +407,11 @@ class _Traced:
 
 
 def run_batch(
-    systems: RobotPlant | Sequence[RobotPlant],
-    controllers: CILC | Sequence[CILC],
-    reference: Reference,
-    trials: int,
-    *,
-    seeds: int | Sequence[int] = 0,
-    x0: Any = None,
-    x0_bound: Any = 0.0,
-    noise_bound: Any = 0.0,
-    disturbance: Any = None,
-    initial_error: bool = True,
-    noise: bool = True,
-    keep: Keep | str = Keep.SUMMARY,
-    chunk: int = 32,
-    trace_memory: bool = False,
-    state_bounds: Any = None,
-) -> BatchResult:
+    systems: RobotPlant | Sequence[RobotPlant], controllers: CILC | Sequence[CILC], reference: Reference, trials: int,
+    *, seeds: int | Sequence[int] = 0, x0: Any = None, x0_bound: Any = 0.0, noise_bound: Any = 0.0,
+    disturbance: Any = None, initial_error: bool = True, noise: bool = True, keep: Keep | str = Keep.SUMMARY,
+    chunk: int = 32, trace_memory: bool = False, state_bounds: Any = None,
+) -> BatchResult:  # fmt: skip
     """Many independent runs at once (gains, patients, seeds), over all CPU cores.
 
     Run ``b`` is ``run_trials(systems[b], controllers[b], reference, trials, seed=seeds[b], ...)``:

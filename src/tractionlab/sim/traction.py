@@ -603,26 +603,12 @@ def _trial(
 
 
 def simulate_traction(
-    robot: Robot,
-    alpha: float,
-    profile: Any,
-    controller: Any,
-    reference: Any,
-    trials: int,
-    *,
-    disturbance: Any = None,
-    true_robot: Robot | None = None,
-    force_controller: ForceController | None = None,
-    spine: SpineModel | None = None,
-    actuators: Actuators | None = None,
-    load_cell: LoadCell | None = None,
-    x0_bound: Any = 0.0,
-    noise_bound: Any = 0.0,
-    method: str = "rk4",
-    substeps: int = 2,
-    seed: int = 0,
+    robot: Robot, alpha: float, profile: Any, controller: Any, reference: Any, trials: int, *,
+    disturbance: Any = None, true_robot: Robot | None = None, force_controller: ForceController | None = None,
+    spine: SpineModel | None = None, actuators: Actuators | None = None, load_cell: LoadCell | None = None,
+    x0_bound: Any = 0.0, noise_bound: Any = 0.0, method: str = "rk4", substeps: int = 2, seed: int = 0,
     memory: Any = None,
-) -> TractionRun:
+) -> TractionRun:  # fmt: skip
     """Run the traction-force loop and the CILC motion loop together, trial after trial.
 
     Before each trial the device holds the leg at ``y_d(0)`` with the profile's first force (steady
@@ -669,8 +655,7 @@ def simulate_traction(
     Returns
     -------
     TractionRun
-        Every trial's motion (rad, rad/s), tensions (N), tractions (N) and the learning memory
-        after the last trial.
+        Every trial's motion (rad, rad/s), tensions and tractions (N), and the learning memory.
     """
     s = _setup(
         robot, alpha, profile, controller, reference, trials, disturbance=disturbance, true_robot=true_robot,

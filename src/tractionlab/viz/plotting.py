@@ -30,7 +30,20 @@ __all__ = [
 
 
 def save_figure(fig: plt.Figure, stem: Path) -> list[Path]:
-    """Save ``fig`` as ``stem.png`` and ``stem.svg`` and close it; returns the paths."""
+    """Save ``fig`` as ``stem.png`` and ``stem.svg`` and close it; returns the paths.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+        The figure (closed afterwards).
+    stem : pathlib.Path
+        The files' path without suffix (its folder is created).
+
+    Returns
+    -------
+    list of pathlib.Path
+        The PNG and the SVG written.
+    """
     stem = Path(stem)
     stem.parent.mkdir(parents=True, exist_ok=True)
     paths = [stem.with_suffix(".png"), stem.with_suffix(".svg")]
@@ -43,7 +56,22 @@ def save_figure(fig: plt.Figure, stem: Path) -> list[Path]:
 
 
 def plot_model(robot: Robot, stem: Path, alpha: float = 0.0) -> list[Path]:
-    """Cable lengths, moment arms and gravity torque over the side-bending range."""
+    """Cable lengths, moment arms and gravity torque over the side-bending range.
+
+    Parameters
+    ----------
+    robot : Robot
+        The robot.
+    stem : pathlib.Path
+        The files' path without suffix (its folder is created).
+    alpha : float
+        Extension of the gravity torque's panel, rad.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The PNG and the SVG written.
+    """
     gamma = np.linspace(*robot.gamma_limits, 301)
     g_deg = to_deg(gamma)
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.6), constrained_layout=True)
@@ -80,7 +108,25 @@ def plot_tracking(
 
     Parameters
     ----------
-    t : (n,) array, s.  errors : (trials, n) array, in the output's unit.  mse : (trials,) array.
+    t : numpy.ndarray
+        Sample times, s, ``(n,)``.
+    errors : numpy.ndarray
+        The output's tracking error per trial, in ``unit``, ``(trials, n)``.
+    mse : numpy.ndarray
+        Its mean square per trial, in ``unit`` squared, ``(trials,)``.
+    output : str
+        The output's name on the axes (``"gamma"``).
+    unit : str
+        Its unit on the axes (``"rad"``, ``"rad/s"``).
+    title : str
+        The title of the left panel.
+    stem : pathlib.Path
+        The files' path without suffix (its folder is created).
+
+    Returns
+    -------
+    list of pathlib.Path
+        The PNG and the SVG written.
     """
     trials = errors.shape[0]
     fig, (ax_e, ax_m) = plt.subplots(1, 2, figsize=(12, 3.8), width_ratios=[2.2, 1])
@@ -99,7 +145,26 @@ def plot_tracking(
 
 
 def plot_mse_variants(variants: dict[str, np.ndarray], *, output: str, unit: str, title: str, stem: Path) -> list[Path]:
-    """Figures 8-10: MSE per trial of several controllers (label -> (trials,) array)."""
+    """Figures 8-10: MSE per trial of several controllers (label -> (trials,) array).
+
+    Parameters
+    ----------
+    variants : dict of str to numpy.ndarray
+        Label -> MSE per trial, ``(trials,)``, in ``unit`` squared.
+    output : str
+        The output's name on the axes.
+    unit : str
+        Its unit.
+    title : str
+        The title.
+    stem : pathlib.Path
+        The files' path without suffix (its folder is created).
+
+    Returns
+    -------
+    list of pathlib.Path
+        The PNG and the SVG written.
+    """
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
     markers = "osd^v<>"
     for j, (label, mse) in enumerate(variants.items()):
@@ -112,8 +177,25 @@ def plot_mse_variants(variants: dict[str, np.ndarray], *, output: str, unit: str
 
 
 def plot_traction_run(run: TractionRun, stem: Path, *, trial: int = -1) -> list[Path]:
-    """A traction run (:func:`tractionlab.simulate_traction`): set vs spine traction, tensions,
-    margins and the motion loop's MSE per trial."""
+    """Plot a traction run (:func:`tractionlab.simulate_traction`) in four panels.
+
+    The set against the spine traction, the traction error, the tensions and their margin (one
+    trial), and both loops' errors over the trials.
+
+    Parameters
+    ----------
+    run : TractionRun
+        The run.
+    stem : pathlib.Path
+        The files' path without suffix (its folder is created).
+    trial : int
+        The trial of the first three panels (negative counts from the end).
+
+    Returns
+    -------
+    list of pathlib.Path
+        The PNG and the SVG written.
+    """
     t = run.t
     j = trial % run.trials
     fig, axes = plt.subplots(2, 2, figsize=(12, 7), constrained_layout=True)
@@ -156,7 +238,20 @@ def plot_traction_run(run: TractionRun, stem: Path, *, trial: int = -1) -> list[
 
 
 def plot_wrench_workspace(ws: WrenchWorkspace, stem: Path) -> list[Path]:
-    """The (torque, spine traction) demands allowed at every pose, and per extension alpha."""
+    """The (torque, spine traction) demands allowed at every pose, and per extension alpha.
+
+    Parameters
+    ----------
+    ws : WrenchWorkspace
+        From :func:`tractionlab.wrench_workspace`.
+    stem : pathlib.Path
+        The files' path without suffix (its folder is created).
+
+    Returns
+    -------
+    list of pathlib.Path
+        The PNG and the SVG written.
+    """
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.2), constrained_layout=True)
     u, f = ws.torque, ws.traction
     ax = axes[0]
@@ -188,7 +283,22 @@ def plot_wrench_workspace(ws: WrenchWorkspace, stem: Path) -> list[Path]:
 
 
 def plot_anchor_ranking(ranking: AnchorRanking, stem: Path, *, top: int = 10) -> list[Path]:
-    """Anchor placements coloured by their worst tension margin; the best ``top`` numbered."""
+    """Anchor placements coloured by their worst tension margin; the best ``top`` numbered.
+
+    Parameters
+    ----------
+    ranking : AnchorRanking
+        From :func:`tractionlab.rank_anchor_placements`.
+    stem : pathlib.Path
+        The files' path without suffix (its folder is created).
+    top : int
+        How many of the best placements are numbered.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The PNG and the SVG written.
+    """
     fig, ax = plt.subplots(figsize=(7, 5), constrained_layout=True)
     a2 = ranking.anchors[:, 1, :]
     m = np.where(np.isfinite(ranking.margin), ranking.margin, np.nan)
@@ -213,6 +323,18 @@ def plot_session(record: SessionRecord, stem: Path) -> list[Path]:
     """A simulated session: side bending against the plan, traction and cable tensions per trial.
 
     Time runs over the whole session; a protective stop is marked with a red line.
+
+    Parameters
+    ----------
+    record : SessionRecord
+        A session of :func:`tractionlab.run_session`.
+    stem : pathlib.Path
+        The files' path without suffix (its folder is created).
+
+    Returns
+    -------
+    list of pathlib.Path
+        The PNG and the SVG written.
     """
     fig, axes = plt.subplots(3, 1, figsize=(11, 8), sharex=True, constrained_layout=True)
     for tr, start in zip(record.trials, record.trial_starts, strict=True):
