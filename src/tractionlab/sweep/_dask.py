@@ -84,7 +84,13 @@ def _warm_analysis() -> None:
 
 
 class WarmUp(WorkerPlugin):
-    """Warm the compiled kernels on each worker before its first task."""
+    """Warm the compiled kernels on each worker before its first task.
+
+    Parameters
+    ----------
+    theory : bool
+        Also warm the convergence analysis' kernel (a sweep with ``[analysis] theory``).
+    """
 
     name = "tractionlab-sweep-warm-up"
 
@@ -92,12 +98,33 @@ class WarmUp(WorkerPlugin):
         self.theory = theory
 
     def setup(self, worker: Any) -> None:
-        """Run on each worker when it starts or when the plugin is registered."""
+        """Run on each worker when it starts or when the plugin is registered.
+
+        Parameters
+        ----------
+        worker : distributed.Worker
+            The worker (not used: the warm-up runs in its process).
+        """
         warm(self.theory)
 
 
 def task(spec: SweepSpec, patients: Population, index: int) -> ChunkResult:
-    """One chunk on a worker: one numba thread (the worker is one core), then :func:`run_chunk`."""
+    """One chunk on a worker: one numba thread (the worker is one core), then :func:`run_chunk`.
+
+    Parameters
+    ----------
+    spec : SweepSpec
+        The sweep.
+    patients : Population
+        The chunk's patients.
+    index : int
+        The chunk's index.
+
+    Returns
+    -------
+    ChunkResult
+        The chunk's rows and its timings.
+    """
     import numba
 
     numba.set_num_threads(1)
@@ -144,7 +171,20 @@ def _environ(values: dict[str, str]) -> Iterator[None]:
 
 @contextlib.contextmanager
 def local_cluster(workers: int, cache: Path | None = None) -> Iterator[Client]:
-    """A ``LocalCluster`` of ``workers`` processes of one thread, each with its numba cache; its client."""
+    """A ``LocalCluster`` of ``workers`` processes of one thread, each with its numba cache; its client.
+
+    Parameters
+    ----------
+    workers : int
+        Worker processes (one thread each).
+    cache : pathlib.Path, optional
+        Folder of the workers' numba caches (default ``~/.cache/tractionlab/numba-workers``).
+
+    Yields
+    ------
+    distributed.Client
+        The client of the running cluster (cluster and client are closed on exit).
+    """
     with contextlib.ExitStack() as stack:
         slots = _claim_slots(cache or default_cache(), workers, stack)
         envs = {i: {**WORKER_ENV, "NUMBA_CACHE_DIR": str(slot)} for i, slot in enumerate(slots)}

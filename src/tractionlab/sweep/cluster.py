@@ -106,6 +106,7 @@ def run_sweep(
     Parameters
     ----------
     spec : SweepSpec
+        The sweep (:func:`tractionlab.load_sweep`).
     out : path
         The output folder (new, empty, or this same sweep's, to resume).
     scheduler : str, optional
@@ -122,6 +123,7 @@ def run_sweep(
     Returns
     -------
     SweepRun
+        The folder, the chunks run and skipped, and the timings (s).
     """
     t0 = time.perf_counter()
     if scheduler is not None and workers is not None:

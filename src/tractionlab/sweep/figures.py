@@ -74,7 +74,20 @@ def _final_error(summary: SweepSummary) -> Figure:
 
 
 def plot_sweep(summary: SweepSummary, folder: str | os.PathLike[str]) -> list[Path]:
-    """Write ``convergence.png``, ``trials_to_converge.png`` and ``final_error.png`` into ``folder``."""
+    """Write ``convergence.png``, ``trials_to_converge.png`` and ``final_error.png`` into ``folder``.
+
+    Parameters
+    ----------
+    summary : SweepSummary
+        From :func:`summarize`.
+    folder : str or os.PathLike
+        The sweep's output folder.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The three PNG files.
+    """
     p = Path(folder)
     return [
         _save(_convergence(summary), p / "convergence.png"),

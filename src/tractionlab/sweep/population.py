@@ -63,18 +63,51 @@ class Population:
         return np.arange(self.first, self.first + self.size, dtype=np.int64)
 
     def take(self, lo: int, hi: int) -> Population:
-        """Patients ``lo .. hi - 1`` of this population (indices relative to it)."""
+        """Take patients ``lo .. hi - 1`` of this population (indices relative to it).
+
+        Parameters
+        ----------
+        lo, hi : int
+            The first row and one past the last.
+
+        Returns
+        -------
+        Population
+            Those rows, numbered from ``first + lo``.
+        """
         return Population(
             first=self.first + lo, sex=self.sex[lo:hi], body_mass=self.body_mass[lo:hi], height=self.height[lo:hi],
             spine_stiffness=self.spine_stiffness[lo:hi], disturbance_level=self.disturbance_level[lo:hi],
         )  # fmt: skip
 
     def patient(self, i: int) -> Patient:
-        """The :class:`tractionlab.Patient` of row ``i``."""
+        """The :class:`tractionlab.Patient` of row ``i``.
+
+        Parameters
+        ----------
+        i : int
+            The row.
+
+        Returns
+        -------
+        Patient
+            Its body mass (kg), height (m) and sex.
+        """
         return Patient(body_mass=float(self.body_mass[i]), height=float(self.height[i]), sex=str(self.sex[i]))
 
     def robot(self, i: int) -> Robot:
-        """The paper's robot fitted to the patient of row ``i`` (:meth:`tractionlab.Patient.robot`)."""
+        """The paper's robot fitted to the patient of row ``i`` (:meth:`tractionlab.Patient.robot`).
+
+        Parameters
+        ----------
+        i : int
+            The row.
+
+        Returns
+        -------
+        Robot
+            The robot with that patient's leg.
+        """
         return self.patient(i).robot()
 
 
@@ -92,7 +125,18 @@ def _draw(factor: Factor, size: int, rng: np.random.Generator) -> np.ndarray:
 
 
 def draw_population(spec: PopulationSpec) -> Population:
-    """The whole population of ``spec`` (random: seeded draws; grid: every combination)."""
+    """The whole population of ``spec`` (random: seeded draws; grid: every combination).
+
+    Parameters
+    ----------
+    spec : PopulationSpec
+        The ``[population]`` of a sweep.
+
+    Returns
+    -------
+    Population
+        One row per patient.
+    """
     names = [name for name in FACTORS if name in spec.factors]
     if spec.kind is PopulationKind.RANDOM:
         rng = np.random.default_rng(spec.seed)

@@ -196,7 +196,13 @@ class ControllerSpec:
     fixed: dict[str, Any]
 
     def points(self) -> tuple[GainPoint, ...]:
-        """The gain points, the product of the grids in the order written."""
+        """The gain points, the product of the grids in the order written.
+
+        Returns
+        -------
+        tuple of GainPoint
+            Every combination of the grids.
+        """
         keys = list(self.grid)
         out = []
         for i, combo in enumerate(itertools.product(*(self.grid[k] for k in keys))):
@@ -209,7 +215,20 @@ class ControllerSpec:
         return tuple(out)
 
     def build(self, point: GainPoint, dt: float) -> CILC:
-        """The controller of one gain point (sample time ``dt``, s)."""
+        """The controller of one gain point (sample time ``dt``, s).
+
+        Parameters
+        ----------
+        point : GainPoint
+            One of :meth:`points`.
+        dt : float
+            The sample time, s.
+
+        Returns
+        -------
+        CILC
+            The controller.
+        """
         if self.kind is ControllerKind.CILC:
             f = self.fixed
             return CILC.paper(dt, L=(point.l1, point.l2), lam=point.lam, L2=f["L2"], L3=f["L3"], rate=f["rate"])
@@ -291,7 +310,18 @@ class SweepSpec:
         return hashlib.sha256(text.encode()).hexdigest()
 
     def controller(self, name: str) -> ControllerSpec:
-        """The controller named ``name``."""
+        """The controller named ``name``.
+
+        Parameters
+        ----------
+        name : str
+            A name of ``[[controllers]]``.
+
+        Returns
+        -------
+        ControllerSpec
+            That controller.
+        """
         for c in self.controllers:
             if c.name == name:
                 return c
@@ -299,12 +329,34 @@ class SweepSpec:
 
 
 def load_sweep(path: str | os.PathLike[str]) -> SweepSpec:
-    """Read a sweep file; any bad field raises one :class:`ValidationError` naming it."""
+    """Read a sweep file; any bad field raises one :class:`ValidationError` naming it.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The sweep's TOML file.
+
+    Returns
+    -------
+    SweepSpec
+        The sweep.
+    """
     return parse_sweep(read_toml(path))
 
 
 def parse_sweep(data: dict[str, Any]) -> SweepSpec:
-    """Build a :class:`SweepSpec` from the tables of a sweep file."""
+    """Build a :class:`SweepSpec` from the tables of a sweep file.
+
+    Parameters
+    ----------
+    data : dict
+        The parsed TOML document.
+
+    Returns
+    -------
+    SweepSpec
+        The sweep.
+    """
     top = toml.Table(data)
     seed = top.get("seed", toml.whole(0, 2**62))
     sim = _simulation(top.required_table("simulation"))

@@ -72,7 +72,15 @@ _CHUNKS = "chunks"
 
 
 def require_pyarrow() -> Any:
-    """The ``pyarrow`` and ``pyarrow.parquet`` modules, or a one-line error naming the ``sweep`` extra."""
+    """The ``pyarrow`` and ``pyarrow.parquet`` modules, or a one-line error naming the ``sweep`` extra.
+
+    Returns
+    -------
+    pyarrow : module
+        The package.
+    parquet : module
+        ``pyarrow.parquet``.
+    """
     try:
         import pyarrow as pa  # type: ignore[import-untyped]
         import pyarrow.parquet as pq  # type: ignore[import-untyped]
@@ -100,16 +108,44 @@ class SweepFolder:
     bounds: list[tuple[int, int]]
 
     def chunk_path(self, index: int) -> Path:
-        """The Parquet file of chunk ``index``."""
+        """The Parquet file of chunk ``index``.
+
+        Parameters
+        ----------
+        index : int
+            The chunk's index.
+
+        Returns
+        -------
+        pathlib.Path
+            ``chunks/chunk-<index>.parquet`` in the folder.
+        """
         return self.path / _CHUNKS / f"chunk-{index:06d}.parquet"
 
     def expected_rows(self, index: int) -> int:
-        """Rows of chunk ``index``: patients x gain points x trials."""
+        """Count the rows of chunk ``index``: patients x gain points x trials.
+
+        Parameters
+        ----------
+        index : int
+            The chunk's index.
+
+        Returns
+        -------
+        int
+            The number of rows.
+        """
         lo, hi = self.bounds[index]
         return (hi - lo) * len(self.spec.points) * self.spec.trials
 
     def done(self) -> set[int]:
-        """The chunks whose files are complete (readable, with the expected rows)."""
+        """The chunks whose files are complete (readable, with the expected rows).
+
+        Returns
+        -------
+        set of int
+            Their indices.
+        """
         _, pq = require_pyarrow()
         out = set()
         for i in range(len(self.bounds)):
@@ -124,7 +160,18 @@ class SweepFolder:
         return out
 
     def write_chunk(self, result: ChunkResult) -> Path:
-        """Write one chunk's rows as Parquet, atomically."""
+        """Write one chunk's rows as Parquet, atomically.
+
+        Parameters
+        ----------
+        result : ChunkResult
+            The chunk's rows.
+
+        Returns
+        -------
+        pathlib.Path
+            The file written.
+        """
         pa, pq = require_pyarrow()
         if result.rows != self.expected_rows(result.index):
             raise ValidationError(f"chunk {result.index}", result.rows, f"{self.expected_rows(result.index)} rows")
@@ -147,6 +194,18 @@ def _manifest(spec: SweepSpec) -> dict[str, Any]:
 
 def open_folder(path: str | os.PathLike[str], spec: SweepSpec) -> SweepFolder:
     """The folder of ``spec`` at ``path``: created, or resumed if it holds this same sweep.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The output folder.
+    spec : SweepSpec
+        The sweep.
+
+    Returns
+    -------
+    SweepFolder
+        The folder, its spec and chunk bounds.
 
     Raises
     ------
@@ -177,7 +236,20 @@ def open_folder(path: str | os.PathLike[str], spec: SweepSpec) -> SweepFolder:
 
 
 def read_results(path: str | os.PathLike[str], columns: list[str] | None = None) -> dict[str, np.ndarray]:
-    """All rows of the chunk files of a sweep folder, in chunk order, as numpy columns."""
+    """All rows of the chunk files of a sweep folder, in chunk order, as numpy columns.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The sweep's output folder.
+    columns : list of str, optional
+        The columns to read (default all).
+
+    Returns
+    -------
+    dict of str to numpy.ndarray
+        One array per column, all rows.
+    """
     pa, pq = require_pyarrow()
     files = sorted((Path(path) / _CHUNKS).glob("chunk-*.parquet"))
     if not files:

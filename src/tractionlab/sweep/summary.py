@@ -85,7 +85,20 @@ class RunTable:
 
 
 def run_table(columns: dict[str, np.ndarray], rms_tolerance: float) -> RunTable:
-    """Group the trial rows of a sweep into runs, and judge each run."""
+    """Group the trial rows of a sweep into runs, and judge each run.
+
+    Parameters
+    ----------
+    columns : dict of str to numpy.ndarray
+        The rows of :func:`read_results`.
+    rms_tolerance : float
+        The final RMS error of a converged run, rad.
+
+    Returns
+    -------
+    RunTable
+        One row per run: its outcome, final RMS error (rad) and trials to converge.
+    """
     _ctrl_names, ctrl_idx = np.unique(columns["controller"], return_inverse=True)
     order = np.lexsort((columns["trial"], columns["gain"], ctrl_idx, columns["patient"]))
     trials = int(columns["trial"].max())
@@ -184,7 +197,13 @@ class SweepSummary:
     table: RunTable
 
     def markdown(self) -> str:
-        """The summary as Markdown tables."""
+        """The summary as Markdown tables.
+
+        Returns
+        -------
+        str
+            The per-gain table and the worst runs (errors in deg).
+        """
         lines = [f"# Sweep {self.name}: {self.patients} patients, {self.trials} trials",
                  "", f"Converged: RMS tracking error of gamma at or below {self.rms_tolerance_deg:g} deg from some "
                  "trial to the last. Theory: `analyze_convergence` predicts convergence (`monotonic`, `transient`) "
@@ -212,19 +231,51 @@ class SweepSummary:
         return "\n".join(lines) + "\n"
 
     def to_dict(self) -> dict[str, Any]:
-        """The summary as plain data (JSON)."""
+        """The summary as plain data (JSON).
+
+        Returns
+        -------
+        dict
+            Numbers, strings and lists, ready for :func:`json.dumps`.
+        """
         return {"name": self.name, "patients": self.patients, "trials": self.trials,
                 "rms_tolerance_deg": self.rms_tolerance_deg, "gains": [asdict(g) for g in self.gains]}  # fmt: skip
 
     def write(self, folder: str | os.PathLike[str]) -> list[Path]:
-        """Write ``summary.md`` and ``summary.json`` into ``folder`` (atomically)."""
+        """Write ``summary.md`` and ``summary.json`` into ``folder`` (atomically).
+
+        Parameters
+        ----------
+        folder : str or os.PathLike
+            The sweep's folder.
+
+        Returns
+        -------
+        list of pathlib.Path
+            The two files.
+        """
         p = Path(folder)
         text = json.dumps(self.to_dict(), indent=2, default=_plain, allow_nan=True) + "\n"
         return [write_text_atomic(p / "summary.md", self.markdown()), write_text_atomic(p / "summary.json", text)]
 
 
 def summarize(spec: SweepSpec, folder: str | os.PathLike[str], worst: int = 5) -> SweepSummary:
-    """Summarise the Parquet files of ``folder`` (every chunk written so far) for ``spec``."""
+    """Summarise the Parquet files of ``folder`` (every chunk written so far) for ``spec``.
+
+    Parameters
+    ----------
+    spec : SweepSpec
+        The sweep.
+    folder : str or os.PathLike
+        The sweep's output folder.
+    worst : int
+        How many of the worst runs to list.
+
+    Returns
+    -------
+    SweepSummary
+        The per-gain outcomes and the worst runs.
+    """
     table = run_table(read_results(folder), spec.rms_tolerance)
     c = table.columns
     gains = []

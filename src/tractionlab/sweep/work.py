@@ -46,10 +46,20 @@ MAX_CHUNK_PATIENTS = 2000
 
 
 def chunk_size(spec: SweepSpec) -> int:
-    """Patients per chunk: ``spec.chunk_patients``, or about :data:`STEPS_PER_CHUNK` of work.
+    """Choose the patients per chunk: ``spec.chunk_patients``, or about :data:`STEPS_PER_CHUNK` of work.
 
     It depends on the sweep file alone (not on the workers), so that a resumed sweep has the
     chunks of the first run.
+
+    Parameters
+    ----------
+    spec : SweepSpec
+        The sweep.
+
+    Returns
+    -------
+    int
+        Patients per chunk (>= 1).
     """
     if spec.chunk_patients is not None:
         return spec.chunk_patients
@@ -61,7 +71,18 @@ def chunk_size(spec: SweepSpec) -> int:
 
 
 def chunk_bounds(spec: SweepSpec) -> list[tuple[int, int]]:
-    """The chunks ``(first patient, last patient + 1)``, in order."""
+    """The chunks ``(first patient, last patient + 1)``, in order.
+
+    Parameters
+    ----------
+    spec : SweepSpec
+        The sweep.
+
+    Returns
+    -------
+    list of tuple of int
+        ``(lo, hi)`` per chunk.
+    """
     n = chunk_size(spec)
     size = spec.population.size
     return [(lo, min(size, lo + n)) for lo in range(0, size, n)]
@@ -101,11 +122,16 @@ class ChunkResult:
 
 
 def peak_rss() -> int:
-    """This process's peak resident set size, bytes.
+    """Read this process's peak resident set size, bytes.
 
     On Linux ``VmHWM`` of ``/proc/self/status``: ``getrusage``'s ``ru_maxrss`` survives
     ``execve``, so a spawned worker would report its parent's peak if that was larger.
     Elsewhere ``ru_maxrss``.
+
+    Returns
+    -------
+    int
+        Bytes.
     """
     try:
         with open("/proc/self/status", encoding="ascii") as fh:
@@ -183,7 +209,22 @@ def _theory(spec: SweepSpec, patients: Population, runs: ChunkRuns, reference: R
 
 
 def run_chunk(spec: SweepSpec, patients: Population, index: int = 0) -> ChunkResult:
-    """Simulate (and analyse) every run of ``patients``; the rows of the Parquet file of the chunk."""
+    """Simulate (and analyse) every run of ``patients``; the rows of the Parquet file of the chunk.
+
+    Parameters
+    ----------
+    spec : SweepSpec
+        The sweep.
+    patients : Population
+        The chunk's patients.
+    index : int
+        The chunk's index (in its rows).
+
+    Returns
+    -------
+    ChunkResult
+        The chunk's rows (one per patient, gain point and trial) and its timings.
+    """
     t0 = time.perf_counter()
     reference = reference_of(spec)
     runs = chunk_runs(spec, patients)
