@@ -32,7 +32,7 @@ __all__ = ["bounded_real_matrix", "bounded_real_scalar"]
 
 @njit(cache=True)
 def bounded_real_scalar(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, gamma2: float) -> bool:
-    """The bounded-real test for one input (``r = 1``): is the 2-norm below ``sqrt(gamma2)``?
+    """Test for one input (``r = 1``) whether the 2-norm is below ``sqrt(gamma2)`` (bounded real).
 
     Parameters
     ----------
@@ -101,7 +101,7 @@ def bounded_real_scalar(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarr
 
 @njit(cache=True)
 def bounded_real_matrix(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, gamma2: float) -> bool:
-    """The bounded-real test for any number of inputs ``r``: is the 2-norm below ``sqrt(gamma2)``?
+    """Test for any number of inputs ``r`` whether the 2-norm is below ``sqrt(gamma2)`` (bounded real).
 
     Parameters
     ----------

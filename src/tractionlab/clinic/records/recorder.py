@@ -141,13 +141,27 @@ def prescription_text(prescription: Prescription, text: str | None = None) -> st
 
 
 class SessionRecorder:
-    """Writes one session to the store as it runs (open it with :meth:`begin`).
+    """Write one session to the store as it runs (open it with :meth:`begin`).
+
+    Parameters
+    ----------
+    store : Store
+        The open store the session is written to.
+    session_id : int
+        The running session's id (:meth:`Store.begin_session`).
+    prescription : Prescription
+        The prescription that runs.
+    exercise : Exercise
+        Its fingerprint (:func:`exercise_of`).
 
     Attributes
     ----------
     store : Store
+        The store.
     session_id : int
+        The session's id.
     exercise : Exercise
+        The exercise of the session.
     recorded : int
         Trials written so far.
     """

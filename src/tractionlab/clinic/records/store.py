@@ -87,6 +87,15 @@ def _optional(value: float | None) -> float | None:
 class Store:
     """An open record store (use :meth:`open`; close it with :meth:`close` or a ``with`` block).
 
+    Parameters
+    ----------
+    engine : sqlalchemy.engine.Engine
+        The migrated database's engine (:func:`make_engine`, :func:`migrate`).
+    location : Location
+        Where it is (:func:`resolve_location`).
+    warnings : tuple of str
+        Things the operator should know.
+
     Attributes
     ----------
     location : Location
