@@ -65,7 +65,6 @@ from typing import Any
 
 import numpy as np
 import scipy.linalg as sla
-from numba import njit
 
 from tractionlab.control.ilc import CILC, FeedbackLinearization
 from tractionlab.core import validation as v
@@ -328,6 +327,7 @@ def lifted_maps(
     Returns
     -------
     LiftedMaps
+        ``T_u`` (and ``R_e``, ``R_b``, ``K``, ``T_e`` when asked) and the mask of learned samples.
     """
     controller = _check(controller)
     N, _, r = lin.B.shape
@@ -344,34 +344,19 @@ def lifted_maps(
     return LiftedMaps(T_u=T_u, R_e=R_e, R_b=R_b, K=K, T_e=T_e, learned=_learned(*gains))
 
 
-@njit(cache=True)
 def _bounded_real(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, gamma2: float) -> bool:
     """Finite-horizon bounded-real test: is the 2-norm of the LTV operator below ``sqrt(gamma2)``?
 
     ``xi(k+1) = A_k xi + B_k w``, ``y = C_k xi + D_k w``, ``xi(0) = 0``, ``k = 0..N-1``. Backward
     Riccati recursion of ``max sum ||y||^2 - gamma2 ||w||^2`` (dynamic programming): the norm is
-    below ``sqrt(gamma2)`` if and only if ``gamma2 I - D^T D - B^T X B > 0`` at every step.
+    below ``sqrt(gamma2)`` if and only if ``gamma2 I - D^T D - B^T X B > 0`` at every step. A
+    compiled kernel of :mod:`tractionlab.control._riccati`: the scalar one for one input (the
+    robot's case, quick to compile), the matrix one otherwise.
     """
-    N, n, r = B.shape
-    X = np.zeros((n, n))
-    eye = np.eye(r)
-    for k in range(N - 1, -1, -1):
-        Ak = A[k]
-        Bk = B[k]
-        Ck = C[k]
-        Dk = D[k]
-        XB = X @ Bk
-        Rm = gamma2 * eye - Dk.T @ Dk - Bk.T @ XB
-        Rm = 0.5 * (Rm + Rm.T)
-        w = np.linalg.eigvalsh(Rm)
-        if not (w[0] > 0.0):
-            return False
-        M = Ak.T @ XB + Ck.T @ Dk
-        X = Ak.T @ X @ Ak + Ck.T @ Ck + M @ np.linalg.solve(Rm, M.T)
-        X = 0.5 * (X + X.T)
-        if not np.all(np.isfinite(X)):
-            return False
-    return True
+    from tractionlab.control import _riccati  # numba, imported when the first norm is computed
+
+    kernel = _riccati.bounded_real_scalar if B.shape[2] == 1 else _riccati.bounded_real_matrix
+    return bool(kernel(A, B, C, D, gamma2))
 
 
 def _realization(lin: LinearizedSystem, controller: CILC) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -410,6 +395,22 @@ def lifted_norm(lin: LinearizedSystem, controller: CILC, *, lower: float = 0.0, 
     real lemma) stays positive, so bisection on ``gamma`` gives the norm to relative ``rtol`` in
     ``O(N n^3)`` per test (a compiled kernel). Returns ``inf`` if the norm exceeds ``1e15``
     times ``max(lower, 1)`` (an unstable loop over a long trial).
+
+    Parameters
+    ----------
+    lin : LinearizedSystem
+        The model linearised along the reference.
+    controller : CILC
+        The learning law and its feedback.
+    lower : float
+        A known lower bound of the norm (e.g. a window's dense norm): the search starts there.
+    rtol : float
+        Relative tolerance of the bisection.
+
+    Returns
+    -------
+    float
+        An upper estimate of ``||T_u||_2`` within ``rtol`` (dimensionless), or inf.
     """
     A, B, C, D = _realization(lin, controller)
     lo = max(float(lower), 0.0)
@@ -712,6 +713,7 @@ def convergence_verdict(report: ConvergenceReport) -> str:
     Returns
     -------
     str
+        One line: the outcome in words with the spectral radius, the 2-norm and eq. (19)'s span.
     """
     verdict = _SENTENCES[report.code](report)
     if report.code is not ConvergenceOutcome.DIVERGES and report.spectral_radius > 0.999:
