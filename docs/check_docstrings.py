@@ -26,7 +26,9 @@ def public_objects() -> dict[str, object]:
     import tractionlab
 
     modules = [tractionlab] + [
-        importlib.import_module(m.name) for m in pkgutil.walk_packages(tractionlab.__path__, "tractionlab.")
+        importlib.import_module(m.name)
+        for m in pkgutil.walk_packages(tractionlab.__path__, "tractionlab.")
+        if ".migrations" not in m.name  # Alembic's scripts: they run only under Alembic
     ]
     found: dict[str, object] = {}
     for module in modules:
