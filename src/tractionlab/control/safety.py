@@ -647,6 +647,71 @@ def _show(x: Any) -> str:
     return text if len(text) <= 40 else text[:37] + "..."
 
 
+class _Pose(NamedTuple):
+    """The robot's kinematics at one side bending, in floats: what a sample's checks need of it."""
+
+    lengths: tuple[float, float]
+    jacobian: tuple[float, float]
+    coefficients: tuple[float, float]
+
+    def traction(self, tau_1: float, tau_2: float) -> float:
+        """:meth:`Robot.traction_force` of the tensions ``tau_1, tau_2`` (N) at this pose, N."""
+        return 0.0 + tau_1 * self.coefficients[0] + tau_2 * self.coefficients[1]  # np.sum's order
+
+    def torque(self, tau_1: float, tau_2: float) -> float:
+        """:meth:`Robot.generalized_torque` ``-J^T tau`` of the tensions at this pose, N m."""
+        return -(0.0 + tau_1 * self.jacobian[0] + tau_2 * self.jacobian[1])
+
+
+@dataclass(frozen=True)
+class _Kinematics:
+    """:meth:`Robot.cable_lengths`, :meth:`Robot.jacobian` and :meth:`Robot.traction_coefficients`
+    at one side bending on Python floats, for the checks of every sample: the robot's own
+    operations in its order (so its numbers to the bit, which ``tests/test_device_compute.py``
+    checks), without the arrays and validations of a call (a tenth of the time).
+
+    Attributes
+    ----------
+    brace : tuple of 2 floats
+        ``B0``'s x and y, m (the brace lies in the holder's plane).
+    anchors : tuple of 2 tuples of 3 floats
+        ``A_1``, ``A_2``, m.
+    brace_norm : float
+        ``|B0|``, m (``numpy.linalg.norm`` of it, as the robot computes it).
+    """
+
+    brace: tuple[float, float]
+    anchors: tuple[tuple[float, ...], ...]
+    brace_norm: float
+
+    @classmethod
+    def of(cls, robot: Robot) -> _Kinematics:
+        """The geometry of ``robot``, read once."""
+        b0 = robot.B0
+        anchors = tuple(tuple(float(x) for x in a) for a in robot.anchors)
+        return cls((float(b0[0]), float(b0[1])), anchors, float(np.linalg.norm(b0)))
+
+    def at(self, gamma: float) -> _Pose:
+        """The lengths (eq. 3), Jacobian (eq. 10) and traction coefficients at ``gamma`` (rad, finite)."""
+        c, s = float(np.cos(gamma)), float(np.sin(gamma))  # numpy's, as the robot's
+        bx, by = self.brace
+        x, y = c * bx - s * by, s * bx + c * by  # the brace R_z(gamma) B0, z = 0
+        ex, ey, ez = x / self.brace_norm, y / self.brace_norm, 0.0 / self.brace_norm
+        lengths, jac, coef = [], [], []
+        for ax, ay, az in self.anchors:
+            vx, vy, vz = x - ax, y - ay, 0.0 - az
+            length = math.sqrt(0.0 + vx * vx + vy * vy + vz * vz)
+            lengths.append(length)
+            jac.append((x * vy - y * vx) / length)
+            coef.append(-(0.0 + vx / length * ex + vy / length * ey + vz / length * ez))
+        return _Pose((lengths[0], lengths[1]), (jac[0], jac[1]), (coef[0], coef[1]))
+
+
+#: The unit tensions of each cable (the traction and the torque of each cable per newton).
+_EYE = np.eye(2)
+_EYE.flags.writeable = False
+
+
 @dataclass(frozen=True)
 class Supervisor:
     """The safety supervisor of one session (parameters only; the state is explicit).
@@ -671,6 +736,7 @@ class Supervisor:
     _floor_range: tuple[float, float] = field(init=False, repr=False, compare=False)
     _jacobian_bounds: tuple[float, float] = field(init=False, repr=False, compare=False)
     _window: int = field(init=False, repr=False, compare=False)
+    _kinematics: _Kinematics = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if not isinstance(self.robot, Robot):
@@ -708,6 +774,7 @@ class Supervisor:
         curvature = np.abs(np.diff(jac, axis=0)) / (grid[1] - grid[0])
         object.__setattr__(self, "_jacobian_bounds", (float(np.max(np.abs(jac))), float(np.max(curvature)) * 1.1))
         object.__setattr__(self, "_window", max(1, min(100, round(DEVICE_PLAUSIBILITY_WINDOW / self.dt))))
+        object.__setattr__(self, "_kinematics", _Kinematics.of(self.robot))
 
     # ------------------------------------------------------------------ the interface
     @property
@@ -827,25 +894,27 @@ class Supervisor:
         clock = self._clock(state, t)
         if state.stopped:
             return self._hold(self._count(state, clock), clock, s, (), stopping=True)
+        pose = self._kinematics.at(s.gamma) if math.isfinite(s.gamma) else None  # at the measured pose
         problems = [clock.problem] if clock.problem else []
         problems += self._malformed(s, bad_command, request if unknown else None)
-        sensed, trusted = self._check_sensors(state, clock, s)
+        sensed, trusted = self._check_sensors(state, clock, s, pose)
         problems += sensed
         if all(kind in _JUDGED_DESPITE for kind, _, _ in sensed) and _judged(s):
             problems += self._check_pose(state, s, gamma_d)  # whatever the clocks say
         paused = (state.mode == Mode.PAUSE and req != Request.RESUME) or req == Request.PAUSE
         if not paused:
-            problems += self._check_command(state, s, tau, trusted)
+            problems += self._check_command(state, s, tau, trusted, pose)
         if req == Request.STOP and not unknown:
             problems.append((EventKind.EMERGENCY_STOP, {}, "stop requested (emergency switch)"))
         if req == Request.FAULT:
             problems.append((EventKind.DEVICE_FAULT, {}, "the device reported a fault (the runtime's events name it)"))
-        new_last = self._remember(state, clock, s, trusted)
+        remembered = self._remember(state, clock, s, trusted, pose)
         if problems:
-            return self._stop(state, new_last, clock, s, problems, trusted)
+            return self._stop(state, replace(state, **remembered), clock, s, problems, trusted)
         if paused:
-            return self._pause(state, new_last, clock, s)
-        return self._run(state, new_last, clock, s, tau)
+            return self._pause(state, replace(state, **remembered), clock, s)
+        assert pose is not None  # a sample without problems is trusted: finite
+        return self._run(state, remembered, clock, tau, pose)
 
     # ------------------------------------------------------------------ the clock
     def _clock(self, state: SupervisorState, t: Any) -> _Clock:
@@ -935,16 +1004,18 @@ class Supervisor:
         return self._hold(new_last, clock, s, events, stopping=False)
 
     def _run(
-        self, state: SupervisorState, new_last: SupervisorState, clock: _Clock, s: _Sample, tau: np.ndarray
+        self, state: SupervisorState, remembered: dict[str, Any], clock: _Clock, tau: np.ndarray, pose: _Pose
     ) -> SupervisorOutput:
-        """Normal operation: the commanded tensions pass (a resume after a pause is logged)."""
+        """Normal operation: the commanded tensions pass (a resume after a pause is logged); ``remembered``:
+        the sample's changes of the state (:meth:`_remember`), ``pose``: the measured pose's kinematics."""
         events: tuple[SafetyEvent, ...] = ()
         if state.mode == Mode.PAUSE:  # resumed
             events = (SafetyEvent(clock.t, EventKind.RESUME, {}, "resume after a pause"),)
-        traction = float(self.robot.traction_force(tau, s.gamma))
-        torque = float(self.robot.generalized_torque(tau, s.gamma))
+        tau_1, tau_2 = float(tau[0]), float(tau[1])
+        traction, torque = pose.traction(tau_1, tau_2), pose.torque(tau_1, tau_2)
         out_state = replace(
-            new_last,
+            state,
+            **remembered,
             mode=Mode.RUN,
             last_traction=traction,
             traction_reference=self._next_reference(state, traction),
@@ -953,7 +1024,9 @@ class Supervisor:
         return SupervisorOutput(tau.copy(), traction, torque, Mode.RUN, events, True, out_state)
 
     # ------------------------------------------------------------------ checks
-    def _check_sensors(self, state: SupervisorState, clock: _Clock, s: _Sample) -> tuple[list[Problem], bool]:
+    def _check_sensors(
+        self, state: SupervisorState, clock: _Clock, s: _Sample, pose: _Pose | None
+    ) -> tuple[list[Problem], bool]:
         """The sensor checks of one sample, and whether the sample can be trusted.
 
         The time stamp first; then a non-finite or malformed value ends the checks (nothing else
@@ -961,6 +1034,7 @@ class Supervisor:
         and (when every reading is in range) the cable lengths against the pose and, if all
         that passed, the velocity against the change of both. A sample is trusted when it
         passed every check and the control time is valid (else its age cannot be judged).
+        ``pose``: the kinematics at the measured side bending (None where it is not finite).
         """
         out = [p for p in (self._stamp(state, clock, s),) if p]
         values = {"gamma": s.gamma, "gamma_dot": s.gamma_dot, "traction": s.traction}
@@ -979,9 +1053,10 @@ class Supervisor:
         if state.trusted and math.isfinite(state.last_gamma):
             out += self._jumps(state, s.gamma, s.lengths)
         if rng is None:
-            out += self._length_mismatch(s.gamma, s.lengths)
+            assert pose is not None  # the side bending is finite here
+            out += self._length_mismatch(s.lengths, pose)
             if state.trusted and not out:  # a jump or a mismatch is the same discontinuity: reported once
-                out += self._implausible_velocity(state, s)
+                out += self._implausible_velocity(state, s, pose)
         return out, not out and clock.valid and not s.malformed
 
     def _stamp(self, state: SupervisorState, clock: _Clock, s: _Sample) -> Problem | None:
@@ -1029,39 +1104,39 @@ class Supervisor:
         jumps = {}
         if abs(gamma - state.last_gamma) > lim.jump:
             jumps["gamma_change"] = gamma - state.last_gamma
-        dl = lengths - np.asarray(state.last_lengths)
         for i in (0, 1):
-            if abs(dl[i]) > lim.length_jump:
-                jumps[f"length_{i + 1}_change"] = float(dl[i])
+            change = float(lengths[i]) - state.last_lengths[i]
+            if abs(change) > lim.length_jump:
+                jumps[f"length_{i + 1}_change"] = change
         return [(EventKind.JUMP, jumps, "implausible jump: " + ", ".join(jumps))] if jumps else []
 
-    def _length_mismatch(self, gamma: float, lengths: np.ndarray) -> list[Problem]:
+    def _length_mismatch(self, lengths: np.ndarray, pose: _Pose) -> list[Problem]:
         """Cable lengths that disagree with the measured pose (eq. 3) by more than ``length_tolerance``."""
-        residual = lengths - self.robot.cable_lengths(gamma)
-        worst = float(np.max(np.abs(residual)))
+        residual = (float(lengths[0]) - pose.lengths[0], float(lengths[1]) - pose.lengths[1])
+        worst = max(abs(residual[0]), abs(residual[1]))
         if worst <= self.limits.length_tolerance:
             return []
         return [
             (
                 EventKind.LENGTH_MISMATCH,
-                {"residual_1": float(residual[0]), "residual_2": float(residual[1])},
+                {"residual_1": residual[0], "residual_2": residual[1]},
                 f"cable lengths disagree with the pose by {worst * 1e3:.3g} mm",
             )
         ]
 
-    def _trusted_entry(self, s: _Sample) -> _Trusted:
-        """The plausibility window's entry of a trusted sample."""
-        jac = self.robot.jacobian(s.gamma)
-        gd = s.gamma_dot
-        lengths = s.lengths
-        return (s.time, s.gamma, gd, float(lengths[0]), float(lengths[1]), float(jac[0]) * gd, float(jac[1]) * gd)
+    @staticmethod
+    def _trusted_entry(s: _Sample, pose: _Pose) -> _Trusted:
+        """The plausibility window's entry of a trusted sample (``pose``: the kinematics at its side bending)."""
+        jac, gd, lengths = pose.jacobian, s.gamma_dot, s.lengths
+        return (s.time, s.gamma, gd, float(lengths[0]), float(lengths[1]), jac[0] * gd, jac[1] * gd)
 
-    def _implausible_velocity(self, state: SupervisorState, s: _Sample) -> list[Problem]:
-        """The velocity reading against the change of the pose and of the cable lengths (:meth:`velocity_tolerance`)."""
+    def _implausible_velocity(self, state: SupervisorState, s: _Sample, measured: _Pose) -> list[Problem]:
+        """The velocity reading against the change of the pose and of the cable lengths (:meth:`velocity_tolerance`);
+        ``measured``: the kinematics at the sample's side bending."""
         window = state.window[-self._window :]
         if not window or not s.time > window[-1][0]:
             return []
-        rows = (*window, self._trusted_entry(s))
+        rows = (*window, self._trusted_entry(s, measured))
         pose = l1 = l2 = longest = speed = 0.0
         for a, b in itertools.pairwise(rows):
             h = b[0] - a[0]
@@ -1137,12 +1212,17 @@ class Supervisor:
             )
         return out
 
-    def _check_command(self, state: SupervisorState, s: _Sample, tau: np.ndarray, trusted: bool) -> list[Problem]:
-        """The limits on the commanded tensions: their range, their traction and its rate."""
+    def _check_command(
+        self, state: SupervisorState, s: _Sample, tau: np.ndarray, trusted: bool, pose: _Pose | None
+    ) -> list[Problem]:
+        """The limits on the commanded tensions: their range, their traction and its rate (``pose``: the
+        kinematics at the measured side bending, None where it is not finite)."""
         lim, robot = self.limits, self.robot
         out: list[Problem] = []
         eps = 1e-9 * robot.tension_max
-        if not _finite(tau) or np.any(tau < robot.tension_min - eps) or np.any(tau > robot.tension_max + eps):
+        tau_1, tau_2 = float(tau[0]), float(tau[1])
+        low, high = robot.tension_min - eps, robot.tension_max + eps
+        if not (math.isfinite(tau_1) and math.isfinite(tau_2) and low <= tau_1 <= high and low <= tau_2 <= high):
             out.append((
                 EventKind.TENSION,
                 {"tension_1": float(tau[0]), "tension_2": float(tau[1]), "min": robot.tension_min,
@@ -1151,8 +1231,11 @@ class Supervisor:
                 f"[{robot.tension_min:g}, {robot.tension_max:g}] N",
             ))  # fmt: skip
             return out
-        gamma = s.gamma if trusted else (state.last_gamma if math.isfinite(state.last_gamma) else 0.0)
-        traction = float(robot.traction_force(tau, gamma))
+        if trusted and pose is not None:
+            traction = pose.traction(tau_1, tau_2)
+        else:  # at the last trusted pose
+            gamma = state.last_gamma if math.isfinite(state.last_gamma) else 0.0
+            traction = self._kinematics.at(gamma).traction(tau_1, tau_2)
         if traction > lim.traction_max * (1 + 1e-9):
             out.append(
                 (
@@ -1183,27 +1266,28 @@ class Supervisor:
         step = self.limits.traction_rate * self.dt
         return ref + min(max(traction - ref, -step), step)
 
-    def _remember(self, state: SupervisorState, clock: _Clock, s: _Sample, trusted: bool) -> SupervisorState:
-        """The state with this sample remembered (only its time stamp if it is not trusted), and the control time."""
+    def _remember(
+        self, state: SupervisorState, clock: _Clock, s: _Sample, trusted: bool, pose: _Pose | None
+    ) -> dict[str, Any]:
+        """The changes of the state that remember this sample (only its time stamp if it is not trusted)
+        and the control time (one ``replace`` with the outcome's own changes makes the next state)."""
         last_time = clock.t if clock.valid else state.last_time
-        if not trusted:
+        if not trusted or pose is None:
             ts = s.time if math.isfinite(s.time) else state.last_sample_time
-            return replace(
-                state, last_time=last_time, last_sample_time=max(ts, state.last_sample_time), trusted=False, window=()
-            )
-        return replace(
-            state,
-            last_time=last_time,
-            last_sample_time=s.time,
-            last_gamma=s.gamma,
-            last_gamma_dot=s.gamma_dot,
-            last_lengths=(float(s.lengths[0]), float(s.lengths[1])),
-            window=(*state.window[-self._window :], self._trusted_entry(s)),
-        )
+            return {"last_time": last_time, "last_sample_time": max(ts, state.last_sample_time), "trusted": False,
+                    "window": ()}  # fmt: skip
+        return {
+            "last_time": last_time,
+            "last_sample_time": s.time,
+            "last_gamma": s.gamma,
+            "last_gamma_dot": s.gamma_dot,
+            "last_lengths": (float(s.lengths[0]), float(s.lengths[1])),
+            "window": (*state.window[-self._window :], self._trusted_entry(s, pose)),
+        }
 
     # ------------------------------------------------------------------ holding
-    def _hold_pose(self, state: SupervisorState, clock: _Clock, s: _Sample) -> tuple[float, float, SupervisorState]:
-        """The pose a hold feeds back on: ``(gamma, gamma_dot, state)``.
+    def _hold_pose(self, state: SupervisorState, clock: _Clock, s: _Sample) -> tuple[float, float, dict[str, Any]]:
+        """The pose a hold feeds back on: ``(gamma, gamma_dot, changes of the state)``.
 
         A sample is fresh when its time stamp is finite, newer than the last one the hold used,
         not ahead of a valid control time and at most ``stale`` old (never with a bad control
@@ -1233,8 +1317,8 @@ class Supervisor:
                         gamma = float(fk.gamma)
                         gdot = (gamma - est) / self.dt
         if gamma is None:
-            return est, 0.0, replace(state, hold_estimate=est)
-        return gamma, gdot, replace(state, hold_estimate=gamma, hold_sample_time=ts)
+            return est, 0.0, {"hold_estimate": est}
+        return gamma, gdot, {"hold_estimate": gamma, "hold_sample_time": ts}
 
     def _ramp_target(self, state: SupervisorState, clock: _Clock) -> tuple[float, bool]:
         """The stop ramp's traction after ``state.stop_periods`` periods, and whether the ramp has ended.
@@ -1276,36 +1360,38 @@ class Supervisor:
             cap = max(min(target, last), last - step)
         else:
             cap = min(max(state.hold_traction, last - step), last + step)
-        gamma, gdot, state = self._hold_pose(state, clock, s)
+        gamma, gdot, held = self._hold_pose(state, clock, s)
         kp, kd = lim.hold_gains
         u = float(robot.gravity_torque(gamma, self.alpha)) + kp * (state.hold_gamma - gamma) - kd * gdot
-        floor_tau = np.full(2, robot.tension_min)
-        floor = float(robot.traction_force(floor_tau, gamma))
+        pose, t_min = self._kinematics.at(gamma), robot.tension_min
+        floor_tau = np.full(2, t_min)
+        floor = pose.traction(t_min, t_min)
         cap = max(min(cap, lim.traction_max), floor)
-        lo, hi = self._torque_interval(gamma, cap)
-        u_c = min(max(u, lo), hi) if math.isfinite(u) else float(robot.generalized_torque(floor_tau, gamma))
+        lo, hi = self._torque_interval(pose, cap)
+        u_c = min(max(u, lo), hi) if math.isfinite(u) else pose.torque(t_min, t_min)
         dist = robot.tensions(u_c, cap, gamma)
-        tau = np.clip(dist.tensions, robot.tension_min, robot.tension_max)
-        traction = float(robot.traction_force(tau, gamma))
+        tau = np.clip(dist.tensions, t_min, robot.tension_max)
+        traction = pose.traction(float(tau[0]), float(tau[1]))
         if not _finite(tau) or not math.isfinite(traction):
             tau, traction = floor_tau, floor  # the floor: validated to be below traction_max
         elif traction > cap + 1e-9 * max(1.0, cap):
             # Back along the segment to the floor (inside the box; traction is linear in the tensions).
             tau = floor_tau + (cap - floor) / (traction - floor) * (tau - floor_tau)
-            traction = float(robot.traction_force(tau, gamma))
-        torque = float(robot.generalized_torque(tau, gamma))
-        state = replace(state, last_traction=traction, traction_reference=traction)
+            traction = pose.traction(float(tau[0]), float(tau[1]))
+        torque = pose.torque(float(tau[0]), float(tau[1]))
+        state = replace(state, **held, last_traction=traction, traction_reference=traction)
         return SupervisorOutput(tau, traction, torque, state.mode, events, not state.stopped, state)
 
-    def _torque_interval(self, gamma: float, cap: float) -> tuple[float, float]:
-        """The generalised torques the tensions in ``[tension_min, tension_max]^2`` give with traction <= ``cap``.
+    def _torque_interval(self, pose: _Pose, cap: float) -> tuple[float, float]:
+        """The generalised torques the tensions in ``[tension_min, tension_max]^2`` give with traction <= ``cap``
+        at the pose whose kinematics are ``pose``.
 
         Traction and torque are linear in the tensions at a fixed pose, so the set of tensions is
         the box cut by a half-plane and the torques are an interval spanned by its vertices.
         """
         robot = self.robot
-        a = np.asarray(robot.traction_force(np.eye(2), gamma), dtype=float)
-        b = np.asarray(robot.generalized_torque(np.eye(2), gamma), dtype=float)
+        a = np.sum(_EYE * np.array(pose.coefficients), axis=-1)  # each cable's traction per newton
+        b = -np.sum(_EYE * np.array(pose.jacobian), axis=-1)  # and its torque
         lo_t, hi_t = robot.tension_min, robot.tension_max
         tol = 1e-9 * max(1.0, abs(cap))
         vertices = [np.array(c) for c in ((lo_t, lo_t), (lo_t, hi_t), (hi_t, lo_t), (hi_t, hi_t)) if a @ c <= cap + tol]

@@ -108,12 +108,18 @@ def ordered(field: str, low: float, high: float) -> None:
 
 
 def finite_array(field: str, value: Any) -> np.ndarray:
-    """An array of finite floats (any shape)."""
+    """An array of finite floats (any shape).
+
+    Called on every sample of a control loop (each pose of the robot's kinematics): a finite
+    Python or NumPy float is accepted without the array-wide check, the same array comes out.
+    """
+    if (type(value) is float or type(value) is np.float64) and math.isfinite(value):
+        return np.asarray(value, dtype=float)
     try:
         out = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
         raise ValidationError(field, value, "an array of finite numbers") from None
-    if not np.all(np.isfinite(out)):
+    if not np.isfinite(out).all():
         raise ValidationError(field, value, "finite numbers (no NaN or infinity)")
     return out
 

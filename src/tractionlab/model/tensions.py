@@ -12,10 +12,15 @@ coefficients and its tension limits (:class:`CableGeometry`; a :class:`tractionl
 one); :meth:`tractionlab.Robot.tensions` calls it. Which limit binds where a demand is not met
 is a :class:`Binding`: the distribution computes integer codes and decodes them once into an
 array of the enum's values (fixed-width strings, so vectorised comparisons stay cheap).
+
+One demand of plain floats (a control loop's sample) takes a scalar path (:func:`_one_demand`):
+the same operations on Python floats, in the same order, instead of a dozen tiny arrays; it gives
+the array path's numbers to the bit (``tests/test_tensions.py`` compares them).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from enum import StrEnum
 from typing import Any, Protocol
@@ -263,6 +268,71 @@ def _refusal(
     )
 
 
+def _sum2(a: float, b: float) -> float:
+    """``np.sum`` of two floats along an axis: from 0.0, left to right (``-0.0 + -0.0`` is 0.0 there)."""
+    return 0.0 + a + b
+
+
+def _clip(x: float, lo: float, hi: float) -> float:
+    """``np.clip`` of a float: ``x`` itself where it equals a bound (a signed zero stays as it is)."""
+    return min(max(x, lo), hi)
+
+
+#: The types of one demand the scalar path takes (anything else goes the array way).
+_FLOATS = (float, np.float64)
+
+
+def _one_demand(robot: CableGeometry, u: float, f: float, g: float) -> TensionDistribution | None:
+    """:func:`tension_distribution` of one demand of finite floats, on Python floats: the array
+    path's operations (:func:`_basis`, :func:`_interval`, :func:`_wanted_t`) in its order, so the
+    same numbers. None where the array path must decide (a singular Jacobian, an infeasible torque)."""
+    jac, coef = robot.jacobian(g), robot.traction_coefficients(g)
+    j0, j1, c0, c1 = float(jac[0]), float(jac[1]), float(coef[0]), float(coef[1])
+    j2 = _sum2(j0 * j0, j1 * j1)
+    if not (j2 > 0.0 and math.isfinite(j2)):
+        return None
+    root, ratio = math.sqrt(j2), u / j2
+    p0, p1 = -j0 * ratio, -j1 * ratio
+    n0, n1 = j1 / root, -j0 / root
+    slope = _sum2(c0 * n0, c1 * n1)
+    flip = -1.0 if slope < 0.0 else 1.0
+    f_p, n0, n1, slope = _sum2(c0 * p0, c1 * p1), n0 * flip, n1 * flip, slope * flip
+    tmin, tmax = robot.tension_min, robot.tension_max
+    lo, hi, lo_code, hi_code = -math.inf, math.inf, _NONE, _NONE
+    for i, n_i, p_i in ((0, n0, p0), (1, n1, p1)):
+        pos, neg = n_i > 1e-12, n_i < -1e-12
+        if pos or neg:
+            a, b = (tmin - p_i) / n_i, (tmax - p_i) / n_i
+            cand_lo, cand_hi = (a, b) if pos else (b, a)
+        else:
+            cand_lo, cand_hi = (-math.inf, math.inf) if tmin <= p_i <= tmax else (math.inf, -math.inf)
+        if cand_lo > lo:
+            lo, lo_code = cand_lo, (_MAX[i] if neg else _MIN[i])
+        if cand_hi < hi:
+            hi, hi_code = cand_hi, (_MIN[i] if neg else _MAX[i])
+    if not lo <= hi + 1e-12:
+        return None
+    if slope < 1e-12:  # _wanted_t's flat case
+        mid = 0.5 * (lo + hi) if math.isfinite(lo) and math.isfinite(hi) else _clip(0.0, lo, hi)
+        t_want = mid if abs(f - f_p) <= 1e-9 else (math.inf if f > f_p else -math.inf)
+    else:
+        t_want = (f - f_p) / slope
+    t = _clip(t_want, lo, hi)
+    feasible = lo - 1e-9 <= t_want <= hi + 1e-9
+    code = _NONE if feasible else (lo_code if t_want < lo else hi_code)
+    tau = np.array([_clip(p0 + t * n0, tmin, tmax), _clip(p1 + t * n1, tmin, tmax)])
+    return TensionDistribution(
+        tensions=tau,
+        torque=-np.sum(tau * jac, axis=-1),
+        traction=np.sum(tau * coef, axis=-1),
+        feasible=np.asarray(feasible)[()],  # a NumPy bool, as the array path's
+        torque_feasible=np.asarray(True)[()],
+        traction_range=np.array([f_p + slope * lo, f_p + slope * hi]),
+        binding=_decode(np.asarray(code)),
+        margin=np.min(np.minimum(tau - tmin, tmax - tau), axis=-1),
+    )
+
+
 def tension_distribution(
     robot: CableGeometry,
     torque: Any,
@@ -298,6 +368,11 @@ def tension_distribution(
         Arrays of the demands' broadcast shape.
     """
     mode = _priority(priority)
+    if type(torque) in _FLOATS and type(traction) in _FLOATS and type(gamma) in _FLOATS and type(alpha) in _FLOATS:
+        if math.isfinite(torque) and math.isfinite(traction) and math.isfinite(gamma) and math.isfinite(alpha):
+            one = _one_demand(robot, float(torque), float(traction), float(gamma))
+            if one is not None and (mode is TensionPriority.MOTION or bool(one.feasible)):
+                return one
     u, f, g, _ = np.broadcast_arrays(
         v.finite_array("torque", torque),
         v.finite_array("traction", traction),
