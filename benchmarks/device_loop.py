@@ -1,15 +1,19 @@
 """Benchmark (not a test) of the real-time runtime: a 200 Hz session against simulated drives.
 
 The prescription is ``examples/prescription.toml`` (5 ms period, 20 s trials) run through
-``tractionlab.device.runtime.run_device_session`` on python-can's ``virtual`` bus, against the
-simulated device (:class:`tractionlab.device.simdrive.SimulatedRig`, lock-step with SYNC) in this
-process. ``--quick`` runs 3 trials (1 minute), the default 30 (10 minutes). Reported: the
-wake-up latency p50 / p99 / p99.9, the compute time p99 (the control blocks), the bus I/O time
-p99 (writing the targets and SYNC, and waiting for the answers: with the simulated device in this
-process that wait includes the device's simulation of the period, under the same interpreter
-lock), compute + I/O p99, and the deadline misses, with the machine (CPUs, model, load average
-before and after: the machine may be shared). Targets (issue 13): no missed 5 ms deadline,
-compute p99 under 1 ms including bus I/O. The run is lock-step without deadline faults
+``tractionlab.device.runtime.run_device_session`` against the simulated device
+(:class:`tractionlab.device.simdrive.SimulatedRig`, lock-step with SYNC): by default in this
+process on python-can's ``virtual`` bus (its simulation then shares the interpreter and its lock
+with the loop), with ``--device-process`` in another process (``tractionlab device sim --bus
+udp_multicast:PORT --realtime``) over the ``udp_multicast`` bus between the processes of this
+machine, as real drives are other devices. ``--quick`` runs 3 trials (1 minute), the default 30
+(10 minutes). Reported: the wake-up latency p50 / p99 / p99.9, the compute time (the control
+blocks), the bus I/O time (writing the targets, RPDOs and SYNC, waiting for the answers, reading
+the PDOs), the wait for the answers alone (the device's and the bus's time: with a simulated
+device in lock-step, its simulation of the period), compute + I/O, the loop's own time (compute +
+I/O less the wait), and the deadline misses, with the machine (CPUs, model, load average before
+and after: the machine may be shared). Targets (issue 13): no missed 5 ms deadline, compute p99
+under 1 ms including bus I/O. The run is lock-step without deadline faults
 (``RuntimeSettings(deadlines=False)``), so that the whole duration is measured: a late cycle is
 counted, and so are the cycles whose answers came after the 0.8-period window (each would be a
 stale-PDO protective stop with deadlines on). Written to ``benchmarks/_build/device_loop.json``.
@@ -21,6 +25,9 @@ import argparse
 import json
 import os
 import platform
+import random
+import signal
+import subprocess
 import sys
 import time
 import uuid
@@ -53,7 +60,33 @@ def _prescription(trials: int) -> Any:
     return parse_prescription(data, base_dir=ROOT / "examples", source="examples/prescription.toml")
 
 
-def run(trials: int, realtime: bool) -> dict[str, Any]:
+class _DeviceProcess:
+    """``tractionlab device sim`` in another process, on ``udp_multicast:PORT`` (a context manager)."""
+
+    def __init__(self, port: int, realtime: bool) -> None:
+        cmd = [sys.executable, "-c", "import sys; from tractionlab.app.cli import main; sys.exit(main())",
+               "device", "sim", "--bus", f"udp_multicast:{port}", "--prescription",
+               str(ROOT / "examples" / "prescription.toml"), "--sync-loss-cycles", "400"]  # fmt: skip
+        self.proc = subprocess.Popen([*cmd, *(["--realtime"] if realtime else [])], stdout=subprocess.PIPE,
+                                     stderr=subprocess.STDOUT, text=True)  # fmt: skip
+        assert self.proc.stdout is not None
+        self.line = self.proc.stdout.readline().strip()
+        if "simulated drives" not in self.line:
+            self.proc.kill()
+            raise RuntimeError(f"tractionlab device sim did not start: {self.line}")
+
+    def __enter__(self) -> _DeviceProcess:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.proc.send_signal(signal.SIGINT)
+        try:
+            self.proc.wait(10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+
+
+def run(trials: int, realtime: bool, device_process: bool = False) -> dict[str, Any]:
     """One session of ``trials`` trials on the simulated device; its timing report and the machine."""
     from tractionlab.device.config import default_drives
     from tractionlab.device.master import BusSpec, DriveMaster
@@ -63,10 +96,16 @@ def run(trials: int, realtime: bool) -> dict[str, Any]:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         p = _prescription(trials)
-    bus = BusSpec.parse(f"virtual:bench-{uuid.uuid4().hex[:8]}")
-    rig = SimulatedRig.for_prescription(p, default_drives())
-    rig_net, net = bus.network(), bus.network()
-    rig.start(rig_net)
+    rig = rig_net = device = None
+    if device_process:
+        port = random.randint(40000, 60000)
+        device = _DeviceProcess(port, realtime)
+        bus = BusSpec.parse(f"udp_multicast:{port}")
+    else:
+        bus = BusSpec.parse(f"virtual:bench-{uuid.uuid4().hex[:8]}")
+        rig, rig_net = SimulatedRig.for_prescription(p, default_drives()), bus.network()
+        rig.start(rig_net)
+    net = bus.network()
     master = DriveMaster(net, p.robot, default_drives(), period=p.session.dt)
     load_before = os.getloadavg()
     t0 = time.perf_counter()
@@ -75,14 +114,18 @@ def run(trials: int, realtime: bool) -> dict[str, Any]:
         # Lock-step (no fault on lateness) so that the whole run is measured: a late cycle is
         # counted (deadline misses, late answers), not ended by its protective stop.
         settings = RuntimeSettings(deadlines=False, realtime=realtime)
-        session = run_device_session(plan_session(p), master, settings=settings, simulated=True, threads=rig.threads())
+        threads = rig.threads() if rig is not None else []
+        session = run_device_session(plan_session(p), master, settings=settings, simulated=True, threads=threads)
     finally:
         master.take_over()
         master.disable()
         master.close()
-        rig.stop()
         net.disconnect()
-        rig_net.disconnect()
+        if rig is not None and rig_net is not None:
+            rig.stop()
+            rig_net.disconnect()
+        if device is not None:
+            device.__exit__()
     wall = time.perf_counter() - t0
     times = session.times
     n = min(times.count, times.io.size)
@@ -93,6 +136,7 @@ def run(trials: int, realtime: bool) -> dict[str, Any]:
         "machine": _machine(), "load_average_before": load_before, "load_average_after": os.getloadavg(),
         "trials": len(session.record.trials), "stopped": session.record.stopped, "wall_s": wall,
         "realtime": session.realtime, "device_events": [f"{e.kind}: {e.message}" for e in session.events],
+        "bus": str(bus), "device": device.line if device is not None else "in this process (virtual bus)",
         "timing": session.timing(),
     }  # fmt: skip
 
@@ -101,15 +145,22 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="3 trials (1 minute) instead of 30 (10 minutes)")
     parser.add_argument("--no-realtime", action="store_true", help="normal scheduling, any CPU")
+    parser.add_argument(
+        "--device-process",
+        action="store_true",
+        help="the simulated device in another process, over udp_multicast (default: in this one)",
+    )
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "_build" / "device_loop.json"))
     args = parser.parse_args(argv)
-    result = run(3 if args.quick else 30, not args.no_realtime)
+    result = run(3 if args.quick else 30, not args.no_realtime, args.device_process)
     t = result["timing"]
     print(f"{result['trials']} trials, {t['cycles']} cycles in {result['wall_s']:.1f} s; {result['realtime']}")
+    print(f"bus {result['bus']}; the simulated device: {result['device']}")
     print(f"machine: {result['machine']['cpus']} CPUs, {result['machine']['cpu_model']}; load average "
           f"{result['load_average_before'][0]:.2f} before, {result['load_average_after'][0]:.2f} after")  # fmt: skip
     for name, label in (("latency", "wake-up latency"), ("compute", "compute"), ("io", "bus I/O"),
-                        ("cycle", "compute + bus I/O")):  # fmt: skip
+                        ("wait", "  of it the answers"), ("cycle", "compute + bus I/O"),
+                        ("busy", "the loop's own")):  # fmt: skip
         s = t[name]
         print(f"  {label:<18} p50 {s['p50_us']:8.1f} us  p99 {s['p99_us']:8.1f} us  p99.9 {s['p999_us']:8.1f} us  "
               f"max {s['max_us']:8.1f} us")  # fmt: skip

@@ -1,9 +1,10 @@
 """``tractionlab device ...``: the drives and the real-time runtime from the command line.
 
 ``device scan`` lists the nodes on a bus (state, identity, operation modes); ``device sim`` puts
-simulated drives and the sensor node on a bus for another process to drive (SocketCAN, real or
-vcan: python-can's ``virtual`` bus reaches only within one process, so on ``virtual`` the
-commands start the simulated device in their own process). A thin layer over
+simulated drives and the sensor node on a bus for another process to drive (``udp_multicast``
+between the processes of this machine, or SocketCAN, real or vcan: python-can's ``virtual`` bus
+reaches only within one process, so on ``virtual`` the commands start the simulated device in
+their own process). A thin layer over
 :mod:`tractionlab.device`; the optional dependencies (``pip install tractionlab[device]``) are
 imported only when a device command runs.
 """
@@ -33,8 +34,10 @@ def _need_device() -> None:
 
 
 def _rig(args: argparse.Namespace, *, dt: float = 0.005) -> Any:
-    """The simulated device: the prescription's leg, extension and disturbance (or the paper's robot
-    at 30 deg), the drive files given (or the shipped ones)."""
+    """The simulated device: the one of ``tractionlab run``'s simulation of the prescription (its
+    leg, extension, disturbance, period, initial errors and sensor noise) or the paper's robot at
+    30 deg, with the drive files given (or the shipped ones); ``--exact``: REAL64 torques, no
+    quantisation."""
     from tractionlab.device.config import default_drives, load_drive_parameters
     from tractionlab.device.simdrive import SimulatedRig
     from tractionlab.model.robot import Robot
@@ -44,11 +47,17 @@ def _rig(args: argparse.Namespace, *, dt: float = 0.005) -> Any:
         from tractionlab.clinic.prescription import load_prescription
 
         p = load_prescription(args.prescription)
-        return SimulatedRig(p.robot, p.alpha, drives, disturbance=p.simulation.disturbance, dt=p.session.dt)
+        return SimulatedRig.for_prescription(p, drives, exact=getattr(args, "exact", False), **_sim_options(args))
     with warnings.catch_warnings():  # the paper's 14 kg leg: its AnthropometryWarning is known
         warnings.simplefilter("ignore")
         robot = Robot.paper()
-    return SimulatedRig(robot, deg(30.0), drives, dt=dt)
+    return SimulatedRig(robot, deg(30.0), drives, dt=dt, quantise=not getattr(args, "exact", False),
+                        **_sim_options(args))  # fmt: skip
+
+
+def _sim_options(args: argparse.Namespace) -> dict[str, Any]:
+    cycles = getattr(args, "sync_loss_cycles", None)
+    return {} if cycles is None else {"sync_loss_cycles": cycles}
 
 
 def _cmd_scan(args: argparse.Namespace) -> int:
@@ -82,9 +91,15 @@ def _cmd_scan(args: argparse.Namespace) -> int:
 
 def _cmd_sim(args: argparse.Namespace) -> int:
     _need_device()
-    from tractionlab.device.master import BusSpec, DeviceError
+    from tractionlab.device.clock import realtime
+    from tractionlab.device.master import BusInterface, BusSpec, DeviceError
 
     bus = BusSpec.parse(args.bus)
+    if not 1 <= args.priority <= 99:
+        raise ValidationError("--priority", args.priority, "a SCHED_FIFO priority in [1, 99]")
+    if bus.interface is BusInterface.VIRTUAL:
+        print(f"bus {bus}: a virtual bus reaches only this process (for another process: udp_multicast or "
+              "socketcan:CHANNEL)", file=sys.stderr)  # fmt: skip
     rig = _rig(args)
     try:
         net = bus.network()
@@ -93,12 +108,15 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         return 2
     rig.start(net)
     ids = ", ".join(str(i) for i in rig.drives)
-    print(f"simulated drives (nodes {ids}) and sensor node {rig.sensor.node.id} on {bus}; Ctrl-C stops")
     stop = threading.Event()
     try:
-        stop.wait(args.seconds) if args.seconds else stop.wait()
+        with realtime(args.priority, None, args.realtime, rig.threads()) as rt:
+            line = f"; {rt.line()}" if args.realtime else ""
+            print(f"simulated drives (nodes {ids}) and sensor node {rig.sensor.node.id} on {bus}{line}; Ctrl-C stops",
+                  flush=True)  # fmt: skip
+            stop.wait(args.seconds) if args.seconds else stop.wait()
     except KeyboardInterrupt:
-        print("stopped")
+        print("stopped", flush=True)
     finally:
         rig.stop()
         net.disconnect()
@@ -193,6 +211,11 @@ def _shut_down(master: Any, net: Any, rig: Any, rig_net: Any) -> None:
         rig_net.disconnect()
 
 
+#: The ``--bus`` option's help.
+BUS_HELP = ("virtual[:NAME] (default: this process only), udp_multicast[:PORT] (the processes of this machine) "
+            "or socketcan:CHANNEL")  # fmt: skip
+
+
 def add_command(subparsers: Any) -> None:
     """Add ``tractionlab device`` and its subcommands to the main parser's ``subparsers``."""
     device = subparsers.add_parser(
@@ -203,8 +226,8 @@ def add_command(subparsers: Any) -> None:
     sub = device.add_subparsers(dest="device_command", required=True, metavar="SUBCOMMAND")
 
     def bus_options(cmd: argparse.ArgumentParser) -> None:
-        cmd.add_argument("--bus", default="virtual", help="virtual[:NAME] (default) or socketcan:CHANNEL")
-        cmd.add_argument("--prescription", default=None, help="the simulated leg of this prescription")
+        cmd.add_argument("--bus", default="virtual", help=BUS_HELP)
+        cmd.add_argument("--prescription", default=None, help="the simulated device of this prescription")
         cmd.add_argument("--drives", nargs=2, default=None, metavar="TOML", help="drive files of cable 1 and 2")
 
     scan = sub.add_parser("scan", help="list the nodes on a bus: state, identity, operation modes")
@@ -214,6 +237,22 @@ def add_command(subparsers: Any) -> None:
     sim = sub.add_parser("sim", help="put simulated drives and the sensor node on a bus until Ctrl-C")
     bus_options(sim)
     sim.add_argument("--seconds", type=float, default=None, help="stop after this long (default: Ctrl-C)")
+    sim.add_argument(
+        "--exact", action="store_true", help="drives without quantisation, REAL64 PDOs (device run --exact)"
+    )
+    sim.add_argument(
+        "--sync-loss-cycles",
+        type=int,
+        default=None,
+        metavar="N",
+        help="communication cycles without SYNC before a drive's own quick stop (default 10)",
+    )
+    sim.add_argument(
+        "--realtime",
+        action="store_true",
+        help="the simulated device's threads at SCHED_FIFO --priority (the garbage collector off)",
+    )
+    sim.add_argument("--priority", type=int, default=70, help="their SCHED_FIFO priority with --realtime (70)")
     sim.set_defaults(run=_cmd_sim)
     run = sub.add_parser(
         "run",
@@ -225,7 +264,7 @@ def add_command(subparsers: Any) -> None:
         "fault; 2: invalid input or no device.",
     )
     run.add_argument("prescription", help="prescription TOML file")
-    run.add_argument("--bus", default="virtual", help="virtual[:NAME] (default) or socketcan:CHANNEL")
+    run.add_argument("--bus", default="virtual", help=BUS_HELP)
     run.add_argument("--plant", default="paper", help="the simulated plant on a virtual bus (paper)")
     run.add_argument("--drives", nargs=2, default=None, metavar="TOML", help="drive files of cable 1 and 2")
     run.add_argument("--out", default="results/device", help="record folder (default: results/device)")

@@ -8,8 +8,11 @@ disables the garbage collector for a trial (no collection pause inside the loop;
 before the trial are moved out of the collector's reach, until the caller's ``gc.unfreeze()``),
 and asks for ``SCHED_FIFO`` and one CPU when the OS permits, saying in one line what it got.
 :class:`CycleTimes` records, per cycle, the wake-up latency (how late the loop woke after its
-deadline), the compute time (the control blocks), the bus I/O time (reading the PDOs, writing
-the targets and SYNC, waiting for the answers) and whether the cycle ended after its next deadline (a deadline miss).
+deadline), the compute time (the control blocks), the bus I/O time (writing the targets, the
+RPDOs and SYNC, waiting for the answers, reading the PDOs), the part of it spent waiting for the
+answers (the device's and the bus's time, not the loop's) and whether the cycle ended after its
+next deadline (a deadline miss). Derived: ``cycle`` (compute + bus I/O) and ``busy`` (the loop's
+own time: compute + bus I/O less the wait).
 """
 
 from __future__ import annotations
@@ -26,8 +29,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from tractionlab.core import validation as v
+from tractionlab.core.validation import ValidationError
 
-__all__ = ["CycleTimes", "DeadlineClock", "RealtimeSetup", "TimingSummary", "realtime"]
+__all__ = ["SERIES", "CycleTimes", "DeadlineClock", "RealtimeSetup", "TimingSummary", "realtime"]
 
 
 class DeadlineClock:
@@ -192,23 +196,44 @@ class TimingSummary:
 HISTOGRAM_EDGES_US = (0, 50, 100, 200, 500, 1000, 2000, 5000, 10000, 1e12)
 
 
+#: The timing series of :class:`CycleTimes` (:meth:`CycleTimes.series`).
+SERIES = ("latency", "compute", "io", "wait", "cycle", "busy")
+
+
 class CycleTimes:
-    """Per-cycle timings, preallocated for ``capacity`` cycles (ns, int64)."""
+    """Per-cycle timings, preallocated for ``capacity`` cycles (ns, int64): see the module docstring."""
 
     def __init__(self, capacity: int) -> None:
         n = v.integer("capacity", capacity, minimum=1)
         self.latency = np.zeros(n, dtype=np.int64)
         self.compute = np.zeros(n, dtype=np.int64)
         self.io = np.zeros(n, dtype=np.int64)
+        self.wait = np.zeros(n, dtype=np.int64)
         self.missed = np.zeros(n, dtype=bool)
         self.count = 0
 
-    def record(self, latency: int, compute: int, io: int, missed: bool) -> None:
-        """Add one cycle (ns); beyond the capacity the oldest are kept and the rest counted only."""
+    def record(self, latency: int, compute: int, io: int, missed: bool, wait: int = 0) -> None:
+        """Add one cycle (ns; ``wait``: the part of ``io`` spent waiting for the answers); beyond the
+        capacity the oldest are kept and the rest counted only."""
         k = self.count
         if k < self.latency.size:
             self.latency[k], self.compute[k], self.io[k], self.missed[k] = latency, compute, io, missed
+            self.wait[k] = wait
         self.count += 1
+
+    def series(self, name: str) -> np.ndarray:
+        """One of :data:`SERIES` for the cycles recorded, µs; an unknown name is a ValidationError."""
+        n = min(self.count, self.latency.size)
+        stored = {"latency": self.latency, "compute": self.compute, "io": self.io, "wait": self.wait}
+        if name in stored:
+            ns = stored[name][:n]
+        elif name == "cycle":
+            ns = self.compute[:n] + self.io[:n]
+        elif name == "busy":
+            ns = self.compute[:n] + self.io[:n] - self.wait[:n]
+        else:
+            raise ValidationError("timing series", name, f"one of {list(SERIES)}")
+        return ns / 1e3
 
     @property
     def misses(self) -> int:
@@ -216,26 +241,21 @@ class CycleTimes:
         return int(np.count_nonzero(self.missed[: self.count]))
 
     def summary(self, name: str) -> TimingSummary:
-        """Percentiles of ``"latency"``, ``"compute"``, ``"io"`` or ``"cycle"`` (compute + I/O), µs."""
-        n = min(self.count, self.latency.size)
-        series = {"latency": self.latency, "compute": self.compute, "io": self.io,
-                  "cycle": self.compute + self.io}[name][:n] / 1e3  # fmt: skip
-        if n == 0:
+        """Percentiles of one of :data:`SERIES`, µs."""
+        series = self.series(name)
+        if series.size == 0:
             return TimingSummary(0.0, 0.0, 0.0, 0.0)
         p50, p99, p999 = np.percentile(series, [50.0, 99.0, 99.9])
         return TimingSummary(float(p50), float(p99), float(p999), float(series.max()))
 
     def histogram(self, name: str, edges: Sequence[float] = HISTOGRAM_EDGES_US) -> list[int]:
-        """Counts of ``name`` (as in :meth:`summary`) in the bins ``edges`` (µs)."""
-        n = min(self.count, self.latency.size)
-        series = {"latency": self.latency, "compute": self.compute, "io": self.io,
-                  "cycle": self.compute + self.io}[name][:n] / 1e3  # fmt: skip
-        return [int(c) for c in np.histogram(series, bins=np.asarray(edges, dtype=float))[0]]
+        """Counts of one of :data:`SERIES` in the bins ``edges`` (µs)."""
+        return [int(c) for c in np.histogram(self.series(name), bins=np.asarray(edges, dtype=float))[0]]
 
     def report(self) -> dict[str, object]:
         """Everything for a session record: cycles, misses, percentiles and histograms."""
         out: dict[str, object] = {"cycles": self.count, "deadline_misses": self.misses,
                                   "histogram_edges_us": [float(e) for e in HISTOGRAM_EDGES_US[:-1]]}  # fmt: skip
-        for name in ("latency", "compute", "io", "cycle"):
+        for name in SERIES:
             out[name] = {**self.summary(name).as_dict(), "histogram": self.histogram(name)}
         return out

@@ -26,8 +26,10 @@ bending in rad); :class:`~tractionlab.device.config.DriveParameters` converts.
 from __future__ import annotations
 
 import logging
+import struct
 import threading
 import time
+import uuid
 from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import StrEnum
@@ -36,6 +38,8 @@ from typing import Any
 import can
 import canopen
 import numpy as np
+from can.interfaces.udp_multicast import UdpMulticastBus
+from can.interfaces.udp_multicast.utils import unpack_message
 from canopen.profiles.p402 import BaseNode402
 
 from tractionlab.core.validation import ValidationError
@@ -49,6 +53,7 @@ __all__ = [
     "DeviceError",
     "DriveMaster",
     "Feedback",
+    "HostMulticastBus",
     "MasterEvent",
     "MasterEventKind",
     "NodeInfo",
@@ -106,16 +111,72 @@ class BusInterface(StrEnum):
 
     VIRTUAL = "virtual"
     SOCKETCAN = "socketcan"
+    UDP_MULTICAST = "udp_multicast"
+
+
+#: The port of ``udp_multicast`` without one (python-can's default).
+UDP_PORT = 43113
+
+
+class HostMulticastBus(UdpMulticastBus):
+    """python-can's ``udp_multicast`` bus between the processes of this machine, without its own frames.
+
+    Every process that opens it on the same port (IPv4 group 239.74.163.2) shares one bus, as the
+    nodes of a CAN bus do. Its frames never leave the machine (hop limit 0: multicast to local
+    sockets only), and, as on SocketCAN, a bus does not receive the frames it sent itself
+    (python-can's ``udp_multicast`` delivers them back: a master would read its own RPDOs as if a
+    drive had sent them, a late one over a newer target). Each bus tags what it sends with its
+    own tag in the frame's ``channel`` and drops what carries it; another program on the bus
+    (``python -m can.viewer -i udp_multicast -c 239.74.163.2``) sees every frame. It needs the
+    ``msgpack`` package (python-can's format of the frames).
+
+    Parameters
+    ----------
+    port : int
+        The UDP port, 1024-65535: one bus per port.
+    """
+
+    GROUP = UdpMulticastBus.DEFAULT_GROUP_IPv4
+
+    def __init__(self, port: int = UDP_PORT, **kwargs: Any) -> None:
+        super().__init__(channel=self.GROUP, port=port, hop_limit=0, **kwargs)
+        self._tag = f"tractionlab-{uuid.uuid4().hex}"
+        self._tag_bytes = self._tag.encode()
+        self.channel_info = f"udp_multicast {self.GROUP} port {port} (this machine only)"
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        """Send ``msg`` tagged as this bus's (its ``channel``: the bus sends each frame it is given once)."""
+        msg.channel = self._tag
+        super().send(msg, timeout)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        """The next frame of another bus: its own frames are dropped before they are decoded (the
+        receive thread then needs the interpreter a few microseconds, not the decoding's tens)."""
+        try:
+            result = self._multicast.recv(timeout)
+        except (can.CanOperationError, OSError):
+            if self._is_shutdown:  # closed under a receive thread that was waiting
+                return None, False
+            raise
+        if not result or self._tag_bytes in result[0]:
+            return None, False  # nothing, or its own frame: python-can's recv goes on waiting
+        data, _, timestamp = result
+        try:
+            return unpack_message(data, replace={"timestamp": timestamp}, check=True), False
+        except Exception as err:  # as python-can's udp_multicast
+            raise can.CanOperationError("could not unpack received message") from err
 
 
 @dataclass(frozen=True)
 class BusSpec:
-    """A CAN bus: ``virtual`` (in-process), ``virtual:NAME`` or ``socketcan:can0``.
+    """A CAN bus: ``virtual`` (in-process), ``virtual:NAME``, ``socketcan:can0`` or
+    ``udp_multicast[:PORT]`` (between the processes of this machine, :class:`HostMulticastBus`).
 
     Attributes
     ----------
     interface : BusInterface
     channel : str
+        The virtual bus's name, the SocketCAN interface, or the UDP port.
     """
 
     interface: BusInterface
@@ -125,7 +186,7 @@ class BusSpec:
     def parse(cls, text: str, field: str = "--bus") -> BusSpec:
         """Parse ``INTERFACE[:CHANNEL]``; an unknown interface is refused, listing the known ones."""
         if not isinstance(text, str) or not text.strip():
-            raise ValidationError(field, text, "virtual, virtual:NAME or socketcan:CHANNEL")
+            raise ValidationError(field, text, "virtual, virtual:NAME, socketcan:CHANNEL or udp_multicast[:PORT]")
         name, _, channel = text.strip().partition(":")
         try:
             interface = BusInterface(name)
@@ -133,14 +194,26 @@ class BusSpec:
             raise ValidationError(field, text, f"a bus on one of {[b.value for b in BusInterface]}") from None
         if interface is BusInterface.SOCKETCAN and not channel:
             raise ValidationError(field, text, "socketcan:CHANNEL (for example socketcan:can0)")
+        if interface is BusInterface.UDP_MULTICAST:
+            if channel and not (channel.isdecimal() and 1024 <= int(channel) <= 65535):
+                raise ValidationError(field, text, "udp_multicast[:PORT] with a UDP port in [1024, 65535]")
+            return cls(interface, str(int(channel)) if channel else str(UDP_PORT))
         return cls(interface, channel or "tractionlab")
 
     def network(self) -> canopen.Network:
         """A connected ``canopen.Network`` on this bus (a bus that cannot open: :class:`DeviceError`)."""
-        net = canopen.Network()
-        net.NOTIFIER_SHUTDOWN_TIMEOUT = 0.5
         try:
-            net.connect(interface=self.interface.value, channel=self.channel, receive_own_messages=False)
+            if self.interface is BusInterface.UDP_MULTICAST:
+                net = canopen.Network(HostMulticastBus(int(self.channel)))
+                net.NOTIFIER_SHUTDOWN_TIMEOUT = 0.5
+                net.NOTIFIER_CYCLE = 0.1  # the receive thread's wait: shorter than the shutdown's
+                net.connect()
+            else:
+                net = canopen.Network()
+                net.NOTIFIER_SHUTDOWN_TIMEOUT = 0.5
+                net.connect(interface=self.interface.value, channel=self.channel, receive_own_messages=False)
+        except can.CanInterfaceNotImplementedError as err:
+            raise DeviceError(f"cannot open the CAN bus {self}: {err} (pip install msgpack)") from None
         except (can.CanError, OSError, ValueError) as err:
             raise DeviceError(f"cannot open the CAN bus {self}: {err}") from None
         return net
@@ -289,6 +362,36 @@ def _identify(node: Any) -> NodeInfo:
                     nmt, drive_state, modes)  # fmt: skip
 
 
+class _PdoField:
+    """A mapped object of a received PDO, decoded from the PDO's last data: the value of
+    canopen's ``PdoVariable.raw`` (the same ``struct`` of the object's data type, at its byte) without
+    its per-read message text and copies (a tenth of the time; the loop reads eleven a period).
+    A field that is not whole bytes, or data that does not fit, goes the ``raw`` way.
+
+    Parameters
+    ----------
+    var : canopen.pdo.PdoVariable
+    """
+
+    def __init__(self, var: Any) -> None:
+        self.var = var
+        byte, bit = divmod(int(var.offset), 8)
+        form = var.od.STRUCT_TYPES.get(var.od.data_type)
+        whole = form is not None and not bit and int(var.length) == 8 * form.size
+        self.fast = (form, byte) if whole else None
+
+    @property
+    def raw(self) -> Any:
+        """The value in the PDO last received."""
+        if self.fast is None:
+            return self.var.raw
+        form, byte = self.fast
+        try:
+            return form.unpack_from(self.var.pdo_parent.data, byte)[0]
+        except struct.error:
+            return self.var.raw
+
+
 @dataclass
 class _Drive:
     """One drive as the master sees it: its node, parameters and the PDO variables it uses."""
@@ -413,8 +516,8 @@ class DriveMaster:
         drive.fine = 0x2071 in rx
         drive.target = rx[0x2071] if drive.fine else rx[0x6071]
         drive.fine_torque = 0x2077 in tx
-        drive.torque = tx[0x2077] if drive.fine_torque else tx[0x6077]
-        drive.position, drive.velocity = tx[0x6064], tx[0x606C]
+        drive.torque = _PdoField(tx[0x2077] if drive.fine_torque else tx[0x6077])
+        drive.position, drive.velocity = _PdoField(tx[0x6064]), _PdoField(tx[0x606C])
         for index in (0x6041, 0x6064, 0x606C, 0x2077 if drive.fine_torque else 0x6077):
             self._expect(int(node.id), tx[index].pdo_parent)
 
@@ -432,7 +535,7 @@ class DriveMaster:
             for pdo in self.sensor.tpdo.values():
                 var = next((x for x in pdo.map if x.index == index), None) if pdo.enabled else None
                 if var is not None:
-                    self._sensor_vars[index] = var
+                    self._sensor_vars[index] = _PdoField(var)
                     self._expect(self.sensor.id or 0, pdo)
                     break
             else:

@@ -349,18 +349,29 @@ class _Loop:
             self.events.append(DeviceEvent(t, trial, k, kind, node, message))
 
 
-def _exchange(loop: _Loop, tensions: Any, deadline_ns: int, period_ns: int) -> tuple[bool, bool]:
-    """Write the targets, RPDOs and SYNC, wait for the answers: (answered, SYNC more than a period late)."""
+class _Exchange(NamedTuple):
+    """One period's exchange over the bus: every answer in time, the SYNC more than a period late,
+    and the time spent waiting for the answers (ns)."""
+
+    answered: bool
+    late: bool
+    wait_ns: int
+
+
+def _exchange(loop: _Loop, tensions: Any, deadline_ns: int, period_ns: int) -> _Exchange:
+    """Write the targets, RPDOs and SYNC, wait for the answers."""
     m = loop.master
     m.write(tensions)
     m.cycle()
-    late = time.perf_counter_ns() - deadline_ns > period_ns
+    sent = time.perf_counter_ns()
+    late = sent - deadline_ns > period_ns
     if not loop.settings.deadlines and not loop.silent:  # lock-step: every answer, however late
         answered = m.wait(1.0)
         loop.silent = not answered  # then a node is silent: no more waiting a second a period
-        return answered, False
-    wait = deadline_ns + round(loop.settings.answer_wait * period_ns) - time.perf_counter_ns()
-    return m.wait(max(wait, 0) * 1e-9), late
+        return _Exchange(answered, False, time.perf_counter_ns() - sent)
+    wait = deadline_ns + round(loop.settings.answer_wait * period_ns) - sent
+    answered = m.wait(max(wait, 0) * 1e-9)
+    return _Exchange(answered, late, time.perf_counter_ns() - sent)
 
 
 def _bus_faults(
@@ -450,7 +461,7 @@ def _device_trial(
             break
         tensions = np.asarray(decision.applied.tensions, dtype=float)
         try:
-            answered, late = _exchange(loop, tensions, clock.deadline_ns, clock.period_ns)
+            answered, late, wait_ns = _exchange(loop, tensions, clock.deadline_ns, clock.period_ns)
         except Exception as err:
             state = _bus_gone(loop, engine, state, tick, log, i, err)
             break
@@ -460,7 +471,7 @@ def _device_trial(
         c2 = time.perf_counter_ns()
         missed = c2 > clock.deadline_ns + clock.period_ns
         misses += int(missed)
-        loop.times.record(latency, c1 - c0, c2 - c1, missed)
+        loop.times.record(latency, c1 - c0, c2 - c1, missed, wait_ns)
         log(tick, state, decision, period, after)
         state, k = after, k + 1
         clock.advance()
@@ -534,8 +545,9 @@ class DeviceSession:
         lines.append(
             f"cycles {t['cycles']}, deadline misses {t['deadline_misses']}; wake-up latency p50/p99/p99.9 "
             f"{t['latency']['p50_us']:.0f}/{t['latency']['p99_us']:.0f}/{t['latency']['p999_us']:.0f} us, "
-            f"compute p99 {t['compute']['p99_us']:.0f} us, bus I/O p99 {t['io']['p99_us']:.0f} us, "
-            f"compute + I/O p99 {t['cycle']['p99_us']:.0f} us"
+            f"compute p99 {t['compute']['p99_us']:.0f} us, bus I/O p99 {t['io']['p99_us']:.0f} us (waiting for the "
+            f"answers p99 {t['wait']['p99_us']:.0f} us), compute + I/O p99 {t['cycle']['p99_us']:.0f} us, the loop's "
+            f"own (compute + I/O less the wait) p99 {t['busy']['p99_us']:.0f} us"
         )
         return "\n".join(lines)
 
