@@ -241,10 +241,11 @@ def test_record_with_timing_written_summary_last(plans, tmp_path):
     device = read_toml(tmp_path / "rec" / "device.toml")
     timing = device["timing"]
     assert timing["cycles"] == len(session.record.trials[0].u) > 0
-    for name in ("latency", "compute", "io", "cycle"):
+    for name in ("latency", "compute", "io", "wait", "cycle", "busy"):
         summary = timing[name]
         assert 0 <= summary["p50_us"] <= summary["p99_us"] <= summary["p999_us"] <= summary["max_us"]
         assert sum(summary["histogram"]) == timing["cycles"]
+    assert timing["wait"]["max_us"] <= timing["io"]["max_us"]  # the wait for the answers is part of the I/O
     assert "real time:" in device["realtime"]
 
 
