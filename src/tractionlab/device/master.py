@@ -93,9 +93,6 @@ REQUIRED_DRIVE_OBJECTS: tuple[tuple[PdoDirection, tuple[int, ...], str], ...] = 
     (PdoDirection.TPDO, (0x606C,), "velocity actual value"),
     (PdoDirection.TPDO, (0x2077, 0x6077), "torque actual value"),
 )
-#: Cycles after which :meth:`DriveMaster.cycle` sends an unchanged RPDO again (a drive may watch
-#: its RPDOs' timing, CiA 301 0x1400 sub-index 5): 100 ms at 5 ms.
-RPDO_REFRESH_CYCLES = 20
 #: Objects of the sensor node: load cell force, side bending and its rate.
 REQUIRED_SENSOR_OBJECTS: tuple[tuple[int, str], ...] = (
     (0x2110, "load cell force"),
@@ -457,8 +454,6 @@ class DriveMaster:
         self._expected: set[int] = set()
         self._arrived: set[int] = set()
         self._answered = threading.Event()
-        self._sent: dict[int, bytes] = {}  # each RPDO's data as last sent by cycle()
-        self._cycles = 0
         self._missing: list[int] = []
         self._heartbeat: dict[int, float] = {}
         self._producer: Any = None
@@ -667,24 +662,13 @@ class DriveMaster:
                 drive.target.raw = int(max(min(round(drive.params.per_mille(torque)), 32767), -32768))
 
     def cycle(self) -> None:
-        """Send the drives' enabled RPDOs, then the SYNC that applies them and asks the answers.
-
-        An RPDO goes when its data changed since the master last sent it, and every
-        :data:`RPDO_REFRESH_CYCLES` cycles in any case: a synchronous RPDO's data holds in the drive
-        until new data comes, so an unchanged controlword need not cross the bus every period (two
-        frames fewer a period: the target torques change, the controlwords seldom).
-        """
+        """Send every drive's enabled RPDOs, then the SYNC that applies them and asks the answers."""
         self._arrived = set()
         self._answered.clear()
-        self._cycles += 1
-        refresh = self._cycles % RPDO_REFRESH_CYCLES == 0
         for drive in self.drives:
             for pdo in drive.node.rpdo.values():
                 if pdo.enabled:
-                    data = bytes(pdo.data)
-                    if refresh or self._sent.get(pdo.cob_id) != data:
-                        pdo.transmit()
-                        self._sent[pdo.cob_id] = data
+                    pdo.transmit()
         self.network.sync.transmit()
 
     def wait(self, timeout: float) -> bool:
