@@ -103,7 +103,9 @@ def run(trials: int, realtime: bool, device_process: bool = False) -> dict[str, 
         bus = BusSpec.parse(f"udp_multicast:{port}")
     else:
         bus = BusSpec.parse(f"virtual:bench-{uuid.uuid4().hex[:8]}")
-        rig, rig_net = SimulatedRig.for_prescription(p, default_drives()), bus.network()
+        # a drive quick-stops after 400 periods without SYNC (2 s), not 10: lock-step on a shared machine
+        rig = SimulatedRig.for_prescription(p, default_drives(), sync_loss_cycles=400)
+        rig_net = bus.network()
         rig.start(rig_net)
     net = bus.network()
     master = DriveMaster(net, p.robot, default_drives(), period=p.session.dt)
