@@ -62,14 +62,16 @@ from tractionlab.control.ilc import CILC, LearningMemory
 from tractionlab.control.safety import (
     Command,
     Measurement,
+    Request,
     SafetyEvent,
     SafetyLimits,
+    Supervisor,
     SupervisorBlock,
     SupervisorOutput,
     SupervisorState,
 )
 from tractionlab.core import validation as v
-from tractionlab.core.blocks import SimulatedClock, Tick
+from tractionlab.core.blocks import Clock, SimulatedClock, Tick
 from tractionlab.core.files import atomic_open, write_npz_atomic, write_toml_atomic
 from tractionlab.core.units import deg, to_deg
 from tractionlab.core.validation import ValidationError
@@ -90,7 +92,11 @@ __all__ = [
     "FaultInjector",
     "FaultKind",
     "FaultSite",
+    "LiveHooks",
+    "OperatorSupervisor",
     "PreparedSession",
+    "RequestHook",
+    "SampleHook",
     "SensorNoise",
     "SessionCommand",
     "SessionControl",
@@ -1256,10 +1262,14 @@ class TrialLog:
         Samples of the trial.
     dt : float
         Sample period, s.
+    on_sample : callable, optional
+        ``on_sample(tick, decision, period, after)`` at every sample, after it is recorded (a live
+        session's view: :meth:`LiveHooks.observer`).
     """
 
-    def __init__(self, x0: np.ndarray, n: int, dt: float) -> None:
+    def __init__(self, x0: np.ndarray, n: int, dt: float, on_sample: Callable[..., None] | None = None) -> None:
         self.n, self.dt = n, dt
+        self.on_sample = on_sample
         self.xs: list[np.ndarray] = [x0.copy()]
         self.ys: list[np.ndarray] = []
         self.us: list[float] = []
@@ -1285,6 +1295,8 @@ class TrialLog:
         self.last = out
         if self.stop_index is None and after.supervisor.stopped:
             self.stop_index = k
+        if self.on_sample is not None:
+            self.on_sample(tick, decision, period, after)
         if period is None:
             return  # e(N) passed the checks: the trial ends (no period is run after it)
         self.us.append(cmd.u)
@@ -1317,14 +1329,100 @@ class TrialLog:
         )  # fmt: skip
 
 
+#: ``on_sample(trial, tick, decision, period, after)``: a sample of a live session (``trial`` 0-based;
+#: ``period`` None for the sample that ends a trial without a period); see :class:`LiveHooks`.
+SampleHook = Callable[[int, Tick, Decision, Period | None, LoopState], None]
+#: ``request(tick)``: the operator's request to the supervisor at this sample (None for none).
+RequestHook = Callable[[Tick], Request | None]
+
+
+@dataclass(frozen=True, eq=False)
+class OperatorSupervisor:
+    """The supervisor stage with the operator's requests: :class:`~tractionlab.control.safety.SupervisorBlock`'s
+    step, with ``request(tick)`` as the request of every sample (pause, resume, stop).
+
+    Parameters
+    ----------
+    supervisor : Supervisor
+    request : callable
+        ``request(tick) -> Request or None``, asked once per sample, before the checks of that sample.
+    """
+
+    supervisor: Supervisor
+    request: RequestHook
+
+    def init_state(self, traction: float | None = None) -> SupervisorState:
+        """:meth:`Supervisor.init_state`."""
+        return self.supervisor.init_state(traction)
+
+    def enabled(self, state: SupervisorState) -> bool:
+        """False during and after a protective stop."""
+        return not state.stopped
+
+    def step(
+        self, state: SupervisorState, tick: Tick, measurement: Measurement, command: Any
+    ) -> tuple[SupervisorOutput, SupervisorState]:
+        """Check the sample, with the operator's request of this sample."""
+        out = self.supervisor.step(state, tick.now, measurement, command.command, self.request(tick))
+        return out, out.state
+
+
+@dataclass(frozen=True)
+class LiveHooks:
+    """What a live session (the therapist's screen, :mod:`tractionlab.ui`) adds to a session's loop.
+
+    None of them changes a number of a session that has no request: the same blocks run, the
+    observer only reads, and the wall clock only waits.
+
+    Parameters
+    ----------
+    on_sample : callable, optional
+        ``on_sample(trial, tick, decision, period, after)`` at every sample (:data:`SampleHook`),
+        from the loop's thread: it must be quick and must not raise.
+    request : callable, optional
+        ``request(tick) -> Request or None`` (:data:`RequestHook`): the operator's request, passed
+        to the supervisor at that sample (:class:`OperatorSupervisor`).
+    clock : callable, optional
+        ``clock(dt, start) -> Clock`` for each trial of the simulator (a wall clock paces it in real
+        time); default :class:`~tractionlab.core.blocks.SimulatedClock`. The drives' runtime keeps
+        its deadline clock.
+    """
+
+    on_sample: SampleHook | None = None
+    request: RequestHook | None = None
+    clock: Callable[[float, float], Clock] | None = None
+
+    def engine(self, engine: Engine) -> Engine:
+        """``engine`` with the operator's requests at its supervisor (unchanged without a ``request``)."""
+        if self.request is None or not isinstance(engine.supervisor, SupervisorBlock):
+            return engine
+        return replace(engine, supervisor=OperatorSupervisor(engine.supervisor.supervisor, self.request))
+
+    def observer(self, trial: int) -> Callable[[Tick, Decision, Period | None, LoopState], None] | None:
+        """The per-sample callback of trial ``trial`` for :class:`TrialLog` (None without ``on_sample``)."""
+        hook = self.on_sample
+        if hook is None:
+            return None
+
+        def observe(tick: Tick, decision: Decision, period: Period | None, after: LoopState) -> None:
+            hook(trial, tick, decision, period, after)
+
+        return observe
+
+    def clock_of(self, dt: float, start: float) -> Clock:
+        """The clock of a simulated trial that starts at session time ``start``."""
+        return SimulatedClock(dt, start) if self.clock is None else self.clock(dt, start)
+
+
 def _trial(
-    s: PreparedSession, i: int, memory: LearningMemory, state: SupervisorState, t0: float
+    s: PreparedSession, i: int, memory: LearningMemory, state: SupervisorState, t0: float, live: LiveHooks | None = None
 ) -> tuple[TrialRecord, LearningMemory, SupervisorState, int]:
     """Trial ``i`` from session time ``t0``: its record, the memory after it, the supervisor's state, its periods."""
     p, ref = s.prescription, s.reference
     n, dt = p.session.n_steps, p.session.dt
     faults = TrialFaults(tuple(f for f in s.faults if f.trial == i))
-    engine = s.engine(faults)
+    live = live or LiveHooks()
+    engine = live.engine(s.engine(faults))
     rng = np.random.default_rng([p.simulation.seed, i])
     e0 = rng.uniform(-p.simulation.initial_error, p.simulation.initial_error)
     x = np.array([ref.gamma[0] + e0, 0.0])  # the leg starts at rest (the check requires the plan to)
@@ -1337,9 +1435,9 @@ def _trial(
         plant=s.cables.init_state(x, tau),
         actuation=tau,
     )
-    log = TrialLog(x, n, dt)
+    log = TrialLog(x, n, dt, live.observer(i))
     n_events = len(state.events)
-    end = run_horizon(engine, loop, SimulatedClock(dt, t0), SupervisedHorizon(n, s.extra), log)
+    end = run_horizon(engine, loop, live.clock_of(dt, t0), SupervisedHorizon(n, s.extra), log)
     state = end.state.supervisor
     assert log.last is not None
     learned = log.stop_index is None and log.last.learning_allowed and bool(np.all(np.isfinite(log.errors)))
@@ -1357,6 +1455,7 @@ def run_session(
     memory: LearningMemory | None = None,
     require_check: bool = True,
     on_trial: Callable[[TrialRecord, LearningMemory], None] | None = None,
+    live: LiveHooks | None = None,
 ) -> SessionRecord:
     """Simulate a prescribed session (see the module docstring for the loop).
 
@@ -1382,6 +1481,9 @@ def run_session(
         the learning memory after it (the next trial's, unchanged by a trial that stopped): for
         example to persist the trial and its memory together, in one transaction, as the
         session goes. An exception it raises ends the session and propagates.
+    live : LiveHooks, optional
+        A live session's hooks (the therapist's screen): every sample shown to an observer,
+        the operator's requests passed to the supervisor, the trials paced by a wall clock.
 
     Returns
     -------
@@ -1401,7 +1503,7 @@ def run_session(
     state = s.supervisor.init_state(traction=pre)
     t0 = 0.0
     for i in range(s.n_trials):
-        record, mem, state, n_run = _trial(s, i, mem, state, t0)
+        record, mem, state, n_run = _trial(s, i, mem, state, t0, live)
         records.append(record)
         starts.append(t0)
         memories.append(mem)

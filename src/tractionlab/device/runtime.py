@@ -46,6 +46,8 @@ import numpy as np
 
 from tractionlab.clinic.prescription import Prescription
 from tractionlab.clinic.session import (
+    LiveHooks,
+    RequestHook,
     SessionCommand,
     SessionMotion,
     SessionRecord,
@@ -278,9 +280,13 @@ class BusSupervisor:
     Parameters
     ----------
     supervisor : Supervisor
+    operator : callable, optional
+        ``operator(tick) -> Request or None``: a live session's operator requests (pause, resume,
+        stop), asked at every sample; a fault of the device at the same sample comes first.
     """
 
     supervisor: Supervisor
+    operator: RequestHook | None = None
 
     def init_state(self, traction: float | None = None) -> SupervisorState:
         """:meth:`Supervisor.init_state`."""
@@ -295,6 +301,9 @@ class BusSupervisor:
     ) -> tuple[SupervisorOutput, SupervisorState]:
         """Check the sample; a fault of the device requests the stop."""
         request = _request(measurement.faults)
+        if self.operator is not None:
+            asked = self.operator(tick)  # asked at every sample, so that it is never queued behind a fault
+            request = request or asked
         out = self.supervisor.step(state, tick.now, measurement, command.command, request)
         return out, out.state
 
@@ -327,6 +336,7 @@ class _Loop:
     operator_stop: bool = False
     bus_gone: bool = False
     silent: bool = False
+    live: LiveHooks = field(default_factory=LiveHooks)
 
     def engine(self) -> Engine:
         """The session's blocks around the bus: the same controller, command and supervisor."""
@@ -338,7 +348,7 @@ class _Loop:
             sensors=BusSensors(),
             controller=SessionMotion(learner),
             command=command,
-            supervisor=BusSupervisor(self.plan.supervisor.supervisor),
+            supervisor=BusSupervisor(self.plan.supervisor.supervisor, self.live.request),
             actuators=IdealActuators(),
             plant=BusPlant(),
         )
@@ -429,7 +439,7 @@ def _device_trial(
         plant=_first_sample(loop, i, t0, pre),
         actuation=pre,
     )
-    log = TrialLog(state.plant.x, n, dt)
+    log = TrialLog(state.plant.x, n, dt, loop.live.observer(i))
     n_events = len(sup_state.events)
     horizon, clock = SupervisedHorizon(n, plan.extra), DeadlineClock(dt)
     misses, k, answered, late = 0, 0, True, False
@@ -570,6 +580,7 @@ def run_device_session(
     out: Any = None,
     on_cycle: Callable[[int, int], None] | None = None,
     threads: Sequence[threading.Thread] = (),
+    live: LiveHooks | None = None,
 ) -> DeviceSession:
     """Run a planned session on the device (module docstring).
 
@@ -594,6 +605,10 @@ def run_device_session(
         Other threads to run at real-time priority during a trial with the master's
         (:meth:`DriveMaster.threads`): an in-process simulated device's (:meth:`SimulatedRig.threads`).
         Every thread that takes the interpreter lock while the loop waits should be among them.
+    live : LiveHooks, optional
+        A live session's hooks (:mod:`tractionlab.ui`): every sample shown to ``live.on_sample``,
+        the operator's requests (``live.request``) passed to the supervisor; ``live.clock`` is not
+        used (the loop keeps its deadline clock).
 
     Returns
     -------
@@ -605,6 +620,7 @@ def run_device_session(
     n = prescription.session.n_steps
     times = CycleTimes(plan.n_trials * (n + plan.extra + 1))
     loop = _Loop(plan, master, settings, times, on_cycle, bool(simulated), None if out is None else Path(out))
+    loop.live = live or LiveHooks()
     _warm_up(loop, plan.memory)  # before the drives are enabled: first calls (and compiling) are slow
     gc.collect()  # a full collection now, not while the drives watch the SYNC; then frozen (realtime)
     gc.freeze()
@@ -667,7 +683,7 @@ def _warm_up(loop: _Loop, memory: LearningMemory, samples: int = 20) -> None:
     ok = DriveState.OPERATION_ENABLED
     fb = Feedback((0x0237, 0x0237), (ok, ok), p.robot.cable_lengths(g0), np.zeros(2), pre.copy(), g0, 0.0,
                   plan.pre_traction)  # fmt: skip
-    engine = loop.engine()
+    engine = replace(loop, live=LiveHooks()).engine()  # the operator's requests are the trials', not the warm-up's
     motion: Any = engine.controller
     state = engine.state(
         controller=motion.init_state(memory),
