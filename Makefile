@@ -6,7 +6,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 OUT ?= results
-EXTRAS := test,bench,clinic,docs,sweep,mujoco,device
+EXTRAS := test,bench,clinic,docs,sweep,mujoco,device,ui
 CORE := $(VENV)/.installed-core
 ALL := $(VENV)/.installed-all
 

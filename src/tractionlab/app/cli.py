@@ -293,12 +293,13 @@ def build_parser() -> argparse.ArgumentParser:
         add(sub)
 
     # the commands of the extras (their dependencies are imported only when they run)
-    from tractionlab.app import device_cli, plant_cli, records_cli, sweep_cli
+    from tractionlab.app import device_cli, plant_cli, records_cli, sweep_cli, ui_cli
 
     records_cli.add_commands(sub)  # patients, history, export
     sweep_cli.add_command(sub)
     plant_cli.add_command(sub)  # plant export, plant render
     device_cli.add_command(sub)  # device scan, sim, run
+    ui_cli.add_command(sub)  # the therapist's screen
     return parser
 
 
