@@ -114,7 +114,7 @@ def _mode(*modes: str) -> tuple[str, tuple[str, ...]]:
 def _force(key: str, label: str, default: float | None, *modes: str, required: bool = True) -> FormField:
     return _F("traction", key, label, "", default=default, force=True, required=required,
               when=_mode(*modes) if modes else None,
-              limit=f"0 to {DEVICE_TRACTION_MAX:g} N (the device's 90 kgf)")  # fmt: skip
+              limit=f">= 0, at most {DEVICE_TRACTION_MAX:g} N (the device's 90 kgf)")  # fmt: skip
 
 
 _TIMES = "s, >= 0"

@@ -229,7 +229,7 @@ def _patient_inputs(prefix: str, patient: PatientInfo | None = None) -> dict[str
     notes = ui.textarea("Notes (no identifying details)", value=patient.notes if patient else "")
     inputs["patient.notes"] = _tag(notes, f"{prefix}-notes")
     for el in inputs.values():
-        el.classes("w-full")
+        el.classes("w-full").without_auto_validation()
     return inputs
 
 
@@ -277,6 +277,7 @@ async def patients_page(screen: Screen, browser: str) -> None:
 
         search.on_value_change(lambda: show_rows(all_rows))
         table.on_select(lambda e: choose(e.selection[0]["id"] if e.selection else None))
+        table.on("rowClick", lambda e: choose(e.args[1]["id"]) if len(e.args) > 1 else None)
         with ui.card().classes("w-96"):
             ui.label("Add a patient").classes("text-h6")
             inputs = _patient_inputs("new")
@@ -351,6 +352,7 @@ def _field_input(field: forms.FormField, values: dict[str, Any], changed: Callab
         el = ui.input(label, value="" if value is None else str(value), on_change=on_change)
     el.props["hint"] = field.limit + ("" if field.required else " (optional)")
     el.props["dense"] = True
+    el.without_auto_validation()  # the parser's error stays beside the field (NiceGUI would clear it on a change)
     return _tag(el, f"field-{field.name}").classes("w-64")
 
 
