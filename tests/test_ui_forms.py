@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_ui_common import SHORT_TEXT
 
+from test_ui_common import SHORT_TEXT
 from tractionlab.clinic.prescription import load_prescription, parse_prescription
 from tractionlab.clinic.records import PatientInfo
 from tractionlab.model.robot import STANDARD_GRAVITY

@@ -15,8 +15,8 @@ import uuid
 
 import numpy as np
 import pytest
-from test_ui_common import SHORT_TEXT, short, store_with_patient
 
+from test_ui_common import SHORT_TEXT, short, store_with_patient
 from tractionlab.clinic.records import SessionOutcome, Store
 from tractionlab.clinic.session import LiveHooks, run_session
 from tractionlab.control.safety import EventKind, Mode, Request

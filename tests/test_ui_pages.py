@@ -16,8 +16,8 @@ pytest.importorskip("nicegui")
 from nicegui import app, ui
 from nicegui.storage import Storage
 from nicegui.testing import user_simulation
-from test_ui_common import SHORT_TEXT, store_with_patient
 
+from test_ui_common import SHORT_TEXT, store_with_patient
 from tractionlab.clinic.records import Store
 from tractionlab.ui.app import Screen, UiSettings
 from tractionlab.ui.records import prescriptions

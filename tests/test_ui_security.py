@@ -54,7 +54,7 @@ def test_loopback_needs_no_password(host, passwords):
 @pytest.mark.parametrize("host", ["0.0.0.0", "192.168.1.20", "::", "clinic-screen.example"])
 def test_another_address_needs_a_password_set_first(host, passwords):
     assert not is_loopback(host)
-    with pytest.raises(ValidationError, match="--host.*password set first"):
+    with pytest.raises(ValidationError, match=r"--host.*password set first"):
         check_bind(host, passwords)
     passwords.set(SECRET)
     check_bind(host, passwords)
