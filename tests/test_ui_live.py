@@ -74,11 +74,40 @@ def test_a_stop_posted_in_a_sample_acts_at_the_next_one():
     assert record.trials[0].stop_index == 51 and len(record.trials) == 1  # the session ends there
 
 
-def test_request_box_hands_a_request_over_once_and_refuses_others():
+def test_a_pause_holds_into_the_next_trial_until_resumed_and_a_paused_trial_never_learns():
+    p, _ = short(limits__tracking_error_deg=10.0)  # the held leg may lag the plan without a stop
+    box = RequestBox(heartbeat_timeout=60.0)
+
+    def on_sample(trial, tick, decision, period, after):
+        box.beat()
+        if (trial, tick.k) == (0, 20):
+            box.post(Request.PAUSE)
+        if (trial, tick.k) == (1, 0):
+            box.post(Request.RESUME)  # where the profile is still at the hold's traction (no jump to refuse)
+
+    record = run_session(p, live=LiveHooks(on_sample=on_sample, request=box))
+    first, second = record.trials
+    assert not first.stopped and not second.stopped
+    assert set(first.mode[21:]) == {"pause"} and set(first.mode[:21]) == {"run"}
+    assert second.mode[0] == "pause" and set(second.mode[1:]) == {"run"}  # paused from its first sample
+    assert [(e.kind, round(e.time, 6)) for e in record.events] == [
+        ("pause", 0.21),
+        ("pause", round(record.trial_starts[1], 6)),
+        ("resume", round(record.trial_starts[1] + 0.01, 6)),
+    ]
+    assert not first.learned and not second.learned  # a held leg teaches nothing
+    np.testing.assert_array_equal(record.memory.u_f, record.memories[0].u_f)
+
+
+def test_request_box_hands_a_request_over_once_a_pause_until_a_resume_and_refuses_others():
     box = RequestBox(heartbeat_timeout=60.0)
     assert box(_tick(0)) is None
-    assert box.post("pause") == 0.0
-    assert box(_tick(1)) is Request.PAUSE and box(_tick(2)) is None
+    assert box.post("stop") == 0.0
+    assert box(_tick(1)) is Request.STOP and box(_tick(2)) is None
+    assert box.post("pause") == pytest.approx(0.02)
+    assert [box(_tick(k)) for k in (3, 4, 5)] == [Request.PAUSE] * 3  # held until a resume
+    box.post("resume")
+    assert [box(_tick(k)) for k in (6, 7)] == [Request.RESUME, None]
     with pytest.raises(ValidationError, match="request"):
         box.post("fault")  # the device's request, never the operator's
 

@@ -62,6 +62,7 @@ from tractionlab.control.ilc import CILC, LearningMemory
 from tractionlab.control.safety import (
     Command,
     Measurement,
+    Mode,
     Request,
     SafetyEvent,
     SafetyLimits,
@@ -1309,6 +1310,11 @@ class TrialLog:
         self.modes.append(out.mode)
         self.xs.append(after.plant.x.copy())
 
+    @property
+    def paused(self) -> bool:
+        """True when the operator paused the trial at any sample (a paused trial must not learn)."""
+        return Mode.PAUSE in self.modes or (self.last is not None and self.last.mode == Mode.PAUSE)
+
     def record(
         self, index: int, n_run: int, ref: SampledTrajectory, learned: bool, events: tuple[SafetyEvent, ...]
     ) -> TrialRecord:
@@ -1441,6 +1447,7 @@ def _trial(
     state = end.state.supervisor
     assert log.last is not None
     learned = log.stop_index is None and log.last.learning_allowed and bool(np.all(np.isfinite(log.errors)))
+    learned = learned and not log.paused  # a held leg's errors are not the plant's answer to the feedforward
     if learned:
         memory = s.learner.learn(memory, log.errors, np.asarray(log.ubs[:n]).reshape(n, 1))
     return log.record(i, end.periods, ref, learned, state.events[n_events:]), memory, state, end.periods

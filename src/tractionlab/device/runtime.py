@@ -500,6 +500,7 @@ def _end_trial(
         gammas = np.asarray(log.xs)[: len(log.tas), 0]
         log.frs = [float(f) for f in plan.prescription.robot.traction_force(np.asarray(log.tas), gammas)]
     learned = log.stop_index is None and log.last.learning_allowed and bool(np.all(np.isfinite(log.errors)))
+    learned = learned and not log.paused  # the operator paused the trial: it teaches nothing
     if not loop.bus_gone:
         loop.master.write(plan.pre_tensions)
         loop.master.hold()  # the device holds the leg's load while the next trial is prepared

@@ -28,7 +28,6 @@ import threading
 import time
 import tomllib
 import traceback
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any
@@ -164,23 +163,29 @@ class RequestBox:
 
     ``box(tick)`` is the loop's :data:`~tractionlab.clinic.session.RequestHook`: it hands over the
     request posted since the last sample (once), or a stop once the heartbeat is older than
-    ``heartbeat_timeout`` (then at every sample). It also keeps the session time of the last
+    ``heartbeat_timeout`` (then at every sample). A pause holds until a resume: the box asks for it
+    at every sample, so that the next trial (whose supervisor starts afresh) starts paused too and
+    nothing moves again before the operator resumes. It also keeps the session time of the last
     sample it was asked at, so that a post knows the sample after which it was made.
 
     Parameters
     ----------
     heartbeat_timeout : float
         s (> 0).
+    shared : bool
+        Shared with a spawned process (its lock a process's); else with a thread of this process.
     """
 
     _CODES = (None, Request.PAUSE, Request.RESUME, Request.STOP)
 
-    def __init__(self, heartbeat_timeout: float = 2.0) -> None:
+    def __init__(self, heartbeat_timeout: float = 2.0, *, shared: bool = False) -> None:
         self.heartbeat_timeout = v.positive("heartbeat_timeout", heartbeat_timeout)
-        self._pending = _CTX.Value("i", 0)
+        self._lock: Any = _CTX.Lock() if shared else threading.Lock()
+        self._pending = _CTX.RawValue("i", 0)
         self._polled = _CTX.RawValue("d", math.nan)
         self._heartbeat = _CTX.RawValue("d", time.monotonic())
         self._lost = _CTX.RawValue("d", math.nan)
+        self._paused = _CTX.RawValue("i", 0)
 
     def post(self, request: Request | str) -> float:
         """Post a request (pause, resume or stop); returns the session time of the last sample taken
@@ -188,7 +193,7 @@ class RequestBox:
         req = Request(request)
         if req not in self._CODES:
             raise ValidationError("request", request, "pause, resume or stop")
-        with self._pending.get_lock():
+        with self._lock:
             self._pending.value = self._CODES.index(req)
             return float(self._polled.value)
 
@@ -207,11 +212,18 @@ class RequestBox:
             if math.isnan(self._lost.value):
                 self._lost.value = tick.now
             return Request.STOP
-        if self._pending.value == 0:
-            return None
-        with self._pending.get_lock():
-            code, self._pending.value = self._pending.value, 0
-        return self._CODES[code]
+        code = 0
+        if self._pending.value != 0:
+            with self._lock:
+                code, self._pending.value = self._pending.value, 0
+        request = self._CODES[code]
+        if request is Request.PAUSE:
+            self._paused.value = 1
+        elif request is not None:  # a resume ends the pause; a stop ends everything
+            self._paused.value = 0
+        elif self._paused.value:
+            return Request.PAUSE  # still paused (the supervisor logs the pause once per trial)
+        return request
 
 
 @dataclass(eq=False)
@@ -230,9 +242,10 @@ class Channel:
     messages: Any
 
     @classmethod
-    def create(cls, *, capacity: int = 4096, heartbeat_timeout: float = 2.0) -> Channel:
-        """A fresh channel."""
-        return cls(SampleRing(capacity), RequestBox(heartbeat_timeout), _CTX.Queue())
+    def create(cls, *, capacity: int = 4096, heartbeat_timeout: float = 2.0, shared: bool = False) -> Channel:
+        """A fresh channel, ``shared`` with a spawned process or else with a thread."""
+        messages: Any = _CTX.Queue() if shared else queue.Queue()
+        return cls(SampleRing(capacity), RequestBox(heartbeat_timeout, shared=shared), messages)
 
     def send(self, kind: MessageKind, text: str = "", **fields: Any) -> None:
         """Put a message (never blocks, never raises)."""
@@ -344,6 +357,9 @@ class LiveSpec:
         Rows a second the screen gets (Hz).
     heartbeat_timeout : float
         s without the screen's heartbeat before the loop stops the session itself.
+    checked : bool
+        The screen has checked this very text and it passed: the simulated session's loop then
+        checks it only once (``run_session`` does, and refuses a plan that fails).
     """
 
     db: str
@@ -356,6 +372,7 @@ class LiveSpec:
     lock_step: bool = False
     rate: float = 50.0
     heartbeat_timeout: float = 2.0
+    checked: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "plant", Plant(self.plant))
@@ -407,7 +424,7 @@ def _run_simulation(spec: LiveSpec, p: Prescription, hooks: LiveHooks, channel: 
     from tractionlab.clinic.records import SessionOutcome, SessionRecorder, Store, exercise_of
 
     channel.send(MessageKind.STATUS, "checking the plan")
-    refused = _refused(check_prescription(p))
+    refused = None if spec.checked else _refused(check_prescription(p))
     if refused:
         return refused
     with Store.open(spec.db) as store:
@@ -499,18 +516,18 @@ class LiveSession:
     def __init__(self, spec: LiveSpec, *, window: float = 10.0) -> None:
         self.spec = spec
         self.prescription = spec.prescription()  # refused here, before anything starts, if it does not parse
-        self.channel = Channel.create(heartbeat_timeout=spec.heartbeat_timeout)
+        process = spec.plant is Plant.DRIVES
+        self.channel = Channel.create(heartbeat_timeout=spec.heartbeat_timeout, shared=process)
         self.window = v.positive("window", window)
         self.rows = np.empty((0, len(COLUMNS)))
         self.messages: list[LiveMessage] = []
         self.started = time.time()
         self.outcome: LiveMessage | None = None
         self._seen = 0
-        target: Callable[..., None] = run_live if spec.plant is Plant.SIMULATION else _child
-        if spec.plant is Plant.SIMULATION:
-            self.worker: Any = threading.Thread(target=target, args=(spec, self.channel), name="tractionlab-live")
+        if process:
+            self.worker: Any = _CTX.Process(target=_child, args=(spec, self.channel), name="tractionlab-live")
         else:
-            self.worker = _CTX.Process(target=target, args=(spec, self.channel), name="tractionlab-live")
+            self.worker = threading.Thread(target=run_live, args=(spec, self.channel), name="tractionlab-live")
         self.worker.start()
 
     @property

@@ -545,7 +545,7 @@ def _live_chart(title: str, unit: str, names: tuple[str, ...]) -> Any:
         "xAxis": {"type": "value", "name": "s", "min": "dataMin", "max": "dataMax"},
         "yAxis": {"type": "value", "name": unit, "scale": True},
         "series": [{"type": "line", "name": n, "showSymbol": False, "data": []} for n in names],
-    }).classes("w-full h-52")  # fmt: skip
+    }).classes("h-52").style("width: 56rem")  # fmt: skip
 
 
 class _SessionView:
@@ -558,6 +558,8 @@ class _SessionView:
             self.mode = _tag(ui.badge("no session", color="grey"), "mode").classes("text-lg p-2")
             self.trial = _tag(ui.label(""), "trial").classes("text-lg")
             self.status = _tag(ui.label(""), "status")
+            self.again = ui.button("New session", icon="replay", on_click=lambda: ui.navigate.reload())
+            self.again.set_visibility(False)
         with ui.row().classes("gap-3"):
             self.pause = _tag(ui.button("Pause", icon="pause", on_click=self.toggle_pause), "pause").props("size=xl")
             _tag(ui.button("Stop", icon="stop", color="orange", on_click=self.stop), "stop").props("size=xl")
@@ -565,7 +567,7 @@ class _SessionView:
                 "size=xl"
             )
         with ui.row().classes("w-full no-wrap gap-4"):
-            with ui.column().classes("grow"):
+            with ui.column():
                 self.charts = (
                     _live_chart("Side bending", "deg", ("desired", "measured")),
                     _live_chart("Traction on the spine", "N", ("prescribed", "measured")),
@@ -631,6 +633,7 @@ class _SessionView:
             self.pause.set_text("Resume" if mode == Mode.PAUSE else "Pause")
         statuses = [m.text for m in live.messages if m.kind is MessageKind.STATUS]
         if live.outcome is not None:
+            self.again.set_visibility(True)
             self.status.set_text(f"ended: {live.outcome.text}")
             self.mode.set_text("ENDED" if live.outcome.kind is MessageKind.FINISHED else "FAILED")
         elif statuses:
@@ -705,7 +708,7 @@ def _start_panel(screen: Screen, browser: str, pid: str, info: Any) -> None:
             s = screen.settings
             spec = LiveSpec(db=screen.db, patient=pid, toml=info.toml, version=info.version,
                             plant=Plant(plant.value), bus=s.bus, speed=s.speed, lock_step=s.lock_step,
-                            heartbeat_timeout=s.heartbeat_timeout)  # fmt: skip
+                            heartbeat_timeout=s.heartbeat_timeout, checked=bool(report and report.ok))  # fmt: skip
             try:
                 screen.start(spec)
             except ValidationError as err:
