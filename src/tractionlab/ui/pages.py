@@ -374,9 +374,8 @@ def _preview_options(p: Any) -> tuple[dict[str, Any], dict[str, Any]]:
         }  # fmt: skip
 
     return (
-        chart("Planned side bending (one trial; dotted: the limits)", "gamma_d", to_deg(ref.gamma), [lim, -lim], "deg"),
-        chart("Traction on the spine (one trial; dotted: the maximum at the brace)", "F", force, [p.traction.maximum],
-              "N"),
+        chart("Plan: side bending, one trial (dotted: limits)", "gamma_d", to_deg(ref.gamma), [lim, -lim], "deg"),
+        chart("Plan: traction on the spine (dotted: the maximum)", "F", force, [p.traction.maximum], "N"),
     )  # fmt: skip
 
 
@@ -423,7 +422,8 @@ async def prescription_page(screen: Screen, browser: str) -> None:
                     with ui.row().classes("gap-3"):
                         for f in (f for f in forms.FIELDS if f.table == table):
                             inputs[f.name] = _field_input(f, values, lambda n, x: changed(n, x))
-        with ui.column().classes("w-[34rem] sticky top-20"):
+        with ui.column().classes("w-[30rem] shrink-0 sticky top-20"):
+            stale = ui.label("").classes("text-warning text-sm")
             charts = (ui.echart({}).classes("w-full h-56"), ui.echart({}).classes("w-full h-56"))
             with ui.row():
                 save = _tag(ui.button("Save as a new version", icon="save"), "save-prescription")
@@ -444,8 +444,10 @@ async def prescription_page(screen: Screen, browser: str) -> None:
             if result.field in inputs:
                 inputs[result.field].error = message
             banner.set_text(f"{result.error.field}: {message}")
+            stale.set_text("the plots show the last valid values")
         else:
             banner.set_text("")
+            stale.set_text("")
             for chart, options in zip(charts, _preview_options(result.prescription), strict=True):
                 chart.options.clear()
                 chart.options.update(options)
@@ -632,8 +634,8 @@ class _SessionView:
             self.trial.set_text(f"trial {trial} of {n}, t = {live.column('t')[-1]:.1f} s")
             self.pause.set_text("Resume" if mode == Mode.PAUSE else "Pause")
         statuses = [m.text for m in live.messages if m.kind is MessageKind.STATUS]
+        self.again.set_visibility(live.outcome is not None)
         if live.outcome is not None:
-            self.again.set_visibility(True)
             self.status.set_text(f"ended: {live.outcome.text}")
             self.mode.set_text("ENDED" if live.outcome.kind is MessageKind.FINISHED else "FAILED")
         elif statuses:
@@ -744,6 +746,14 @@ def _export(screen: Screen, pid: str, fmt: str) -> tuple[bytes, str]:
         return buf.getvalue(), f"{pid}_{fmt}.zip"
 
 
+def _columns(rows: list[dict[str, Any]], key: str) -> list[dict[str, Any]] | None:
+    """The table's columns: every field of the rows but the key (None: no rows, NiceGUI's empty table)."""
+    if not rows:
+        return None
+    names = [name for name in rows[0] if name != key or key == "id"]
+    return [{"name": n, "label": n, "field": n, "align": "left"} for n in names]
+
+
 async def history_page(screen: Screen, browser: str) -> None:
     """History: the patient's sessions and trials, the progress figure, the events, export."""
     ui = _ui()
@@ -755,18 +765,20 @@ async def history_page(screen: Screen, browser: str) -> None:
     sessions = [{"id": s.id, "started": f"{s.started_at:%Y-%m-%d %H:%M}", "version": s.prescription_version,
                  "trials": f"{len(s.trials)}/{s.trials_planned}", "outcome": s.outcome.value, "device": s.device,
                  "start": s.start_note} for s in history.sessions]  # fmt: skip
-    _tag(ui.table(rows=sessions, row_key="id", title="Sessions"), "sessions").classes("w-full")
+    _tag(ui.table(rows=sessions, columns=_columns(sessions, "id"), row_key="id", title="Sessions"), "sessions")
     trials = [{"key": f"{t.session_id}-{t.index}", "session": t.session_id, "trial": t.index + 1,
                "mse": "-" if t.mse_gamma is None else f"{t.mse_gamma:.3e}", "rms": f"{to_deg(t.rms_error):.3f}",
                "max": f"{to_deg(t.max_error):.3f}", "traction": f"{t.max_traction:.0f}", "outcome": t.outcome.value,
                "events": len(t.events)} for t in history.trials]  # fmt: skip
-    ui.table(rows=trials, row_key="key", title="Trials (MSE rad², errors deg, traction N)").classes("w-full")
+    ui.table(
+        rows=trials, columns=_columns(trials, "key"), row_key="key", title="Trials (MSE rad², errors deg, traction N)"
+    )
     if history.trials:
-        ui.image(await _io(lambda: _figure(history))).classes("w-[56rem]")
+        ui.image(await _io(lambda: _figure(history))).classes("w-[56rem]").props("no-transition no-spinner")
     events = [{"key": f"{t.session_id}-{t.index}-{e.seq}", "session": t.session_id, "trial": t.index + 1,
                "time": f"{e.time:.3f}", "kind": e.kind, "message": e.message}
               for t in history.trials for e in t.events]  # fmt: skip
-    _tag(ui.table(rows=events, row_key="key", title="Safety events"), "history-events").classes("w-full")
+    _tag(ui.table(rows=events, columns=_columns(events, "key"), row_key="key", title="Safety events"), "history-events")
     with ui.row().classes("items-center"):
         fmt = ui.select(list(EXPORT_FORMATS), value=EXPORT_FORMATS[0], label="Export format").classes("w-40")
 
