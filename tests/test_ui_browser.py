@@ -16,12 +16,12 @@ from pathlib import Path
 
 import pytest
 
-pytest.importorskip("nicegui")
-playwright_api = pytest.importorskip("playwright.sync_api")
-
 from test_ui_common import SHORT_TEXT, start_screen, stop_screen, store_with_patient
 from tractionlab.clinic.records import SessionOutcome, Store
 from tractionlab.ui.security import PasswordFile
+
+pytest.importorskip("nicegui")
+playwright_api = pytest.importorskip("playwright.sync_api")
 
 CHROMIUM = Path("/usr/bin/chromium")
 pytestmark = pytest.mark.skipif(not CHROMIUM.is_file(), reason="Debian's chromium (apt-get install chromium)")

@@ -19,8 +19,9 @@ from nicegui.testing import user_simulation
 
 from test_ui_common import SHORT_TEXT, store_with_patient
 from tractionlab.clinic.records import Store
-from tractionlab.ui.app import Screen, UiSettings
+from tractionlab.ui import pages
 from tractionlab.ui.records import prescriptions
+from tractionlab.ui.screen import Screen, UiSettings
 from tractionlab.ui.security import PasswordFile
 
 SECRET = "a password of the clinic"
@@ -52,7 +53,7 @@ async def _screen(tmp_path, *, text: str | None = SHORT_TEXT, password: str | No
     if clock is not None:
         screen.logins.clock = clock
     try:
-        async with user_simulation(root=screen.root) as user:
+        async with user_simulation(root=lambda: pages.root(screen)) as user:
             yield user, screen
     finally:
         screen.close()

@@ -51,7 +51,8 @@ def _cmd_ui(args: argparse.Namespace) -> int:
     _need_ui()
     if args.set_password:
         return _set_password(args)
-    from tractionlab.ui.app import UiSettings, serve
+    from tractionlab.ui.app import serve
+    from tractionlab.ui.screen import UiSettings
     from tractionlab.ui.security import default_password_file
 
     if args.bus is not None:

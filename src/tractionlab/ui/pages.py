@@ -34,7 +34,7 @@ from tractionlab.ui.live import LiveSpec, MessageKind, Plant
 from tractionlab.ui.records import prescriptions, update_patient
 
 if TYPE_CHECKING:
-    from tractionlab.ui.app import Screen
+    from tractionlab.ui.screen import Screen
 
 __all__ = ["check_page", "history_page", "patients_page", "prescription_page", "root", "session_page"]
 
