@@ -77,22 +77,46 @@ def add_command(subparsers: Any) -> None:
         "in. Sessions run in their own thread (the simulated plant) or process (the drives, with --bus); closing "
         "the page does not stop them, a stop does, and losing this process stops them in a controlled way.",
     )  # fmt: skip
-    cmd.add_argument("--db", default=None, metavar="FILE_OR_URL",
-                     help="the record store (default: $TRACTIONLAB_DB, else records.sqlite in the user's data folder)")
-    cmd.add_argument("--bus", default=None, help="the drives' bus: virtual[:NAME] (the simulated drives) or "
-                     "socketcan:CHANNEL (default: none, the simulated plant only)")
+    cmd.add_argument(
+        "--db",
+        default=None,
+        metavar="FILE_OR_URL",
+        help="the record store (default: $TRACTIONLAB_DB, else records.sqlite in the user's data folder)",
+    )
+    cmd.add_argument(
+        "--bus",
+        default=None,
+        help="the drives' bus: virtual[:NAME] (the simulated drives) or "
+        "socketcan:CHANNEL (default: none, the simulated plant only)",
+    )
     cmd.add_argument("--host", default="127.0.0.1", help="address to bind to (default 127.0.0.1)")
     cmd.add_argument("--port", type=int, default=8080, help="port (default 8080)")
     cmd.add_argument("--set-password", action="store_true", help="set the screen's password (asked twice) and exit")
-    cmd.add_argument("--password-file", default=None, metavar="FILE",
-                     help="where the password's hash is kept (default: $TRACTIONLAB_UI_PASSWORD_FILE, else ui_password "
-                     "in the user's configuration folder)")
-    cmd.add_argument("--session-minutes", type=float, default=30.0,
-                     help="minutes without an action before a login expires (default 30)")
-    cmd.add_argument("--speed", type=float, default=1.0,
-                     help="the simulated plant's speed-up over real time (default 1)")
-    cmd.add_argument("--heartbeat-timeout", type=float, default=2.0,
-                     help="seconds without this process's heartbeat before a session stops itself (default 2)")
-    cmd.add_argument("--lock-step", action="store_true",
-                     help="the simulated drives in lock-step without deadlines (a loaded machine; never a real device)")
+    cmd.add_argument(
+        "--password-file",
+        default=None,
+        metavar="FILE",
+        help="where the password's hash is kept (default: $TRACTIONLAB_UI_PASSWORD_FILE, else ui_password "
+        "in the user's configuration folder)",
+    )
+    cmd.add_argument(
+        "--session-minutes",
+        type=float,
+        default=30.0,
+        help="minutes without an action before a login expires (default 30)",
+    )
+    cmd.add_argument(
+        "--speed", type=float, default=1.0, help="the simulated plant's speed-up over real time (default 1)"
+    )
+    cmd.add_argument(
+        "--heartbeat-timeout",
+        type=float,
+        default=2.0,
+        help="seconds without this process's heartbeat before a session stops itself (default 2)",
+    )
+    cmd.add_argument(
+        "--lock-step",
+        action="store_true",
+        help="the simulated drives in lock-step without deadlines (a loaded machine; never a real device)",
+    )
     cmd.set_defaults(run=_cmd_ui)  # fmt: skip
