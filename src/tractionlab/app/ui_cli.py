@@ -69,7 +69,13 @@ def _cmd_ui(args: argparse.Namespace) -> int:
 
 
 def add_command(subparsers: Any) -> None:
-    """Add ``tractionlab ui`` to the main parser's ``subparsers``."""
+    """Add ``tractionlab ui`` to the main parser's ``subparsers``.
+
+    Parameters
+    ----------
+    subparsers : argparse._SubParsersAction
+        The ``tractionlab`` parser's subcommands.
+    """
     cmd = subparsers.add_parser(
         "ui", help="the therapist's screen in the browser: patients, prescriptions, check, live sessions, history",
         description="Starts a local web application and prints its address. It binds to 127.0.0.1 unless --host "

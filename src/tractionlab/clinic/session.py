@@ -1344,12 +1344,15 @@ RequestHook = Callable[[Tick], Request | None]
 
 @dataclass(frozen=True, eq=False)
 class OperatorSupervisor:
-    """The supervisor stage with the operator's requests: :class:`~tractionlab.control.safety.SupervisorBlock`'s
-    step, with ``request(tick)`` as the request of every sample (pause, resume, stop).
+    """The supervisor stage with the operator's requests (pause, resume, stop).
+
+    :class:`~tractionlab.control.safety.SupervisorBlock`'s step, with ``request(tick)`` as the
+    request of every sample.
 
     Parameters
     ----------
     supervisor : Supervisor
+        The session's supervisor.
     request : callable
         ``request(tick) -> Request or None``, asked once per sample, before the checks of that sample.
     """
@@ -1368,7 +1371,21 @@ class OperatorSupervisor:
     def step(
         self, state: SupervisorState, tick: Tick, measurement: Measurement, command: Any
     ) -> tuple[SupervisorOutput, SupervisorState]:
-        """Check the sample, with the operator's request of this sample."""
+        """Check the sample, with the operator's request of this sample.
+
+        Parameters
+        ----------
+        state : SupervisorState
+        tick : Tick
+        measurement : Measurement
+        command : SessionDemand
+            Its ``command`` is checked.
+
+        Returns
+        -------
+        output : SupervisorOutput
+        state : SupervisorState
+        """
         out = self.supervisor.step(state, tick.now, measurement, command.command, self.request(tick))
         return out, out.state
 
@@ -1399,13 +1416,33 @@ class LiveHooks:
     clock: Callable[[float, float], Clock] | None = None
 
     def engine(self, engine: Engine) -> Engine:
-        """``engine`` with the operator's requests at its supervisor (unchanged without a ``request``)."""
+        """``engine`` with the operator's requests at its supervisor (unchanged without a ``request``).
+
+        Parameters
+        ----------
+        engine : Engine
+
+        Returns
+        -------
+        Engine
+        """
         if self.request is None or not isinstance(engine.supervisor, SupervisorBlock):
             return engine
         return replace(engine, supervisor=OperatorSupervisor(engine.supervisor.supervisor, self.request))
 
     def observer(self, trial: int) -> Callable[[Tick, Decision, Period | None, LoopState], None] | None:
-        """The per-sample callback of trial ``trial`` for :class:`TrialLog` (None without ``on_sample``)."""
+        """The per-sample callback of trial ``trial`` for :class:`TrialLog`.
+
+        Parameters
+        ----------
+        trial : int
+            0-based.
+
+        Returns
+        -------
+        callable or None
+            ``observe(tick, decision, period, after)``; None without ``on_sample``.
+        """
         hook = self.on_sample
         if hook is None:
             return None
@@ -1416,7 +1453,19 @@ class LiveHooks:
         return observe
 
     def clock_of(self, dt: float, start: float) -> Clock:
-        """The clock of a simulated trial that starts at session time ``start``."""
+        """The clock of a simulated trial that starts at session time ``start``.
+
+        Parameters
+        ----------
+        dt : float
+            Sample period, s.
+        start : float
+            Session time of the trial's first sample, s.
+
+        Returns
+        -------
+        Clock
+        """
         return SimulatedClock(dt, start) if self.clock is None else self.clock(dt, start)
 
 

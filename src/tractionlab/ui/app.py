@@ -22,6 +22,10 @@ __all__ = ["serve"]
 def serve(settings: UiSettings) -> None:
     """Run the screen until the process is stopped (Ctrl-C: a running session is stopped first).
 
+    Parameters
+    ----------
+    settings : UiSettings
+
     Raises
     ------
     ValidationError

@@ -203,17 +203,50 @@ _BY_NAME = {f.name: f for f in FIELDS}
 
 
 def unit_of(field: FormField, values: Mapping[str, Any]) -> str:
-    """The unit shown for ``field`` (a traction force's is the table's force unit)."""
+    """The unit shown for ``field`` (a traction force's is the table's force unit).
+
+    Parameters
+    ----------
+    field : FormField
+    values : mapping
+        The form's values by field name.
+
+    Returns
+    -------
+    str
+    """
     return str(values.get("traction.force_unit") or "N") if field.force else field.unit
 
 
 def visible(field: FormField, values: Mapping[str, Any]) -> bool:
-    """Whether ``field`` applies with these values (its ``when``)."""
+    """Whether ``field`` applies with these values (its ``when``).
+
+    Parameters
+    ----------
+    field : FormField
+    values : mapping
+        The form's values by field name.
+
+    Returns
+    -------
+    bool
+    """
     return field.when is None or values.get(field.when[0]) in field.when[1]
 
 
 def default_values(patient: Any = None) -> dict[str, Any]:
-    """The values of a new prescription (the patient's body mass, height and sex when known)."""
+    """The values of a new prescription (the patient's body mass, height and sex when known).
+
+    Parameters
+    ----------
+    patient : PatientInfo, optional
+        The patient of the record store.
+
+    Returns
+    -------
+    dict
+        Field name -> value (None: empty).
+    """
     values = {f.name: f.default for f in FIELDS}
     if patient is not None:
         values["patient.body_mass"] = patient.body_mass
@@ -274,6 +307,16 @@ def _key(field: FormField, values: Mapping[str, Any]) -> str:
 def to_document(values: Mapping[str, Any]) -> dict[str, Any]:
     """The TOML document of the form's values (hidden and empty optional fields left out).
 
+    Parameters
+    ----------
+    values : mapping
+        Field name -> the input's value.
+
+    Returns
+    -------
+    dict
+        The document, table by table, in the file's units.
+
     Raises
     ------
     ValidationError
@@ -303,7 +346,20 @@ def _entered(field: FormField, value: Any) -> Any:
 
 
 def from_document(doc: Mapping[str, Any]) -> tuple[dict[str, Any], list[str]]:
-    """The form's values of a TOML document, and the keys the form cannot show (kept out)."""
+    """The form's values of a TOML document, and the keys the form cannot show (kept out).
+
+    Parameters
+    ----------
+    doc : mapping
+        A prescription's TOML document.
+
+    Returns
+    -------
+    values : dict
+        Field name -> value.
+    left : list of str
+        The dotted names of the document's values that no input shows.
+    """
     values: dict[str, Any] = {f.name: None for f in FIELDS}
     doc = _one_force_unit(doc)
     traction = doc.get("traction", {}) if isinstance(doc.get("traction"), dict) else {}
@@ -356,7 +412,17 @@ def _leaves(doc: Mapping[str, Any], where: str = "") -> list[str]:
 
 
 def field_of(error_field: str) -> str | None:
-    """The form's field of a parser error's field name (None: no input of its own)."""
+    """The form's field of a parser error's field name (None: no input of its own).
+
+    Parameters
+    ----------
+    error_field : str
+        :attr:`ValidationError.field` (``traction.max_percent_bw``, ``gains.L[0]``).
+
+    Returns
+    -------
+    str or None
+    """
     name = error_field.split("[", 1)[0]
     if name in _BY_NAME:
         return name
@@ -399,7 +465,19 @@ class FormResult:
 
 
 def validate(values: Mapping[str, Any], *, source: str = "tractionlab ui") -> FormResult:
-    """Build the document of ``values`` and parse it with the prescription's strict parser."""
+    """Build the document of ``values`` and parse it with the prescription's strict parser.
+
+    Parameters
+    ----------
+    values : mapping
+        Field name -> the input's value.
+    source : str
+        The prescription's source (shown in its check).
+
+    Returns
+    -------
+    FormResult
+    """
     doc: dict[str, Any] = {}
     try:
         doc = to_document(values)
@@ -409,6 +487,17 @@ def validate(values: Mapping[str, Any], *, source: str = "tractionlab ui") -> Fo
 
 
 def to_text(document: Mapping[str, Any], *, header: str = "") -> str:
-    """The TOML text of a document (a comment line first), as the record store keeps it."""
+    """The TOML text of a document (a comment line first), as the record store keeps it.
+
+    Parameters
+    ----------
+    document : mapping
+    header : str
+        Comment lines written first.
+
+    Returns
+    -------
+    str
+    """
     lines = [f"# {line}" for line in header.splitlines()]
     return "\n".join([*lines, tomli_w.dumps(dict(document))]) if lines else tomli_w.dumps(dict(document))

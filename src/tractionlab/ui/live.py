@@ -143,13 +143,32 @@ class SampleRing:
         return int(self._count.value)
 
     def write(self, row: tuple[float, ...]) -> None:
-        """Append one row (the loop's side)."""
+        """Append one row (the loop's side).
+
+        Parameters
+        ----------
+        row : tuple of float
+            One value per column of :data:`COLUMNS`.
+        """
         n = self._count.value
         self._rows()[n % self.capacity] = row
         self._count.value = n + 1
 
     def read(self, seen: int) -> tuple[np.ndarray, int]:
-        """The rows after the first ``seen`` (at most the newest ``capacity``) and the new count."""
+        """The rows after the first ``seen`` (at most the newest ``capacity - 1``) and the new count.
+
+        Parameters
+        ----------
+        seen : int
+            Rows read before.
+
+        Returns
+        -------
+        rows : numpy.ndarray
+            ``(n, len(COLUMNS))``, oldest first.
+        count : int
+            Rows written so far (the next call's ``seen``).
+        """
         n = self.count
         first = max(seen, n - self.capacity + 1)  # the row being overwritten next is left out
         if first >= n:
@@ -171,7 +190,7 @@ class RequestBox:
     Parameters
     ----------
     heartbeat_timeout : float
-        s (> 0).
+        Seconds (> 0).
     shared : bool
         Shared with a spawned process (its lock a process's); else with a thread of this process.
     """
@@ -188,8 +207,18 @@ class RequestBox:
         self._paused = _CTX.RawValue("i", 0)
 
     def post(self, request: Request | str) -> float:
-        """Post a request (pause, resume or stop); returns the session time of the last sample taken
-        before it (NaN before the first): the supervisor acts on it at the next sample."""
+        """Post a request (pause, resume or stop): the supervisor acts on it at the next sample.
+
+        Parameters
+        ----------
+        request : Request or str
+            ``pause``, ``resume`` or ``stop``.
+
+        Returns
+        -------
+        float
+            The session time of the last sample taken before it, s (NaN before the first).
+        """
         req = Request(request)
         if req not in self._CODES:
             raise ValidationError("request", request, "pause, resume or stop")
@@ -243,20 +272,44 @@ class Channel:
 
     @classmethod
     def create(cls, *, capacity: int = 4096, heartbeat_timeout: float = 2.0, shared: bool = False) -> Channel:
-        """A fresh channel, ``shared`` with a spawned process or else with a thread."""
+        """A fresh channel, ``shared`` with a spawned process or else with a thread.
+
+        Parameters
+        ----------
+        capacity : int
+            Rows of the sample ring.
+        heartbeat_timeout : float
+            s (:class:`RequestBox`).
+        shared : bool
+            With a spawned process (else a thread of this process).
+
+        Returns
+        -------
+        Channel
+        """
         messages: Any = _CTX.Queue() if shared else queue.Queue()
         return cls(SampleRing(capacity), RequestBox(heartbeat_timeout, shared=shared), messages)
 
     def send(self, kind: MessageKind, text: str = "", **fields: Any) -> None:
-        """Put a message (never blocks, never raises)."""
+        """Put a message (never blocks, never raises).
+
+        Parameters
+        ----------
+        kind : MessageKind
+        text : str
+        **fields
+            The other fields of :class:`LiveMessage`.
+        """
         with contextlib.suppress(Exception):
             self.messages.put_nowait(LiveMessage(kind, text, **fields))
 
 
 class WallClock:
-    """A clock that paces a simulated trial in real time: sample ``k`` is returned ``k dt / speed``
-    seconds of wall time after sample 0 (at once when the loop is late). Its ticks are those of
-    :class:`~tractionlab.core.blocks.SimulatedClock` (``now = start + k dt``).
+    """A clock that paces a simulated trial in real time.
+
+    Sample ``k`` is returned ``k dt / speed`` seconds of wall time after sample 0 (at once when
+    the loop is late). Its ticks are those of :class:`~tractionlab.core.blocks.SimulatedClock`
+    (``now = start + k dt``).
 
     Parameters
     ----------
@@ -275,7 +328,17 @@ class WallClock:
         self._origin = math.nan
 
     def tick(self, k: int) -> Tick:
-        """The tick of sample ``k``, when its time has come."""
+        """The tick of sample ``k``, when its time has come.
+
+        Parameters
+        ----------
+        k : int
+            Sample index in the trial.
+
+        Returns
+        -------
+        Tick
+        """
         now = time.perf_counter()
         if k == 0 or math.isnan(self._origin):
             self._origin = now - k * self.dt / self.speed
@@ -347,6 +410,7 @@ class LiveSpec:
     version : int
         Its version in the store.
     plant : Plant
+        The simulated plant (a thread) or the drives (a process).
     bus : str or None
         The drives' bus (``virtual[:NAME]`` or ``socketcan:CHANNEL``), for ``Plant.DRIVES``.
     speed : float
@@ -356,7 +420,7 @@ class LiveSpec:
     rate : float
         Rows a second the screen gets (Hz).
     heartbeat_timeout : float
-        s without the screen's heartbeat before the loop stops the session itself.
+        Seconds without the screen's heartbeat before the loop stops the session itself.
     checked : bool
         The screen has checked this very text and it passed: the simulated session's loop then
         checks it only once (``run_session`` does, and refuses a plan that fails).
@@ -382,7 +446,12 @@ class LiveSpec:
         v.positive("rate", self.rate)
 
     def prescription(self) -> Prescription:
-        """The prescription, parsed from its stored text."""
+        """The prescription, parsed from its stored text.
+
+        Returns
+        -------
+        Prescription
+        """
         source = f"record store: patient {self.patient}, prescription v{self.version}"
         return parse_prescription(tomllib.loads(self.toml), source=source)
 
@@ -509,6 +578,7 @@ class LiveSession:
     Parameters
     ----------
     spec : LiveSpec
+        What runs.
     window : float
         Seconds of samples kept for the live plots.
     """
@@ -536,7 +606,18 @@ class LiveSession:
         return self.outcome is None
 
     def post(self, request: Request | str) -> float:
-        """The operator's request (see :meth:`RequestBox.post`)."""
+        """The operator's request (see :meth:`RequestBox.post`).
+
+        Parameters
+        ----------
+        request : Request or str
+            ``pause``, ``resume`` or ``stop``.
+
+        Returns
+        -------
+        float
+            The session time of the last sample before it, s.
+        """
         return self.channel.requests.post(request)
 
     def beat(self) -> None:
@@ -544,8 +625,16 @@ class LiveSession:
         self.channel.requests.beat()
 
     def poll(self) -> list[LiveMessage]:
-        """Take what the loop sent since the last poll: new rows into :attr:`rows` (the last
-        ``window`` seconds), new messages into :attr:`messages`; returns the new messages."""
+        """Take what the loop sent since the last poll.
+
+        New rows go into :attr:`rows` (the last ``window`` seconds), new messages into
+        :attr:`messages`; a loop that ended without an outcome becomes a ``failed`` one.
+
+        Returns
+        -------
+        list of LiveMessage
+            The new messages.
+        """
         new, self._seen = self.channel.samples.read(self._seen)
         if new.shape[0]:
             rows = np.concatenate([self.rows, new])
@@ -575,10 +664,31 @@ class LiveSession:
                 deadline = 0.0
 
     def column(self, name: str) -> np.ndarray:
-        """One column of :attr:`rows` (:data:`COLUMNS`)."""
+        """One column of :attr:`rows`.
+
+        Parameters
+        ----------
+        name : str
+            One of :data:`COLUMNS`.
+
+        Returns
+        -------
+        numpy.ndarray
+        """
         return self.rows[:, _COL[name]]
 
     def join(self, timeout: float | None = None) -> bool:
-        """Wait for the loop to end; True when it has."""
+        """Wait for the loop to end.
+
+        Parameters
+        ----------
+        timeout : float, optional
+            s (None: as long as it takes).
+
+        Returns
+        -------
+        bool
+            True when it has ended.
+        """
         self.worker.join(timeout)
         return not self.worker.is_alive()
