@@ -398,6 +398,32 @@ def _draft(screen: Screen, browser: str, pid: str, stored: tuple, patient: Patie
     return values, left
 
 
+def _show_result(result: forms.FormResult, values: dict, inputs: dict, labels: tuple, charts: tuple) -> Any:
+    """Show a validation of the form: the error beside its input (and on top), else the preview."""
+    banner, stale, text = labels
+    for f in forms.FIELDS:
+        el = inputs[f.name]
+        el.set_visibility(forms.visible(f, values))
+        el.error = None
+        if f.force:
+            el.props["label"] = f"{f.label} [{forms.unit_of(f, values)}]"
+    if result.error is not None:
+        message = f"expected {result.error.expected}, got {result.error.value!r}"
+        if result.field in inputs:
+            inputs[result.field].error = message
+        banner.set_text(f"{result.error.field}: {message}")
+        stale.set_text("the plots show the last valid values")
+    else:
+        banner.set_text("")
+        stale.set_text("")
+        for chart, options in zip(charts, _preview_options(result.prescription), strict=True):
+            chart.options.clear()
+            chart.options.update(options)
+            chart.update()
+    text.set_content(forms.to_text(result.document))
+    return result
+
+
 async def prescription_page(screen: Screen, browser: str) -> None:
     """Prescription: every field with its unit and limits, checked by the parser as it is typed."""
     ui = _ui()
@@ -432,28 +458,8 @@ async def prescription_page(screen: Screen, browser: str) -> None:
                 text = ui.code("", language="toml").classes("w-full text-xs")
 
     def revalidate() -> forms.FormResult:
-        result = forms.validate(values, source=f"tractionlab ui: {pid}")
-        for f in forms.FIELDS:
-            el = inputs[f.name]
-            el.set_visibility(forms.visible(f, values))
-            el.error = None
-            if f.force:
-                el.props["label"] = f"{f.label} [{forms.unit_of(f, values)}]"
-        if result.error is not None:
-            message = f"expected {result.error.expected}, got {result.error.value!r}"
-            if result.field in inputs:
-                inputs[result.field].error = message
-            banner.set_text(f"{result.error.field}: {message}")
-            stale.set_text("the plots show the last valid values")
-        else:
-            banner.set_text("")
-            stale.set_text("")
-            for chart, options in zip(charts, _preview_options(result.prescription), strict=True):
-                chart.options.clear()
-                chart.options.update(options)
-                chart.update()
-        text.set_content(forms.to_text(result.document))
-        return result
+        return _show_result(forms.validate(values, source=f"tractionlab ui: {pid}"), values, inputs,
+                            (banner, stale, text), charts)  # fmt: skip
 
     def changed(name: str, value: Any) -> None:
         values[name] = value
