@@ -8,6 +8,7 @@ else the header and the pages as NiceGUI sub-pages).
 from __future__ import annotations
 
 import secrets
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -40,6 +41,7 @@ def serve(settings: UiSettings) -> None:
     Storage.path = Path(tempfile.mkdtemp(prefix="tractionlab-ui-"))  # NiceGUI's own files: not in the working folder
     app.storage = Storage()
     app.on_shutdown(lambda: screen.close())
+    app.on_shutdown(lambda: shutil.rmtree(Storage.path, ignore_errors=True))
     print(f"tractionlab ui: http://{settings.host}:{settings.port} (records: {store.location.shown})", flush=True)
     ui.run(
         lambda: pages.root(screen), host=settings.host, port=settings.port, title="tractionlab", reload=False,
