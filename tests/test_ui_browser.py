@@ -178,7 +178,7 @@ def test_closing_the_page_does_not_stop_the_session(browser, screen):
 def test_the_login_refuses_a_wrong_password_and_expires(browser, tmp_path):
     PasswordFile(tmp_path / "pw").set("the clinic's password")
     proc, url = start_screen(tmp_path, "--db", str(tmp_path / "r.sqlite"), "--password-file", str(tmp_path / "pw"),
-                             "--session-minutes", "0.05")  # fmt: skip
+                             "--session-minutes", "0.1")  # fmt: skip
     try:
         page = _page(browser, url)
         playwright_api.expect(page.get_by_text("This screen is protected")).to_be_visible()
@@ -189,7 +189,7 @@ def test_the_login_refuses_a_wrong_password_and_expires(browser, tmp_path):
         page.get_by_test_id("password").fill("the clinic's password")
         page.get_by_test_id("login").click()
         playwright_api.expect(page.get_by_test_id("patients")).to_be_visible()
-        # 3 s without an action: the login expires and the page shows the login again
+        # 6 s without an action: the login expires and the page shows the login again
         playwright_api.expect(page.get_by_text("This screen is protected")).to_be_visible(timeout=15_000)
         assert page.get_by_test_id("patients").count() == 0
     finally:
