@@ -90,7 +90,7 @@ def test_round_trip_through_toml_data() -> None:
         ({"leg": {"sex": "x"}}, "plant.leg.sex", '"male" or "female"'),
         ({"leg": {"knee_stiffness": 0.0}}, "plant.leg.knee_stiffness", "> 0"),
         ({"spine": {"enabled": "yes"}}, "plant.spine.enabled", "true or false"),
-        ({"spine": []}, "plant.spine", "a table with the keys"),
+        ({"spine": []}, "plant.spine", "a TOML table"),
     ],
 )
 def test_bad_fields_are_named(data: dict, field: str, expected: str) -> None:

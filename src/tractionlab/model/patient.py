@@ -53,28 +53,41 @@ class Segment:
     radius_fraction : float
         Radius of gyration about the side-bending axis, over segment length: the table's
         "sagittal" radius for thigh and shank, its "longitudinal" one for the (supine) foot.
+    flexion_radius_fraction : float
+        Radius of gyration about the mediolateral (flexion) axis, over segment length: the
+        table's "transverse" radius (thigh, shank and foot).
+    axial_radius_fraction : float
+        Radius of gyration about the leg's axis (hip to ankle), over segment length: the table's
+        "longitudinal" radius for thigh and shank, its "sagittal" one for the supine foot (whose
+        heel-to-toe axis is perpendicular to the bed).
+
+    The last two hardly matter for side bending; the three-dimensional leg of the MuJoCo plant
+    (:func:`tractionlab.model.mujoco.leg_segments`) uses them.
     """
 
     length: float
     mass_fraction: float
     com_fraction: float
     radius_fraction: float
+    flexion_radius_fraction: float
+    axial_radius_fraction: float
 
 
 #: de Leva (1996) Table 4: thigh (hip joint centre to knee joint centre), shank (knee joint
-#: centre to lateral malleolus), foot (heel to toe tip), and the reference stature, m.
+#: centre to lateral malleolus), foot (heel to toe tip), and the reference stature, m. The one
+#: place de Leva's numbers are written (the patient's leg and the MuJoCo plant's chain read them).
 SEGMENTS: dict[str, dict[str, Segment | float]] = {
     "male": {
         "stature": 1.741,
-        "thigh": Segment(0.4222, 0.1416, 0.4095, 0.329),
-        "shank": Segment(0.4340, 0.0433, 0.4459, 0.255),
-        "foot": Segment(0.2581, 0.0137, 0.4415, 0.124),
+        "thigh": Segment(0.4222, 0.1416, 0.4095, 0.329, 0.329, 0.149),
+        "shank": Segment(0.4340, 0.0433, 0.4459, 0.255, 0.249, 0.103),
+        "foot": Segment(0.2581, 0.0137, 0.4415, 0.124, 0.245, 0.257),
     },
     "female": {
         "stature": 1.735,
-        "thigh": Segment(0.3685, 0.1478, 0.3612, 0.369),
-        "shank": Segment(0.4323, 0.0481, 0.4416, 0.271),
-        "foot": Segment(0.2283, 0.0129, 0.4014, 0.139),
+        "thigh": Segment(0.3685, 0.1478, 0.3612, 0.369, 0.364, 0.162),
+        "shank": Segment(0.4323, 0.0481, 0.4416, 0.271, 0.267, 0.093),
+        "foot": Segment(0.2283, 0.0129, 0.4014, 0.139, 0.279, 0.299),
     },
 }
 

@@ -52,16 +52,6 @@ from tractionlab.model.robot import Robot
 
 __all__ = ["LegSegments", "MjcfModel", "Segment3", "build_mjcf", "leg_segments", "without_visuals"]
 
-#: de Leva (1996) Table 4 radii of gyration (over segment length) about the two axes other than
-#: side bending, as (about x: the mediolateral flexion axis, about y: the segment's long axis);
-#: the radius about the side-bending axis is :data:`tractionlab.model.patient.SEGMENTS`'.
-#: Thigh and shank: transverse and longitudinal; the supine foot (heel-to-toe along z): the
-#: table's transverse and sagittal. They hardly matter for side bending.
-OTHER_RADII: dict[str, dict[str, tuple[float, float]]] = {
-    "male": {"thigh": (0.329, 0.149), "shank": (0.249, 0.103), "foot": (0.245, 0.257)},
-    "female": {"thigh": (0.364, 0.162), "shank": (0.267, 0.093), "foot": (0.279, 0.299)},
-}
-
 #: Extra length of the virtual drum slider beyond the largest payout, m (see :func:`build_mjcf`).
 _SLIDER_MARGIN = 0.1
 #: The hip's end stop beyond the robot's range of motion (the body's own limit), rad.
@@ -144,13 +134,12 @@ def leg_segments(robot: Robot, patient: Patient | None = None, sex: str = "male"
         scale = robot.leg.length / (parts["thigh"].length + parts["shank"].length)
         total = sum(s.mass_fraction for s in parts.values())
         mass_of = {n: robot.leg.mass * s.mass_fraction / total for n, s in parts.items()}
-    radii = OTHER_RADII[patient.sex if patient is not None else sex]
     out = {}
     for name, seg in parts.items():
         length = seg.length * scale
         m = mass_of[name]
-        rx, ry = radii[name]
-        inertia = (m * (rx * length) ** 2, m * (ry * length) ** 2, m * (seg.radius_fraction * length) ** 2)
+        rx, ry, rz = seg.flexion_radius_fraction, seg.axial_radius_fraction, seg.radius_fraction
+        inertia = (m * (rx * length) ** 2, m * (ry * length) ** 2, m * (rz * length) ** 2)
         com = 0.0 if name == "foot" else seg.com_fraction * length
         out[name] = Segment3(name=name, mass=m, length=length, com=com, inertia=inertia)
     return LegSegments(**out)

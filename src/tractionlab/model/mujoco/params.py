@@ -20,19 +20,20 @@ The TOML layout (every key optional; an unknown key is refused, naming the known
     [plant.load_cell] noise, cutoff, seed
     [plant.delay]     command, measurement
 
-The reader is a small strict table walker (:class:`_Table`) kept private to this module so that
-it can be replaced by the package's common strict TOML reader without touching the dataclasses.
+The table is read by the package's one strict TOML reader (:class:`tractionlab.core.toml.Table`),
+which names every field by its dotted path; the dataclasses validate the values again.
 """
 
 from __future__ import annotations
 
 import enum
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 from tractionlab.core import validation as v
+from tractionlab.core.toml import Table, choice
 from tractionlab.core.validation import ValidationError
 
 __all__ = [
@@ -93,16 +94,6 @@ def _flag(name: str, value: Any) -> bool:
     return value
 
 
-def _choice(kind: type[enum.StrEnum]) -> Callable[[str, Any], Any]:
-    def check(name: str, value: Any) -> Any:
-        known = [m.value for m in kind]
-        if not isinstance(value, str) or value not in known:
-            raise ValidationError(name, value, "one of " + ", ".join(f'"{k}"' for k in known))
-        return kind(value)
-
-    return check
-
-
 def _samples(name: str, value: Any) -> int:
     n = v.integer(name, value, minimum=0)
     if n > 100:
@@ -148,7 +139,7 @@ class LegParameters:
     ankle_damping: float = 0.5
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "model", _choice(LegModel)("plant.leg.model", self.model))
+        object.__setattr__(self, "model", choice(LegModel)("plant.leg.model", self.model))
         if self.sex not in ("male", "female"):
             raise ValidationError("plant.leg.sex", self.sex, '"male" or "female"')
         for name in ("knee_stiffness", "ankle_stiffness"):
@@ -339,7 +330,7 @@ class RateParameters:
     cutoff: float = 20.0
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "estimate", _choice(RateEstimate)("plant.rate.estimate", self.estimate))
+        object.__setattr__(self, "estimate", choice(RateEstimate)("plant.rate.estimate", self.estimate))
         object.__setattr__(self, "cutoff", _nonneg("plant.rate.cutoff", self.cutoff))
 
 
@@ -420,7 +411,7 @@ class PlantParameters:
         if h > 0.01:
             raise ValidationError("plant.timestep", h, "a MuJoCo time step in (0, 0.01] s")
         object.__setattr__(self, "timestep", h)
-        object.__setattr__(self, "integrator", _choice(Integrator)("plant.integrator", self.integrator))
+        object.__setattr__(self, "integrator", choice(Integrator)("plant.integrator", self.integrator))
         for f in fields(self):
             if f.name in _SECTIONS and not isinstance(getattr(self, f.name), _SECTIONS[f.name]):
                 raise ValidationError(f"plant.{f.name}", getattr(self, f.name), f"a {_SECTIONS[f.name].__name__}")
@@ -481,9 +472,9 @@ _SECTIONS: dict[str, type] = {
 
 #: How each field of each section is read from TOML (the dataclass validates the value again).
 _READERS: dict[str, Callable[[str, Any], Any]] = {
-    "model": _choice(LegModel),
+    "model": choice(LegModel),
     "sex": lambda n, x: x if isinstance(x, str) else v.real(n, x),
-    "estimate": _choice(RateEstimate),
+    "estimate": choice(RateEstimate),
     "enabled": _flag,
     "stretch_compensation": _flag,
     "counts_per_rev": lambda n, x: v.integer(n, x, minimum=0),
@@ -498,31 +489,18 @@ def _plain(value: Any) -> Any:
     return str(value) if isinstance(value, enum.Enum) else value
 
 
-class _Table:
-    """One TOML table read strictly: unknown keys are refused with the list of the known ones."""
-
-    def __init__(self, data: Any, where: str, known: tuple[str, ...]) -> None:
-        if not isinstance(data, Mapping):
-            raise ValidationError(where, data, f"a table with the keys {list(known)}")
-        unknown = sorted(set(data) - set(known))
-        if unknown:
-            key = unknown[0]
-            raise ValidationError(f"{where}.{key}", data[key], f"one of the keys {list(known)}")
-        self.data, self.where = data, where
-
-    def read(self, key: str, check: Callable[[str, Any], Any]) -> dict[str, Any]:
-        """``{key: checked value}`` if the key is present, else ``{}`` (the default applies)."""
-        if key not in self.data:
-            return {}
-        return {key: check(f"{self.where}.{key}", self.data[key])}
+#: The value of a key that is not given (its dataclass default applies).
+_ABSENT = object()
 
 
-def _section(kind: type, data: Any, where: str) -> Any:
-    names = tuple(f.name for f in fields(kind))
-    table = _Table(data, where, names)
+def _section(kind: type, table: Table) -> Any:
+    """One section's dataclass from its table: every field optional, unknown keys refused."""
     kwargs: dict[str, Any] = {}
-    for name in names:
-        kwargs.update(table.read(name, _READERS.get(name, v.real)))
+    for f in fields(kind):
+        value = table.get(f.name, _READERS.get(f.name, v.real), _ABSENT)
+        if value is not _ABSENT:
+            kwargs[f.name] = value
+    table.done()
     return kind(**kwargs)
 
 
@@ -533,14 +511,18 @@ def plant_parameters_from_dict(data: Any, *, where: str = "plant") -> PlantParam
     type or out of range raises one :class:`~tractionlab.ValidationError` naming the field by its
     dotted path under ``where`` (``"plant.winch.drum_radius"``) and what was expected.
     """
-    top = _Table(data, where, ("timestep", "integrator", *_SECTIONS))
+    top = Table(data, where)
     kwargs: dict[str, Any] = {}
-    kwargs.update(top.read("timestep", v.positive))
-    kwargs.update(top.read("integrator", _choice(Integrator)))
+    for key, check in (("timestep", v.positive), ("integrator", choice(Integrator))):
+        value = top.get(key, check, _ABSENT)
+        if value is not _ABSENT:
+            kwargs[key] = value
     try:
         for name, kind in _SECTIONS.items():
-            if name in top.data:
-                kwargs[name] = _section(kind, top.data[name], f"{where}.{name}")
+            section = top.table(name)
+            if section is not None:
+                kwargs[name] = _section(kind, section)
+        top.done()
         return PlantParameters(**kwargs)
     except ValidationError as err:
         if where == "plant" or not err.field.startswith("plant"):
