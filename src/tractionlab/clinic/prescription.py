@@ -22,6 +22,9 @@ Tables (``examples/prescription.toml`` shows all of them)::
     [safety]      stop_ramp_s, stale_s, jump_deg, length_tolerance_mm, tension_min_n, tension_max_n
     [simulation]  seed, gamma_noise_deg, initial_error_deg, [simulation.disturbance]
     [device]      anchor_1, anchor_2                     (default: the anchors of NOTES.md)
+    [plant]       the MuJoCo plant to simulate the session on (tractionlab.model.mujoco's [plant]
+                  table, read by plant_parameters_from_dict; needs the mujoco extra); absent: the
+                  rigid leg integrated by RK4
 
 The device's outer bounds (paper section II.A) are side bending at most 15 deg and extension
 at most 50 deg; a patient's limits must lie inside them. Files are read by the strict reader of
@@ -61,6 +64,7 @@ from tractionlab.model.device import (
     DEVICE_VELOCITY,
 )
 from tractionlab.model.dynamics import Disturbance
+from tractionlab.model.mujoco.params import PlantParameters, plant_parameters_from_dict
 from tractionlab.model.patient import Patient, Sex
 from tractionlab.model.robot import PAPER_ANCHOR_1, PAPER_ANCHOR_2, STANDARD_GRAVITY, Leg, Robot
 
@@ -563,6 +567,10 @@ class Prescription:
     simulation : SimulationSettings
     source : str
         Where it was read from.
+    plant_parameters : PlantParameters or None
+        The ``[plant]`` table: the session is simulated on the MuJoCo plant with these parameters
+        (:class:`tractionlab.model.mujoco.MujocoPlant`); None (no table): on the rigid leg (RK4).
+        Its time step must divide the sample time ``session.dt_s``.
     """
 
     robot: Robot
@@ -577,6 +585,7 @@ class Prescription:
     safety: SafetySettings = field(default_factory=SafetySettings)
     simulation: SimulationSettings = field(default_factory=SimulationSettings)
     source: str = ""
+    plant_parameters: PlantParameters | None = None
 
     def __post_init__(self) -> None:
         duration = self.traction.profile.duration
@@ -596,6 +605,7 @@ class Prescription:
             raise ValidationError("gains", self.gains, "a tractionlab.CILCGains")
         for name, check in GAIN_CHECKS.items():
             check(f"gains.{name}", getattr(self.gains, name))
+        _check_plant(self.plant_parameters, self.session.dt)
 
     def reference(self) -> SampledTrajectory:
         """The desired trajectory on the control grid ``k dt``, ``k = 0..N``."""
@@ -630,6 +640,17 @@ class Prescription:
     def supervisor(self) -> Supervisor:
         """The safety supervisor this prescription sets up (its limits validated together)."""
         return Supervisor(robot=self.robot, limits=self.safety_limits(), alpha=self.alpha, dt=self.session.dt)
+
+
+def _check_plant(plant: Any, dt: float) -> None:
+    """The ``[plant]`` parameters (or None), their time step a whole fraction of the sample time."""
+    if plant is None:
+        return
+    if not isinstance(plant, PlantParameters):
+        raise ValidationError("plant", plant, "a tractionlab.model.mujoco.PlantParameters or None")
+    n = round(dt / plant.timestep)
+    if n < 1 or abs(n * plant.timestep - dt) > 1e-9 * dt:
+        raise ValidationError("plant.timestep", plant.timestep, f"a whole fraction of session.dt_s = {dt:g} s")
 
 
 # ---------------------------------------------------------------------------- parsing
@@ -862,11 +883,12 @@ def parse_prescription(data: Any, *, base_dir: str | os.PathLike[str] = ".", sou
     safety = _optional(top, "safety", _parse_safety, SafetySettings())
     simulation = _optional(top, "simulation", _parse_simulation, SimulationSettings())
     anchors = _optional(top, "device", _parse_device, (PAPER_ANCHOR_1, PAPER_ANCHOR_2))
+    plant = plant_parameters_from_dict(top.raw("plant"), where="plant") if top.has("plant") else None
     top.done()
     return Prescription(
         robot=_device_robot(leg, anchors, safety), body_mass=body_mass, age=age, limits=limits, alpha=alpha,
         motion=motion, traction=traction, session=session, gains=gains, safety=safety, simulation=simulation,
-        source=source,
+        source=source, plant_parameters=plant,
     )  # fmt: skip
 
 

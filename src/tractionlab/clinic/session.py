@@ -74,10 +74,12 @@ from tractionlab.core.files import atomic_open, write_npz_atomic, write_toml_ato
 from tractionlab.core.units import deg, to_deg
 from tractionlab.core.validation import ValidationError
 from tractionlab.model.dynamics import LegPlant, leg_axial_load
+from tractionlab.model.mujoco.plant import MujocoPlant, import_mujoco
 from tractionlab.model.robot import Robot
 from tractionlab.model.systems import Reference, robot_system
 from tractionlab.sim.blocks import CableOutput, CablePlant, CableState, IdealActuators, LearningBlock, LearningState
 from tractionlab.sim.engine import Decision, Engine, LoopState, Period, SupervisedHorizon, run_horizon
+from tractionlab.sim.mujoco_blocks import MujocoCablePlant
 
 __all__ = [
     "FAULT_INJECTORS",
@@ -108,6 +110,7 @@ __all__ = [
     "fault_injector",
     "prepare_session",
     "run_session",
+    "session_plant",
 ]
 
 
@@ -1120,15 +1123,15 @@ class SpasmPlant:
 
     Parameters
     ----------
-    cables : CablePlant
+    cables : CablePlant or MujocoCablePlant
     faults : TrialFaults
     """
 
-    cables: CablePlant
+    cables: CablePlant | MujocoCablePlant
     faults: TrialFaults = TrialFaults()
 
-    def step(self, state: CableState, tick: Tick, tensions: np.ndarray) -> tuple[CableOutput, CableState]:
-        """One period under ``tensions`` and the spasm torque active now."""
+    def step(self, state: Any, tick: Tick, tensions: np.ndarray) -> tuple[CableOutput, Any]:
+        """One period under ``tensions`` and the spasm torque active now (``state``: the cables' state)."""
         spasm = self.faults.inject(FaultSite.LEG, 0.0, tick.t)
         return self.cables.period(state, tick, tensions, spasm)
 
@@ -1152,7 +1155,9 @@ class PreparedSession:
     demand : numpy.ndarray
         The traction demand per sample, N.
     learner, supervisor, cables
-        The session's blocks: learning controller, safety supervisor, cable plant.
+        The session's blocks: learning controller, safety supervisor, cable plant (the rigid leg's
+        :class:`~tractionlab.sim.blocks.CablePlant`, or the MuJoCo plant of a ``[plant]`` table,
+        :func:`session_plant`).
     pre_tensions : numpy.ndarray
         The pre-trial hold's tensions, N.
     pre_traction : float
@@ -1170,7 +1175,7 @@ class PreparedSession:
     demand: np.ndarray
     learner: LearningBlock
     supervisor: SupervisorBlock
-    cables: CablePlant
+    cables: CablePlant | MujocoCablePlant
     pre_tensions: np.ndarray
     pre_traction: float
     extra: int
@@ -1187,6 +1192,21 @@ class PreparedSession:
             actuators=IdealActuators(),
             plant=SpasmPlant(self.cables, faults),
         )
+
+
+def session_plant(p: Prescription) -> CablePlant | MujocoCablePlant:
+    """The plant a session runs on: the rigid leg (RK4, two substeps), or the MuJoCo plant of ``[plant]``.
+
+    Raises
+    ------
+    ValidationError
+        A ``[plant]`` table without the ``mujoco`` extra installed (the message names it).
+    """
+    if p.plant_parameters is None:
+        return CablePlant(LegPlant(p.robot, p.alpha, p.simulation.disturbance), p.session.dt, "rk4", 2)
+    import_mujoco("plant", "a [plant] table, but the mujoco package is not installed")
+    plant = MujocoPlant(p.robot, p.alpha, p.plant_parameters, dt=p.session.dt, disturbance=p.simulation.disturbance)
+    return MujocoCablePlant(plant)
 
 
 def prepare_session(
@@ -1238,7 +1258,7 @@ def prepare_session(
         prescription=p, check=check, faults=faults, n_trials=n_trials, memory=mem, reference=ref,
         demand=p.traction_profile(), learner=LearningBlock(controller, np.stack([ref.gamma, ref.gamma_dot], axis=-1)),
         supervisor=SupervisorBlock(supervisor),
-        cables=CablePlant(LegPlant(robot, p.alpha, p.simulation.disturbance), dt, "rk4", 2),
+        cables=session_plant(p),
         pre_tensions=pre_tensions, pre_traction=float(robot.traction_force(pre_tensions, g0)),
         extra=math.ceil(supervisor.limits.stop_ramp / dt) + 1,
     )  # fmt: skip

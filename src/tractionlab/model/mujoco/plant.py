@@ -68,14 +68,19 @@ from tractionlab.model.systems import PAPER_ALPHA
 __all__ = ["Home", "MujocoPlant", "PlantState", "SensorReading", "TruePose", "import_mujoco"]
 
 
-def import_mujoco() -> Any:
-    """The ``mujoco`` module, or a clear error naming the extra that installs it."""
+def import_mujoco(field: str = "mujoco", value: Any = "not installed") -> Any:
+    """The ``mujoco`` module, or a clear error naming the extra that installs it.
+
+    Parameters
+    ----------
+    field, value : str, Any
+        What the :class:`~tractionlab.ValidationError` names (e.g. ``"plant"`` for a ``[plant]`` table).
+    """
     try:
         import mujoco
-    except ImportError:  # pragma: no cover - depends on the environment
-        raise ValidationError(
-            "mujoco", None, 'the MuJoCo package: pip install "tractionlab[mujoco]" (mujoco 3.3)'
-        ) from None
+    except ImportError:
+        expected = 'the MuJoCo package: pip install "tractionlab[mujoco]" (mujoco 3.3)'
+        raise ValidationError(field, value, expected) from None
     return mujoco
 
 
@@ -201,7 +206,9 @@ class TruePose:
         The hip's side bending and rate, rad and rad/s.
     brace_gamma : float
         The brace's angle about the hip in the holder plane, rad (differs from ``gamma`` by the
-        knee's varus-valgus).
+        knee's varus-valgus): what the device's cable lengths measure.
+    brace_gamma_dot : float
+        Its rate, rad/s.
     spine : float
         The spine's elongation along the leg, m (0 without the spine slide).
     lengths : tuple of 2 floats
@@ -216,6 +223,7 @@ class TruePose:
     gamma: float
     gamma_dot: float
     brace_gamma: float
+    brace_gamma_dot: float
     spine: float
     lengths: tuple[float, float]
     tensions: tuple[float, float]
@@ -327,6 +335,10 @@ class MujocoPlant:
             else (0.0, 0.0)
         )
         self._radius = w.drum_radius
+        #: MuJoCo's warnings of an unstable simulation (after one, mj_step resets the state silently).
+        warn = mj.mjtWarning
+        self._unstable = tuple(int(x) for x in (warn.mjWARN_BADQPOS, warn.mjWARN_BADQVEL, warn.mjWARN_BADQACC,
+                                                warn.mjWARN_BADCTRL))  # fmt: skip
 
     # ------------------------------------------------------------------ MuJoCo scratch
     def _load(self, state: PlantState) -> None:
@@ -496,6 +508,14 @@ class MujocoPlant:
         ``hip_torque`` is an external torque about the hip over the sample (N m, on the side of
         ``u`` in eq. 11: a spasm, a therapist's hand), an input of the plant, not a command.
         Returns the reading the controller sees at the next sample and the next state.
+
+        Raises
+        ------
+        ValidationError
+            Set points that are not two finite numbers.
+        FloatingPointError
+            The simulation diverged within the sample (MuJoCo found a non-finite or huge state or
+            command; it would reset the state silently, so the step refuses to return one).
         """
         if not isinstance(state, PlantState):
             raise ValidationError("state", state, "a PlantState from init_state or step")
@@ -520,7 +540,15 @@ class MujocoPlant:
             d.qfrc_applied[self._hip_v] -= dist.bias + dist.amplitude * math.sin(
                 2.0 * math.pi * dist.frequency * t_mid + dist.phase
             )
+        warnings = d.warning
+        for i in self._unstable:
+            warnings[i].number = 0
         current = self._integrate(state.current, target, state.taut)
+        if any(warnings[i].number for i in self._unstable):
+            raise FloatingPointError(
+                f"the MuJoCo simulation diverged in the sample from t = {state.k * self.dt:.6g} s (a non-finite or "
+                f"huge position, velocity, acceleration or command; set points {applied})"
+            )
         mj.mj_fwdPosition(m, d)
         mj.mj_fwdVelocity(m, d)
         return self._sense(state, current, commands)
@@ -638,6 +666,7 @@ class MujocoPlant:
             gamma=float(d.qpos[self._hip_q]),
             gamma_dot=float(d.qvel[self._hip_v]),
             brace_gamma=float(math.atan2(-b[0], b[1])),
+            brace_gamma_dot=self._brace_rate(),
             spine=0.0 if self._spine_q is None else float(d.qpos[self._spine_q]),
             lengths=(lengths[0], lengths[1]),
             tensions=(tensions[0], tensions[1]),
