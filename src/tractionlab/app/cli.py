@@ -293,11 +293,12 @@ def build_parser() -> argparse.ArgumentParser:
         add(sub)
 
     # the commands of the extras (their dependencies are imported only when they run)
-    from tractionlab.app import device_cli, plant_cli, records_cli, sweep_cli
+    from tractionlab.app import device_cli, plant_cli, records_cli, robustness_cli, sweep_cli
 
     records_cli.add_commands(sub)  # patients, history, export
     sweep_cli.add_command(sub)
     plant_cli.add_command(sub)  # plant export, plant render
+    robustness_cli.add_command(sub)  # robustness
     device_cli.add_command(sub)  # device scan, sim, run
     return parser
 

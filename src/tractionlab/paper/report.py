@@ -7,7 +7,7 @@ from typing import Any
 
 from tractionlab.paper.claims import Claim
 
-__all__ = ["render_report"]
+__all__ = ["render_report", "render_robustness"]
 
 #: Human-readable names of the variants of results.json.
 VARIANT_LABELS = {
@@ -152,4 +152,100 @@ def render_report(
         lines += ["", "## Warnings", ""]
         lines += [f"- {w}" for w in warnings]
     lines.append("")
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------------------------
+# The robustness study (tractionlab robustness): its own report file, robustness.md
+# ---------------------------------------------------------------------------------------------
+#: What each outcome of the robustness study means (tractionlab.paper.robustness.classify).
+OUTCOME_TEXT = {
+    "converged": "the last trial's MSE at most a tenth of the first's, and within twice the best",
+    "partial": "it learned, but less than a factor 10 within the trials run",
+    "no_learning": "the last trial within a factor 2 of the first (a controller that does not learn)",
+    "diverging": "the last trial's MSE above twice the first's, or above twice the best after it had learned",
+    "unstable": "a stop (the leg left the range of motion by more than 5 deg) or the simulation diverged",
+}
+
+
+def _g(x: Any) -> str:
+    return "-" if x is None else f"{x:.3g}"
+
+
+def _final(row: Mapping[str, Any]) -> str:
+    if row["seeds"] == 1:
+        return _g(row["final_mse"])
+    low, high = row["final_range"]
+    return f"{_g(row['final_mse'])} ({_g(low)}-{_g(high)}, {row['seeds']} seeds)"
+
+
+def _outcome(row: Mapping[str, Any]) -> str:
+    outcomes = row["outcomes"]
+    if len(set(outcomes)) == 1:
+        return outcomes[0].replace("_", " ")
+    return ", ".join(f"{o.replace('_', ' ')} {outcomes.count(o)}/{len(outcomes)}" for o in dict.fromkeys(outcomes))
+
+
+def robustness_table(rows: Sequence[Mapping[str, Any]], *, true_model: bool = False) -> list[str]:
+    """The Markdown table of robustness rows (``RobustnessResult.to_dict()["rows"]``)."""
+    head = "| condition | controller | trials | first MSE | final MSE (rad^2) | trials to converge | stops | outcome |"
+    head += " predicted (controller's model) | right |"
+    rule = "| --- " * 10 + "|"
+    if true_model:
+        head += " on the true leg: rho, predicted | right |"
+        rule += " --- | --- |"
+    lines, previous = [head, rule], None
+    for r in rows:
+        ttc = r["trials_to_converge"]
+        first = r["condition"] != previous
+        previous = r["condition"]
+        cells = [
+            f"{r['condition']}: {r['description']}" if first else r["condition"],
+            r["controller"].replace("_", " "), str(r["trials"]), _g(r["first_mse"]), _final(r),
+            "-" if ttc is None else f"{ttc:g}", f"{r['stops']}/{r['trials'] * r['seeds']}", _outcome(r),
+            r["predicted"], "yes" if r["right"] else "**no**",
+        ]  # fmt: skip
+        if true_model:
+            t = r.get("true_model")
+            cells += ["-", "-"] if t is None else [f"{_g(t['rho'])}, {t['code']}", "yes" if t["right"] else "**no**"]
+        lines.append("| " + " | ".join(_cell(c) for c in cells) + " |")
+    return lines
+
+
+def render_robustness(data: Mapping[str, Any], figures: Mapping[str, str]) -> str:
+    """The Markdown report of a robustness study (``robustness.md``).
+
+    Parameters
+    ----------
+    data : the ``robustness.json`` dictionary (``RobustnessResult.to_dict()``).
+    figures : ``"mse"`` and ``"boundary"`` -> relative path of the PNG.
+    """
+    sc, sim = data["scenario"], data["scenario"]["simulation"]
+    rows = data["rows"]
+    table = [r for r in rows if r["group"] != "boundary"]
+    boundary = [r for r in rows if r["group"] == "boundary"]
+    lines = [
+        "# tractionlab: the robustness study (issue 12)",
+        "",
+        f"tractionlab {data.get('version', '?')}, scenario seed {sc['seed']}, {sim['trials']} trials of "
+        f"{sim['duration']:g} s at dt = {sim['dt']:g} s, alpha = {sim['alpha_deg']:g} deg. {len(data['runs'])} runs "
+        f"in {data['wall_s']:.0f} s wall, {data['cpu_s']:.0f} s CPU, {data['jobs']} process(es), load average "
+        f"{data['load_average']:.1f} at the end.",
+        "",
+        "MSE: the true tracking error of the hip's gamma, rad^2, the median over the seeds (range in brackets). "
+        "Stops: trials in which the leg left the range of motion by more than 5 deg, of all trials run. "
+        "Predicted: tractionlab.analyze_convergence on the controller's model (the paper's Euler model). Outcomes:",
+        "",
+        *(f"- **{k.replace('_', ' ')}**: {t}" for k, t in OUTCOME_TEXT.items()),
+        "",
+    ]
+    if table:
+        lines += ["## The controllers on each plant", "", *robustness_table(table), ""]
+    if boundary:
+        floors = ", ".join(f"{d} samples: {_g(x)}" for d, x in data["delay_floor"].items() if int(d) > 0)
+        lines += ["## The boundary, and what restores convergence", "", f"The delay's floor (rad^2): {floors}.", ""]
+        lines += [*robustness_table(boundary, true_model=True), ""]
+    for key, caption in (("mse", "MSE over the trials, per condition"), ("boundary", "The boundary")):
+        if key in figures:
+            lines += [f"![{caption}]({figures[key]})", "", f"*{caption}.*", ""]
     return "\n".join(lines)

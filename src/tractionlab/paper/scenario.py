@@ -8,6 +8,11 @@ Angles are degrees in the file and radians in the object (converted by the stric
 :mod:`tractionlab.core.toml`). A study may explore gains, noise and references a prescription
 would refuse, but not the device's physical bounds (:mod:`tractionlab.model.device`) unless the
 file says so with ``beyond_device_bounds = true``; then every warning and the report say so too.
+
+A ``[plant]`` table (the MuJoCo plant's parameters, :func:`tractionlab.model.mujoco.plant_parameters_from_dict`)
+is the plant of ``tractionlab robustness``'s "all together" condition; the studies of ``reproduce``,
+``simulate`` and ``analyze`` run on the paper's rigid plant whatever it says (:attr:`Scenario.warnings`
+says so when the table is given).
 """
 
 from __future__ import annotations
@@ -30,6 +35,7 @@ from tractionlab.core.units import deg, to_deg
 from tractionlab.core.validation import ValidationError
 from tractionlab.model.device import DEVICE_EXTENSION, DEVICE_SIDE_BENDING, DEVICE_TENSION_MAX
 from tractionlab.model.dynamics import Disturbance, Integrator
+from tractionlab.model.mujoco.params import PlantParameters, plant_parameters_from_dict
 from tractionlab.model.robot import AnthropometryWarning, Robot
 
 __all__ = ["PIDGains", "Scenario", "default_scenario_text"]
@@ -44,6 +50,11 @@ RENAMED_KEYS: dict[str, dict[str, str]] = {"cilc": {"rise": "rate"}}
 #: Relative slack on the device's bounds (a bound written in degrees survives the round trip).
 _SLACK = 1.0 + 1e-12
 
+#: What :attr:`Scenario.warnings` says of a ``[plant]`` table.
+PLANT_TABLE_NOTE = (
+    "the [plant] table is the MuJoCo plant of tractionlab robustness only; reproduce, simulate and analyze "
+    "run on the paper's rigid plant"
+)
 #: The paper scenario's disturbance T_d (``paper.toml``): friction and a smooth uncertainty.
 DEFAULT_DISTURBANCE = Disturbance(
     viscous=0.5, coulomb=0.3, coulomb_velocity=0.05, bias=0.2, amplitude=0.5, frequency=0.15, phase=0.0
@@ -115,6 +126,9 @@ class Scenario:
     beyond_device_bounds : bool
         True to study a robot beyond the device's physical bounds (side bending, extension,
         cable tension); refused otherwise. Every warning says so.
+    plant_parameters : PlantParameters or None
+        The ``[plant]`` table: the MuJoCo plant of the robustness study's "all together"
+        condition (None: its realistic defaults). Its time step must divide ``dt``.
     """
 
     robot: Robot
@@ -135,6 +149,7 @@ class Scenario:
     seed: int = 2024
     traction: dict[str, Any] | None = None
     beyond_device_bounds: bool = False
+    plant_parameters: PlantParameters | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.robot, Robot):
@@ -143,6 +158,7 @@ class Scenario:
             object.__setattr__(self, name, value)
         if not isinstance(self.beyond_device_bounds, bool):
             raise ValidationError("beyond_device_bounds", self.beyond_device_bounds, "true or false")
+        self._check_plant()
         excess = self.device_excess()
         if excess and not self.beyond_device_bounds:
             key, text = excess[0]
@@ -200,6 +216,16 @@ class Scenario:
             traction_profile_from_dict(self.traction, where="traction")  # validates, names the field
         return [("initial_error", ie), ("noise", noise), ("learning_gains", gains), ("seed", seed)]
 
+    def _check_plant(self) -> None:
+        p = self.plant_parameters
+        if p is None:
+            return
+        if not isinstance(p, PlantParameters):
+            raise ValidationError("plant", p, "a tractionlab.model.mujoco.PlantParameters or None")
+        n = round(self.dt / p.timestep)
+        if n < 1 or abs(n * p.timestep - self.dt) > 1e-9 * self.dt:
+            raise ValidationError("plant.timestep", p.timestep, f"a whole fraction of simulation.dt = {self.dt:g} s")
+
     def device_excess(self) -> tuple[tuple[str, str], ...]:
         """Each value beyond the device's physical bounds, as ``(file key, what and by how much)``.
 
@@ -227,7 +253,8 @@ class Scenario:
             for key, text in self.device_excess()
         )
         message = self.robot.leg.anthropometry_warning()
-        return beyond + (() if message is None else (message,))
+        plant = () if self.plant_parameters is None else (PLANT_TABLE_NOTE,)
+        return beyond + (() if message is None else (message,)) + plant
 
     @property
     def traction_profile(self) -> TractionProfile | None:
@@ -278,6 +305,8 @@ class Scenario:
             if tab is not None:
                 kwargs.update(read(tab))
                 tab.done()
+        if top.has("plant"):
+            kwargs["plant_parameters"] = plant_parameters_from_dict(top.raw("plant"), where="plant")
         if top.has("traction"):
             traction = top.raw("traction")
             if not isinstance(traction, dict):
@@ -298,6 +327,8 @@ class Scenario:
         out.update(self._tables())
         if self.traction is not None:
             out["traction"] = dict(self.traction)
+        if self.plant_parameters is not None:
+            out["plant"] = self.plant_parameters.to_dict()
         return out
 
     def _tables(self) -> dict[str, Any]:
