@@ -1,17 +1,21 @@
-"""Benchmark of the MuJoCo plant: one 10-trial run of the paper's scenario, against the rigid plant.
+"""Benchmark of the MuJoCo plant: one 10-trial run of the paper's scenario, against the rigid plant; the study.
 
-``python benchmarks/mujoco_plant.py [--trials N] [--repeats R]`` times, on the paper's scenario
-(CILC with the paper's gains, 6000 samples of 5 ms a trial, the scenario's initial errors and
-noise, its disturbance ``T_d``), with :func:`tractionlab.run_trials`:
+``python benchmarks/mujoco_plant.py [--trials N] [--repeats R] [--study | --quick-study] [--jobs J]`` times,
+on the paper's scenario (CILC with the paper's gains, 6000 samples of 5 ms a trial, the scenario's
+initial errors and noise, its disturbance ``T_d``):
 
-* the MuJoCo plant with every realistic non-ideality (:class:`PlantParameters` defaults);
-* the MuJoCo plant with none (:meth:`PlantParameters.ideal`);
+* the MuJoCo plant with every realistic non-ideality (:class:`PlantParameters` defaults), through
+  the closed-loop engine (:func:`tractionlab.sim.mujoco_blocks.run_plant_trials`: what the
+  robustness study runs), and through :func:`tractionlab.run_trials` (:class:`MujocoRobotPlant`);
+* the MuJoCo plant with none (:meth:`PlantParameters.ideal`), through the engine;
 * the rigid RK4 plant on the fast core (:func:`tractionlab.sim.fast.run_trials_fast`).
 
 Also the split of one MuJoCo sample between MuJoCo's own steps and the Python around them, and
-the final MSE of each run. Wall and CPU time are both printed, with the load average: on a shared
-machine the CPU time is the better figure. Target (issue 12): the realistic 10-trial run within
-15 s on this machine.
+the final MSE of each run. With ``--study`` (or ``--quick-study``) the whole robustness study
+(``tractionlab robustness``) with ``--jobs`` processes: its wall time and the CPU time of every
+process (``time.process_time`` in each). Wall and CPU time are both printed, with the load average:
+on a shared machine the CPU time is the better figure. Targets (issue 12): the realistic 10-trial
+run within 15 s on this machine, the study within a few minutes.
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ from tractionlab.model.mujoco import MujocoPlant, MujocoRobotPlant, PlantParamet
 from tractionlab.paper.scenario import Scenario
 from tractionlab.paper.studies import variants
 from tractionlab.sim.fast import run_trials_fast
+from tractionlab.sim.mujoco_blocks import run_plant_trials
 
 HERE = Path(__file__).resolve().parent
 
@@ -48,6 +53,31 @@ def _mujoco_run(sc: Scenario, params: PlantParameters, trials: int):
     ctl = variants(sc)["cilc"]
     noise = np.asarray(sc.noise)
     return lambda: tl.run_trials(plant, ctl, ref, trials, x0=x0, x0_bound=bound, noise_bound=noise, seed=sc.seed)
+
+
+def _engine_run(sc: Scenario, params: PlantParameters, trials: int):
+    ref = tl.sine_reference(sc.amplitude, sc.period, sc.dt, sc.n_steps)
+    plant = MujocoPlant(sc.robot, sc.alpha, params, dt=sc.dt, disturbance=sc.disturbance)
+    draws = tl.trial_draws(sc.seed, trials, 2, 2, sc.n_steps, np.asarray(sc.initial_error), np.asarray(sc.noise))
+    ctl = variants(sc)["cilc"]
+    return lambda: run_plant_trials(plant, ctl, ref, draws)
+
+
+def _study(jobs: int, quick: bool) -> dict[str, float]:
+    """The whole robustness study: wall time, and the CPU time of the workers and of this process."""
+    from tractionlab.paper.robustness import run_robustness
+
+    load0 = os.getloadavg()[0]
+    res = run_robustness(quick=quick, jobs=jobs)
+    workers = sum(r.cpu_time for r in res.runs)
+    out = {"runs": len(res.runs), "wall_s": res.wall_time, "cpu_s": res.cpu_time, "worker_cpu_s": workers,
+           "jobs": jobs, "load_before": load0, "load_after": os.getloadavg()[0]}  # fmt: skip
+    print(
+        f"robustness study ({'quick' if quick else 'full'}, {jobs} processes): {len(res.runs)} runs in "
+        f"{res.wall_time:.0f} s wall; CPU {res.cpu_time:.0f} s ({workers:.0f} s in the workers); "
+        f"load average {load0:.1f} before, {out['load_after']:.1f} after"
+    )
+    return out
 
 
 def _split(sc: Scenario, params: PlantParameters, samples: int = 2000) -> dict[str, float]:
@@ -72,6 +102,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--trials", type=int, default=10)
     parser.add_argument("--repeats", type=int, default=2, help="best of this many runs")
+    parser.add_argument("--study", action="store_true", help="also time the whole robustness study")
+    parser.add_argument("--quick-study", action="store_true", help="also time the study's --quick subset")
+    parser.add_argument("--jobs", type=int, default=2, help="processes of the study (default 2)")
     args = parser.parse_args()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", tl.AnthropometryWarning)
@@ -80,8 +113,9 @@ def main() -> None:
     rigid = tl.RobotPlant(tl.LegPlant(sc.robot, sc.alpha, sc.disturbance), dt=sc.dt, method="rk4", substeps=4)
     ctl = variants(sc)["cilc"]
     cases = {
-        "mujoco realistic": _mujoco_run(sc, PlantParameters(), args.trials),
-        "mujoco ideal": _mujoco_run(sc, PlantParameters.ideal(), args.trials),
+        "mujoco realistic (engine)": _engine_run(sc, PlantParameters(), args.trials),
+        "mujoco realistic (run_trials)": _mujoco_run(sc, PlantParameters(), args.trials),
+        "mujoco ideal (engine)": _engine_run(sc, PlantParameters.ideal(), args.trials),
         "rigid rk4 (fast core)": lambda: run_trials_fast(
             rigid,
             ctl,
@@ -105,7 +139,7 @@ def main() -> None:
         out[name] = {"wall_s": wall, "cpu_s": cpu, "mse_gamma": [float(x) for x in res.tracking_mse[:, 0]]}
         first, last = res.tracking_mse[0, 0], res.tracking_mse[-1, 0]
         print(
-            f"{name:24s} {args.trials} trials: wall {wall:6.2f} s, cpu {cpu:6.2f} s; "
+            f"{name:30s} {args.trials} trials: wall {wall:6.2f} s, cpu {cpu:6.2f} s; "
             f"MSE of gamma, first/last trial {first:.3g} / {last:.3g} rad^2"
         )
     for label, params in (("realistic", PlantParameters()), ("ideal", PlantParameters.ideal())):
@@ -115,6 +149,8 @@ def main() -> None:
             f"one sample, {label}: plant step {split['plant_step_us']:.1f} us cpu, of which MuJoCo's "
             f"{PlantParameters().timestep * 1e3:g} ms steps {split['mujoco_steps_us']:.1f} us"
         )
+    if args.study or args.quick_study:
+        out["study"] = _study(args.jobs, quick=not args.study)
     load = os.getloadavg()
     out["load_average"] = {"1min": load[0], "5min": load[1], "15min": load[2]}
     print(f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} on {os.cpu_count()} cores")

@@ -420,3 +420,14 @@ def test_the_ideal_rate_is_the_braces_rate() -> None:
     np.testing.assert_allclose(measured[2:-2], rate[2:-2], atol=0.02 * np.abs(rate).max())
     # exact lengths give the brace's angle, up to the planar fit of a brace the knee's sag lifts off the plane
     np.testing.assert_allclose([r.gamma for r in readings], brace, atol=1e-4)
+
+
+def test_a_step_where_mujoco_diverges_is_refused() -> None:
+    """MuJoCo resets a diverged simulation silently (here: a tension set point of 1e15 N, a huge command);
+    the plant refuses to return that state."""
+    plant = MujocoPlant(ROBOT, ALPHA, PlantParameters.ideal())
+    state = plant.init_state(0.0, 0.0)
+    with pytest.raises(FloatingPointError, match="diverged"):
+        plant.step(state, (1e15, 0.0))
+    reading, _ = plant.step(state, plant.hold_tensions(0.0))  # the same state steps normally afterwards
+    assert reading.gamma == pytest.approx(0.0, abs=1e-9)

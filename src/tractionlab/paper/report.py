@@ -7,7 +7,7 @@ from typing import Any
 
 from tractionlab.paper.claims import Claim
 
-__all__ = ["render_report", "render_robustness"]
+__all__ = ["render_report", "render_robustness", "robustness_summary", "robustness_table"]
 
 #: Human-readable names of the variants of results.json.
 VARIANT_LABELS = {
@@ -212,6 +212,36 @@ def robustness_table(rows: Sequence[Mapping[str, Any]], *, true_model: bool = Fa
     return lines
 
 
+_SHORT = {"converged": "conv.", "partial": "partial", "no_learning": "no learning", "diverging": "**diverging**",
+          "unstable": "**unstable**"}  # fmt: skip
+
+
+def _summary_cell(r: Mapping[str, Any]) -> str:
+    outcomes = r["outcomes"]
+    what = _SHORT[r["outcome"]] if len(set(outcomes)) == 1 else _outcome(r)
+    ttc = r["trials_to_converge"]
+    text = f"{_g(r['first_mse'])} -> {_g(r['final_mse'])} ({what}"
+    text += f", {ttc:g} trials" if ttc is not None else ""
+    text += f", {r['stops']} stops)" if r["stops"] else ")"
+    return text
+
+
+def robustness_summary(rows: Sequence[Mapping[str, Any]], controllers: Sequence[str]) -> list[str]:
+    """One line per condition: each controller's first -> final MSE (outcome, trials to converge, stops),
+    and in how many of its rows the analysis on the controller's model was right."""
+    conditions = list(dict.fromkeys(r["condition"] for r in rows))
+    names = [c.replace("_", " ") for c in controllers]
+    lines = ["| condition | " + " | ".join(names) + " | analysis right |", "| --- " * (len(names) + 2) + "|"]
+    for cond in conditions:
+        mine = {r["controller"]: r for r in rows if r["condition"] == cond}
+        first = next(iter(mine.values()))
+        cells = [f"{cond}: {first['description']}"]
+        cells += [_summary_cell(mine[c]) if c in mine else "" for c in controllers]
+        cells.append(f"{sum(r['right'] for r in mine.values())}/{len(mine)}")
+        lines.append("| " + " | ".join(_cell(c) for c in cells) + " |")
+    return lines
+
+
 def render_robustness(data: Mapping[str, Any], figures: Mapping[str, str]) -> str:
     """The Markdown report of a robustness study (``robustness.md``).
 
@@ -240,7 +270,9 @@ def render_robustness(data: Mapping[str, Any], figures: Mapping[str, str]) -> st
         "",
     ]
     if table:
-        lines += ["## The controllers on each plant", "", *robustness_table(table), ""]
+        controllers = list(dict.fromkeys(r["controller"] for r in table))
+        lines += ["## The controllers on each plant", "", "In short (first -> final MSE, rad^2):", ""]
+        lines += [*robustness_summary(table, controllers), "", "Every row:", "", *robustness_table(table), ""]
     if boundary:
         floors = ", ".join(f"{d} samples: {_g(x)}" for d, x in data["delay_floor"].items() if int(d) > 0)
         lines += ["## The boundary, and what restores convergence", "", f"The delay's floor (rad^2): {floors}.", ""]

@@ -282,7 +282,8 @@ def boundary_conditions(scenario: Scenario) -> tuple[Condition, ...]:
     * delay of 2, 3, 4, 6 samples over :data:`BOUNDARY_TRIALS` trials, for the CILC (two seeds)
       and each remedy;
     * the winch resonance: drums with inertia and friction under an ideal (unfiltered) rate
-      sensor, for the CILC and the remedies; and with the device's filtered rate estimate;
+      sensor (the CILC's run is the table's "drum realistic"), for the remedies; and with the
+      device's filtered rate estimate;
     * the leg's mass from 0.25x to 6x the model's on the rigid plant (three seeds).
     """
     out = []
@@ -295,11 +296,11 @@ def boundary_conditions(scenario: Scenario) -> tuple[Condition, ...]:
                              trials=BOUNDARY_TRIALS))  # fmt: skip
     drum = replace(_DRUM, viscous_friction=0.02, coulomb_friction=0.1)
     out.append(Condition("resonance", "drums with inertia and friction, an ideal rate sensor", Group.BOUNDARY,
-                         _IDEAL.replace(winch=drum), controllers=REMEDIES[:4]))  # fmt: skip
+                         _IDEAL.replace(winch=drum), controllers=REMEDIES[1:4]))  # fmt: skip
     out.append(Condition("resonance, rate filter", "the same with the device's rate estimate (difference, 20 Hz)",
                          Group.BOUNDARY, _IDEAL.replace(winch=drum, rate=RateParameters()),
                          controllers=(StudyController.CILC,)))  # fmt: skip
-    for f in (0.25, 0.5, 1.5, 2.0, 3.0, 4.0, 6.0):
+    for f in (0.25, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0):
         out.append(Condition(f"boundary mass {f:g}x", f"the leg {f:g} x the model's mass, rigid plant", Group.BOUNDARY,
                              mass_factor=f, controllers=(StudyController.CILC,), seeds=3))  # fmt: skip
     return tuple(out)
@@ -1166,7 +1167,7 @@ def _boundary_delay(ax: Any, result: RobustnessResult) -> int | None:
 def _boundary_trials(ax: Any, result: RobustnessResult, names: Sequence[str], title: str) -> None:
     for name in names:
         for r in result.runs:
-            if r.condition == name and r.seed == result.scenario.seed:
+            if r.condition == name and r.seed == result.scenario.seed and r.controller in REMEDIES:
                 label = str(r.controller).replace("_", " ")
                 if name != names[0] and not name.endswith("remedies"):
                     label += f" ({name})"
@@ -1207,6 +1208,7 @@ def plot_boundary(result: RobustnessResult, path: str | os.PathLike[str]) -> Pat
         _boundary_trials(axes[0][1], result, names, f"Delay of {largest} samples: the trials")
     resonance = [c.name for c in result.conditions if c.group == Group.BOUNDARY and c.name.startswith("resonance")]
     if resonance:
+        resonance = ["drum realistic", *resonance]
         _boundary_trials(axes[1][0], result, resonance, "The winch resonance")
     _boundary_mass(axes[1][1], result)
     for ax in axes.flat:

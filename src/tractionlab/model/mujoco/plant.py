@@ -335,7 +335,8 @@ class MujocoPlant:
             else (0.0, 0.0)
         )
         self._radius = w.drum_radius
-        #: MuJoCo's warnings of an unstable simulation (after one, mj_step resets the state silently).
+        #: MuJoCo's warnings of an unstable simulation: after a bad position, velocity or acceleration
+        #: mj_step resets the data, after a bad command it zeroes the controls, both silently.
         warn = mj.mjtWarning
         self._unstable = tuple(int(x) for x in (warn.mjWARN_BADQPOS, warn.mjWARN_BADQVEL, warn.mjWARN_BADQACC,
                                                 warn.mjWARN_BADCTRL))  # fmt: skip
@@ -540,11 +541,12 @@ class MujocoPlant:
             d.qfrc_applied[self._hip_v] -= dist.bias + dist.amplitude * math.sin(
                 2.0 * math.pi * dist.frequency * t_mid + dist.phase
             )
-        warnings = d.warning
+        warned = d.warning
         for i in self._unstable:
-            warnings[i].number = 0
+            warned[i].number = 0
         current = self._integrate(state.current, target, state.taut)
-        if any(warnings[i].number for i in self._unstable):
+        if warned[self._unstable[0]].number or warned[self._unstable[1]].number or \
+                warned[self._unstable[2]].number or warned[self._unstable[3]].number:  # fmt: skip
             raise FloatingPointError(
                 f"the MuJoCo simulation diverged in the sample from t = {state.k * self.dt:.6g} s (a non-finite or "
                 f"huge position, velocity, acceleration or command; set points {applied})"
