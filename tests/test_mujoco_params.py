@@ -30,7 +30,11 @@ with warnings.catch_warnings():
 
 
 def test_importing_the_package_does_not_import_mujoco() -> None:
-    code = "import sys, tractionlab, tractionlab.model.mujoco; assert 'mujoco' not in sys.modules, 'imported'"
+    code = (
+        "import sys, tractionlab, tractionlab.model.mujoco, tractionlab.sim.mujoco_blocks, "
+        "tractionlab.paper.robustness, tractionlab.clinic.session, tractionlab.app.cli; "
+        "tractionlab.app.cli.build_parser(); assert 'mujoco' not in sys.modules, 'imported'"
+    )
     subprocess.run([sys.executable, "-c", code], check=True)
 
 

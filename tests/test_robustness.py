@@ -18,7 +18,8 @@ import pytest
 import tractionlab as tl
 from tractionlab.model.mujoco import DelayParameters, MujocoPlant, MujocoRobotPlant, PlantParameters
 from tractionlab.paper import robustness as rb
-from tractionlab.paper.robustness import Condition, Group, Outcome, StudyController
+from tractionlab.paper.robustness import Condition, RunOutcome, StudyController
+from tractionlab.paper.robustness import ConditionGroup as G
 from tractionlab.paper.scenario import Scenario
 from tractionlab.sim.mujoco_blocks import run_plant_trials
 
@@ -38,13 +39,13 @@ IDEAL = PlantParameters.ideal()
 @pytest.mark.parametrize(
     ("mse", "stops", "outcome"),
     [
-        ([1e-3, 1e-4, 2e-5], 0, Outcome.CONVERGED),
-        ([1e-3, 1e-5, 3e-5], 0, Outcome.DIVERGING),  # learned, then rose above twice the best
-        ([1e-3, 1.5e-3, 2.5e-3], 0, Outcome.DIVERGING),  # never learned, grew above twice the first
-        ([1e-3, 1.1e-3, 0.9e-3], 0, Outcome.NO_LEARNING),
-        ([1e-3, 5e-4, 3e-4], 0, Outcome.PARTIAL),
-        ([1e-3, 1e-4, 2e-5], 1, Outcome.UNSTABLE),
-        ([1e-3, math.nan, math.nan], 0, Outcome.UNSTABLE),
+        ([1e-3, 1e-4, 2e-5], 0, RunOutcome.CONVERGED),
+        ([1e-3, 1e-5, 3e-5], 0, RunOutcome.DIVERGING),  # learned, then rose above twice the best
+        ([1e-3, 1.5e-3, 2.5e-3], 0, RunOutcome.DIVERGING),  # never learned, grew above twice the first
+        ([1e-3, 1.1e-3, 0.9e-3], 0, RunOutcome.NO_LEARNING),
+        ([1e-3, 5e-4, 3e-4], 0, RunOutcome.PARTIAL),
+        ([1e-3, 1e-4, 2e-5], 1, RunOutcome.UNSTABLE),
+        ([1e-3, math.nan, math.nan], 0, RunOutcome.UNSTABLE),
     ],
 )
 def test_outcomes_follow_the_rules(mse, stops, outcome) -> None:
@@ -55,9 +56,10 @@ def test_a_prediction_is_right_only_for_its_outcome() -> None:
     conv = rb.Prediction(StudyController.CILC, "controller", "transient", "")
     none = rb.Prediction(StudyController.PID, "controller", "no_learning", "")
     div = rb.Prediction(StudyController.CILC, "controller", "diverges", "")
-    assert conv.right(Outcome.CONVERGED) and not conv.right(Outcome.PARTIAL) and not conv.right(Outcome.DIVERGING)
-    assert none.right(Outcome.NO_LEARNING) and not none.right(Outcome.UNSTABLE)
-    assert div.right(Outcome.UNSTABLE) and div.right(Outcome.DIVERGING) and not div.right(Outcome.CONVERGED)
+    assert conv.right(RunOutcome.CONVERGED) and not conv.right(RunOutcome.PARTIAL)
+    assert not conv.right(RunOutcome.DIVERGING)
+    assert none.right(RunOutcome.NO_LEARNING) and not none.right(RunOutcome.UNSTABLE)
+    assert div.right(RunOutcome.UNSTABLE) and div.right(RunOutcome.DIVERGING) and not div.right(RunOutcome.CONVERGED)
 
 
 @pytest.mark.parametrize(
@@ -75,7 +77,7 @@ def test_a_prediction_is_right_only_for_its_outcome() -> None:
 )
 def test_bad_conditions_are_named(changes, field) -> None:
     with pytest.raises(tl.ValidationError) as err:
-        Condition(**{"name": "x", "description": "y", "group": Group.PAPER, **changes})
+        Condition(**{"name": "x", "description": "y", "group": G.PAPER, **changes})
     assert err.value.field == field
 
 
@@ -86,7 +88,7 @@ def test_the_default_conditions_cover_the_issue() -> None:
     assert set(needed) <= set(names)
     boundary = rb.boundary_conditions(SHORT)
     assert {c.delay for c in boundary} >= {2, 3, 4, 6} and any(c.mass_factor == 6.0 for c in boundary)
-    assert all(c.group == Group.BOUNDARY for c in boundary)
+    assert all(c.group == G.BOUNDARY for c in boundary)
     own = SHORT.replace(plant_parameters=IDEAL.replace(delay=DelayParameters(2, 0)))
     assert rb.table_conditions(own)[-1].plant == own.plant_parameters  # the scenario's [plant] is "all together"
 
@@ -165,17 +167,18 @@ def test_a_diverging_run_ends_as_nan_and_is_unstable() -> None:
     res = run_plant_trials(plant, tl.CILC.from_gains(SHORT.cilc, SHORT.dt), ref, tl.trial_draws(0, 3, 2, 2, 200))
     assert np.all(np.isfinite(res.x[0])) and np.all(np.isnan(res.x[1:])) and np.all(np.isnan(res.u[1:]))
     assert np.isfinite(res.tracking_mse[0, 0]) and np.all(np.isnan(res.tracking_mse[1:]))
-    assert rb.classify(res.tracking_mse[:, 0]) == Outcome.UNSTABLE
+    assert rb.classify(res.tracking_mse[:, 0]) == RunOutcome.UNSTABLE
 
 
 # ---------------------------------------------------------------------------------------- a short study
+_C = StudyController
 CONDITIONS = (
-    Condition("paper model", "rigid", Group.PAPER, controllers=(StudyController.CILC, StudyController.PID)),
-    Condition("mujoco ideal", "ideal", Group.PAPER, IDEAL, controllers=(StudyController.CILC, StudyController.PID)),
-    Condition("delay 3", "3 samples", Group.ALONE, IDEAL.replace(delay=DelayParameters(0, 3)),
-              controllers=(StudyController.CILC, StudyController.CILC_LEAD)),
-    Condition("spasm", "20 N m", Group.ALONE, IDEAL, spasm=20.0, spasm_start=0.5, controllers=(StudyController.PID,)),
-    Condition("boundary mass 2x", "2x", Group.BOUNDARY, mass_factor=2.0, controllers=(StudyController.CILC,), seeds=2),
+    Condition("paper model", "rigid", G.PAPER, controllers=(_C.CILC, _C.PID)),
+    Condition("mujoco ideal", "ideal", G.PAPER, IDEAL, controllers=(_C.CILC, _C.PID)),
+    Condition("delay 3", "3 samples", G.ALONE, IDEAL.replace(delay=DelayParameters(0, 3)),
+              controllers=(_C.CILC, _C.CILC_LEAD)),
+    Condition("spasm", "20 N m", G.ALONE, IDEAL, spasm=20.0, spasm_start=0.5, controllers=(_C.PID,)),
+    Condition("boundary mass 2x", "2x", G.BOUNDARY, mass_factor=2.0, controllers=(_C.CILC,), seeds=2),
 )  # fmt: skip
 
 

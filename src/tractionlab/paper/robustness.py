@@ -9,7 +9,7 @@ paper's scenario (reference, gains, initial errors, noise, ``T_d``), :func:`run_
    stiffness, drum inertia and friction, current limit, measurement delay of 1-4 samples, encoder
    quantisation, the 3D leg, the patient's leg 0.5x and 2x the model's mass, a spasm);
 3. all of them together (the scenario's ``[plant]`` table, or the realistic defaults);
-4. the boundary (:data:`Group.BOUNDARY`): the delay up to 6 samples over 20 trials, the winch
+4. the boundary (:data:`ConditionGroup.BOUNDARY`): the delay up to 6 samples over 20 trials, the winch
    resonance, the leg's mass from 0.25x to 6x, for the CILC and what restores it -- a lower
    learning gain, a Q-filter (:class:`QFilteredLearning`), the learning guard
    (:class:`~tractionlab.LearningGuard`), a learning lead of the known delay (:class:`LearningLead`).
@@ -23,12 +23,12 @@ process per run (``jobs``).
 What a row reports (:class:`StudyRow`): the true tracking MSE of the hip's ``gamma`` per trial
 (rad^2), the final and the first, the trials to converge (the first trial within a factor 2 of the
 best, for a run that converged), the stops (trials in which the leg left the range of motion by
-more than :data:`STOP_MARGIN`: the supervisor would have stopped there), the :class:`Outcome` and,
+more than :data:`STOP_MARGIN`: the supervisor would have stopped there), the :class:`RunOutcome` and,
 beside it, what :func:`tractionlab.analyze_convergence` predicts on the *controller's* model (the
 paper's Euler model, the only one a controller has) and whether it was right. For the mass rows
 of the boundary, also what it predicts on the true leg's model.
 
-Outcome (:func:`classify`): ``unstable`` (a stop, or the simulation diverged), ``diverging`` (the
+RunOutcome (:func:`classify`): ``unstable`` (a stop, or the simulation diverged), ``diverging`` (the
 last trial's MSE above twice the first's, or, after it had learned, above twice the best trial's:
 the error rose again), ``converged`` (the last trial's MSE at most a tenth of the first's),
 ``no_learning`` (the last trial within a factor 2 of the first: a controller that does not learn
@@ -89,12 +89,12 @@ from tractionlab.sim.trials import TrialResults, run_trials, trial_draws
 __all__ = [
     "STOP_MARGIN",
     "Condition",
-    "Group",
+    "ConditionGroup",
     "LearningLead",
-    "Outcome",
     "Prediction",
     "QFilteredLearning",
     "RobustnessResult",
+    "RunOutcome",
     "StudyController",
     "StudyRow",
     "StudyRun",
@@ -147,7 +147,7 @@ REMEDIES = (
 )
 
 
-class Group(enum.StrEnum):
+class ConditionGroup(enum.StrEnum):
     """Which part of the study a condition belongs to."""
 
     PAPER = "paper"
@@ -156,12 +156,12 @@ class Group(enum.StrEnum):
     BOUNDARY = "boundary"
 
 
-class Outcome(enum.StrEnum):
-    """What a run did (:func:`classify`)."""
+class RunOutcome(enum.StrEnum):
+    """What a run did (:func:`classify`), from the best to the worst."""
 
     CONVERGED = "converged"
-    PARTIAL = "partial"
     NO_LEARNING = "no_learning"
+    PARTIAL = "partial"
     DIVERGING = "diverging"
     UNSTABLE = "unstable"
 
@@ -179,7 +179,7 @@ class Condition:
         Unique label (``"delay 3"``).
     description : str
         What it is, in words (for the table).
-    group : Group
+    group : ConditionGroup
     plant : PlantParameters or None
         The MuJoCo plant's parameters; None: the paper's model (the rigid leg integrated by RK4).
     mass_factor : float
@@ -197,7 +197,7 @@ class Condition:
 
     name: str
     description: str
-    group: Group
+    group: ConditionGroup
     plant: PlantParameters | None = None
     mass_factor: float = 1.0
     spasm: float = 0.0
@@ -210,7 +210,7 @@ class Condition:
     def __post_init__(self) -> None:
         toml.text(120, "a non-empty name")("condition.name", self.name)
         toml.text(400, "a description")("condition.description", self.description)
-        object.__setattr__(self, "group", toml.choice(Group)("condition.group", self.group))
+        object.__setattr__(self, "group", toml.choice(ConditionGroup)("condition.group", self.group))
         if self.plant is not None and not isinstance(self.plant, PlantParameters):
             raise ValidationError("condition.plant", self.plant, "a PlantParameters or None (the rigid plant)")
         object.__setattr__(self, "mass_factor", toml.number(0.0, 10.0, low_open=True)("condition.mass_factor",
@@ -242,7 +242,7 @@ _DRUM = WinchParameters(viscous_friction=0.0, coulomb_friction=0.0, torque_limit
 
 def _alone(name: str, description: str, **changes: Any) -> Condition:
     mass, spasm = changes.pop("mass_factor", 1.0), changes.pop("spasm", 0.0)
-    return Condition(name, description, Group.ALONE, _IDEAL.replace(**changes), mass_factor=mass, spasm=spasm)
+    return Condition(name, description, ConditionGroup.ALONE, _IDEAL.replace(**changes), mass_factor=mass, spasm=spasm)
 
 
 def table_conditions(scenario: Scenario) -> tuple[Condition, ...]:
@@ -251,8 +251,8 @@ def table_conditions(scenario: Scenario) -> tuple[Condition, ...]:
     heavy = replace(_DRUM, drum_inertia=2e-3, motor_inertia=1.2e-4, viscous_friction=0.08, coulomb_friction=0.4)
     together = PlantParameters() if scenario.plant_parameters is None else scenario.plant_parameters
     return (
-        Condition("paper model", "the rigid RK4 plant of the studies", Group.PAPER),
-        Condition("mujoco ideal", "the MuJoCo plant, every non-ideality off", Group.PAPER, _IDEAL),
+        Condition("paper model", "the rigid RK4 plant of the studies", ConditionGroup.PAPER),
+        Condition("mujoco ideal", "the MuJoCo plant, every non-ideality off", ConditionGroup.PAPER, _IDEAL),
         _alone("cable realistic", "EA 2e5 N, on drums with inertia (no friction)", winch=_DRUM),
         _alone("cable severe", "EA 3e4 N, on drums with inertia", winch=_DRUM,
                cable=CableParameters(axial_stiffness=3e4)),
@@ -272,7 +272,7 @@ def table_conditions(scenario: Scenario) -> tuple[Condition, ...]:
         _alone("mass 0.5x", "the patient's leg half the model's mass", mass_factor=0.5),
         _alone("mass 2x", "the patient's leg twice the model's mass", mass_factor=2.0),
         _alone("spasm", "the leg pulls 30 N m for 0.5 s at t = 12 s in every trial", spasm=30.0),
-        Condition("all together", "every non-ideality at once (the [plant] table)", Group.TOGETHER, together),
+        Condition("all together", "every non-ideality at once (the [plant] table)", ConditionGroup.TOGETHER, together),
     )  # fmt: skip
 
 
@@ -286,22 +286,22 @@ def boundary_conditions(scenario: Scenario) -> tuple[Condition, ...]:
       device's filtered rate estimate;
     * the leg's mass from 0.25x to 6x the model's on the rigid plant (three seeds).
     """
-    out = []
+    out, boundary = [], ConditionGroup.BOUNDARY
     for d in (2, 3, 4, 6):
         plant = _IDEAL.replace(delay=DelayParameters(0, d))
         text = f"{d} samples ({5 * d} ms) on the measurements, {BOUNDARY_TRIALS} trials"
-        out.append(Condition(f"boundary delay {d}", text, Group.BOUNDARY, plant, controllers=(StudyController.CILC,),
+        out.append(Condition(f"boundary delay {d}", text, boundary, plant, controllers=(StudyController.CILC,),
                              seeds=2, trials=BOUNDARY_TRIALS))  # fmt: skip
-        out.append(Condition(f"boundary delay {d} remedies", text, Group.BOUNDARY, plant, controllers=REMEDIES[1:],
+        out.append(Condition(f"boundary delay {d} remedies", text, boundary, plant, controllers=REMEDIES[1:],
                              trials=BOUNDARY_TRIALS))  # fmt: skip
     drum = replace(_DRUM, viscous_friction=0.02, coulomb_friction=0.1)
-    out.append(Condition("resonance", "drums with inertia and friction, an ideal rate sensor", Group.BOUNDARY,
+    out.append(Condition("resonance", "drums with inertia and friction, an ideal rate sensor", boundary,
                          _IDEAL.replace(winch=drum), controllers=REMEDIES[1:4]))  # fmt: skip
     out.append(Condition("resonance, rate filter", "the same with the device's rate estimate (difference, 20 Hz)",
-                         Group.BOUNDARY, _IDEAL.replace(winch=drum, rate=RateParameters()),
+                         boundary, _IDEAL.replace(winch=drum, rate=RateParameters()),
                          controllers=(StudyController.CILC,)))  # fmt: skip
     for f in (0.25, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0):
-        out.append(Condition(f"boundary mass {f:g}x", f"the leg {f:g} x the model's mass, rigid plant", Group.BOUNDARY,
+        out.append(Condition(f"boundary mass {f:g}x", f"the leg {f:g} x the model's mass, rigid plant", boundary,
                              mass_factor=f, controllers=(StudyController.CILC,), seeds=3))  # fmt: skip
     return tuple(out)
 
@@ -491,7 +491,7 @@ class StudyRun:
     cpu_time: float
 
     @property
-    def outcome(self) -> Outcome:
+    def outcome(self) -> RunOutcome:
         """:func:`classify` of the run."""
         return classify(self.mse, self.stops)
 
@@ -503,7 +503,7 @@ class StudyRun:
     @property
     def trials_to_converge(self) -> int | None:
         """The first trial (1-based) within a factor 2 of the best, for a run that converged; else None."""
-        if self.outcome != Outcome.CONVERGED:
+        if self.outcome != RunOutcome.CONVERGED:
             return None
         mse = np.asarray(self.mse)
         return int(np.argmax(mse <= 2.0 * mse.min())) + 1
@@ -531,21 +531,21 @@ def _number(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
 
-def classify(mse: Sequence[float], stops: int = 0) -> Outcome:
+def classify(mse: Sequence[float], stops: int = 0) -> RunOutcome:
     """What a run did, from its MSE per trial and its stops (the module docstring's rules)."""
     arr = np.asarray(mse, dtype=float)
     if arr.size == 0:
         raise ValidationError("mse", mse, "the MSE of at least one trial")
     if stops > 0 or not np.all(np.isfinite(arr)):
-        return Outcome.UNSTABLE
+        return RunOutcome.UNSTABLE
     first, final, best = arr[0], arr[-1], arr.min()
     if final > 2.0 * first or (best < 0.5 * first and final > 2.0 * best):
-        return Outcome.DIVERGING
+        return RunOutcome.DIVERGING
     if final <= 0.1 * first:
-        return Outcome.CONVERGED
+        return RunOutcome.CONVERGED
     if final >= 0.5 * first:
-        return Outcome.NO_LEARNING
-    return Outcome.PARTIAL
+        return RunOutcome.NO_LEARNING
+    return RunOutcome.PARTIAL
 
 
 @dataclass(frozen=True)
@@ -655,13 +655,13 @@ class Prediction:
         """True for a prediction of convergence."""
         return self.code.startswith(("monotonic", "transient"))
 
-    def right(self, outcome: Outcome) -> bool:
+    def right(self, outcome: RunOutcome) -> bool:
         """Whether the run's outcome is what was predicted (module docstring)."""
         if self.converges:
-            return outcome == Outcome.CONVERGED
+            return outcome == RunOutcome.CONVERGED
         if self.code == "no_learning":
-            return outcome == Outcome.NO_LEARNING
-        return outcome in (Outcome.DIVERGING, Outcome.UNSTABLE)
+            return outcome == RunOutcome.NO_LEARNING
+        return outcome in (RunOutcome.DIVERGING, RunOutcome.UNSTABLE)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain data."""
@@ -688,7 +688,7 @@ def _analyse(sc: Scenario, model: Any, name: StudyController, label: str) -> Pre
         text = "monotone on its own model by construction (Amann, Owens & Rogers 1996); not analysed"
         return Prediction(name, label, "monotonic (theory)", text)
     base = _ANALYSED.get(name, name)
-    ctl = study_controller(base, sc, Condition("analysis", "analysis", Group.PAPER))
+    ctl = study_controller(base, sc, Condition("analysis", "analysis", ConditionGroup.PAPER))
     assert isinstance(ctl, CILC)
     rep = analyze_convergence(model, ctl, _reference(sc))
     note = "" if base == name else f" (of the CILC it wraps: the {name.value.removeprefix('cilc_')} is not in it)"
@@ -893,15 +893,14 @@ class StudyRow:
         return float(np.median([r.mse[0] for r in self.runs]))
 
     @property
-    def outcomes(self) -> tuple[Outcome, ...]:
+    def outcomes(self) -> tuple[RunOutcome, ...]:
         """Each seed's outcome."""
         return tuple(r.outcome for r in self.runs)
 
     @property
-    def outcome(self) -> Outcome:
-        """The outcome of every seed if they agree, else the worst of them (unstable > diverging > ...)."""
-        rank = [Outcome.CONVERGED, Outcome.NO_LEARNING, Outcome.PARTIAL, Outcome.DIVERGING, Outcome.UNSTABLE]
-        return max(self.outcomes, key=rank.index)
+    def outcome(self) -> RunOutcome:
+        """The outcome of every seed if they agree, else the worst of them (the order of RunOutcome)."""
+        return max(self.outcomes, key=list(RunOutcome).index)
 
     @property
     def trials_to_converge(self) -> float | None:
@@ -1084,7 +1083,7 @@ def _condition_from(d: Mapping[str, Any]) -> Condition:
 
     plant = None if d["plant_toml"] is None else plant_parameters_from_dict(tomllib.loads(d["plant_toml"]))
     return Condition(
-        d["name"], d["description"], Group(d["group"]), plant, float(d["mass_factor"]), float(d["spasm"]),
+        d["name"], d["description"], ConditionGroup(d["group"]), plant, float(d["mass_factor"]), float(d["spasm"]),
         float(d["spasm_start"]), float(d["spasm_duration"]), tuple(StudyController(x) for x in d["controllers"]),
         int(d["seeds"]), None if d["trials"] is None else int(d["trials"]),
     )  # fmt: skip
@@ -1118,7 +1117,7 @@ def _semilogy(ax: Any, mse: Sequence[float], **style: Any) -> None:
 def plot_mse(result: RobustnessResult, path: str | os.PathLike[str]) -> Path:
     """MSE over the trials per condition (the table's), one panel per controller; a stop is a cross."""
     plt = _pyplot()
-    table = [c for c in result.conditions if c.group != Group.BOUNDARY]
+    table = [c for c in result.conditions if c.group != ConditionGroup.BOUNDARY]
     ctls = [c for c in TABLE_CONTROLLERS if any(c in cond.controllers for cond in table)] or list(TABLE_CONTROLLERS)
     fig, axes = plt.subplots(1, len(ctls), figsize=(4.2 * len(ctls), 4.4), sharey=True, squeeze=False)
     colors = plt.get_cmap("tab20").colors
@@ -1141,11 +1140,11 @@ def plot_mse(result: RobustnessResult, path: str | os.PathLike[str]) -> Path:
 
 def _boundary_delay(ax: Any, result: RobustnessResult) -> int | None:
     """Final MSE against the delay for the CILC and each remedy; returns the largest delay shown."""
-    delays = sorted({c.delay for c in result.conditions if c.group == Group.BOUNDARY and c.delay > 0})
+    delays = sorted({c.delay for c in result.conditions if c.group == ConditionGroup.BOUNDARY and c.delay > 0})
     if not delays:
         return None
     for ctl in REMEDIES:
-        rows = [r for r in result.rows if r.controller == ctl and r.condition.group == Group.BOUNDARY
+        rows = [r for r in result.rows if r.controller == ctl and r.condition.group == ConditionGroup.BOUNDARY
                 and r.condition.delay > 0]  # fmt: skip
         if not rows:
             continue
@@ -1177,7 +1176,7 @@ def _boundary_trials(ax: Any, result: RobustnessResult, names: Sequence[str], ti
 
 
 def _boundary_mass(ax: Any, result: RobustnessResult) -> bool:
-    rows = [r for r in result.rows if r.condition.group == Group.BOUNDARY and r.condition.plant is None]
+    rows = [r for r in result.rows if r.condition.group == ConditionGroup.BOUNDARY and r.condition.plant is None]
     if not rows:
         return False
     rows = sorted(rows, key=lambda r: r.condition.mass_factor)
@@ -1199,14 +1198,14 @@ def _boundary_mass(ax: Any, result: RobustnessResult) -> bool:
 def plot_boundary(result: RobustnessResult, path: str | os.PathLike[str]) -> Path | None:
     """The boundary: the delay, the MSE over trials at the largest delay, the resonance, the mass (None without)."""
     plt = _pyplot()
-    if not any(c.group == Group.BOUNDARY for c in result.conditions):
+    if not any(c.group == ConditionGroup.BOUNDARY for c in result.conditions):
         return None
     fig, axes = plt.subplots(2, 2, figsize=(11, 8.5), constrained_layout=True)
     largest = _boundary_delay(axes[0][0], result)
     if largest is not None:
         names = [f"boundary delay {largest}", f"boundary delay {largest} remedies"]
         _boundary_trials(axes[0][1], result, names, f"Delay of {largest} samples: the trials")
-    resonance = [c.name for c in result.conditions if c.group == Group.BOUNDARY and c.name.startswith("resonance")]
+    resonance = [c.name for c in result.conditions if c.group == ConditionGroup.BOUNDARY and "resonance" in c.name]
     if resonance:
         resonance = ["drum realistic", *resonance]
         _boundary_trials(axes[1][0], result, resonance, "The winch resonance")
