@@ -37,19 +37,21 @@ IDEAL = PlantParameters.ideal()
 
 # ---------------------------------------------------------------------------------------- the rules
 @pytest.mark.parametrize(
-    ("mse", "stops", "outcome"),
+    ("mse", "stopped", "outcome"),
     [
-        ([1e-3, 1e-4, 2e-5], 0, RunOutcome.CONVERGED),
-        ([1e-3, 1e-5, 3e-5], 0, RunOutcome.DIVERGING),  # learned, then rose above twice the best
-        ([1e-3, 1.5e-3, 2.5e-3], 0, RunOutcome.DIVERGING),  # never learned, grew above twice the first
-        ([1e-3, 1.1e-3, 0.9e-3], 0, RunOutcome.NO_LEARNING),
-        ([1e-3, 5e-4, 3e-4], 0, RunOutcome.PARTIAL),
-        ([1e-3, 1e-4, 2e-5], 1, RunOutcome.UNSTABLE),
-        ([1e-3, math.nan, math.nan], 0, RunOutcome.UNSTABLE),
+        ([1e-3, 1e-4, 2e-5], (), RunOutcome.CONVERGED),
+        ([1e-3, 1e-6, 4e-6], (), RunOutcome.CONVERGED),  # the scatter at a noise floor: within 10x of the best
+        ([1e-3, 1e-6, 2e-5], (), RunOutcome.DIVERGING),  # learned, then rose an order of magnitude above the best
+        ([1e-3, 1.5e-3, 2.5e-3], (), RunOutcome.DIVERGING),  # never learned, grew above twice the first
+        ([1e-3, 1.1e-3, 0.9e-3], (), RunOutcome.NO_LEARNING),
+        ([1e-3, 5e-4, 3e-4], (), RunOutcome.PARTIAL),
+        ([1e-3, 1e-4, 2e-5], (False, False, True), RunOutcome.UNSTABLE),  # the last trial stopped
+        ([1e-2, 1e-4, 2e-5], (True, False, False), RunOutcome.CONVERGED),  # an early stop, then it learned
+        ([1e-3, math.nan, math.nan], (), RunOutcome.UNSTABLE),
     ],
 )
-def test_outcomes_follow_the_rules(mse, stops, outcome) -> None:
-    assert rb.classify(mse, stops) == outcome
+def test_outcomes_follow_the_rules(mse, stopped, outcome) -> None:
+    assert rb.classify(mse, stopped) == outcome
 
 
 def test_a_prediction_is_right_only_for_its_outcome() -> None:

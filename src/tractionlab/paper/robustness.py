@@ -28,11 +28,13 @@ beside it, what :func:`tractionlab.analyze_convergence` predicts on the *control
 paper's Euler model, the only one a controller has) and whether it was right. For the mass rows
 of the boundary, also what it predicts on the true leg's model.
 
-RunOutcome (:func:`classify`): ``unstable`` (a stop, or the simulation diverged), ``diverging`` (the
-last trial's MSE above twice the first's, or, after it had learned, above twice the best trial's:
-the error rose again), ``converged`` (the last trial's MSE at most a tenth of the first's),
-``no_learning`` (the last trial within a factor 2 of the first: a controller that does not learn
-repeats its first trial), else ``partial`` (it learned, less than a factor 10 in the trials run).
+RunOutcome (:func:`classify`): ``unstable`` (the last trial stopped, or the simulation diverged),
+``diverging`` (the last trial's MSE above twice the first's, or an order of magnitude above the best
+trial's: the error rose again, beyond the trial-to-trial scatter of a learning controller at its
+noise floor, a factor 3-5 here), ``converged`` (the last trial's MSE at most a tenth of the
+first's), ``no_learning`` (the last trial within a factor 2 of the first: a controller that does
+not learn repeats its first trial), else ``partial`` (it learned, less than a factor 10 in the
+trials run). Stops in earlier trials are counted, and shown, but do not decide the outcome.
 A prediction is right when it said "converges" and the run converged, "does not learn" and it
 repeated its first trial, "does not converge" and it was unstable or diverging.
 
@@ -279,21 +281,27 @@ def table_conditions(scenario: Scenario) -> tuple[Condition, ...]:
 def boundary_conditions(scenario: Scenario) -> tuple[Condition, ...]:
     """Where the CILC stops converging, and what restores it (module docstring).
 
-    * delay of 2, 3, 4, 6 samples over :data:`BOUNDARY_TRIALS` trials, for the CILC (two seeds)
-      and each remedy;
+    * delay of 1, 2, 3, 4, 6 samples over :data:`BOUNDARY_TRIALS` trials, for the CILC (two seeds
+      at 3 and 4) and each remedy (the Q-filter only at 1); all the non-idealities together over
+      as many trials, for the CILC and with the Q-filter;
     * the winch resonance: drums with inertia and friction under an ideal (unfiltered) rate
       sensor (the CILC's run is the table's "drum realistic"), for the remedies; and with the
       device's filtered rate estimate;
     * the leg's mass from 0.25x to 6x the model's on the rigid plant (three seeds).
     """
     out, boundary = [], ConditionGroup.BOUNDARY
-    for d in (2, 3, 4, 6):
+    for d in (1, 2, 3, 4, 6):
         plant = _IDEAL.replace(delay=DelayParameters(0, d))
-        text = f"{d} samples ({5 * d} ms) on the measurements, {BOUNDARY_TRIALS} trials"
+        text = f"{d} sample(s) ({5 * d} ms) on the measurements, {BOUNDARY_TRIALS} trials"
         out.append(Condition(f"boundary delay {d}", text, boundary, plant, controllers=(StudyController.CILC,),
-                             seeds=2, trials=BOUNDARY_TRIALS))  # fmt: skip
-        out.append(Condition(f"boundary delay {d} remedies", text, boundary, plant, controllers=REMEDIES[1:],
+                             seeds=2 if d in (3, 4) else 1, trials=BOUNDARY_TRIALS))  # fmt: skip
+        remedies = (StudyController.CILC_Q_FILTER,) if d == 1 else REMEDIES[1:]
+        out.append(Condition(f"boundary delay {d} remedies", text, boundary, plant, controllers=remedies,
                              trials=BOUNDARY_TRIALS))  # fmt: skip
+    together = PlantParameters() if scenario.plant_parameters is None else scenario.plant_parameters
+    out.append(Condition("all together, 20 trials", f"every non-ideality at once, {BOUNDARY_TRIALS} trials", boundary,
+                         together, controllers=(StudyController.CILC, StudyController.CILC_Q_FILTER),
+                         trials=BOUNDARY_TRIALS))  # fmt: skip
     drum = replace(_DRUM, viscous_friction=0.02, coulomb_friction=0.1)
     out.append(Condition("resonance", "drums with inertia and friction, an ideal rate sensor", boundary,
                          _IDEAL.replace(winch=drum), controllers=REMEDIES[1:4]))  # fmt: skip
@@ -473,8 +481,9 @@ class StudyRun:
         and the ones after it).
     measured_mse : tuple of float
         MSE of the error the controller saw (the sensors' ``gamma`` plus noise), rad^2.
-    stops : int
-        Trials in which the hip left the range of motion by more than :data:`STOP_MARGIN`.
+    stopped : tuple of bool
+        Per trial: whether the hip left the range of motion by more than :data:`STOP_MARGIN`
+        (the supervisor would have stopped there), or the trial diverged.
     learning_stopped : int
         Trials after which the learning guard had stopped learning.
     cpu_time : float
@@ -486,14 +495,19 @@ class StudyRun:
     seed: int
     mse: tuple[float, ...]
     measured_mse: tuple[float, ...]
-    stops: int
+    stopped: tuple[bool, ...]
     learning_stopped: int
     cpu_time: float
 
     @property
+    def stops(self) -> int:
+        """Trials that stopped."""
+        return sum(self.stopped)
+
+    @property
     def outcome(self) -> RunOutcome:
         """:func:`classify` of the run."""
-        return classify(self.mse, self.stops)
+        return classify(self.mse, self.stopped)
 
     @property
     def final_mse(self) -> float:
@@ -513,7 +527,7 @@ class StudyRun:
         return {
             "condition": self.condition, "controller": str(self.controller), "seed": self.seed,
             "mse": [_number(x) for x in self.mse], "measured_mse": [_number(x) for x in self.measured_mse],
-            "stops": self.stops, "learning_stopped": self.learning_stopped, "cpu_s": self.cpu_time,
+            "stopped": list(self.stopped), "learning_stopped": self.learning_stopped, "cpu_s": self.cpu_time,
         }  # fmt: skip
 
     @classmethod
@@ -523,7 +537,8 @@ class StudyRun:
             condition=str(d["condition"]), controller=StudyController(d["controller"]), seed=int(d["seed"]),
             mse=tuple(math.nan if x is None else float(x) for x in d["mse"]),
             measured_mse=tuple(math.nan if x is None else float(x) for x in d["measured_mse"]),
-            stops=int(d["stops"]), learning_stopped=int(d["learning_stopped"]), cpu_time=float(d["cpu_s"]),
+            stopped=tuple(bool(x) for x in d["stopped"]), learning_stopped=int(d["learning_stopped"]),
+            cpu_time=float(d["cpu_s"]),
         )  # fmt: skip
 
 
@@ -531,15 +546,15 @@ def _number(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
 
-def classify(mse: Sequence[float], stops: int = 0) -> RunOutcome:
-    """What a run did, from its MSE per trial and its stops (the module docstring's rules)."""
+def classify(mse: Sequence[float], stopped: Sequence[bool] = ()) -> RunOutcome:
+    """What a run did, from its MSE per trial and which trials stopped (the module docstring's rules)."""
     arr = np.asarray(mse, dtype=float)
     if arr.size == 0:
         raise ValidationError("mse", mse, "the MSE of at least one trial")
-    if stops > 0 or not np.all(np.isfinite(arr)):
+    if (len(stopped) and stopped[-1]) or not np.all(np.isfinite(arr)):
         return RunOutcome.UNSTABLE
     first, final, best = arr[0], arr[-1], arr.min()
-    if final > 2.0 * first or (best < 0.5 * first and final > 2.0 * best):
+    if final > 2.0 * first or final > 10.0 * best:
         return RunOutcome.DIVERGING
     if final <= 0.1 * first:
         return RunOutcome.CONVERGED
@@ -613,11 +628,12 @@ def run_task(task: _Task) -> StudyRun:
     low, high = task.scenario.robot.gamma_limits
     gamma = res.x[..., 0]
     with np.errstate(invalid="ignore"):
-        stops = int(np.count_nonzero(np.any((gamma < low - STOP_MARGIN) | (gamma > high + STOP_MARGIN), axis=-1)))
+        out = np.any((gamma < low - STOP_MARGIN) | (gamma > high + STOP_MARGIN), axis=-1)
+    stopped = out | ~np.all(np.isfinite(gamma), axis=-1)
     return StudyRun(
         condition=task.condition.name, controller=task.controller, seed=task.seed,
         mse=tuple(float(x) for x in res.tracking_mse[:, 0]), measured_mse=tuple(float(x) for x in res.mse[:, 0]),
-        stops=stops, learning_stopped=int(np.count_nonzero(res.learning_stopped)),
+        stopped=tuple(bool(x) for x in stopped), learning_stopped=int(np.count_nonzero(res.learning_stopped)),
         cpu_time=time.process_time() - started,
     )  # fmt: skip
 
@@ -1138,14 +1154,17 @@ def plot_mse(result: RobustnessResult, path: str | os.PathLike[str]) -> Path:
     return _save(fig, Path(path))
 
 
-def _boundary_delay(ax: Any, result: RobustnessResult) -> int | None:
-    """Final MSE against the delay for the CILC and each remedy; returns the largest delay shown."""
-    delays = sorted({c.delay for c in result.conditions if c.group == ConditionGroup.BOUNDARY and c.delay > 0})
+def _is_delay(c: Condition) -> bool:
+    return c.group == ConditionGroup.BOUNDARY and c.name.startswith("boundary delay")
+
+
+def _boundary_delay(ax: Any, result: RobustnessResult) -> list[int]:
+    """Final MSE against the delay for the CILC and each remedy; returns the delays shown."""
+    delays = sorted({c.delay for c in result.conditions if _is_delay(c)})
     if not delays:
-        return None
+        return []
     for ctl in REMEDIES:
-        rows = [r for r in result.rows if r.controller == ctl and r.condition.group == ConditionGroup.BOUNDARY
-                and r.condition.delay > 0]  # fmt: skip
+        rows = [r for r in result.rows if r.controller == ctl and _is_delay(r.condition)]
         if not rows:
             continue
         x = [r.condition.delay for r in rows]
@@ -1155,12 +1174,12 @@ def _boundary_delay(ax: Any, result: RobustnessResult) -> int | None:
                     label=str(ctl).replace("_", " "))  # fmt: skip
     d = np.arange(0, max(delays) + 1)
     ax.semilogy(d, [max(result.delay_floor(int(k)), 1e-12) for k in d], "k:", label="the delay's floor")
-    trials = max(len(r.mse) for r in result.runs if result.condition(r.condition).delay in delays)
+    trials = max(len(r.mse) for r in result.runs if _is_delay(result.condition(r.condition)))
     ax.set(xlabel="measurement delay (samples of 5 ms)", ylabel=f"true MSE after {trials} trials (rad$^2$)",
            title="The delay")  # fmt: skip
     ax.set_yscale("log")
     ax.legend(fontsize=7)
-    return max(delays)
+    return delays
 
 
 def _boundary_trials(ax: Any, result: RobustnessResult, names: Sequence[str], title: str) -> None:
@@ -1201,14 +1220,16 @@ def plot_boundary(result: RobustnessResult, path: str | os.PathLike[str]) -> Pat
     if not any(c.group == ConditionGroup.BOUNDARY for c in result.conditions):
         return None
     fig, axes = plt.subplots(2, 2, figsize=(11, 8.5), constrained_layout=True)
-    largest = _boundary_delay(axes[0][0], result)
-    if largest is not None:
-        names = [f"boundary delay {largest}", f"boundary delay {largest} remedies"]
-        _boundary_trials(axes[0][1], result, names, f"Delay of {largest} samples: the trials")
-    resonance = [c.name for c in result.conditions if c.group == ConditionGroup.BOUNDARY and "resonance" in c.name]
-    if resonance:
-        resonance = ["drum realistic", *resonance]
-        _boundary_trials(axes[1][0], result, resonance, "The winch resonance")
+    delays = _boundary_delay(axes[0][0], result)
+    if delays:
+        d = 4 if 4 in delays else delays[-1]
+        names = [f"boundary delay {d}", f"boundary delay {d} remedies"]
+        _boundary_trials(axes[0][1], result, names, f"Delay of {d} samples: the trials")
+    names = [c.name for c in result.conditions if c.group == ConditionGroup.BOUNDARY and not _is_delay(c)
+             and c.plant is not None]  # fmt: skip
+    if names:
+        shown = ["drum realistic", *names] if any("resonance" in n for n in names) else names
+        _boundary_trials(axes[1][0], result, shown, "The winch resonance; the realistic plant over 20 trials")
     _boundary_mass(axes[1][1], result)
     for ax in axes.flat:
         if not ax.has_data():

@@ -600,10 +600,8 @@ class MujocoPlant:
         angles = self._drum_angles(lengths)
         home, r, ea, span = state.home, self._radius, self._ea, self._span
         noise, lp, seed = p.load_cell.noise, self._load_pole, p.load_cell.seed
-        load = (
-            lp * state.load[0] + (1.0 - lp) * (true_t[0] + noise * _unit(seed, k, 0)),
-            lp * state.load[1] + (1.0 - lp) * (true_t[1] + noise * _unit(seed, k, 1)),
-        )
+        v1, v2 = (noise * _unit(seed, k, 0), noise * _unit(seed, k, 1)) if noise else (0.0, 0.0)
+        load = (lp * state.load[0] + (1.0 - lp) * (true_t[0] + v1), lp * state.load[1] + (1.0 - lp) * (true_t[1] + v2))
         compensate = self._winch and p.encoder.stretch_compensation
         read = []
         for i in (0, 1):
