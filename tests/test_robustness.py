@@ -42,8 +42,9 @@ IDEAL = PlantParameters.ideal()
         ([1e-3, 1e-4, 2e-5], (), RunOutcome.CONVERGED),
         ([1e-3, 1e-6, 4e-6], (), RunOutcome.CONVERGED),  # the scatter at a noise floor: within 10x of the best
         ([1e-3, 1e-6, 2e-5], (), RunOutcome.DIVERGING),  # learned, then rose an order of magnitude above the best
-        ([1e-3, 1.5e-3, 2.5e-3], (), RunOutcome.DIVERGING),  # never learned, grew above twice the first
+        ([1e-3, 5e-3, 2e-2], (), RunOutcome.DIVERGING),  # never learned, grew an order of magnitude
         ([1e-3, 1.1e-3, 0.9e-3], (), RunOutcome.NO_LEARNING),
+        ([1e-3, 0.8e-3, 2.5e-3], (), RunOutcome.NO_LEARNING),  # the scatter of a controller that does not learn
         ([1e-3, 5e-4, 3e-4], (), RunOutcome.PARTIAL),
         ([1e-3, 1e-4, 2e-5], (False, False, True), RunOutcome.UNSTABLE),  # the last trial stopped
         ([1e-2, 1e-4, 2e-5], (True, False, False), RunOutcome.CONVERGED),  # an early stop, then it learned

@@ -160,11 +160,11 @@ def render_report(
 # ---------------------------------------------------------------------------------------------
 #: What each outcome of the robustness study means (tractionlab.paper.robustness.classify).
 OUTCOME_TEXT = {
-    "converged": "the last trial's MSE at most a tenth of the first's, and within twice the best",
+    "converged": "the last trial's MSE at most a tenth of the first's (and within 10 times the best)",
     "partial": "it learned, but less than a factor 10 within the trials run",
-    "no_learning": "the last trial within a factor 2 of the first (a controller that does not learn)",
-    "diverging": "the last trial's MSE above twice the first's, or above twice the best after it had learned",
-    "unstable": "a stop (the leg left the range of motion by more than 5 deg) or the simulation diverged",
+    "no_learning": "the last trial's MSE at least half the first's (a controller that does not learn)",
+    "diverging": "the last trial's MSE an order of magnitude above the best trial's: the error rose again",
+    "unstable": "the last trial stopped (the leg left the range of motion by more than 5 deg) or diverged",
 }
 
 

@@ -29,10 +29,10 @@ paper's Euler model, the only one a controller has) and whether it was right. Fo
 of the boundary, also what it predicts on the true leg's model.
 
 RunOutcome (:func:`classify`): ``unstable`` (the last trial stopped, or the simulation diverged),
-``diverging`` (the last trial's MSE above twice the first's, or an order of magnitude above the best
-trial's: the error rose again, beyond the trial-to-trial scatter of a learning controller at its
-noise floor, a factor 3-5 here), ``converged`` (the last trial's MSE at most a tenth of the
-first's), ``no_learning`` (the last trial within a factor 2 of the first: a controller that does
+``diverging`` (the last trial's MSE an order of magnitude above the best trial's: the error rose
+again, beyond the trial-to-trial scatter of the runs here, a factor 2-5 from the initial errors
+and the noise), ``converged`` (the last trial's MSE at most a tenth of the
+first's), ``no_learning`` (the last trial's MSE at least half the first's: a controller that does
 not learn repeats its first trial), else ``partial`` (it learned, less than a factor 10 in the
 trials run). Stops in earlier trials are counted, and shown, but do not decide the outcome.
 A prediction is right when it said "converges" and the run converged, "does not learn" and it
@@ -554,7 +554,7 @@ def classify(mse: Sequence[float], stopped: Sequence[bool] = ()) -> RunOutcome:
     if (len(stopped) and stopped[-1]) or not np.all(np.isfinite(arr)):
         return RunOutcome.UNSTABLE
     first, final, best = arr[0], arr[-1], arr.min()
-    if final > 2.0 * first or final > 10.0 * best:
+    if final > 10.0 * best:
         return RunOutcome.DIVERGING
     if final <= 0.1 * first:
         return RunOutcome.CONVERGED
@@ -1131,7 +1131,10 @@ def _semilogy(ax: Any, mse: Sequence[float], **style: Any) -> None:
 
 
 def plot_mse(result: RobustnessResult, path: str | os.PathLike[str]) -> Path:
-    """MSE over the trials per condition (the table's), one panel per controller; a stop is a cross."""
+    """MSE over the trials per condition (the table's), one panel per controller; a stop is a cross.
+
+    MSE above 10 rad^2 (a leg far beyond its range: an unstable loop) are off the chart.
+    """
     plt = _pyplot()
     table = [c for c in result.conditions if c.group != ConditionGroup.BOUNDARY]
     ctls = [c for c in TABLE_CONTROLLERS if any(c in cond.controllers for cond in table)] or list(TABLE_CONTROLLERS)
@@ -1147,6 +1150,7 @@ def plot_mse(result: RobustnessResult, path: str | os.PathLike[str]) -> Path:
         ax.set_title(str(ctl).replace("_", " "))
         ax.set_xlabel("trial")
         ax.grid(True, which="both", alpha=0.3)
+        ax.set_ylim(top=10.0)  # above: the leg far beyond its range (an unstable loop), off the chart
     axes[0][0].set_ylabel("true MSE of gamma (rad$^2$)")
     axes[0][-1].legend(fontsize=7, loc="center left", bbox_to_anchor=(1.02, 0.5))
     seed = result.scenario.seed
@@ -1172,8 +1176,8 @@ def _boundary_delay(ax: Any, result: RobustnessResult) -> list[int]:
         high = [r.final_range[1] - r.final_mse for r in rows]
         ax.errorbar(x, [r.final_mse for r in rows], yerr=[low, high], marker="o", capsize=3,
                     label=str(ctl).replace("_", " "))  # fmt: skip
-    d = np.arange(0, max(delays) + 1)
-    ax.semilogy(d, [max(result.delay_floor(int(k)), 1e-12) for k in d], "k:", label="the delay's floor")
+    d = np.arange(1, max(delays) + 1)
+    ax.semilogy(d, [result.delay_floor(int(k)) for k in d], "k:", label="the delay's floor")
     trials = max(len(r.mse) for r in result.runs if _is_delay(result.condition(r.condition)))
     ax.set(xlabel="measurement delay (samples of 5 ms)", ylabel=f"true MSE after {trials} trials (rad$^2$)",
            title="The delay")  # fmt: skip
@@ -1200,12 +1204,13 @@ def _boundary_mass(ax: Any, result: RobustnessResult) -> bool:
         return False
     rows = sorted(rows, key=lambda r: r.condition.mass_factor)
     x = [r.condition.mass_factor for r in rows]
-    low = [r.final_mse - r.final_range[0] for r in rows]
-    high = [r.final_range[1] - r.final_mse for r in rows]
-    ax.errorbar(x, [r.final_mse for r in rows], yerr=[low, high], marker="o", capsize=3, label="CILC, final MSE")
+    for name, values in (("first trial", [r.first_mse for r in rows]), ("last trial", [r.final_mse for r in rows])):
+        ax.plot(x, values, marker="o", label=f"CILC, MSE of the {name} (median)")
     ax.set(xscale="log", yscale="log", xlabel="the leg's mass over the model's", ylabel="true MSE (rad$^2$)",
            title="The leg's mass (rigid plant)")  # fmt: skip
-    rho = [r.true_model.rho if r.true_model is not None else None for r in rows]
+    ax.set_xticks(x, [f"{f:g}" for f in x])
+    ax.minorticks_off()
+    rho = [(r.true_model or r.prediction).rho for r in rows]
     if any(p is not None for p in rho):
         twin = ax.twinx()
         twin.plot(x, [np.nan if p is None else p for p in rho], "k--", marker="s", ms=3)
