@@ -42,6 +42,8 @@ IDEAL = PlantParameters.ideal()
         ([1e-3, 1e-4, 2e-5], (), RunOutcome.CONVERGED),
         ([1e-3, 1e-6, 4e-6], (), RunOutcome.CONVERGED),  # the scatter at a noise floor: within 10x of the best
         ([1e-3, 1e-6, 2e-5], (), RunOutcome.DIVERGING),  # learned, then rose an order of magnitude above the best
+        ([1e-3, 1e-6, 1.5e-6, 2e-6, 4e-6], (), RunOutcome.DIVERGING),  # rising trial after trial, 4x the best
+        ([1e-3, 1e-6, 1.5e-6, 2e-6, 2.5e-6], (), RunOutcome.CONVERGED),  # rising, but within 3x of the best
         ([1e-3, 5e-3, 2e-2], (), RunOutcome.DIVERGING),  # never learned, grew an order of magnitude
         ([1e-3, 1.1e-3, 0.9e-3], (), RunOutcome.NO_LEARNING),
         ([1e-3, 0.8e-3, 2.5e-3], (), RunOutcome.NO_LEARNING),  # the scatter of a controller that does not learn
@@ -53,6 +55,13 @@ IDEAL = PlantParameters.ideal()
 )
 def test_outcomes_follow_the_rules(mse, stopped, outcome) -> None:
     assert rb.classify(mse, stopped) == outcome
+
+
+def test_a_rise_below_the_noise_floor_is_not_a_divergence() -> None:
+    """At a noise floor of 1.2e-7 rad^2 (0.02 deg of output noise) a lucky trial at 1e-9 does not make 5e-7 a rise."""
+    assert rb.classify([1e-3, 1e-9, 5e-7]) == RunOutcome.DIVERGING
+    assert rb.classify([1e-3, 1e-9, 5e-7], (), 1.2e-7) == RunOutcome.CONVERGED
+    assert rb.classify([1e-3, 1e-9, 5e-6], (), 1.2e-7) == RunOutcome.DIVERGING
 
 
 def test_a_prediction_is_right_only_for_its_outcome() -> None:

@@ -163,7 +163,8 @@ OUTCOME_TEXT = {
     "converged": "the last trial's MSE at most a tenth of the first's (and within 10 times the best)",
     "partial": "it learned, but less than a factor 10 within the trials run",
     "no_learning": "the last trial's MSE at least half the first's (a controller that does not learn)",
-    "diverging": "the last trial's MSE an order of magnitude above the best trial's: the error rose again",
+    "diverging": "the last trial's MSE an order of magnitude above the best trial's, or rising in each of the "
+    "last three trials to more than three times the best: the error rose again",
     "unstable": "the last trial stopped (the leg left the range of motion by more than 5 deg) or diverged",
 }
 

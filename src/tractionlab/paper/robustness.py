@@ -29,9 +29,12 @@ paper's Euler model, the only one a controller has) and whether it was right. Fo
 of the boundary, also what it predicts on the true leg's model.
 
 RunOutcome (:func:`classify`): ``unstable`` (the last trial stopped, or the simulation diverged),
-``diverging`` (the last trial's MSE an order of magnitude above the best trial's: the error rose
-again, beyond the trial-to-trial scatter of the runs here, a factor 2-5 from the initial errors
-and the noise), ``converged`` (the last trial's MSE at most a tenth of the
+``diverging`` (the last trial's MSE an order of magnitude above the best trial's, or rising in each
+of the last three trials to more than three times the best: the error rose again, beyond the
+trial-to-trial scatter of the runs here, a factor 2-5 from the initial errors and the noise; the
+best counts as at least the noise floor, the square of the output noise's bound on ``gamma``,
+below which a controller learning from noisy errors scatters by orders of magnitude),
+``converged`` (the last trial's MSE at most a tenth of the
 first's), ``no_learning`` (the last trial's MSE at least half the first's: a controller that does
 not learn repeats its first trial), else ``partial`` (it learned, less than a factor 10 in the
 trials run). Stops in earlier trials are counted, and shown, but do not decide the outcome.
@@ -488,6 +491,9 @@ class StudyRun:
         Trials after which the learning guard had stopped learning.
     cpu_time : float
         CPU time of the run in its process, s.
+    noise_floor : float
+        The MSE below which a rise is not counted as diverging, rad^2: the square of the output
+        noise's bound on ``gamma`` (a controller learning from noisy errors scatters below it).
     """
 
     condition: str
@@ -498,6 +504,7 @@ class StudyRun:
     stopped: tuple[bool, ...]
     learning_stopped: int
     cpu_time: float
+    noise_floor: float = 0.0
 
     @property
     def stops(self) -> int:
@@ -507,7 +514,7 @@ class StudyRun:
     @property
     def outcome(self) -> RunOutcome:
         """:func:`classify` of the run."""
-        return classify(self.mse, self.stopped)
+        return classify(self.mse, self.stopped, self.noise_floor)
 
     @property
     def final_mse(self) -> float:
@@ -528,17 +535,18 @@ class StudyRun:
             "condition": self.condition, "controller": str(self.controller), "seed": self.seed,
             "mse": [_number(x) for x in self.mse], "measured_mse": [_number(x) for x in self.measured_mse],
             "stopped": list(self.stopped), "learning_stopped": self.learning_stopped, "cpu_s": self.cpu_time,
+            "noise_floor": self.noise_floor,
         }  # fmt: skip
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> StudyRun:
-        """The inverse of :meth:`to_dict`."""
+    def from_dict(cls, d: Mapping[str, Any], noise_floor: float = 0.0) -> StudyRun:
+        """The inverse of :meth:`to_dict` (``noise_floor`` where the data has none)."""
         return cls(
             condition=str(d["condition"]), controller=StudyController(d["controller"]), seed=int(d["seed"]),
             mse=tuple(math.nan if x is None else float(x) for x in d["mse"]),
             measured_mse=tuple(math.nan if x is None else float(x) for x in d["measured_mse"]),
             stopped=tuple(bool(x) for x in d["stopped"]), learning_stopped=int(d["learning_stopped"]),
-            cpu_time=float(d["cpu_s"]),
+            cpu_time=float(d["cpu_s"]), noise_floor=float(d.get("noise_floor", noise_floor)),
         )  # fmt: skip
 
 
@@ -546,15 +554,19 @@ def _number(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
 
-def classify(mse: Sequence[float], stopped: Sequence[bool] = ()) -> RunOutcome:
-    """What a run did, from its MSE per trial and which trials stopped (the module docstring's rules)."""
+def classify(mse: Sequence[float], stopped: Sequence[bool] = (), noise_floor: float = 0.0) -> RunOutcome:
+    """What a run did, from its MSE per trial and which trials stopped (the module docstring's rules).
+
+    ``noise_floor`` (rad^2): a rise is measured from ``max(best, noise_floor)``.
+    """
     arr = np.asarray(mse, dtype=float)
     if arr.size == 0:
         raise ValidationError("mse", mse, "the MSE of at least one trial")
     if (len(stopped) and stopped[-1]) or not np.all(np.isfinite(arr)):
         return RunOutcome.UNSTABLE
-    first, final, best = arr[0], arr[-1], arr.min()
-    if final > 10.0 * best:
+    first, final, best = arr[0], arr[-1], max(arr.min(), v.nonnegative("noise_floor", noise_floor))
+    rising = arr.size >= 4 and bool(np.all(np.diff(arr[-4:]) > 0.0))
+    if final > 10.0 * best or (rising and final > 3.0 * best):
         return RunOutcome.DIVERGING
     if final <= 0.1 * first:
         return RunOutcome.CONVERGED
@@ -634,7 +646,7 @@ def run_task(task: _Task) -> StudyRun:
         condition=task.condition.name, controller=task.controller, seed=task.seed,
         mse=tuple(float(x) for x in res.tracking_mse[:, 0]), measured_mse=tuple(float(x) for x in res.mse[:, 0]),
         stopped=tuple(bool(x) for x in stopped), learning_stopped=int(np.count_nonzero(res.learning_stopped)),
-        cpu_time=time.process_time() - started,
+        cpu_time=time.process_time() - started, noise_floor=float(task.scenario.noise[0]) ** 2,
     )  # fmt: skip
 
 
@@ -1048,7 +1060,7 @@ class RobustnessResult:
         sc = Scenario.from_dict(data["scenario"])
         return cls(
             scenario=sc, conditions=tuple(_condition_from(c) for c in data["conditions"]),
-            runs=tuple(StudyRun.from_dict(r) for r in data["runs"]),
+            runs=tuple(StudyRun.from_dict(r, float(sc.noise[0]) ** 2) for r in data["runs"]),
             predictions=tuple(Prediction.from_dict(p) for p in data["predictions"]),
             wall_time=float(data["wall_s"]), cpu_time=float(data["cpu_s"]), jobs=int(data["jobs"]),
             load_average=float(data["load_average"]),
