@@ -386,14 +386,18 @@ def test_a_stiff_chain_moves_like_the_patients_rigid_leg() -> None:
 
 
 def test_the_documentation_example_runs() -> None:
-    """docs/guide/mujoco.md's Python block."""
+    """docs/guide/mujoco.md's Python blocks, in order, in one namespace (as a reader runs them)."""
     from pathlib import Path
 
     text = (Path(__file__).resolve().parents[1] / "docs" / "guide" / "mujoco.md").read_text()
-    block = text.split("```python\n", 1)[1].split("```", 1)[0]
+    blocks = [part.split("```", 1)[0] for part in text.split("```python\n")[1:]]
+    assert len(blocks) >= 2
+    namespace: dict = {}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", tl.AnthropometryWarning)
-        exec(compile(block, "docs/guide/mujoco.md", "exec"), {})
+        for block in blocks:
+            exec(compile(block, "docs/guide/mujoco.md", "exec"), namespace)
+    assert namespace["res"].tracking_mse.shape == (2, 2)
 
 
 def test_an_external_hip_torque_turns_the_leg() -> None:

@@ -1198,12 +1198,14 @@ def _boundary_delay(ax: Any, result: RobustnessResult) -> list[int]:
     return delays
 
 
-def _boundary_trials(ax: Any, result: RobustnessResult, names: Sequence[str], title: str) -> None:
+def _boundary_trials(
+    ax: Any, result: RobustnessResult, names: Sequence[str], title: str, *, tag_first: bool = False
+) -> None:
     for name in names:
         for r in result.runs:
             if r.condition == name and r.seed == result.scenario.seed and r.controller in REMEDIES:
                 label = str(r.controller).replace("_", " ")
-                if name != names[0] and not name.endswith("remedies"):
+                if (tag_first or name != names[0]) and not name.endswith("remedies"):
                     label += f" ({name})"
                 _semilogy(ax, r.mse, marker="x" if r.stops else ".", label=label)
     ax.set(xlabel="trial", ylabel="true MSE of gamma (rad$^2$)", title=title)
@@ -1246,7 +1248,8 @@ def plot_boundary(result: RobustnessResult, path: str | os.PathLike[str]) -> Pat
              and c.plant is not None]  # fmt: skip
     if names:
         shown = ["drum realistic", *names] if any("resonance" in n for n in names) else names
-        _boundary_trials(axes[1][0], result, shown, "The winch resonance; the realistic plant over 20 trials")
+        _boundary_trials(axes[1][0], result, shown, "The winch resonance; the realistic plant over 20 trials",
+                         tag_first=True)  # fmt: skip
     _boundary_mass(axes[1][1], result)
     for ax in axes.flat:
         if not ax.has_data():
