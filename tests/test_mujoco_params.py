@@ -30,7 +30,11 @@ with warnings.catch_warnings():
 
 
 def test_importing_the_package_does_not_import_mujoco() -> None:
-    code = "import sys, tractionlab, tractionlab.model.mujoco; assert 'mujoco' not in sys.modules, 'imported'"
+    code = (
+        "import sys, tractionlab, tractionlab.model.mujoco, tractionlab.sim.mujoco_blocks, "
+        "tractionlab.paper.robustness, tractionlab.clinic.session, tractionlab.app.cli; "
+        "tractionlab.app.cli.build_parser(); assert 'mujoco' not in sys.modules, 'imported'"
+    )
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
@@ -90,7 +94,7 @@ def test_round_trip_through_toml_data() -> None:
         ({"leg": {"sex": "x"}}, "plant.leg.sex", '"male" or "female"'),
         ({"leg": {"knee_stiffness": 0.0}}, "plant.leg.knee_stiffness", "> 0"),
         ({"spine": {"enabled": "yes"}}, "plant.spine.enabled", "true or false"),
-        ({"spine": []}, "plant.spine", "a table with the keys"),
+        ({"spine": []}, "plant.spine", "a TOML table"),
     ],
 )
 def test_bad_fields_are_named(data: dict, field: str, expected: str) -> None:

@@ -386,14 +386,18 @@ def test_a_stiff_chain_moves_like_the_patients_rigid_leg() -> None:
 
 
 def test_the_documentation_example_runs() -> None:
-    """docs/guide/mujoco.md's Python block."""
+    """docs/guide/mujoco.md's Python blocks, in order, in one namespace (as a reader runs them)."""
     from pathlib import Path
 
     text = (Path(__file__).resolve().parents[1] / "docs" / "guide" / "mujoco.md").read_text()
-    block = text.split("```python\n", 1)[1].split("```", 1)[0]
+    blocks = [part.split("```", 1)[0] for part in text.split("```python\n")[1:]]
+    assert len(blocks) >= 2
+    namespace: dict = {}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", tl.AnthropometryWarning)
-        exec(compile(block, "docs/guide/mujoco.md", "exec"), {})
+        for block in blocks:
+            exec(compile(block, "docs/guide/mujoco.md", "exec"), namespace)
+    assert namespace["res"].tracking_mse.shape == (2, 2)
 
 
 def test_an_external_hip_torque_turns_the_leg() -> None:
@@ -420,3 +424,14 @@ def test_the_ideal_rate_is_the_braces_rate() -> None:
     np.testing.assert_allclose(measured[2:-2], rate[2:-2], atol=0.02 * np.abs(rate).max())
     # exact lengths give the brace's angle, up to the planar fit of a brace the knee's sag lifts off the plane
     np.testing.assert_allclose([r.gamma for r in readings], brace, atol=1e-4)
+
+
+def test_a_step_where_mujoco_diverges_is_refused() -> None:
+    """MuJoCo resets a diverged simulation silently (here: a tension set point of 1e15 N, a huge command);
+    the plant refuses to return that state."""
+    plant = MujocoPlant(ROBOT, ALPHA, PlantParameters.ideal())
+    state = plant.init_state(0.0, 0.0)
+    with pytest.raises(FloatingPointError, match="diverged"):
+        plant.step(state, (1e15, 0.0))
+    reading, _ = plant.step(state, plant.hold_tensions(0.0))  # the same state steps normally afterwards
+    assert reading.gamma == pytest.approx(0.0, abs=1e-9)
