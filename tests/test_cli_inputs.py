@@ -421,3 +421,19 @@ def test_any_mutated_scenario_is_accepted_or_refused_naming_a_field():
     check()
     accepted = sum(outcomes) / len(outcomes)
     assert 0.2 < accepted < 0.9, accepted  # both branches are exercised (0.42 with this seed)
+
+
+def test_a_diverged_simulation_is_one_line_and_exit_1(tmp_path, capsys, monkeypatch):
+    """A simulated plant that diverges (MuJoCo's ``FloatingPointError``) is a failed run, not a traceback."""
+    import tractionlab.clinic.session as session
+
+    def diverge(*args, **kwargs):
+        raise FloatingPointError("MuJoCo's state diverged at t = 1.2 s")
+
+    monkeypatch.setattr(session, "run_session", diverge)
+    root = Path(__file__).resolve().parents[1]
+    status = main(["run", str(root / "examples" / "prescription.toml"), "--out", str(tmp_path / "rec")])
+    err = capsys.readouterr().err
+    assert status == 1 and err.count("\n") == 1
+    assert "the simulation diverged (MuJoCo's state diverged at t = 1.2 s)" in err
+    assert not (tmp_path / "rec").exists()

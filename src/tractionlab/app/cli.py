@@ -318,6 +318,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         where = f" ({err.filename})" if err.filename else ""
         print(f"tractionlab {args.command}: error: {err.strerror or err}{where}", file=sys.stderr)
         return 2
+    except FloatingPointError as err:  # a simulated plant that diverged (MuJoCo's, on a [plant] table)
+        print(f"tractionlab {args.command}: error: the simulation diverged ({err})", file=sys.stderr)
+        return 1
     except MemoryError:
         print(f"tractionlab {args.command}: error: out of memory (fewer trials or shorter trials)", file=sys.stderr)
         return 2
