@@ -213,7 +213,7 @@ class BusSpec:
                 net.NOTIFIER_SHUTDOWN_TIMEOUT = 0.5
                 net.connect(interface=self.interface.value, channel=self.channel, receive_own_messages=False)
         except can.CanInterfaceNotImplementedError as err:
-            raise DeviceError(f"cannot open the CAN bus {self}: {err} (pip install msgpack)") from None
+            raise DeviceError(f"cannot open the CAN bus {self}: {err} (pip install "tractionlab[device]": msgpack)") from None
         except (can.CanError, OSError, ValueError) as err:
             raise DeviceError(f"cannot open the CAN bus {self}: {err}") from None
         return net
