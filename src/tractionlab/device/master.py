@@ -213,7 +213,8 @@ class BusSpec:
                 net.NOTIFIER_SHUTDOWN_TIMEOUT = 0.5
                 net.connect(interface=self.interface.value, channel=self.channel, receive_own_messages=False)
         except can.CanInterfaceNotImplementedError as err:
-            raise DeviceError(f"cannot open the CAN bus {self}: {err} (pip install "tractionlab[device]": msgpack)") from None
+            hint = "the device extra's msgpack: pip install 'tractionlab[device]'"
+            raise DeviceError(f"cannot open the CAN bus {self}: {err} ({hint})") from None
         except (can.CanError, OSError, ValueError) as err:
             raise DeviceError(f"cannot open the CAN bus {self}: {err}") from None
         return net
