@@ -38,7 +38,12 @@ from tractionlab.device.master import BusInterface, BusSpec, DriveMaster, HostMu
 from tractionlab.device.runtime import DeviceFaultKind, RuntimeSettings, plan_session, run_device_session
 
 SHORT = Path(__file__).parent / "data" / "device_short.toml"
-CLI = "import sys; from tractionlab.app.cli import main; sys.exit(main())"
+#: The command in a child process, with Ctrl-C its own: a process started in the background of a
+#: non-interactive shell (a CI job) inherits SIGINT ignored, and Python then keeps ignoring it.
+CLI = (
+    "import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+    "from tractionlab.app.cli import main; sys.exit(main())"
+)
 
 
 def _port() -> int:
@@ -65,7 +70,7 @@ class _Sim:
         """Ctrl-C: its exit status and the rest of its output."""
         self.proc.send_signal(signal.SIGINT)
         try:
-            out, _ = self.proc.communicate(timeout=20)
+            out, _ = self.proc.communicate(timeout=60)
         except subprocess.TimeoutExpired:
             self.proc.kill()
             raise
