@@ -95,6 +95,7 @@ async def _eventually(check, timeout: float = 30.0) -> None:
 async def test_patients_are_added_searched_and_edited(tmp_path):
     async with _screen(tmp_path) as (user, screen):
         await user.open("/patients")
+        await _eventually(lambda: _has(user, "patients"))  # the list is read off the event loop
         assert [r["id"] for r in _element(user, "patients").rows] == ["P-001"]
         _set(user, "new-id", "John Smith")  # a name, not a pseudonym
         user.find(marker="add-patient").click()
@@ -106,7 +107,7 @@ async def test_patients_are_added_searched_and_edited(tmp_path):
         await user.should_see("chosen: P-002")
         assert [p.id for p in screen.store.patients()] == ["P-001", "P-002"]
         _set(user, "search", "002")
-        assert [r["id"] for r in _element(user, "patients").rows] == ["P-002"]
+        await _eventually(lambda: [r["id"] for r in _element(user, "patients").rows] == ["P-002"])
         _set(user, "search", "")
         user.find("Edit details").click()
         await user.should_see(marker="edit-mass")
