@@ -10,7 +10,9 @@ supervisor's hold, 400 samples). Each recorded call is then replayed ``--repeats
 supervisor, on the recorded loop state), timed one call at a time with ``time.perf_counter_ns``
 and reported as p50 / p99 / mean per call (µs) for the normal samples (mode ``run``) and the hold
 samples (mode ``stopping``) apart. The replayed outputs are compared with the recorded ones
-(tensions, traction, mode: they must be equal to the bit).
+(tensions, traction, torque, mode: they must be equal to the bit), and each case's recorded
+outputs are summed up in a SHA-256 digest: two versions that give the same numbers give the same
+digests.
 
 Run it against any tree (``PYTHONPATH=/path/to/other/src python benchmarks/supervisor_step.py``) to
 compare two versions in the same conditions; the machine's load average is reported (a shared
@@ -21,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import gc
+import hashlib
 import json
 import os
 import sys
@@ -109,6 +112,16 @@ def _applied(out: Any) -> Any:
     return out[0].applied if isinstance(out, tuple) else out
 
 
+def _digest(calls: list) -> str:
+    """SHA-256 of the supervisor's outputs of ``calls`` (tensions, traction, torque, mode), in order."""
+    h = hashlib.sha256()
+    for _, _, out in calls:
+        a = _applied(out)
+        h.update(np.asarray(a.tensions, dtype=float).tobytes() + np.float64(a.traction).tobytes())
+        h.update(np.float64(a.torque).tobytes() + str(a.mode).encode())
+    return h.hexdigest()
+
+
 def _stats(ns: np.ndarray) -> dict[str, float]:
     us = ns / 1e3
     p50, p99 = np.percentile(us, [50.0, 99.0])
@@ -125,6 +138,7 @@ def run(repeats: int) -> dict[str, Any]:
     cases = {"clean": (), "stop": (Fault(FaultKind.TRACTION_RATE, 0, 10.0),)}
     for case, faults in cases.items():
         sup_calls, eng_calls = _record(p, faults)
+        results[f"{case} digest"] = _digest(sup_calls)
         for name, calls, fn in (
             ("supervisor.step", sup_calls, lambda owner, a: owner.step(*a)),
             ("engine.control", eng_calls, lambda owner, a: owner.control(*a)),
@@ -147,7 +161,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"tractionlab from {result['tractionlab']}; load average {result['load_before'][0]:.2f} before, "
           f"{result['load_after'][0]:.2f} after")  # fmt: skip
     for name, s in result.items():
-        if isinstance(s, dict):
+        if name.endswith("digest"):
+            print(f"  {name:<36} {s}")
+        elif isinstance(s, dict):
             print(f"  {name:<36} n {s['n']:5d}  p50 {s['p50_us']:7.1f} us  p99 {s['p99_us']:7.1f} us  "
                   f"mean {s['mean_us']:7.1f} us  mismatches {s['mismatches']}")  # fmt: skip
     out = Path(args.out)
