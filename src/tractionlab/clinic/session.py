@@ -66,7 +66,6 @@ from tractionlab.control.safety import (
     Request,
     SafetyEvent,
     SafetyLimits,
-    Supervisor,
     SupervisorBlock,
     SupervisorOutput,
     SupervisorState,
@@ -96,7 +95,6 @@ __all__ = [
     "FaultKind",
     "FaultSite",
     "LiveHooks",
-    "OperatorSupervisor",
     "PreparedSession",
     "RequestHook",
     "SampleHook",
@@ -1407,54 +1405,6 @@ SampleHook = Callable[[int, Tick, Decision, Period | None, LoopState], None]
 RequestHook = Callable[[Tick], Request | None]
 
 
-@dataclass(frozen=True, eq=False)
-class OperatorSupervisor:
-    """The supervisor stage with the operator's requests (pause, resume, stop).
-
-    :class:`~tractionlab.control.safety.SupervisorBlock`'s step, with ``request(tick)`` as the
-    request of every sample.
-
-    Parameters
-    ----------
-    supervisor : Supervisor
-        The session's supervisor.
-    request : callable
-        ``request(tick) -> Request or None``, asked once per sample, before the checks of that sample.
-    """
-
-    supervisor: Supervisor
-    request: RequestHook
-
-    def init_state(self, traction: float | None = None) -> SupervisorState:
-        """:meth:`Supervisor.init_state`."""
-        return self.supervisor.init_state(traction)
-
-    def enabled(self, state: SupervisorState) -> bool:
-        """False during and after a protective stop."""
-        return not state.stopped
-
-    def step(
-        self, state: SupervisorState, tick: Tick, measurement: Measurement, command: Any
-    ) -> tuple[SupervisorOutput, SupervisorState]:
-        """Check the sample, with the operator's request of this sample.
-
-        Parameters
-        ----------
-        state : SupervisorState
-        tick : Tick
-        measurement : Measurement
-        command : SessionDemand
-            Its ``command`` is checked.
-
-        Returns
-        -------
-        output : SupervisorOutput
-        state : SupervisorState
-        """
-        out = self.supervisor.step(state, tick.now, measurement, command.command, self.request(tick))
-        return out, out.state
-
-
 @dataclass(frozen=True)
 class LiveHooks:
     """What a live session (the therapist's screen, :mod:`tractionlab.ui`) adds to a session's loop.
@@ -1469,7 +1419,7 @@ class LiveHooks:
         from the loop's thread: it must be quick and must not raise.
     request : callable, optional
         ``request(tick) -> Request or None`` (:data:`RequestHook`): the operator's request, passed
-        to the supervisor at that sample (:class:`OperatorSupervisor`).
+        to the supervisor at that sample (:class:`~tractionlab.control.safety.SupervisorBlock`'s ``request``).
     clock : callable, optional
         ``clock(dt, start) -> Clock`` for each trial of the simulator (a wall clock paces it in real
         time); default :class:`~tractionlab.core.blocks.SimulatedClock`. The drives' runtime keeps
@@ -1493,7 +1443,7 @@ class LiveHooks:
         """
         if self.request is None or not isinstance(engine.supervisor, SupervisorBlock):
             return engine
-        return replace(engine, supervisor=OperatorSupervisor(engine.supervisor.supervisor, self.request))
+        return replace(engine, supervisor=SupervisorBlock(engine.supervisor.supervisor, self.request))
 
     def observer(self, trial: int) -> Callable[[Tick, Decision, Period | None, LoopState], None] | None:
         """The per-sample callback of trial ``trial`` for :class:`TrialLog`.

@@ -70,6 +70,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from enum import StrEnum
 from numbers import Real
@@ -1423,9 +1424,13 @@ class SupervisorBlock:
     Parameters
     ----------
     supervisor : Supervisor
+    request : callable, optional
+        ``request(tick) -> Request or None``: the operator's request at each sample (a live
+        session's pause, resume or stop), asked once per sample before its checks; none by default.
     """
 
     supervisor: Supervisor
+    request: Callable[[Tick], Request | None] | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.supervisor, Supervisor):
@@ -1442,6 +1447,7 @@ class SupervisorBlock:
     def step(
         self, state: SupervisorState, tick: Tick, measurement: Measurement, command: Any
     ) -> tuple[SupervisorOutput, SupervisorState]:
-        """Check the sample and give the actuators their tensions."""
-        out = self.supervisor.step(state, tick.now, measurement, command.command)
+        """Check the sample (with the operator's request, if any) and give the actuators their tensions."""
+        request = None if self.request is None else self.request(tick)
+        out = self.supervisor.step(state, tick.now, measurement, command.command, request)
         return out, out.state

@@ -8,7 +8,7 @@ drives, over CANopen), and the two sides share only a :class:`Channel`:
 * a :class:`SampleRing` of decimated samples (the loop writes a row every ``decimate`` samples,
   the screen reads the rows it has not seen; a screen that falls behind skips to the newest),
 * a :class:`RequestBox` for the operator's requests (pause, resume, stop), which the
-  supervisor takes at the next sample (:class:`~tractionlab.clinic.session.OperatorSupervisor`),
+  supervisor takes at the next sample (:class:`~tractionlab.control.safety.SupervisorBlock`'s ``request``),
   and the screen's heartbeat: a loop whose heartbeat is older than ``heartbeat_timeout`` asks
   the supervisor for a stop itself (the screen is gone or hangs: nobody could press Stop),
 * a queue of :class:`LiveMessage` (the supervisor's events, trials that ended, the outcome).
