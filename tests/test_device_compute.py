@@ -3,7 +3,7 @@
 A control period of the device's runtime runs the supervisor and the tension distribution on one
 sample of plain floats; for speed they take scalar paths there (issue 13: the compute of a period
 well under 1 ms): the supervisor's kinematics at the measured pose on Python floats
-(``control.safety._Kinematics``), the distribution of one demand on Python floats
+(:meth:`Robot.pose`), the distribution of one demand on Python floats
 (``model.tensions._one_demand``) and a finite float accepted at once by
 ``core.validation.finite_array``. Each must give exactly what the robot's methods and the array
 path give (every bit: ``-0.0`` and ``0.0`` differ here), on random poses and demands, on the edges
@@ -22,9 +22,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tractionlab.control.safety import _Kinematics
 from tractionlab.core import validation as v
 from tractionlab.core.validation import InfeasibleError, ValidationError
+from tractionlab.model.dynamics import leg_axial_load
 from tractionlab.model.robot import Leg, Robot
 from tractionlab.model.tensions import TensionPriority, tension_distribution
 
@@ -53,10 +53,9 @@ def _gammas(seed: int, n: int = 2000) -> list[float]:
 
 @pytest.mark.parametrize("robot", ROBOTS, ids=("paper", "other"))
 def test_kinematics_at_a_pose_are_the_robots_to_the_bit(robot):
-    kin = _Kinematics.of(robot)
     rng = np.random.default_rng(3)
     for gamma in _gammas(1):
-        pose = kin.at(gamma)
+        pose = robot.pose(gamma)
         assert _bits(pose.lengths) == _bits(robot.cable_lengths(gamma))
         assert _bits(pose.jacobian) == _bits(robot.jacobian(gamma))
         assert _bits(pose.coefficients) == _bits(robot.traction_coefficients(gamma))
@@ -69,10 +68,33 @@ def test_kinematics_at_a_pose_are_the_robots_to_the_bit(robot):
 @settings(max_examples=300, deadline=None)
 @given(st.floats(-1.5, 1.5, allow_nan=False), st.sampled_from(ROBOTS))
 def test_kinematics_property(gamma, robot):
-    pose = _Kinematics.of(robot).at(gamma)
+    pose = robot.pose(gamma)
     assert _bits(pose.lengths) == _bits(robot.cable_lengths(gamma))
     assert _bits(pose.jacobian) == _bits(robot.jacobian(gamma))
     assert _bits(pose.coefficients) == _bits(robot.traction_coefficients(gamma))
+
+
+ALPHAS = (0.0, -0.0, 1e-9, 0.3, 0.8726646259971648, 1.2)
+
+
+@pytest.mark.parametrize("robot", ROBOTS, ids=("paper", "other"))
+def test_the_leg_axis_and_axial_load_of_a_pose_are_the_robots_to_the_bit(robot):
+    rng = np.random.default_rng(5)
+    for gamma in _gammas(4, 500):
+        pose = robot.pose(gamma)
+        assert _bits(pose.axis) == _bits(robot.leg_axis(gamma)[:2])  # the holder frame's (alpha = 0)
+        for alpha in (*ALPHAS, float(rng.uniform(0.0, 0.9))):
+            assert _bits(pose.axis_z(alpha)) == _bits(robot.leg_axis(gamma, alpha)[2])
+            for rate in (0.0, -0.0, float(rng.normal()), 3.0):
+                one = leg_axial_load(robot, gamma, alpha, rate)  # floats: the scalar path
+                ref = leg_axial_load(robot, np.asarray(gamma), np.asarray(alpha), np.asarray(rate))
+                assert _bits(one) == _bits(ref) and type(one) is type(ref) is np.float64, (gamma, alpha, rate)
+
+
+def test_the_axial_load_refuses_non_finite_floats_as_before():
+    for args in ((math.nan, 0.3, 0.0), (0.1, math.inf, 0.0), (0.1, 0.3, -math.inf)):
+        with pytest.raises(ValidationError):
+            leg_axial_load(PAPER, *args)
 
 
 def _fields(d) -> list[bytes]:

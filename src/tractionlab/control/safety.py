@@ -104,7 +104,7 @@ from tractionlab.model.device import (
     DEVICE_VELOCITY,
     DEVICE_VELOCITY_NOISE,
 )
-from tractionlab.model.robot import Robot
+from tractionlab.model.robot import Pose, Robot
 
 __all__ = [
     "DEVICE_KINDS",
@@ -648,66 +648,6 @@ def _show(x: Any) -> str:
     return text if len(text) <= 40 else text[:37] + "..."
 
 
-class _Pose(NamedTuple):
-    """The robot's kinematics at one side bending, in floats: what a sample's checks need of it."""
-
-    lengths: tuple[float, float]
-    jacobian: tuple[float, float]
-    coefficients: tuple[float, float]
-
-    def traction(self, tau_1: float, tau_2: float) -> float:
-        """:meth:`Robot.traction_force` of the tensions ``tau_1, tau_2`` (N) at this pose, N."""
-        return 0.0 + tau_1 * self.coefficients[0] + tau_2 * self.coefficients[1]  # np.sum's order
-
-    def torque(self, tau_1: float, tau_2: float) -> float:
-        """:meth:`Robot.generalized_torque` ``-J^T tau`` of the tensions at this pose, N m."""
-        return -(0.0 + tau_1 * self.jacobian[0] + tau_2 * self.jacobian[1])
-
-
-@dataclass(frozen=True)
-class _Kinematics:
-    """:meth:`Robot.cable_lengths`, :meth:`Robot.jacobian` and :meth:`Robot.traction_coefficients`
-    at one side bending on Python floats, for the checks of every sample: the robot's own
-    operations in its order (so its numbers to the bit, which ``tests/test_device_compute.py``
-    checks), without the arrays and validations of a call (a tenth of the time).
-
-    Attributes
-    ----------
-    brace : tuple of 2 floats
-        ``B0``'s x and y, m (the brace lies in the holder's plane).
-    anchors : tuple of 2 tuples of 3 floats
-        ``A_1``, ``A_2``, m.
-    brace_norm : float
-        ``|B0|``, m (``numpy.linalg.norm`` of it, as the robot computes it).
-    """
-
-    brace: tuple[float, float]
-    anchors: tuple[tuple[float, ...], ...]
-    brace_norm: float
-
-    @classmethod
-    def of(cls, robot: Robot) -> _Kinematics:
-        """The geometry of ``robot``, read once."""
-        b0 = robot.B0
-        anchors = tuple(tuple(float(x) for x in a) for a in robot.anchors)
-        return cls((float(b0[0]), float(b0[1])), anchors, float(np.linalg.norm(b0)))
-
-    def at(self, gamma: float) -> _Pose:
-        """The lengths (eq. 3), Jacobian (eq. 10) and traction coefficients at ``gamma`` (rad, finite)."""
-        c, s = float(np.cos(gamma)), float(np.sin(gamma))  # numpy's, as the robot's
-        bx, by = self.brace
-        x, y = c * bx - s * by, s * bx + c * by  # the brace R_z(gamma) B0, z = 0
-        ex, ey, ez = x / self.brace_norm, y / self.brace_norm, 0.0 / self.brace_norm
-        lengths, jac, coef = [], [], []
-        for ax, ay, az in self.anchors:
-            vx, vy, vz = x - ax, y - ay, 0.0 - az
-            length = math.sqrt(0.0 + vx * vx + vy * vy + vz * vz)
-            lengths.append(length)
-            jac.append((x * vy - y * vx) / length)
-            coef.append(-(0.0 + vx / length * ex + vy / length * ey + vz / length * ez))
-        return _Pose((lengths[0], lengths[1]), (jac[0], jac[1]), (coef[0], coef[1]))
-
-
 #: The unit tensions of each cable (the traction and the torque of each cable per newton).
 _EYE = np.eye(2)
 _EYE.flags.writeable = False
@@ -737,7 +677,6 @@ class Supervisor:
     _floor_range: tuple[float, float] = field(init=False, repr=False, compare=False)
     _jacobian_bounds: tuple[float, float] = field(init=False, repr=False, compare=False)
     _window: int = field(init=False, repr=False, compare=False)
-    _kinematics: _Kinematics = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if not isinstance(self.robot, Robot):
@@ -775,7 +714,6 @@ class Supervisor:
         curvature = np.abs(np.diff(jac, axis=0)) / (grid[1] - grid[0])
         object.__setattr__(self, "_jacobian_bounds", (float(np.max(np.abs(jac))), float(np.max(curvature)) * 1.1))
         object.__setattr__(self, "_window", max(1, min(100, round(DEVICE_PLAUSIBILITY_WINDOW / self.dt))))
-        object.__setattr__(self, "_kinematics", _Kinematics.of(self.robot))
 
     # ------------------------------------------------------------------ the interface
     @property
@@ -895,7 +833,7 @@ class Supervisor:
         clock = self._clock(state, t)
         if state.stopped:
             return self._hold(self._count(state, clock), clock, s, (), stopping=True)
-        pose = self._kinematics.at(s.gamma) if math.isfinite(s.gamma) else None  # at the measured pose
+        pose = self.robot.pose(s.gamma) if math.isfinite(s.gamma) else None  # at the measured pose
         problems = [clock.problem] if clock.problem else []
         problems += self._malformed(s, bad_command, request if unknown else None)
         sensed, trusted = self._check_sensors(state, clock, s, pose)
@@ -1005,7 +943,7 @@ class Supervisor:
         return self._hold(new_last, clock, s, events, stopping=False)
 
     def _run(
-        self, state: SupervisorState, remembered: dict[str, Any], clock: _Clock, tau: np.ndarray, pose: _Pose
+        self, state: SupervisorState, remembered: dict[str, Any], clock: _Clock, tau: np.ndarray, pose: Pose
     ) -> SupervisorOutput:
         """Normal operation: the commanded tensions pass (a resume after a pause is logged); ``remembered``:
         the sample's changes of the state (:meth:`_remember`), ``pose``: the measured pose's kinematics."""
@@ -1026,7 +964,7 @@ class Supervisor:
 
     # ------------------------------------------------------------------ checks
     def _check_sensors(
-        self, state: SupervisorState, clock: _Clock, s: _Sample, pose: _Pose | None
+        self, state: SupervisorState, clock: _Clock, s: _Sample, pose: Pose | None
     ) -> tuple[list[Problem], bool]:
         """The sensor checks of one sample, and whether the sample can be trusted.
 
@@ -1111,7 +1049,7 @@ class Supervisor:
                 jumps[f"length_{i + 1}_change"] = change
         return [(EventKind.JUMP, jumps, "implausible jump: " + ", ".join(jumps))] if jumps else []
 
-    def _length_mismatch(self, lengths: np.ndarray, pose: _Pose) -> list[Problem]:
+    def _length_mismatch(self, lengths: np.ndarray, pose: Pose) -> list[Problem]:
         """Cable lengths that disagree with the measured pose (eq. 3) by more than ``length_tolerance``."""
         residual = (float(lengths[0]) - pose.lengths[0], float(lengths[1]) - pose.lengths[1])
         worst = max(abs(residual[0]), abs(residual[1]))
@@ -1126,12 +1064,12 @@ class Supervisor:
         ]
 
     @staticmethod
-    def _trusted_entry(s: _Sample, pose: _Pose) -> _Trusted:
+    def _trusted_entry(s: _Sample, pose: Pose) -> _Trusted:
         """The plausibility window's entry of a trusted sample (``pose``: the kinematics at its side bending)."""
         jac, gd, lengths = pose.jacobian, s.gamma_dot, s.lengths
         return (s.time, s.gamma, gd, float(lengths[0]), float(lengths[1]), jac[0] * gd, jac[1] * gd)
 
-    def _implausible_velocity(self, state: SupervisorState, s: _Sample, measured: _Pose) -> list[Problem]:
+    def _implausible_velocity(self, state: SupervisorState, s: _Sample, measured: Pose) -> list[Problem]:
         """The velocity reading against the change of the pose and of the cable lengths (:meth:`velocity_tolerance`);
         ``measured``: the kinematics at the sample's side bending."""
         window = state.window[-self._window :]
@@ -1214,7 +1152,7 @@ class Supervisor:
         return out
 
     def _check_command(
-        self, state: SupervisorState, s: _Sample, tau: np.ndarray, trusted: bool, pose: _Pose | None
+        self, state: SupervisorState, s: _Sample, tau: np.ndarray, trusted: bool, pose: Pose | None
     ) -> list[Problem]:
         """The limits on the commanded tensions: their range, their traction and its rate (``pose``: the
         kinematics at the measured side bending, None where it is not finite)."""
@@ -1236,7 +1174,7 @@ class Supervisor:
             traction = pose.traction(tau_1, tau_2)
         else:  # at the last trusted pose
             gamma = state.last_gamma if math.isfinite(state.last_gamma) else 0.0
-            traction = self._kinematics.at(gamma).traction(tau_1, tau_2)
+            traction = self.robot.pose(gamma).traction(tau_1, tau_2)
         if traction > lim.traction_max * (1 + 1e-9):
             out.append(
                 (
@@ -1268,7 +1206,7 @@ class Supervisor:
         return ref + min(max(traction - ref, -step), step)
 
     def _remember(
-        self, state: SupervisorState, clock: _Clock, s: _Sample, trusted: bool, pose: _Pose | None
+        self, state: SupervisorState, clock: _Clock, s: _Sample, trusted: bool, pose: Pose | None
     ) -> dict[str, Any]:
         """The changes of the state that remember this sample (only its time stamp if it is not trusted)
         and the control time (one ``replace`` with the outcome's own changes makes the next state)."""
@@ -1364,7 +1302,7 @@ class Supervisor:
         gamma, gdot, held = self._hold_pose(state, clock, s)
         kp, kd = lim.hold_gains
         u = float(robot.gravity_torque(gamma, self.alpha)) + kp * (state.hold_gamma - gamma) - kd * gdot
-        pose, t_min = self._kinematics.at(gamma), robot.tension_min
+        pose, t_min = self.robot.pose(gamma), robot.tension_min
         floor_tau = np.full(2, t_min)
         floor = pose.traction(t_min, t_min)
         cap = max(min(cap, lim.traction_max), floor)
@@ -1383,7 +1321,7 @@ class Supervisor:
         state = replace(state, **held, last_traction=traction, traction_reference=traction)
         return SupervisorOutput(tau, traction, torque, state.mode, events, not state.stopped, state)
 
-    def _torque_interval(self, pose: _Pose, cap: float) -> tuple[float, float]:
+    def _torque_interval(self, pose: Pose, cap: float) -> tuple[float, float]:
         """The generalised torques the tensions in ``[tension_min, tension_max]^2`` give with traction <= ``cap``
         at the pose whose kinematics are ``pose``.
 

@@ -25,7 +25,7 @@ import os
 import warnings
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -46,6 +46,7 @@ __all__ = [
     "AnthropometryWarning",
     "ForwardKinematics",
     "Leg",
+    "Pose",
     "Robot",
     "SingularityReport",
     "TensionDistribution",
@@ -208,6 +209,49 @@ class SingularityReport:
         return bool(np.any(self.rank < 1))
 
 
+class Pose(NamedTuple):
+    """The robot's kinematics at one side bending, on Python floats (:meth:`Robot.pose`).
+
+    The numbers of the array methods to the bit (:meth:`Robot.cable_lengths`,
+    :meth:`Robot.jacobian`, :meth:`Robot.traction_coefficients`, :meth:`Robot.leg_axis`,
+    :meth:`Robot.traction_force`, :meth:`Robot.generalized_torque`), for the code that works one
+    sample at a time (the supervisor's checks, one demand's tension distribution, the leg's axial
+    load): a tenth of their time, without arrays or validation.
+
+    Attributes
+    ----------
+    gamma : float
+        Side bending, rad.
+    lengths : tuple of 2 floats
+        ``(L_1, L_2)`` (eq. 3), m.
+    jacobian : tuple of 2 floats
+        ``(J_1, J_2)`` (eq. 10), m.
+    coefficients : tuple of 2 floats
+        ``-S_i . e``, N of traction per N of tension.
+    axis : tuple of 2 floats
+        The holder-frame x and y of the leg's unit axis ``e`` (its z is 0).
+    """
+
+    gamma: float
+    lengths: tuple[float, float]
+    jacobian: tuple[float, float]
+    coefficients: tuple[float, float]
+    axis: tuple[float, float]
+
+    def traction(self, tau_1: float, tau_2: float) -> float:
+        """:meth:`Robot.traction_force` of the tensions ``tau_1, tau_2`` (N) at this pose, N."""
+        return 0.0 + tau_1 * self.coefficients[0] + tau_2 * self.coefficients[1]  # np.sum's order
+
+    def torque(self, tau_1: float, tau_2: float) -> float:
+        """:meth:`Robot.generalized_torque` ``-J^T tau`` of the tensions at this pose, N m."""
+        return -(0.0 + tau_1 * self.jacobian[0] + tau_2 * self.jacobian[1])
+
+    def axis_z(self, alpha: float) -> float:
+        """The world-vertical component of the leg's axis at extension ``alpha`` (rad), as
+        ``Robot.leg_axis(gamma, alpha)[2]``."""
+        return float(np.sin(alpha)) * self.axis[1]  # numpy's sine, as the robot's
+
+
 @dataclass(frozen=True)
 class Robot:
     """A two-cable traction robot as validated data (paper section II, NOTES.md).
@@ -243,6 +287,9 @@ class Robot:
     alpha_limits: tuple[float, float] = (0.0, DEVICE_EXTENSION)
     _anchors: np.ndarray = field(init=False, repr=False, compare=False)
     _b0: np.ndarray = field(init=False, repr=False, compare=False)
+    _floats: tuple[float, float, float, tuple[tuple[float, float, float], ...]] = field(
+        init=False, repr=False, compare=False
+    )
 
     def __post_init__(self) -> None:
         if not isinstance(self.leg, Leg):
@@ -273,6 +320,9 @@ class Robot:
         b0_arr.flags.writeable = False
         object.__setattr__(self, "_anchors", anchors)
         object.__setattr__(self, "_b0", b0_arr)
+        norm = float(np.linalg.norm(b0_arr))  # as the array methods divide by it
+        floats = tuple((float(a[0]), float(a[1]), float(a[2])) for a in anchors)
+        object.__setattr__(self, "_floats", (float(b0_arr[0]), float(b0_arr[1]), norm, floats))
 
     def _set_limits(self) -> None:
         """Validate and store the ranges of motion, gravity and the tension limits."""
@@ -405,6 +455,32 @@ class Robot:
         c, s = np.cos(g), np.sin(g)
         bx, by = self._b0[0], self._b0[1]
         return np.stack([c * bx - s * by, s * bx + c * by, np.zeros_like(g)], axis=-1)
+
+    def pose(self, gamma: float) -> Pose:
+        """The kinematics at one side bending on Python floats (:class:`Pose`): the array
+        methods' operations in their order, so their numbers to the bit.
+
+        Parameters
+        ----------
+        gamma : float
+            Side bending, rad, finite (not checked: the caller's is a validated sample).
+
+        Returns
+        -------
+        Pose
+        """
+        c, s = float(np.cos(gamma)), float(np.sin(gamma))  # numpy's, as brace_position's
+        bx, by, norm, anchors = self._floats
+        x, y = c * bx - s * by, s * bx + c * by  # the brace R_z(gamma) B0, z = 0
+        ex, ey, ez = x / norm, y / norm, 0.0 / norm
+        lengths, jac, coef = [], [], []
+        for ax, ay, az in anchors:
+            vx, vy, vz = x - ax, y - ay, 0.0 - az
+            length = math.sqrt(0.0 + vx * vx + vy * vy + vz * vz)
+            lengths.append(length)
+            jac.append((x * vy - y * vx) / length)
+            coef.append(-(0.0 + vx / length * ex + vy / length * ey + vz / length * ez))
+        return Pose(float(gamma), (lengths[0], lengths[1]), (jac[0], jac[1]), (coef[0], coef[1]), (ex, ey))
 
     def _cable_vectors(self, gamma: np.ndarray) -> np.ndarray:
         """``L_i s_i = R_z(gamma) B0 - A_i`` in the holder frame, ``S + (2, 3)``."""

@@ -112,6 +112,11 @@ class CableGeometry(Protocol):
         """Traction along the leg per newton of tension in each cable, ``S + (2,)``."""
         ...
 
+    def pose(self, gamma: float) -> Any:
+        """The kinematics at one side bending on floats (a :class:`tractionlab.model.robot.Pose`:
+        ``jacobian``, ``coefficients``, ``traction(tau_1, tau_2)``, ``torque(tau_1, tau_2)``)."""
+        ...
+
 
 @dataclass(frozen=True)
 class TensionDistribution:
@@ -286,8 +291,8 @@ def _one_demand(robot: CableGeometry, u: float, f: float, g: float) -> TensionDi
     """:func:`tension_distribution` of one demand of finite floats, on Python floats: the array
     path's operations (:func:`_basis`, :func:`_interval`, :func:`_wanted_t`) in its order, so the
     same numbers. None where the array path must decide (a singular Jacobian, an infeasible torque)."""
-    jac, coef = robot.jacobian(g), robot.traction_coefficients(g)
-    j0, j1, c0, c1 = float(jac[0]), float(jac[1]), float(coef[0]), float(coef[1])
+    pose = robot.pose(g)
+    (j0, j1), (c0, c1) = pose.jacobian, pose.coefficients
     j2 = _sum2(j0 * j0, j1 * j1)
     if not (j2 > 0.0 and math.isfinite(j2)):
         return None
@@ -323,8 +328,8 @@ def _one_demand(robot: CableGeometry, u: float, f: float, g: float) -> TensionDi
     tau = np.array([_clip(p0 + t * n0, tmin, tmax), _clip(p1 + t * n1, tmin, tmax)])
     return TensionDistribution(
         tensions=tau,
-        torque=-np.sum(tau * jac, axis=-1),
-        traction=np.sum(tau * coef, axis=-1),
+        torque=np.float64(pose.torque(float(tau[0]), float(tau[1]))),
+        traction=np.float64(pose.traction(float(tau[0]), float(tau[1]))),
         feasible=np.asarray(feasible)[()],  # a NumPy bool, as the array path's
         torque_feasible=np.asarray(True)[()],
         traction_range=np.array([f_p + slope * lo, f_p + slope * hi]),
