@@ -16,7 +16,7 @@ from tractionlab.app.cli import main
 from tractionlab.core.units import deg
 from tractionlab.core.validation import ValidationError
 from tractionlab.device.config import default_drives, load_drive_parameters, parse_drive_parameters
-from tractionlab.device.master import BusSpec, DeviceError, DriveMaster
+from tractionlab.device.master import BusSpec, DeviceError, DriveMaster, receive_threads
 from tractionlab.device.simdrive import DriveFault, SimulatedRig
 from tractionlab.model.robot import Robot
 
@@ -107,6 +107,55 @@ def test_master_reads_a_mapping_unlike_the_default(device):
     assert applied[-1] == pytest.approx(234.5678, rel=1e-14)  # exact: REAL64, no quantisation
     assert fb.tensions[0] == pytest.approx(234.5678, rel=1e-14)
     assert fb.tensions[1] == pytest.approx(150.0, abs=0.3)  # drive 2: the default INTEGER16 per mille
+
+
+@pytest.mark.parametrize("device", [{"quantise": False, "mappings": {1: REMAPPED}}], indirect=True)
+def test_the_targets_are_written_as_canopens_own_setter_writes_them(device):
+    """The master's write (``_PdoField.set``: ``struct`` into the PDO's data) gives the bytes of
+    canopen's ``PdoVariable.raw = value``, for the REAL64 target of drive 1 and the INTEGER16
+    per-mille target of drive 2, on values across their range."""
+    _, master = device
+    master.connect()
+    for tensions in ([0.0, 0.0], [234.5678, 150.0], [1e-9, 1999.99], [-3.5, 4321.0]):
+        master.write(tensions)
+        ours = [bytes(d.target.pdo_parent.data) for d in master.drives]
+        for drive, tension in zip(master.drives, tensions, strict=True):
+            torque = tension * drive.params.torque_per_tension
+            value = torque if drive.fine else int(max(min(round(drive.params.per_mille(torque)), 32767), -32768))
+            drive.target.raw = value  # canopen's own path
+        assert [bytes(d.target.pdo_parent.data) for d in master.drives] == ours, tensions
+    assert [d.fine for d in master.drives] == [True, False]
+
+
+def test_the_loop_reads_the_bus_itself_during_a_trial_and_gives_it_back(device):
+    """``receive_in_loop``: the receive thread stopped, the answers read by the caller's ``wait``
+    (each frame to canopen as the thread passed it), a heartbeat's loss still seen; then
+    ``receive_in_thread``: a receive thread again (SDO works)."""
+    rig, master = device
+    master.connect()
+    master.start()
+    master.take_over()
+    master.receive_in_loop()
+    assert not any(t.is_alive() for t in receive_threads(master.network))
+    for tension in (200.0, 250.0, 300.0):
+        master.write([tension, tension])
+        master.cycle()
+        assert master.wait(1.0)
+        time.sleep(0.002)
+    fb = master.read()
+    assert fb.states == ("OPERATION ENABLED", "OPERATION ENABLED")
+    np.testing.assert_allclose(fb.tensions, [300.0, 300.0], atol=0.6)
+    rig.inject(2, DriveFault.NO_HEARTBEAT)
+    deadline, found = time.monotonic() + 2.0, []
+    while time.monotonic() < deadline and not any(e.kind == "heartbeat" for e in found):
+        master.drain()
+        time.sleep(0.01)
+        found += master.faults()
+    assert any(e.kind == "heartbeat" and e.node_id == 2 for e in found), found
+    assert not any(e.kind == "heartbeat" and e.node_id != 2 for e in found), found  # theirs came through drain
+    master.receive_in_thread()
+    assert any(t.is_alive() for t in receive_threads(master.network))
+    assert master.sensor.sdo[0x1017].raw > 0  # an SDO answered: the receive thread reads again
 
 
 @pytest.mark.parametrize("device", [{"mappings": {1: {0x1A00: [(0x6077, 0, 16), (0x6061, 0, 8)]}}}], indirect=True)

@@ -41,10 +41,20 @@ class DeadlineClock:
     ----------
     period : float
         s (> 0).
+    spin : float
+        The last part of each wait, s, in ``[0, period)``, spent polling the clock instead of
+        asleep: the OS wakes a sleeper late by tens to hundreds of microseconds (more on a virtual
+        machine, whose idle CPU the host takes back), a poller sees its deadline within a
+        microsecond, and the loop starts on a CPU that did not go idle (its caches warm). It
+        costs that share of one CPU. 0: sleep all the way.
     """
 
-    def __init__(self, period: float) -> None:
+    def __init__(self, period: float, spin: float = 0.0) -> None:
         self.period_ns = round(v.positive("period", period) * 1e9)
+        spin = v.nonnegative("spin", spin)
+        if not spin < period:
+            raise ValidationError("spin", spin, f"a part of the period in [0, {period:g}) s")
+        self.spin_ns = round(spin * 1e9)
         self.deadline_ns = 0
 
     def start(self) -> int:
@@ -57,10 +67,14 @@ class DeadlineClock:
 
         A deadline already past returns at once with the (positive) lateness.
         """
-        remaining = self.deadline_ns - time.perf_counter_ns()
-        if remaining > 0:
-            time.sleep(remaining * 1e-9)
-        return time.perf_counter_ns() - self.deadline_ns
+        clock, deadline = time.perf_counter_ns, self.deadline_ns
+        asleep = deadline - self.spin_ns - clock()
+        if asleep > 0:
+            time.sleep(asleep * 1e-9)
+        now = clock()
+        while now < deadline:  # the spin (none when spin_ns is 0: the sleep ended at the deadline)
+            now = clock()
+        return now - deadline
 
     def advance(self) -> int:
         """The next deadline: the last one plus the period (ns)."""
@@ -211,6 +225,7 @@ class CycleTimes:
         self.wait = np.zeros(n, dtype=np.int64)
         self.missed = np.zeros(n, dtype=bool)
         self.count = 0
+        self._misses = 0
 
     def record(self, latency: int, compute: int, io: int, missed: bool, wait: int = 0) -> None:
         """Add one cycle (ns; ``wait``: the part of ``io`` spent waiting for the answers); beyond the
@@ -220,6 +235,7 @@ class CycleTimes:
             self.latency[k], self.compute[k], self.io[k], self.missed[k] = latency, compute, io, missed
             self.wait[k] = wait
         self.count += 1
+        self._misses += bool(missed)
 
     def series(self, name: str) -> np.ndarray:
         """One of :data:`SERIES` for the cycles recorded, µs; an unknown name is a ValidationError."""
@@ -237,8 +253,8 @@ class CycleTimes:
 
     @property
     def misses(self) -> int:
-        """Cycles that ended after their next deadline."""
-        return int(np.count_nonzero(self.missed[: self.count]))
+        """Cycles that ended after their next deadline (all of them, beyond the capacity too)."""
+        return self._misses
 
     def summary(self, name: str) -> TimingSummary:
         """Percentiles of one of :data:`SERIES`, µs."""

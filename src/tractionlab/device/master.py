@@ -167,6 +167,13 @@ class HostMulticastBus(UdpMulticastBus):
             raise can.CanOperationError("could not unpack received message") from err
 
 
+def _quick_notifier(network: canopen.Network) -> None:
+    """The receive thread's wait short (10 ms), so that it stops within two periods of the loop
+    (the master stops it for every trial: :meth:`DriveMaster.receive_in_loop`)."""
+    network.NOTIFIER_SHUTDOWN_TIMEOUT = 0.5
+    network.NOTIFIER_CYCLE = 0.01
+
+
 @dataclass(frozen=True)
 class BusSpec:
     """A CAN bus: ``virtual`` (in-process), ``virtual:NAME``, ``socketcan:can0`` or
@@ -205,12 +212,11 @@ class BusSpec:
         try:
             if self.interface is BusInterface.UDP_MULTICAST:
                 net = canopen.Network(HostMulticastBus(int(self.channel)))
-                net.NOTIFIER_SHUTDOWN_TIMEOUT = 0.5
-                net.NOTIFIER_CYCLE = 0.1  # the receive thread's wait: shorter than the shutdown's
+                _quick_notifier(net)
                 net.connect()
             else:
                 net = canopen.Network()
-                net.NOTIFIER_SHUTDOWN_TIMEOUT = 0.5
+                _quick_notifier(net)
                 net.connect(interface=self.interface.value, channel=self.channel, receive_own_messages=False)
         except can.CanInterfaceNotImplementedError as err:
             hint = "the device extra's msgpack: pip install 'tractionlab[device]'"
@@ -392,6 +398,19 @@ class _PdoField:
         except struct.error:
             return self.var.raw
 
+    def set(self, value: Any) -> None:
+        """Put ``value`` in the PDO to send next (canopen's ``PdoVariable.raw = value``: the same
+        bytes, without its per-write log record; a value out of the type's range is refused)."""
+        data = self.var.pdo_parent.data
+        if self.fast is None or len(data) < self.fast[1] + self.fast[0].size:
+            self.var.raw = value
+            return
+        form, byte = self.fast
+        try:
+            form.pack_into(data, byte, value)
+        except struct.error:
+            self.var.raw = value  # canopen's own error for it
+
 
 @dataclass
 class _Drive:
@@ -400,6 +419,7 @@ class _Drive:
     params: DriveParameters
     node: BaseNode402
     target: Any = None
+    target_field: _PdoField | None = None
     fine: bool = False
     position: Any = None
     velocity: Any = None
@@ -460,6 +480,7 @@ class DriveMaster:
         self._producer: Any = None
         self._cycler: threading.Thread | None = None
         self._cycling = threading.Event()
+        self._in_loop = False
         self.lock = threading.Lock()
 
     @property
@@ -516,6 +537,7 @@ class DriveMaster:
                                   f"is in none of its enabled {direction.upper()}s; map it")  # fmt: skip
         drive.fine = 0x2071 in rx
         drive.target = rx[0x2071] if drive.fine else rx[0x6071]
+        drive.target_field = _PdoField(drive.target)
         drive.fine_torque = 0x2077 in tx
         drive.torque = _PdoField(tx[0x2077] if drive.fine_torque else tx[0x6077])
         drive.position, drive.velocity = _PdoField(tx[0x6064]), _PdoField(tx[0x606C])
@@ -618,6 +640,7 @@ class DriveMaster:
         """Run the cycle in a background thread with the targets as they are (between trials)."""
         if self._cycler is not None:
             return
+        self.receive_in_thread()  # the background cycle's answers: the receive thread's
         self._cycling.set()
 
         def run() -> None:
@@ -657,13 +680,18 @@ class DriveMaster:
         """Set each drive's target torque for cable tensions ``tensions`` (N, cable 1 and 2)."""
         for drive, tension in zip(self.drives, tensions, strict=True):
             torque = float(tension) * drive.params.torque_per_tension
+            field = drive.target_field
+            assert field is not None  # bound by connect()
             if drive.fine:
-                drive.target.raw = torque
+                field.set(torque)
             else:
-                drive.target.raw = int(max(min(round(drive.params.per_mille(torque)), 32767), -32768))
+                field.set(int(max(min(round(drive.params.per_mille(torque)), 32767), -32768)))
 
     def cycle(self) -> None:
-        """Send every drive's enabled RPDOs, then the SYNC that applies them and asks the answers."""
+        """Send every drive's enabled RPDOs, then the SYNC that applies them and asks the answers
+        (in the loop's own reception, the frames received before are passed on first: only what
+        comes after this SYNC answers it)."""
+        self.drain()
         self._arrived = set()
         self._answered.clear()
         for drive in self.drives:
@@ -674,11 +702,70 @@ class DriveMaster:
 
     def wait(self, timeout: float) -> bool:
         """Wait until every expected TPDO answered the last SYNC; False at the timeout (the
-        COB-IDs missing then are kept for :meth:`faults`)."""
-        if self._answered.wait(timeout):
+        COB-IDs missing then are kept for :meth:`faults`). In the loop's own reception
+        (:meth:`receive_in_loop`) the caller's thread reads the frames meanwhile."""
+        if self._in_loop:
+            answered = self._receive(timeout)
+        else:
+            answered = self._answered.wait(timeout)
+        if answered:
             return True
         self._missing = sorted(self._expected - self._arrived)
         return False
+
+    # -- the loop's own reception (a trial)
+    def receive_in_loop(self) -> None:
+        """From now on the caller's thread reads the bus (:meth:`wait`, :meth:`drain`): the
+        network's receive thread is stopped. Every frame then reaches ``canopen`` (PDOs,
+        heartbeats, EMCY) in the loop itself, as the receive thread would pass it, without the
+        hand-over from one thread to another (a wake-up and the interpreter lock, each period).
+        :meth:`receive_in_thread` gives the bus back to a receive thread."""
+        if self._in_loop:
+            return
+        notifier = self.network.notifier
+        if notifier is not None:
+            notifier.stop(self.network.NOTIFIER_SHUTDOWN_TIMEOUT)
+            if any(t.is_alive() for t in receive_threads(self.network)):
+                raise DeviceError("the bus's receive thread did not stop: the loop cannot read the bus")
+            self.network.check()  # a receive thread that died of a bus error: say so now
+        self._in_loop = True
+
+    def receive_in_thread(self) -> None:
+        """A receive thread reads the bus again (between trials: SDO, the background cycle)."""
+        if not self._in_loop:
+            return
+        self._in_loop = False
+        network = self.network
+        network.notifier = can.Notifier(network.bus, network.listeners, network.NOTIFIER_CYCLE)
+
+    def drain(self) -> int:
+        """Pass every frame already received to ``canopen`` (in the loop's own reception: the
+        heartbeats and EMCYs that came between two cycles, so that a fault is seen at the next
+        sample); returns how many (0 with a receive thread)."""
+        if not self._in_loop:
+            return 0
+        bus, listeners, n = self.network.bus, self.network.listeners, 0
+        while (msg := bus.recv(0.0)) is not None:
+            for listener in listeners:
+                listener(msg)
+            n += 1
+        return n
+
+    def _receive(self, timeout: float) -> bool:
+        """Read frames (each to ``canopen``'s listeners, as python-can's notifier does) until every
+        expected TPDO has answered the last SYNC, or ``timeout`` s."""
+        bus, listeners, clock = self.network.bus, self.network.listeners, time.perf_counter
+        end = clock() + timeout
+        while not self._arrived >= self._expected:
+            remaining = end - clock()
+            if remaining <= 0.0:
+                return False
+            msg = bus.recv(remaining)
+            if msg is None:
+                return False
+            for listener in listeners:
+                listener(msg)
+        return True
 
     def read(self) -> Feedback:
         """The last PDOs received, in SI units."""
@@ -688,8 +775,9 @@ class DriveMaster:
             word = int(drive.node.tpdo_values.get(0x6041, 0))
             words.append(word)
             states.append(state_of(word))
-            lengths[i] = self.zero_length[i] - drive.position.raw * p.length_per_count
-            rates[i] = -drive.velocity.raw * p.length_per_count
+            per_count = p.length_per_count
+            lengths[i] = self.zero_length[i] - drive.position.raw * per_count
+            rates[i] = -drive.velocity.raw * per_count
             torque = drive.torque.raw if drive.fine_torque else drive.torque.raw * p.rated_torque / 1000.0
             tensions[i] = torque / p.torque_per_tension
         s = self._sensor_vars
@@ -733,6 +821,13 @@ class DriveMaster:
     def close(self) -> None:
         """Stop the background cycle and the master's heartbeat (the network is the caller's)."""
         self.take_over()
+        if self._in_loop:  # the network back as it was given, with a receive thread (if the bus works)
+            try:
+                self.drain()
+            except Exception:  # the bus is gone: nothing to give back
+                self._in_loop = False
+            else:
+                self.receive_in_thread()
         if self._producer is not None:
             self._producer.stop()
             self._producer = None

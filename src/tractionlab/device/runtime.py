@@ -149,6 +149,10 @@ class RuntimeSettings:
         The ``SCHED_FIFO`` priority, 1-99.
     cpu : int or None
         The CPU to run on (default the last one).
+    spin : float
+        The last part of each period's wait spent polling the clock, s (:class:`DeadlineClock`):
+        a wake-up within microseconds of the deadline on a warm CPU, for that share of one CPU
+        (default 0.5 ms, a tenth of the paper's period; 0 sleeps all the way).
     deadlines : bool
         Lateness is a fault (deadline misses, a late SYNC, an answer later than the wait). False
         only for a simulated device in lock-step (refused otherwise): the loop then waits up to
@@ -161,6 +165,7 @@ class RuntimeSettings:
     realtime: bool = True
     priority: int = 80
     cpu: int | None = None
+    spin: float = 0.0005
     deadlines: bool = True
 
     def __post_init__(self) -> None:
@@ -170,6 +175,7 @@ class RuntimeSettings:
             raise ValidationError("runtime.answer_wait", wait, "a fraction of the period in (0, 1]")
         if not 1 <= v.integer("runtime.priority", self.priority) <= 99:
             raise ValidationError("runtime.priority", self.priority, "a SCHED_FIFO priority in [1, 99]")
+        v.nonnegative("runtime.spin", self.spin)
 
 
 # ---------------------------------------------------------------------------- the device's blocks
@@ -428,6 +434,7 @@ def _first_sample(loop: _Loop, i: int, t0: float, pre: Any) -> BusState:
     m.write(pre)
     if loop.place:
         _place(m, i, float(loop.plan.reference.gamma[0]))
+    m.receive_in_loop()  # the trial's frames are read by the loop itself (no hand-over between threads)
     m.cycle()
     if not m.wait(0.5):
         raise ValidationError("device", "no answer", "answers to the SYNC before the trial (is the device on?)")
@@ -451,15 +458,21 @@ def _device_trial(
     )
     log = TrialLog(state.plant.x, n, dt, loop.live.observer(i))
     n_events = len(sup_state.events)
-    horizon, clock = SupervisedHorizon(n, plan.extra), DeadlineClock(dt)
+    horizon, clock = SupervisedHorizon(n, plan.extra), DeadlineClock(dt, loop.settings.spin)
     misses, k, answered, late = 0, 0, True, False
     clock.start()
     while horizon.runs(k, state):
         latency = clock.wait()
         if loop.on_cycle is not None:
             loop.on_cycle(i, k)  # a test's or a drill's fault injection
-        c0 = time.perf_counter_ns()
         tick = Tick(k, k * dt, t0 + k * dt)
+        d0 = time.perf_counter_ns()
+        try:
+            loop.master.drain()  # the heartbeats and EMCYs since the last cycle: seen at this sample
+        except Exception as err:
+            state = _bus_gone(loop, engine, state, tick, log, i, err)
+            break
+        c0 = time.perf_counter_ns()
         faults = _bus_faults(loop, answered, late, misses, tick.now, i, k)
         if faults:
             state = state._replace(plant=state.plant._replace(faults=faults))
@@ -481,7 +494,7 @@ def _device_trial(
         c2 = time.perf_counter_ns()
         missed = c2 > clock.deadline_ns + clock.period_ns
         misses += int(missed)
-        loop.times.record(latency, c1 - c0, c2 - c1, missed, wait_ns)
+        loop.times.record(latency, c1 - c0, c2 - c1 + c0 - d0, missed, wait_ns)
         log(tick, state, decision, period, after)
         state, k = after, k + 1
         clock.advance()
@@ -513,7 +526,7 @@ def _end_trial(
     learned = learned and not log.paused  # the operator paused the trial: it teaches nothing
     if not loop.bus_gone:
         loop.master.write(plan.pre_tensions)
-        loop.master.hold()  # the device holds the leg's load while the next trial is prepared
+        loop.master.hold()  # a receive thread reads the bus again (receive_in_thread)  # the device holds the leg's load while the next trial is prepared
     if learned:
         memory = plan.learner.learn(memory, log.errors, np.asarray(log.ubs[:n]).reshape(n, 1))
         if loop.out is not None:
@@ -676,11 +689,15 @@ def _trials(loop: _Loop, threads: Sequence[threading.Thread]) -> tuple[list, lis
 
 
 def _refuse(plan: Any, settings: RuntimeSettings, simulated: bool) -> None:
-    """A plan that fails its check, or no deadlines on a real device: a ValidationError."""
+    """A plan that fails its check, a spin of half the period or more, or no deadlines on a real
+    device: a ValidationError."""
     if not plan.check.ok:
         failed = ", ".join(it.name for it in plan.check.items if not it.ok)
         where = plan.prescription.source or "(in memory)"
         raise ValidationError("prescription", where, f"a plan that passes its check; failed: {failed}")
+    dt = plan.prescription.session.dt
+    if not settings.spin < 0.5 * dt:
+        raise ValidationError("runtime.spin", settings.spin, f"less than half the period ({0.5 * dt:g} s)")
     if not settings.deadlines and not simulated:
         raise ValidationError("runtime.deadlines", False, "True on a real device (False only for a simulated one)")
 
