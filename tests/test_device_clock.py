@@ -60,7 +60,7 @@ def test_a_bad_spin_is_refused_by_name(period, spin):
 
 def test_runtime_settings_validate_the_spin():
     assert RuntimeSettings().spin == 0.0005
-    with pytest.raises(ValidationError, match="runtime.spin"):
+    with pytest.raises(ValidationError, match=r"runtime\.spin"):
         RuntimeSettings(spin=-0.001)
 
 

@@ -264,3 +264,10 @@ def test_cli_device_run(tmp_path, capsys):
     assert "--out" in capsys.readouterr().err and (tmp_path / "summary.toml").read_bytes() == before
     assert main(["device", "run", str(SHORT), "--plant", "mujoco", "--out", str(tmp_path / "new")]) == 2
     assert "--plant" in capsys.readouterr().err
+
+
+def test_a_spin_of_half_the_period_or_more_is_refused_before_the_drives_are_enabled(plans):
+    dt = plans[1].prescription.session.dt
+    for spin in (0.5 * dt, dt):
+        with pytest.raises(ValidationError, match=r"runtime\.spin"):
+            run_device_session(plans[1], None, settings=RuntimeSettings(spin=spin, deadlines=False), simulated=True)  # type: ignore[arg-type]

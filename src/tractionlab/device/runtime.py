@@ -526,7 +526,7 @@ def _end_trial(
     learned = learned and not log.paused  # the operator paused the trial: it teaches nothing
     if not loop.bus_gone:
         loop.master.write(plan.pre_tensions)
-        loop.master.hold()  # a receive thread reads the bus again (receive_in_thread)  # the device holds the leg's load while the next trial is prepared
+        loop.master.hold()  # the device holds the leg's load while the next trial is prepared
     if learned:
         memory = plan.learner.learn(memory, log.errors, np.asarray(log.ubs[:n]).reshape(n, 1))
         if loop.out is not None:
