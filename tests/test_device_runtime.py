@@ -57,7 +57,9 @@ def plans(prescription):
     return {n: plan_session(prescription, trials=n) for n in (1, 3)}
 
 
-def _session(plan, *, exact=True, settings=LOCK_STEP, on_cycle=None, before=None, after=None, out=None, **rig):
+def _session(
+    plan, *, exact=True, settings=LOCK_STEP, on_cycle=None, before=None, after=None, out=None, on_trial=None, **rig
+):
     """A device session on a fresh virtual channel; returns (session, rig, (k, true state) per period)."""
     p = plan.prescription
     bus = BusSpec.parse(f"virtual:rt-{uuid.uuid4().hex[:8]}")
@@ -75,7 +77,7 @@ def _session(plan, *, exact=True, settings=LOCK_STEP, on_cycle=None, before=None
             before(device, master)
         session = run_device_session(plan, master, settings=settings, simulated=True, out=out,
                                      on_cycle=None if on_cycle is None else on_cycle(device, master),
-                                     threads=device.threads())  # fmt: skip
+                                     threads=device.threads(), on_trial=on_trial)  # fmt: skip
         if after is not None:
             after(device)
     finally:
@@ -94,8 +96,11 @@ def _session(plan, *, exact=True, settings=LOCK_STEP, on_cycle=None, before=None
 def test_same_trajectories_and_feedforward_as_tractionlab_run(plans, tmp_path):
     p = plans[3].prescription
     reference = run_session(p, trials=3)
-    session, _, truth = _session(plans[3], out=tmp_path)
+    seen = []
+    session, _, truth = _session(plans[3], out=tmp_path, on_trial=lambda trial, memory: seen.append((trial, memory)))
     record = session.record
+    assert [t for t, _ in seen] == list(record.trials)  # each trial as it ended, with the memory after it
+    assert [m for _, m in seen] == list(record.memories[1:])
     assert not record.stopped and len(record.trials) == 3 and session.events == ()
     placements = [i for i, (k, _) in enumerate(truth) if k == 0]  # each trial's first sample
     for a, b, start in zip(reference.trials, record.trials, placements[-3:], strict=True):

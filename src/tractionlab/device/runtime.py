@@ -342,6 +342,7 @@ class _Loop:
     bus_gone: bool = False
     silent: bool = False
     live: LiveHooks = field(default_factory=LiveHooks)
+    on_trial: Callable[[TrialRecord, LearningMemory], None] | None = None
 
     def engine(self) -> Engine:
         """The session's blocks around the bus: the same controller, command and supervisor."""
@@ -604,6 +605,7 @@ def run_device_session(
     on_cycle: Callable[[int, int], None] | None = None,
     threads: Sequence[threading.Thread] = (),
     live: LiveHooks | None = None,
+    on_trial: Callable[[TrialRecord, LearningMemory], None] | None = None,
 ) -> DeviceSession:
     """Run a planned session on the device (module docstring).
 
@@ -632,6 +634,12 @@ def run_device_session(
         A live session's hooks (:mod:`tractionlab.ui`): every sample shown to ``live.on_sample``,
         the operator's requests (``live.request``) passed to the supervisor; ``live.clock`` is not
         used (the loop keeps its deadline clock).
+    on_trial : callable, optional
+        ``on_trial(record, memory)`` after each trial, as :func:`~tractionlab.clinic.session.run_session`
+        calls it (the trial's record and the memory after it: to persist them as the session goes,
+        e.g. :meth:`tractionlab.clinic.records.SessionRecorder.on_trial`). It runs between trials,
+        out of the real-time part, while the device holds the leg; an exception it raises ends the
+        session (the drives are left holding, for the caller to disable) and propagates.
 
     Returns
     -------
@@ -644,6 +652,7 @@ def run_device_session(
     times = CycleTimes(plan.n_trials * (n + plan.extra + 1))
     loop = _Loop(plan, master, settings, times, on_cycle, bool(simulated), None if out is None else Path(out))
     loop.live = live or LiveHooks()
+    loop.on_trial = on_trial
     _warm_up(loop, plan.memory)  # before the drives are enabled: first calls (and compiling) are slow
     gc.collect()  # a full collection now, not while the drives watch the SYNC; then frozen (realtime)
     gc.freeze()
@@ -681,6 +690,8 @@ def _trials(loop: _Loop, threads: Sequence[threading.Thread]) -> tuple[list, lis
         records.append(record)
         starts.append(t0)
         memories.append(mem)
+        if loop.on_trial is not None:
+            loop.on_trial(record, mem)
         t0 += (n_run + 1) * plan.prescription.session.dt
         if record.stopped or loop.bus_gone:
             break
