@@ -16,7 +16,10 @@ and after: the machine may be shared). Targets (issue 13): no missed 5 ms deadli
 under 1 ms including bus I/O. The run is lock-step without deadline faults
 (``RuntimeSettings(deadlines=False)``), so that the whole duration is measured: a late cycle is
 counted, and so are the cycles whose answers came after the 0.8-period window (each would be a
-stale-PDO protective stop with deadlines on). Written to ``benchmarks/_build/device_loop.json``.
+stale-PDO protective stop with deadlines on). ``--spins 0,0.0005`` runs the session once per
+value of the loop's spin (``RuntimeSettings.spin``: the last part of each wait spent polling the
+clock), one after the other, and shows the runs side by side. Written to
+``benchmarks/_build/device_loop.json``.
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ import sys
 import time
 import uuid
 import warnings
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -86,8 +90,9 @@ class _DeviceProcess:
             self.proc.kill()
 
 
-def run(trials: int, realtime: bool, device_process: bool = False) -> dict[str, Any]:
-    """One session of ``trials`` trials on the simulated device; its timing report and the machine."""
+def run(trials: int, realtime: bool, device_process: bool = False, spin: float | None = None) -> dict[str, Any]:
+    """One session of ``trials`` trials on the simulated device; its timing report and the machine
+    (``spin``: the loop's :attr:`RuntimeSettings.spin`, s; None: its default)."""
     from tractionlab.device.config import default_drives
     from tractionlab.device.master import BusSpec, DriveMaster
     from tractionlab.device.runtime import RuntimeSettings, plan_session, run_device_session
@@ -116,6 +121,8 @@ def run(trials: int, realtime: bool, device_process: bool = False) -> dict[str, 
         # Lock-step (no fault on lateness) so that the whole run is measured: a late cycle is
         # counted (deadline misses, late answers), not ended by its protective stop.
         settings = RuntimeSettings(deadlines=False, realtime=realtime)
+        if spin is not None:
+            settings = replace(settings, spin=spin)
         threads = rig.threads() if rig is not None else []
         session = run_device_session(plan_session(p), master, settings=settings, simulated=True, threads=threads)
     finally:
@@ -139,8 +146,34 @@ def run(trials: int, realtime: bool, device_process: bool = False) -> dict[str, 
         "trials": len(session.record.trials), "stopped": session.record.stopped, "wall_s": wall,
         "realtime": session.realtime, "device_events": [f"{e.kind}: {e.message}" for e in session.events],
         "bus": str(bus), "device": device.line if device is not None else "in this process (virtual bus)",
-        "timing": session.timing(),
+        "spin_s": settings.spin, "timing": session.timing(),
     }  # fmt: skip
+
+
+ROWS = (("latency", "wake-up latency"), ("compute", "compute"), ("io", "bus I/O"), ("wait", "  of it the answers"),
+        ("cycle", "compute + bus I/O"), ("busy", "the loop's own"))  # fmt: skip
+
+
+def _report(results: list[dict[str, Any]]) -> None:
+    """The runs side by side: one column per run (its spin), one row per figure."""
+    first = results[0]
+    print(f"bus {first['bus']}; the simulated device: {first['device']}")
+    print(f"machine: {first['machine']['cpus']} CPUs, {first['machine']['cpu_model']}")
+    heads = [f"spin {r['spin_s'] * 1e3:g} ms" for r in results]
+    print(f"{'':<36}" + "".join(f"{h:>22}" for h in heads))
+    print(f"{'load average before / after':<36}" + "".join(
+        f"{r['load_average_before'][0]:>14.2f} / {r['load_average_after'][0]:<5.2f}" for r in results))  # fmt: skip
+    print(f"{'cycles':<36}" + "".join(f"{r['timing']['cycles']:>22}" for r in results))
+    for name, label in ROWS:
+        for q in ("p50", "p99", "p999", "max"):
+            cells = "".join(f"{r['timing'][name][f'{q}_us']:>19.1f} us" for r in results)
+            print(f"{label + ' ' + q.replace('p999', 'p99.9'):<36}{cells}")
+    print(f"{'deadline misses (target 0)':<36}" + "".join(f"{r['timing']['deadline_misses']:>22}" for r in results))
+    print(f"{'answers after 0.8 of the period':<36}" + "".join(f"{r['late_answers']:>22}" for r in results))
+    for r in results:
+        if r["device_events"]:
+            print(f"  device events (spin {r['spin_s'] * 1e3:g} ms): " + "; ".join(r["device_events"][:5]))
+    print("targets: no missed deadline; compute + bus I/O p99 under 1000 us")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -152,28 +185,26 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="the simulated device in another process, over udp_multicast (default: in this one)",
     )
+    parser.add_argument(
+        "--spins",
+        default=None,
+        metavar="S[,S...]",
+        help="the loop's spin (RuntimeSettings.spin, s) of each run, one after the other, shown side by side "
+        "(default: one run with the runtime's default); e.g. 0,0.0005",
+    )
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "_build" / "device_loop.json"))
     args = parser.parse_args(argv)
-    result = run(3 if args.quick else 30, not args.no_realtime, args.device_process)
-    t = result["timing"]
-    print(f"{result['trials']} trials, {t['cycles']} cycles in {result['wall_s']:.1f} s; {result['realtime']}")
-    print(f"bus {result['bus']}; the simulated device: {result['device']}")
-    print(f"machine: {result['machine']['cpus']} CPUs, {result['machine']['cpu_model']}; load average "
-          f"{result['load_average_before'][0]:.2f} before, {result['load_average_after'][0]:.2f} after")  # fmt: skip
-    for name, label in (("latency", "wake-up latency"), ("compute", "compute"), ("io", "bus I/O"),
-                        ("wait", "  of it the answers"), ("cycle", "compute + bus I/O"),
-                        ("busy", "the loop's own")):  # fmt: skip
-        s = t[name]
-        print(f"  {label:<18} p50 {s['p50_us']:8.1f} us  p99 {s['p99_us']:8.1f} us  p99.9 {s['p999_us']:8.1f} us  "
-              f"max {s['max_us']:8.1f} us")  # fmt: skip
-    print(f"  deadline misses: {t['deadline_misses']} of {t['cycles']} (target 0); answers after 0.8 of the period "
-          f"(stale PDO faults with deadlines on): {result['late_answers']}")  # fmt: skip
-    print(f"  compute + bus I/O p99 {t['cycle']['p99_us']:.0f} us (target under 1000 us)")
-    if result["device_events"]:
-        print("  device events: " + "; ".join(result["device_events"][:5]))
+    spins: list[float | None] = [None] if args.spins is None else [float(x) for x in args.spins.split(",")]
+    results = []
+    for spin in spins:
+        results.append(run(3 if args.quick else 30, not args.no_realtime, args.device_process, spin))
+        r = results[-1]
+        print(f"{r['trials']} trials, {r['timing']['cycles']} cycles in {r['wall_s']:.1f} s; {r['realtime']}",
+              flush=True)  # fmt: skip
+    _report(results)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=2), encoding="utf-8")
+    out.write_text(json.dumps(results if len(results) > 1 else results[0], indent=2), encoding="utf-8")
     print(f"wrote {out}")
     return 0
 

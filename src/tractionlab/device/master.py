@@ -736,7 +736,7 @@ class DriveMaster:
             return
         self._in_loop = False
         network = self.network
-        network.notifier = can.Notifier(network.bus, network.listeners, network.NOTIFIER_CYCLE)
+        network.notifier = can.Notifier(self._bus(), network.listeners, network.NOTIFIER_CYCLE)
 
     def drain(self) -> int:
         """Pass every frame already received to ``canopen`` (in the loop's own reception: the
@@ -744,17 +744,23 @@ class DriveMaster:
         sample); returns how many (0 with a receive thread)."""
         if not self._in_loop:
             return 0
-        bus, listeners, n = self.network.bus, self.network.listeners, 0
+        bus, listeners, n = self._bus(), self.network.listeners, 0
         while (msg := bus.recv(0.0)) is not None:
             for listener in listeners:
                 listener(msg)
             n += 1
         return n
 
+    def _bus(self) -> can.BusABC:
+        """The network's bus (a disconnected network: :class:`DeviceError`)."""
+        if self.network.bus is None:
+            raise DeviceError("the CAN network is not connected")
+        return self.network.bus
+
     def _receive(self, timeout: float) -> bool:
         """Read frames (each to ``canopen``'s listeners, as python-can's notifier does) until every
         expected TPDO has answered the last SYNC, or ``timeout`` s."""
-        bus, listeners, clock = self.network.bus, self.network.listeners, time.perf_counter
+        bus, listeners, clock = self._bus(), self.network.listeners, time.perf_counter
         end = clock() + timeout
         while not self._arrived >= self._expected:
             remaining = end - clock()

@@ -328,8 +328,8 @@ def _one_demand(robot: CableGeometry, u: float, f: float, g: float) -> TensionDi
     tau = np.array([_clip(p0 + t * n0, tmin, tmax), _clip(p1 + t * n1, tmin, tmax)])
     return TensionDistribution(
         tensions=tau,
-        torque=np.float64(pose.torque(float(tau[0]), float(tau[1]))),
-        traction=np.float64(pose.traction(float(tau[0]), float(tau[1]))),
+        torque=np.asarray(pose.torque(float(tau[0]), float(tau[1])))[()],  # a NumPy float, as the array path's
+        traction=np.asarray(pose.traction(float(tau[0]), float(tau[1])))[()],
         feasible=np.asarray(feasible)[()],  # a NumPy bool, as the array path's
         torque_feasible=np.asarray(True)[()],
         traction_range=np.array([f_p + slope * lo, f_p + slope * hi]),
