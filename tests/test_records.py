@@ -97,6 +97,46 @@ def test_a_prescription_is_kept_once_per_text_and_versioned(store):
     assert len(first.sha256) == 64 and first.sha256 != other.sha256
 
 
+def test_a_patients_details_are_changed_and_nothing_else(store):
+    before = store.patient("P-001")
+    store.add_patient(PatientInfo("A-2", sex="female", body_mass=58.0))
+    wanted = PatientInfo("P-001", sex="other", body_mass=None, height=1.72, notes="", created_at=None)
+    stored = store.update_patient(wanted)
+    assert stored == replace(wanted, created_at=before.created_at)
+    url = store.location.url.render_as_string(hide_password=False)
+    with Store.open(url) as again:  # committed: read by another engine
+        assert again.patient("P-001") == stored
+        assert again.patient("A-2") == replace(PatientInfo("A-2", sex="female", body_mass=58.0),
+                                               created_at=again.patient("A-2").created_at)  # fmt: skip
+    assert [p.id for p in store.patients()] == ["A-2", "P-001"]
+
+
+def test_an_unknown_patient_or_a_wrong_argument_is_refused_and_nothing_is_added(store):
+    with pytest.raises(ValidationError) as err:
+        store.update_patient(PatientInfo("P-404", sex="male"))
+    assert err.value.field == "patient.id" and "the id of a patient in the store" in str(err.value)
+    with pytest.raises(ValidationError) as err:
+        store.update_patient({"id": "P-001", "sex": "female"})
+    assert err.value.field == "patient"
+    assert [p.id for p in store.patients()] == ["P-001"] and store.patient("P-001").sex == Sex.MALE
+
+
+def test_a_patients_prescriptions_come_newest_first_and_only_theirs(store):
+    assert store.prescriptions("P-001") == ()
+    store.add_patient(PatientInfo("A-2"))
+    first = store.add_prescription("P-001", TEXT, source="a.toml")
+    theirs = store.add_prescription("A-2", TEXT)
+    second = store.add_prescription("P-001", TEXT + "\n# changed\n")
+    assert store.prescriptions("P-001") == (second, first)
+    assert [p.version for p in store.prescriptions("P-001")] == [2, 1]
+    assert store.prescriptions("A-2") == (theirs,)
+    assert store.prescriptions("P-001")[1].toml == TEXT
+    for pid, says in (("P-404", "the id of a patient in the store"), ("Jane Doe", "a pseudonymous id")):
+        with pytest.raises(ValidationError) as err:
+            store.prescriptions(pid)
+        assert err.value.field == "patient_id" and says in str(err.value)
+
+
 # ---------------------------------------------------------------------------- a session round trip
 def test_a_session_round_trips_metrics_traces_and_memories(store, clean):
     sid = record_session(store, "P-001", P, clean, text=TEXT)

@@ -33,6 +33,20 @@ def test_patients_add_list_show(capsys, db):
     assert status == 0 and "prefers mornings" in out and "0 sessions" in out
 
 
+def test_patients_edit_changes_only_the_details_given(capsys, db):
+    assert run(capsys, "patients", "add", "P-3", "--sex", "female", "--body-mass", 58, "--height", 1.6,
+               "--notes", "prefers mornings", "--db", db)[0] == 0  # fmt: skip
+    status, out, _ = run(capsys, "patients", "edit", "P-3", "--body-mass", 61.5, "--notes", "", "--db", db)
+    assert status == 0 and "changed body_mass, notes of patient P-3" in out
+    with Store.open(db) as store:
+        p = store.patient("P-3")
+    assert (p.sex.value, p.body_mass, p.height, p.notes) == ("female", 61.5, 1.6, "")
+    status, _, err = run(capsys, "patients", "edit", "P-3", "--sex", "male", "--height", 3.0, "--db", db)
+    assert status == 2 and "patient.height: expected a number in [0.5, 2.5] m" in err
+    with Store.open(db) as store:
+        assert store.patient("P-3") == p  # nothing written: the sex did not change either
+
+
 @pytest.mark.parametrize(
     ("args", "message"),
     [
@@ -42,6 +56,8 @@ def test_patients_add_list_show(capsys, db):
             "patient.sex: expected one of ['female', 'male', 'other', 'unknown']",
         ),
         (["patients", "show", "P-404"], "patient_id: expected the id of a patient in the store"),
+        (["patients", "edit", "P-404", "--sex", "male"], "patient_id: expected the id of a patient in the store"),
+        (["patients", "edit", "P-404"], "patients edit: expected at least one of --sex, --body-mass"),
         (["history", "P-404"], "patient_id: expected the id of a patient in the store"),
         (["export", "P-404", "--format", "csv"], "patient_id: expected the id of a patient in the store"),
     ],

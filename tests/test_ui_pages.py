@@ -20,7 +20,6 @@ from nicegui.testing import user_simulation
 from test_ui_common import SHORT_TEXT, store_with_patient
 from tractionlab.clinic.records import Store
 from tractionlab.ui import pages
-from tractionlab.ui.records import prescriptions
 from tractionlab.ui.screen import Screen, UiSettings
 from tractionlab.ui.security import PasswordFile
 
@@ -136,12 +135,12 @@ async def test_a_bad_field_shows_the_parsers_error_beside_it_until_fixed(tmp_pat
         await user.should_see("limits.side_bending_deg: expected a limit in (0, 15] deg (the device's outer bound)")
         user.find(marker="save-prescription").click()
         await user.should_see("fix the field marked in red first")
-        assert prescriptions(screen.store, "P-001") == ()
+        assert screen.store.prescriptions("P-001") == ()
         _set(user, field, 11.0)
         assert _element(user, field).error is None
         user.find(marker="save-prescription").click()
-        await _eventually(lambda: len(prescriptions(screen.store, "P-001")) == 1)
-        (saved,) = prescriptions(screen.store, "P-001")
+        await _eventually(lambda: len(screen.store.prescriptions("P-001")) == 1)
+        (saved,) = screen.store.prescriptions("P-001")
         assert tomllib.loads(saved.toml)["limits"]["side_bending_deg"] == 11.0
         await user.should_see("saved as version 1")
 

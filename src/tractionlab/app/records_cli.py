@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -56,6 +57,18 @@ def _cmd_patients_add(args: argparse.Namespace) -> int:
     with _open(args) as store:
         added = store.add_patient(patient)
         print(f"added patient {added.id} to {store.location.shown}")
+    return 0
+
+
+def _cmd_patients_edit(args: argparse.Namespace) -> int:
+    given = {k: getattr(args, k) for k in ("sex", "body_mass", "height", "notes") if getattr(args, k) is not None}
+    if not given:
+        raise ValidationError("patients edit", args.id, "at least one of --sex, --body-mass, --height, --notes")
+    with _open(args) as store:
+        old = store.patient(args.id)
+        changed = replace(old, **given)  # validated (PatientInfo) before anything is written
+        store.update_patient(changed)
+        print(f"changed {', '.join(sorted(given))} of patient {old.id} in {store.location.shown}")
     return 0
 
 
@@ -115,7 +128,7 @@ def add_commands(subparsers: Any) -> None:
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--db", default=None, metavar="FILE_OR_URL", help=_DB_HELP)
     patients = subparsers.add_parser(
-        "patients", help="add, list or show the patients of the record store",
+        "patients", help="add, edit, list or show the patients of the record store",
         description="Patients are known by a pseudonymous id the clinic chooses (letters, digits, '-', '.'; "
         "never a name), with their sex, body mass and height.",
     )  # fmt: skip
@@ -127,6 +140,13 @@ def add_commands(subparsers: Any) -> None:
     add.add_argument("--height", type=float, default=None, metavar="M", help="height, m")
     add.add_argument("--notes", default="", help="free text (keep identifying details out)")
     add.set_defaults(run=_cmd_patients_add)
+    edit = actions.add_parser("edit", parents=[common], help="change a patient's sex, body mass, height or notes")
+    edit.add_argument("id", help="the patient's id")
+    edit.add_argument("--sex", default=None, help="female, male, other or unknown")
+    edit.add_argument("--body-mass", type=float, default=None, metavar="KG", help="body mass, kg")
+    edit.add_argument("--height", type=float, default=None, metavar="M", help="height, m")
+    edit.add_argument("--notes", default=None, help="free text, replacing the notes (keep identifying details out)")
+    edit.set_defaults(run=_cmd_patients_edit)
     listing = actions.add_parser("list", parents=[common], help="list the patients")
     listing.set_defaults(run=_cmd_patients_list)
     show = actions.add_parser("show", parents=[common], help="one patient and their sessions")

@@ -31,7 +31,6 @@ from tractionlab.core.validation import ValidationError
 from tractionlab.model.dynamics import leg_axial_load
 from tractionlab.ui import forms
 from tractionlab.ui.live import LiveSpec, MessageKind, Plant
-from tractionlab.ui.records import prescriptions, update_patient
 
 if TYPE_CHECKING:
     from tractionlab.ui.screen import Screen
@@ -319,7 +318,7 @@ async def _edit_patient(screen: Screen, browser: str, rows: list[dict[str, Any]]
                 return
             try:
                 changed = _patient_of(inputs, pid)
-                stored = await _io(lambda: update_patient(screen.store, changed))
+                stored = await _io(lambda: screen.store.update_patient(changed))
             except ValidationError:
                 return
             rows[:] = [_patient_row(stored) if r["id"] == pid else r for r in rows]
@@ -431,7 +430,7 @@ async def prescription_page(screen: Screen, browser: str) -> None:
     if pid is None:
         return
     patient = await _io(lambda: screen.store.patient(pid))
-    stored = await _io(lambda: prescriptions(screen.store, pid))
+    stored = await _io(lambda: screen.store.prescriptions(pid))
     values, left = _draft(screen, browser, pid, stored, patient)
     ui.label(f"Prescription of {pid}").classes("text-h5")
     ui.label(f"stored: version {stored[0].version} of {stored[0].created_at:%Y-%m-%d %H:%M} UTC (newest)" if stored
@@ -510,7 +509,7 @@ def check_rows(report: Any) -> list[dict[str, Any]]:
 async def _newest(screen: Screen, pid: str) -> Any:
     """The patient's newest stored prescription, parsed (None: none, or a note shown)."""
     ui = _ui()
-    stored = await _io(lambda: prescriptions(screen.store, pid))
+    stored = await _io(lambda: screen.store.prescriptions(pid))
     if not stored:
         ui.label("No prescription is stored for this patient yet.").classes("text-lg")
         ui.button("Prescription", on_click=lambda: ui.navigate.to("/prescription"))

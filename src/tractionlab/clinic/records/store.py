@@ -218,6 +218,56 @@ class Store:
             rows = conn.execute(sa.select(db.patients).order_by(db.patients.c.id)).mappings().all()
         return tuple(_patient_from(r) for r in rows)
 
+    def update_patient(self, patient: PatientInfo) -> PatientInfo:
+        """Change a patient's sex, body mass, height and notes; the id and ``created_at`` stay.
+
+        The store keeps no history of a patient's details (only the current ones): what a
+        session ran with is in its prescription, which is never changed.
+
+        Parameters
+        ----------
+        patient : PatientInfo
+            The patient's new details (validated when built); ``patient.id`` must be in the
+            store (its ``created_at`` is ignored).
+
+        Returns
+        -------
+        PatientInfo
+            The patient as stored now, with the ``created_at`` of when they were added.
+        """
+        if not isinstance(patient, PatientInfo):
+            raise ValidationError("patient", patient, "a PatientInfo")
+        values = {"sex": patient.sex.value, "body_mass": patient.body_mass, "height": patient.height,
+                  "notes": patient.notes}  # fmt: skip
+        query = sa.select(db.patients.c.created_at).where(db.patients.c.id == patient.id)
+        with self.engine.begin() as conn:
+            created_at = conn.execute(query.with_for_update()).scalar()
+            if created_at is None:
+                wanted = "the id of a patient in the store (tractionlab patients add)"
+                raise ValidationError("patient.id", patient.id, wanted)
+            conn.execute(db.patients.update().where(db.patients.c.id == patient.id).values(**values))
+        return replace(patient, created_at=_utc(created_at))
+
+    def prescriptions(self, pid: str) -> tuple[PrescriptionInfo, ...]:
+        """The patient's prescriptions, newest version first (none: an empty tuple).
+
+        Parameters
+        ----------
+        pid : str
+            The patient's pseudonymous id (ValidationError if unknown).
+
+        Returns
+        -------
+        tuple of PrescriptionInfo
+            Each prescription recorded for the patient with its TOML text, newest version first.
+        """
+        p = db.prescriptions
+        with self.engine.connect() as conn:
+            _patient(conn, pid)
+            rows = conn.execute(sa.select(p).where(p.c.patient_id == pid).order_by(p.c.version.desc()))
+            found = rows.mappings().all()
+        return tuple(_prescription_from(r) for r in found)
+
     def add_prescription(self, pid: str, text: str, *, source: str = "", created_by: str = "") -> PrescriptionInfo:
         """Record a prescription's TOML text for a patient (a text recorded before is returned as it was).
 
