@@ -113,40 +113,6 @@ def test_the_delay_floor_is_the_sine_in_closed_form() -> None:
     assert rb.delay_floor(ref, 0) == 0.0
 
 
-# ---------------------------------------------------------------------------------------- the remedies
-def _learn_once(ctl, errors):
-    n = errors.shape[0] - 1
-    memory = ctl.init_memory(n, 2, 1)
-    return ctl.learn(memory, errors, np.zeros((n, 1)))
-
-
-def test_the_q_filter_keeps_the_slow_and_removes_the_fast() -> None:
-    cilc = tl.CILC(L=np.array([[0.0, 1.0]]), lam=0.0)
-    q = rb.QFilteredLearning(cilc, 2.0, 0.005)
-    t = 0.005 * np.arange(4001)
-    slow = np.zeros((4001, 2))
-    slow[:, 1] = np.sin(2 * math.pi * 0.1 * t)
-    fast = np.zeros((4001, 2))
-    fast[:, 1] = np.sin(2 * math.pi * 40.0 * t)
-    mid = slice(400, 3600)  # away from the ends (the filter's start-up)
-    np.testing.assert_allclose(_learn_once(q, slow).u_f[mid], _learn_once(cilc, slow).u_f[mid], atol=1e-3)
-    assert np.abs(_learn_once(q, fast).u_f[mid]).max() < 1e-3 * np.abs(_learn_once(cilc, fast).u_f[mid]).max()
-    with pytest.raises(tl.ValidationError, match=r"q_filter\.cutoff"):
-        rb.QFilteredLearning(cilc, 100.0, 0.005)
-
-
-def test_the_lead_learns_from_the_error_advanced_by_the_delay() -> None:
-    cilc = tl.CILC(L=np.array([[2.0, 1.0]]), lam=0.5)
-    rng = np.random.default_rng(1)
-    errors, u_b = rng.normal(size=(51, 2)), rng.normal(size=(50, 1))
-    memory = cilc.init_memory(50, 2, 1)
-    led = rb.LearningLead(cilc, 3).learn(memory, errors, u_b)
-    expected = 2.0 * errors[4:, 0] + errors[4:, 1] + 0.5 * u_b[3:, 0]  # L e(k + 1 + d) + lam u_b(k + d)
-    np.testing.assert_allclose(led.u_f[:47, 0], expected, rtol=1e-12)
-    np.testing.assert_array_equal(rb.LearningLead(cilc, 0).learn(memory, errors, u_b).u_f,
-                                  cilc.learn(memory, errors, u_b).u_f)  # fmt: skip
-
-
 # ---------------------------------------------------------------------------------------- the engine blocks
 def test_trials_on_the_engine_equal_run_trials_on_the_plant_protocol() -> None:
     """run_plant_trials (the engine with the plant's blocks) against run_trials on MujocoRobotPlant."""

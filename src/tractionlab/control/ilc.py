@@ -64,6 +64,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from tractionlab.core import toml
 from tractionlab.core import validation as v
 from tractionlab.core.files import open_input, write_npz_atomic
 from tractionlab.core.validation import ValidationError
@@ -82,10 +83,12 @@ __all__ = [
     "FeedbackStep",
     "GeneralFeedback",
     "LearningGuard",
+    "LearningLead",
     "LearningMemory",
     "LinearFeedback",
     "NoFeedback",
     "NormOptimalILC",
+    "QFilteredLearning",
     "RampGain",
     "TrialState",
     "gain_table",
@@ -1875,3 +1878,109 @@ class NormOptimalILC:
             raise ValidationError("u_b", u_b, f"feedback of shape {memory.u_f.shape}")
         u_next = memory.u_f + self.update(errors)
         return _next_memory(self.guard, memory, errors, u_b, u_next)
+
+
+# ---------------------------------------------------------------------------------------------
+# Learning variants: a learning law wrapped around a controller
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class QFilteredLearning:
+    """A learning controller whose feedforward is low-pass filtered after every update (a Q-filter).
+
+    ``u_f,i+1 = Q(u_f,i + L e_i + lam u_b,i)`` with ``Q`` a zero-phase (forward-backward)
+    Butterworth low-pass of ``order`` and cut-off ``cutoff`` (Hz) along the trial: the learning
+    stops amplifying what the model does not describe above the cut-off (Bristow, Tharayil &
+    Alleyne 2006, "A survey of iterative learning control", section on robustness), at the price
+    of not learning it. A feedforward the guard has frozen is not filtered again.
+
+    Parameters
+    ----------
+    controller : Controller
+        The learning controller wrapped (the robustness study wraps its :class:`CILC`).
+    cutoff : float
+        Hz, below the Nyquist frequency ``1 / (2 dt)``.
+    dt : float
+        Sample time, s.
+    order : int
+        Of the Butterworth filter (1-8).
+    """
+
+    controller: Controller
+    cutoff: float
+    dt: float
+    order: int = 2
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "dt", v.positive("q_filter.dt", self.dt))
+        cutoff = v.positive("q_filter.cutoff", self.cutoff)
+        if cutoff >= 0.5 / self.dt:
+            raise ValidationError("q_filter.cutoff", cutoff, f"below the Nyquist frequency {0.5 / self.dt} Hz")
+        object.__setattr__(self, "cutoff", cutoff)
+        object.__setattr__(self, "order", toml.whole(1, 8)("q_filter.order", self.order))
+
+    def init_memory(self, n_steps: int, m: int, r: int, batch_shape: tuple[int, ...] = ()) -> LearningMemory:
+        """The wrapped controller's fresh memory."""
+        return self.controller.init_memory(n_steps, m, r, batch_shape)
+
+    def start_trial(self, memory: LearningMemory) -> TrialState:
+        """The wrapped controller's."""
+        return self.controller.start_trial(memory)
+
+    def step(self, k: int, e_k: Any, memory: LearningMemory, state: TrialState) -> Any:
+        """The wrapped controller's ``u = u_f + u_b``."""
+        return self.controller.step(k, e_k, memory, state)
+
+    def learn(self, memory: LearningMemory, errors: Any, u_b: Any) -> LearningMemory:
+        """The wrapped update, then ``Q`` on the new feedforward."""
+        from scipy.signal import butter, filtfilt
+
+        new = self.controller.learn(memory, errors, u_b)
+        b, a = butter(self.order, 2.0 * self.cutoff * self.dt)
+        u_f = filtfilt(b, a, new.u_f, axis=-2)
+        return replace(new, u_f=np.where(new.stopped[..., None, None], new.u_f, u_f))
+
+
+@dataclass(frozen=True, eq=False)
+class LearningLead:
+    """Eq. (17) on the error advanced by the loop's known delay of ``lead`` samples.
+
+    With a transport delay of ``d`` samples, ``u(k)`` first shows in the measured error at
+    ``k + 1 + d``, so eq. (17)'s ``e(k + 1)`` sees nothing of it (the first Markov parameter
+    ``C B`` of the delayed loop is zero and eq. (19)'s ``rho`` is 1). The lead learns from
+    ``e(k + 1 + d)`` and ``u_b(k + d)`` instead (the last ``d`` samples repeat the trial's end);
+    the device knows ``d`` (its bus and drive cycles). The memory keeps the advanced errors.
+
+    Parameters
+    ----------
+    controller : Controller
+        The learning controller wrapped (the robustness study wraps its :class:`CILC`).
+    lead : int
+        Samples (>= 0).
+    """
+
+    controller: Controller
+    lead: int
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "lead", toml.whole(0, 1000)("lead", self.lead))
+
+    def init_memory(self, n_steps: int, m: int, r: int, batch_shape: tuple[int, ...] = ()) -> LearningMemory:
+        """The wrapped controller's fresh memory."""
+        return self.controller.init_memory(n_steps, m, r, batch_shape)
+
+    def start_trial(self, memory: LearningMemory) -> TrialState:
+        """The wrapped controller's."""
+        return self.controller.start_trial(memory)
+
+    def step(self, k: int, e_k: Any, memory: LearningMemory, state: TrialState) -> Any:
+        """The wrapped controller's ``u = u_f + u_b``."""
+        return self.controller.step(k, e_k, memory, state)
+
+    def learn(self, memory: LearningMemory, errors: Any, u_b: Any) -> LearningMemory:
+        """The wrapped update on ``e(k + d)`` and ``u_b(k + d)``."""
+        d = self.lead
+        e, ub = np.asarray(errors, dtype=float), np.asarray(u_b, dtype=float)
+        if d:
+            e = np.concatenate([e[..., d:, :], np.repeat(e[..., -1:, :], d, axis=-2)], axis=-2)
+            ub = np.concatenate([ub[..., d:, :], np.repeat(ub[..., -1:, :], d, axis=-2)], axis=-2)
+        return self.controller.learn(memory, e, ub)
