@@ -84,6 +84,8 @@ def _start(page, plant: str | None = None) -> None:
     if plant:
         page.get_by_test_id("plant").get_by_text(plant).click()
     page.get_by_test_id("start").click()
+    where = plant or "the simulated plant (in real time)"  # the screen's --speed is 1
+    playwright_api.expect(page.get_by_text(f"Start the session of patient P-001 on {where}?")).to_be_visible()
     page.get_by_test_id("confirm").click()
 
 
@@ -96,12 +98,25 @@ def _ended(page, timeout: float = 60.0) -> str:
     return status.inner_text()
 
 
+def _wait_until_ended(db: str, timeout: float = 60.0) -> None:
+    """Wait, with no page open, until the store says the newest session has ended."""
+    deadline = time.monotonic() + timeout
+    while True:
+        with Store.open(db) as store:
+            if store.sessions("P-001")[-1].outcome is not SessionOutcome.RUNNING:
+                return
+        assert time.monotonic() < deadline, "the session did not end in time"
+        time.sleep(0.1)
+
+
 def _running(page) -> None:
     """Wait until the session's loop runs (the trial counter shows)."""
     playwright_api.expect(page.get_by_test_id("trial")).to_contain_text("trial 1 of 2", timeout=60_000)
 
 
-def test_a_patient_a_prescription_with_a_bad_field_the_check_a_session_and_its_history(browser, screen):
+def test_a_patient_a_prescription_with_a_bad_field_the_check_a_session_that_outlives_its_page_and_its_history(
+    browser, screen
+):
     url, db = screen
     page = _page(browser, url)
     page.get_by_test_id("new-id").fill("P-001")
@@ -128,13 +143,20 @@ def test_a_patient_a_prescription_with_a_bad_field_the_check_a_session_and_its_h
                                                                       timeout=60_000)  # fmt: skip
     _start(page)
     _running(page)
-    assert _ended(page) == "ended: completed"
-    _go(page, "History")
-    playwright_api.expect(page.get_by_test_id("sessions")).to_contain_text("completed")
+    # closing the page does not stop the session: the therapist closes the tab in the middle of the first
+    # trial, and no page of the screen is open until the session has ended (its heartbeat is the screen's)
+    page.close()
+    _wait_until_ended(db)
+    again = _page(browser, url, "/session")
+    assert _ended(again) == "ended: completed"
+    _go(again, "Patients")
+    again.get_by_role("cell", name="P-001", exact=True).click()  # a new page: a browser with no patient chosen
+    _go(again, "History")
+    playwright_api.expect(again.get_by_test_id("sessions")).to_contain_text("completed")
     with Store.open(db) as store:
         (session,) = store.sessions("P-001")
     assert session.outcome is SessionOutcome.COMPLETED and [t.outcome.value for t in session.trials] == ["learned"] * 2
-    page.close()
+    again.close()
 
 
 def test_a_session_paused_then_stopped_through_the_supervisor(browser, screen):
@@ -159,26 +181,10 @@ def test_a_session_paused_then_stopped_through_the_supervisor(browser, screen):
     page.close()
 
 
-def test_closing_the_page_does_not_stop_the_session(browser, screen):
-    url, db = screen
-    page = _page(browser, url)
-    page.get_by_role("cell", name="P-001", exact=True).click()
-    _start(page)
-    _running(page)
-    page.close()  # the therapist closes the tab in the middle of the first trial
-    time.sleep(1.0)
-    again = _page(browser, url, "/session")
-    assert _ended(again) == "ended: completed"
-    with Store.open(db) as store:
-        last = store.sessions("P-001")[-1]
-    assert last.outcome is SessionOutcome.COMPLETED and len(last.trials) == 2
-    again.close()
-
-
 def test_the_login_refuses_a_wrong_password_and_expires(browser, tmp_path):
     PasswordFile(tmp_path / "pw").set("the clinic's password")
     proc, url = start_screen(tmp_path, "--db", str(tmp_path / "r.sqlite"), "--password-file", str(tmp_path / "pw"),
-                             "--session-minutes", "0.1")  # fmt: skip
+                             "--session-minutes", "0.05")  # fmt: skip
     try:
         page = _page(browser, url)
         playwright_api.expect(page.get_by_text("This screen is protected")).to_be_visible()
@@ -189,7 +195,7 @@ def test_the_login_refuses_a_wrong_password_and_expires(browser, tmp_path):
         page.get_by_test_id("password").fill("the clinic's password")
         page.get_by_test_id("login").click()
         playwright_api.expect(page.get_by_test_id("patients")).to_be_visible()
-        # 6 s without an action: the login expires and the page shows the login again
+        # 3 s without an action: the login expires and the page shows the login again
         playwright_api.expect(page.get_by_text("This screen is protected")).to_be_visible(timeout=15_000)
         assert page.get_by_test_id("patients").count() == 0
     finally:

@@ -40,7 +40,9 @@ class _Clock:
 
 
 @asynccontextmanager
-async def _screen(tmp_path, *, text: str | None = SHORT_TEXT, password: str | None = None, clock: Any = None):
+async def _screen(
+    tmp_path, *, text: str | None = SHORT_TEXT, password: str | None = None, clock: Any = None, speed: float = 1.0
+):
     """A screen on a fresh store with patient P-001 (and a prescription), and a simulated user."""
     db = str(tmp_path / "records.sqlite")
     store_with_patient(db, text=text)
@@ -48,7 +50,7 @@ async def _screen(tmp_path, *, text: str | None = SHORT_TEXT, password: str | No
         PasswordFile(tmp_path / "pw").set(password)
     Storage.path = tmp_path / "nicegui"  # NiceGUI's files in the test's folder
     app.storage = Storage()
-    screen = Screen(UiSettings(db=db, password_file=tmp_path / "pw", session_timeout=60.0), Store.open(db))
+    screen = Screen(UiSettings(db=db, password_file=tmp_path / "pw", session_timeout=60.0, speed=speed), Store.open(db))
     if clock is not None:
         screen.logins.clock = clock
     try:
@@ -182,14 +184,14 @@ async def test_a_login_is_needed_a_wrong_password_refused_and_it_expires(tmp_pat
 
 @pytest.mark.anyio
 async def test_a_session_starts_only_after_its_confirmation_and_runs_to_its_end(tmp_path):
-    async with _screen(tmp_path) as (user, screen):
+    async with _screen(tmp_path, speed=4.0) as (user, screen):  # 1 s of wall time for the session's 4 s
         await user.open("/patients")
         screen.browser(_browser(screen)).patient = "P-001"
         await user.open("/session")
         await user.should_see(marker="start", retries=30)
         user.find(marker="start").click()
-        await user.should_see("Start the session of patient P-001 on the simulated plant (in real time)? The device "
-                              "will move.")  # fmt: skip
+        await user.should_see("Start the session of patient P-001 on the simulated plant (4 times faster than real "
+                              "time)? The device will move.")  # fmt: skip
         user.find("Cancel").click()
         await asyncio.sleep(0.3)
         assert screen.live is None

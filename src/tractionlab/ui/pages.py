@@ -697,7 +697,9 @@ async def session_page(screen: Screen, browser: str) -> None:
 def _start_panel(screen: Screen, browser: str, pid: str, info: Any) -> None:
     ui = _ui()
     report = screen.checks.get(info.sha256)
-    plants = {Plant.SIMULATION.value: "the simulated plant (in real time)"}
+    speed = screen.settings.speed
+    pace = "in real time" if speed == 1.0 else f"{speed:g} times faster than real time"
+    plants = {Plant.SIMULATION.value: f"the simulated plant ({pace})"}
     if screen.settings.bus:
         plants[Plant.DRIVES.value] = f"the drives on {screen.settings.bus}"
     with ui.card() as panel:
