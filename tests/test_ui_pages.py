@@ -20,7 +20,6 @@ from nicegui.testing import user_simulation
 from test_ui_common import SHORT_TEXT, store_with_patient
 from tractionlab.clinic.records import Store
 from tractionlab.ui import pages
-from tractionlab.ui.records import prescriptions
 from tractionlab.ui.screen import Screen, UiSettings
 from tractionlab.ui.security import PasswordFile
 
@@ -41,7 +40,9 @@ class _Clock:
 
 
 @asynccontextmanager
-async def _screen(tmp_path, *, text: str | None = SHORT_TEXT, password: str | None = None, clock: Any = None):
+async def _screen(
+    tmp_path, *, text: str | None = SHORT_TEXT, password: str | None = None, clock: Any = None, speed: float = 1.0
+):
     """A screen on a fresh store with patient P-001 (and a prescription), and a simulated user."""
     db = str(tmp_path / "records.sqlite")
     store_with_patient(db, text=text)
@@ -49,7 +50,7 @@ async def _screen(tmp_path, *, text: str | None = SHORT_TEXT, password: str | No
         PasswordFile(tmp_path / "pw").set(password)
     Storage.path = tmp_path / "nicegui"  # NiceGUI's files in the test's folder
     app.storage = Storage()
-    screen = Screen(UiSettings(db=db, password_file=tmp_path / "pw", session_timeout=60.0), Store.open(db))
+    screen = Screen(UiSettings(db=db, password_file=tmp_path / "pw", session_timeout=60.0, speed=speed), Store.open(db))
     if clock is not None:
         screen.logins.clock = clock
     try:
@@ -136,12 +137,12 @@ async def test_a_bad_field_shows_the_parsers_error_beside_it_until_fixed(tmp_pat
         await user.should_see("limits.side_bending_deg: expected a limit in (0, 15] deg (the device's outer bound)")
         user.find(marker="save-prescription").click()
         await user.should_see("fix the field marked in red first")
-        assert prescriptions(screen.store, "P-001") == ()
+        assert screen.store.prescriptions("P-001") == ()
         _set(user, field, 11.0)
         assert _element(user, field).error is None
         user.find(marker="save-prescription").click()
-        await _eventually(lambda: len(prescriptions(screen.store, "P-001")) == 1)
-        (saved,) = prescriptions(screen.store, "P-001")
+        await _eventually(lambda: len(screen.store.prescriptions("P-001")) == 1)
+        (saved,) = screen.store.prescriptions("P-001")
         assert tomllib.loads(saved.toml)["limits"]["side_bending_deg"] == 11.0
         await user.should_see("saved as version 1")
 
@@ -183,14 +184,14 @@ async def test_a_login_is_needed_a_wrong_password_refused_and_it_expires(tmp_pat
 
 @pytest.mark.anyio
 async def test_a_session_starts_only_after_its_confirmation_and_runs_to_its_end(tmp_path):
-    async with _screen(tmp_path) as (user, screen):
+    async with _screen(tmp_path, speed=4.0) as (user, screen):  # 1 s of wall time for the session's 4 s
         await user.open("/patients")
         screen.browser(_browser(screen)).patient = "P-001"
         await user.open("/session")
         await user.should_see(marker="start", retries=30)
         user.find(marker="start").click()
-        await user.should_see("Start the session of patient P-001 on the simulated plant (in real time)? The device "
-                              "will move.")  # fmt: skip
+        await user.should_see("Start the session of patient P-001 on the simulated plant (4 times faster than real "
+                              "time)? The device will move.")  # fmt: skip
         user.find("Cancel").click()
         await asyncio.sleep(0.3)
         assert screen.live is None
