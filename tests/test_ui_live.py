@@ -205,6 +205,9 @@ def test_a_session_on_the_simulated_drives_runs_in_its_own_process(db):
     live = LiveSession(spec)
     assert live.worker.pid is not None  # a process, not a thread
     _wait(live, lambda s: s.rows.shape[0] and s.column("trial")[-1] >= 1, timeout=120)
+    with Store.open(db) as store:  # the first trial is in the store while the session runs (on_trial)
+        (running,) = store.sessions("P-001")
+    assert running.outcome is SessionOutcome.RUNNING and [t.outcome.value for t in running.trials] == ["learned"]
     stopped_after = live.post(Request.STOP)
     _finish(live, timeout=120)
     stops = [m for m in live.messages if m.kind is MessageKind.EVENT and m.name == "emergency_stop"]

@@ -14,8 +14,8 @@ drives, over CANopen), and the two sides share only a :class:`Channel`:
 * a queue of :class:`LiveMessage` (the supervisor's events, trials that ended, the outcome).
 
 Closing a page changes nothing of this: the session belongs to the screen's process, not to a
-page. The loop records its trials in the record store itself (a simulated session trial by trial
-as each ends; a session on the drives when it ends), so that a screen that dies loses nothing.
+page. The loop records its trials in the record store itself, trial by trial as each ends (on the
+drives too), so that a screen that dies loses nothing.
 """
 
 from __future__ import annotations
@@ -513,8 +513,9 @@ def _run_simulation(spec: LiveSpec, p: Prescription, hooks: LiveHooks, channel: 
 
 
 def _run_drives(spec: LiveSpec, p: Prescription, hooks: LiveHooks, channel: Channel) -> str:
-    """The session on the drives (on a virtual bus: the simulated drives, here), recorded when it ends."""
-    from tractionlab.clinic.records import Store, exercise_of, record_session
+    """The session on the drives (on a virtual bus: the simulated drives, here), each trial recorded
+    as it ends (between trials, while the device holds); returns the outcome."""
+    from tractionlab.clinic.records import SessionOutcome, SessionRecorder, Store, exercise_of
     from tractionlab.device.runtime import plan_session
 
     channel.send(MessageKind.STATUS, "checking the plan")
@@ -524,16 +525,24 @@ def _run_drives(spec: LiveSpec, p: Prescription, hooks: LiveHooks, channel: Chan
         refused = _refused(plan.check)
         if refused:
             return refused
-        channel.send(MessageKind.STATUS, f"connecting to the drives on {spec.bus}: {start.reason}")
-        session = _on_bus(spec, plan, hooks)
         simulated = bool(spec.bus and spec.bus.startswith("virtual"))
         device = f"drives on {spec.bus}" + (" (the simulated device)" if simulated else "")
-        sid = record_session(store, spec.patient, p, session.record, start=start, text=spec.toml, device=device)
-    return f"{'stopped' if session.record.stopped else 'completed'} (session {sid})"
+        recorder = SessionRecorder.begin(
+            store, spec.patient, p, start=start, text=spec.toml, device=device, trials=plan.n_trials
+        )
+        channel.send(MessageKind.STATUS, f"connecting to the drives on {spec.bus}: {start.reason}")
+        try:
+            session = _on_bus(spec, plan, hooks, recorder.on_trial)
+        except BaseException:
+            recorder.close(SessionOutcome.INTERRUPTED)
+            raise
+        outcome = recorder.finish(session.record)
+    return f"{outcome} (session {recorder.session_id})"
 
 
-def _on_bus(spec: LiveSpec, plan: Any, hooks: LiveHooks) -> Any:
-    """Connect the master (and, on a virtual bus, the simulated device), run, shut the drives down."""
+def _on_bus(spec: LiveSpec, plan: Any, hooks: LiveHooks, on_trial: Any = None) -> Any:
+    """Connect the master (and, on a virtual bus, the simulated device), run (``on_trial``: after
+    each trial, :func:`~tractionlab.device.runtime.run_device_session`'s), shut the drives down."""
     from tractionlab.device.config import default_drives
     from tractionlab.device.master import BusInterface, BusSpec, DriveMaster
     from tractionlab.device.runtime import RuntimeSettings, run_device_session
@@ -554,7 +563,7 @@ def _on_bus(spec: LiveSpec, plan: Any, hooks: LiveHooks) -> Any:
         master.connect()
         threads = rig.threads() if rig is not None else []
         return run_device_session(plan, master, settings=settings, simulated=rig is not None, threads=threads,
-                                  live=hooks)  # fmt: skip
+                                  live=hooks, on_trial=on_trial)  # fmt: skip
     finally:
         with contextlib.suppress(Exception):
             master.take_over()
