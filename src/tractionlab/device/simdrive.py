@@ -41,18 +41,21 @@ import math
 import struct
 import threading
 import time
+from array import array
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
+from functools import partial
 from typing import Any, ClassVar
 
 import canopen
 import numpy as np
 from canopen.sdo import SdoAbortedError
 
-from tractionlab.clinic.session import SensorNoise, SessionSensors, SessionSensorState
+from tractionlab.clinic.session import SensorNoise, SessionSensors
 from tractionlab.core import validation as v
 from tractionlab.core.blocks import Tick
+from tractionlab.core.toml import choice
 from tractionlab.core.validation import ValidationError
 from tractionlab.device.cia402 import (
     DriveCommand,
@@ -64,17 +67,21 @@ from tractionlab.device.cia402 import (
 )
 from tractionlab.device.config import DriveParameters, shipped
 from tractionlab.model.dynamics import Disturbance, LegPlant
+from tractionlab.model.mujoco._scalar import PlanarGeometry
+from tractionlab.model.mujoco.params import PlantParameters
 from tractionlab.model.robot import Robot
-from tractionlab.sim.blocks import CablePlant, CableState
+from tractionlab.sim.mujoco_blocks import MujocoCablePlant, MujocoCableState
 
 __all__ = [
     "EMCY_CODES",
     "EXACT_MAPPING",
     "DriveFault",
+    "RigPlant",
     "SensorNode",
     "SimulatedDrive",
     "SimulatedRig",
     "SimulationSettings",
+    "SyncTiming",
 ]
 
 NMT_OPERATIONAL = "OPERATIONAL"
@@ -161,13 +168,96 @@ class SimulationSettings:
 
 
 # ---------------------------------------------------------------------------- PDOs of a local node
+#: A node's computed objects: index -> the value now (the drive's and the sensor node's readings).
+Readers = dict[int, Callable[[], Any]]
+
+
+def _layout(pdo: Any) -> list[tuple[Any, struct.Struct, int]] | None:
+    """``[(OD variable, struct, byte offset)]`` of a PDO's mapped objects, or None when one of them
+    is not a whole number of bytes of its type (then canopen's own per-variable path is used)."""
+    fields = []
+    for var in pdo.map:
+        if not var.length:
+            continue
+        byte, bit = divmod(int(var.offset), 8)
+        form = var.od.STRUCT_TYPES.get(var.od.data_type)
+        if form is None or bit or int(var.length) != 8 * form.size:
+            return None
+        fields.append((var.od, form, byte))
+    return fields
+
+
+class _Rpdo:
+    """A receive PDO's mapped objects as byte ranges of its frame (read at each (re)mapping)."""
+
+    def __init__(self, pdo: Any) -> None:
+        self.pdo = pdo
+        fields = _layout(pdo)
+        self.fields = None if fields is None else [(od.index, od.subindex, od, a, a + f.size) for od, f, a in fields]
+        self.size = 0 if not self.fields else self.fields[-1][4]
+
+    def store(self, node: canopen.LocalNode) -> None:
+        """Write the last frame's objects to ``node`` as an SDO download would (its write callbacks, then its store)."""
+        data = self.pdo.data
+        if self.fields is None or len(data) < self.size:  # canopen's path (and its length check)
+            for var in self.pdo.map:
+                if var.length:
+                    node.set_data(var.index, var.subindex, bytes(var.get_data()))
+            return
+        callbacks, store = node._write_callbacks, node.data_store  # canopen's LocalNode.set_data, inline
+        for index, sub, od, a, b in self.fields:
+            chunk = bytes(data[a:b])
+            for callback in callbacks:
+                callback(index=index, subindex=sub, od=od, data=chunk)
+            store.setdefault(index, {})[sub] = chunk
+
+
+class _Tpdo:
+    """A transmit PDO as one ``struct`` layout and a reader per mapped object (read at each (re)mapping)."""
+
+    def __init__(self, pdo: Any, node: canopen.LocalNode, readers: Readers) -> None:
+        self.pdo, self.cob_id, self.every = pdo, int(pdo.cob_id), int(pdo.trans_type or 1)
+        fields = _layout(pdo)
+        self.form: struct.Struct | None = None
+        self.readers: list[Callable[[], Any]] = []
+        if fields is None:
+            return
+        self.form = struct.Struct("<" + "".join(f.format.lstrip("<=") for _, f, _ in fields))
+        for od, _, _ in fields:
+            read = readers.get(od.index)
+            integer = od.data_type in canopen.objectdictionary.INTEGER_TYPES
+            if read is None:  # a stored object: as the node holds it now
+                self.readers.append(lambda od=od: od.decode_raw(node.get_data(od.index, od.subindex)))
+            elif integer:
+                self.readers.append(lambda read=read: int(read()))
+            else:
+                self.readers.append(read)
+
+    def frame(self, node: canopen.LocalNode) -> bytes:
+        """The PDO's data now."""
+        if self.form is None:
+            for var in self.pdo.map:
+                if var.length:
+                    var.set_data(node.get_data(var.index, var.subindex))
+            return bytes(self.pdo.data)
+        try:
+            return self.form.pack(*[read() for read in self.readers])
+        except struct.error:
+            raise ValueError(f"PDO 0x{self.cob_id:X}: a value does not fit its mapped object") from None
+
+
 @dataclass
 class _Pdos:
-    """A local node's PDOs as its mapping objects say (read on entering OPERATIONAL)."""
+    """A local node's PDOs as its mapping objects say (read on entering OPERATIONAL).
+
+    The frames are encoded and decoded with ``struct`` layouts made from the mapping when it is
+    read (as a drive's firmware does), not object by object through canopen at every SYNC.
+    """
 
     node: canopen.LocalNode
-    rpdos: list[Any] = field(default_factory=list)
-    tpdos: list[Any] = field(default_factory=list)
+    readers: Readers = field(default_factory=dict)
+    rpdos: list[_Rpdo] = field(default_factory=list)
+    tpdos: list[_Tpdo] = field(default_factory=list)
     received: dict[int, bool] = field(default_factory=dict)
     syncs: int = 0
 
@@ -175,43 +265,38 @@ class _Pdos:
         """(Re)read the mapping of every enabled PDO from the node's own object dictionary."""
         self.rpdos, self.tpdos = [], []
         maps: Any
-        for maps, out in ((self.node.rpdo.map, self.rpdos), (self.node.tpdo.map, self.tpdos)):
+        for maps in (self.node.rpdo.map, self.node.tpdo.map):
             for pdo in maps.values():
                 pdo.read()
-                if pdo.enabled:
-                    out.append(pdo)
-        for pdo in self.rpdos:
-            if self._on_rpdo not in pdo.callbacks:
-                pdo.add_callback(self._on_rpdo)
+        for pdo in self.node.rpdo.map.values():
+            if pdo.enabled:
+                self.rpdos.append(_Rpdo(pdo))
+                if self._on_rpdo not in pdo.callbacks:
+                    pdo.add_callback(self._on_rpdo)
+        self.tpdos = [_Tpdo(pdo, self.node, self.readers) for pdo in self.node.tpdo.map.values() if pdo.enabled]
 
     def _on_rpdo(self, pdo: Any) -> None:
         if pdo.trans_type is not None and pdo.trans_type >= 254:  # event-driven: applied at once
-            self._store(pdo)
+            _Rpdo(pdo).store(self.node)
         else:
             self.received[pdo.cob_id] = True
 
-    def _store(self, pdo: Any) -> None:
-        for var in pdo.map:
-            if var.length:
-                self.node.set_data(var.index, var.subindex, bytes(var.get_data()))
-
     def apply(self) -> None:
         """Apply the synchronous RPDOs received since the last SYNC (CiA 301: at the SYNC)."""
-        for pdo in self.rpdos:
-            if self.received.pop(pdo.cob_id, False):
-                self._store(pdo)
+        if not self.received:
+            return
+        for rpdo in self.rpdos:
+            if self.received.pop(rpdo.pdo.cob_id, False):
+                rpdo.store(self.node)
 
     def transmit(self) -> None:
-        """Send the synchronous TPDOs due at this SYNC (transmission type n: every n-th SYNC)."""
+        """Send the synchronous TPDOs due at this SYNC (transmission type n: every n-th SYNC), back to back."""
         self.syncs += 1
-        for pdo in self.tpdos:
-            n = pdo.trans_type or 1
-            if n > 240 or self.syncs % n:
-                continue
-            for var in pdo.map:
-                if var.length:
-                    var.set_data(self.node.get_data(var.index, var.subindex))
-            pdo.transmit()
+        due = [t for t in self.tpdos if t.every <= 240 and not self.syncs % t.every]
+        frames = [(t.cob_id, t.frame(self.node)) for t in due]  # sampled first, then sent together
+        send = self.node.network.send_message
+        for cob_id, data in frames:
+            send(cob_id, data)
 
 
 # ---------------------------------------------------------------------------- a drive
@@ -240,7 +325,7 @@ class SimulatedDrive:
         self.params = params
         self.quantise = bool(quantise)
         self.node = canopen.LocalNode(params.node_id, params.eds)
-        self.pdos = _Pdos(self.node)
+        self.pdos = _Pdos(self.node, {index: partial(read, self) for index, read in self._READ.items()})
         self.state = DriveState.NOT_READY_TO_SWITCH_ON
         self.transitions: list[int] = []
         self.faults: set[DriveFault] = set()
@@ -255,12 +340,15 @@ class SimulatedDrive:
         self._position = 0
         self._velocity = 0
         self.emcy: list[int] = []
+        self._targets = {0x6071: 0.0, 0x2071: 0.0}  # the last target torques written (raw), as 0x6040 is
         for (index, sub), raw in params.object_values().items():
             self._set(index, sub, raw)
         for index, entries in (mapping or {}).items():
             self._remap(index, entries)
         self.node.add_read_callback(self._on_read)
         self.node.add_write_callback(self._on_write)
+        for index in self._targets:
+            self._targets[index] = float(self._raw(index))
 
     # -- object dictionary
     def _set(self, index: int, sub: int, raw: Any) -> None:
@@ -307,6 +395,8 @@ class SimulatedDrive:
     def _on_write(self, index: int, subindex: int, od: Any, data: bytes) -> None:
         if index == 0x6040:
             self.command(od.decode_raw(data))
+        elif index in self._targets:
+            self._targets[index] = float(od.decode_raw(data))
         elif index == 0x6060:
             mode = od.decode_raw(data)
             if mode not in (OperationMode.NO_MODE, OperationMode.CYCLIC_SYNCHRONOUS_TORQUE):
@@ -326,7 +416,8 @@ class SimulatedDrive:
 
     def _raw(self, index: int) -> Any:
         var: Any = self.node.object_dictionary[index]
-        return var.decode_raw(self.node.get_data(index, 0))
+        stored = self.node.data_store.get(index, {}).get(0)
+        return var.decode_raw(stored if stored is not None else self.node.get_data(index, 0))
 
     # -- state machine
     def boot(self) -> None:
@@ -402,8 +493,8 @@ class SimulatedDrive:
 
     def _target(self) -> float:
         if self._fine:
-            return float(self._raw(0x2071))
-        return float(self._raw(0x6071)) * self.params.rated_torque / 1000.0
+            return self._targets[0x2071]
+        return self._targets[0x6071] * self.params.rated_torque / 1000.0
 
     def _follow(self, dt: float) -> None:
         p = self.params
@@ -432,7 +523,7 @@ class SimulatedDrive:
     def operational(self) -> None:
         """NMT OPERATIONAL entered: read the PDO mapping as it stands now."""
         self.pdos.read()
-        self._fine = any(var.index == 0x2071 for pdo in self.pdos.rpdos for var in pdo.map)
+        self._fine = any(var.index == 0x2071 for rpdo in self.pdos.rpdos for var in rpdo.pdo.map)
 
     def sample(self, length: float, length_rate: float, zero_length: float) -> None:
         """Encoder position and velocity from the cable's length and rate (winding in counts up)."""
@@ -467,7 +558,8 @@ class SensorNode:
         if len(self.resolution) != 3:
             raise ValidationError("sensor.resolution", resolution, "3 steps (angle, rate, force)")
         self.node = canopen.LocalNode(node_id, str(shipped("sensor_node.eds")))
-        self.pdos = _Pdos(self.node)
+        self.pdos = _Pdos(self.node, {0x2120: lambda: self.values[0], 0x2121: lambda: self.values[1],
+                                      0x2110: lambda: self.values[2]})  # fmt: skip
         self.values = (0.0, 0.0, 0.0)  # gamma, gamma_dot, traction
         self.silent = False
         self.node.add_read_callback(self._on_read)
@@ -488,6 +580,144 @@ class SensorNode:
         gamma, rate = (struct.unpack("<d", store.get(i, bytes(8)))[0] for i in (1, 2))
         trial = struct.unpack("<H", store.get(3, bytes(2)))[0]
         return gamma, rate, trial
+
+
+# ---------------------------------------------------------------------------- the plants
+class RigPlant(StrEnum):
+    """The plant behind the simulated drives."""
+
+    #: The paper's rigid leg (eq. 47) by RK4 in 2 substeps, as ``tractionlab run`` without ``[plant]``.
+    PAPER = "paper"
+    #: The MuJoCo plant of a ``[plant]`` table (``tractionlab[mujoco]``), as ``tractionlab run`` with it.
+    MUJOCO = "mujoco"
+
+
+class _RigidLeg:
+    """The paper's leg under the cable tensions, on floats: :class:`~tractionlab.sim.blocks.CablePlant`
+    with :class:`~tractionlab.LegPlant`'s RK4, the same operations in the same order (the tests
+    compare the two), without the arrays that cost tens of microseconds each on one pose.
+
+    State: ``gamma``, ``rate`` (rad, rad/s) and the ``tensions`` acting (N), as ``CableState``.
+    """
+
+    def __init__(self, robot: Robot, alpha: float, disturbance: Disturbance, dt: float, substeps: int) -> None:
+        leg = LegPlant(robot, alpha, disturbance)  # validates the extension and the disturbance
+        self.geometry = PlanarGeometry(robot)
+        d, body = leg.disturbance, robot.leg
+        self._mgd = body.mass * robot.gravity * body.com_distance * math.sin(leg.alpha)
+        self._inertia = robot.inertia
+        self._d = (d.viscous, d.coulomb, d.coulomb_velocity, d.bias, d.amplitude, 2.0 * math.pi * d.frequency, d.phase)
+        self.dt, self.substeps = dt, substeps
+        self.gamma, self.rate, self.tensions = 0.0, 0.0, (0.0, 0.0)
+
+    def place(self, gamma: float, rate: float, tensions: tuple[float, float]) -> None:
+        """The leg at ``(gamma, rate)`` under ``tensions`` (the rig places it at rest)."""
+        self.gamma, self.rate, self.tensions = gamma, rate, tensions
+
+    def _acceleration(self, t: float, g: float, w: float, u: float) -> float:
+        vis, cou, cv, bias, amp, omega, phase = self._d
+        t_d = vis * w + cou * math.tanh(w / cv) + bias + amp * math.sin(omega * t + phase)
+        return (u - -self._mgd * math.sin(g) - t_d) / self._inertia
+
+    def period(self, k: int, t: float, tensions: tuple[float, float]) -> None:
+        """One period from time ``t`` (sample ``k``) under ``tensions`` (the torque ``-J^T tau`` at the start pose)."""
+        j1, j2 = self.geometry.jacobian(self.gamma)
+        u = -(tensions[0] * j1 + tensions[1] * j2)
+        g, w, h, acc = self.gamma, self.rate, self.dt / self.substeps, self._acceleration
+        for j in range(self.substeps):
+            tj = t + j * h
+            a1 = acc(tj, g, w, u)
+            g2, w2 = g + 0.5 * h * w, w + 0.5 * h * a1
+            a2 = acc(tj + 0.5 * h, g2, w2, u)
+            g3, w3 = g + 0.5 * h * w2, w + 0.5 * h * a2
+            a3 = acc(tj + 0.5 * h, g3, w3, u)
+            g4, w4 = g + h * w3, w + h * a3
+            a4 = acc(tj + h, g4, w4, u)
+            g, w = g + h / 6.0 * (w + 2.0 * w2 + 2.0 * w3 + w4), w + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        self.gamma, self.rate, self.tensions = g, w, tensions
+
+
+class _MujocoLeg:
+    """The MuJoCo plant of a session (:class:`~tractionlab.sim.mujoco_blocks.MujocoCablePlant`):
+    ``gamma`` and ``rate`` are the brace's true angle and rate, ``tensions`` the cables' true forces."""
+
+    def __init__(self, plant: MujocoCablePlant, robot: Robot) -> None:
+        self.plant, self.geometry = plant, PlanarGeometry(robot)
+        self.place(0.0, 0.0, (0.0, 0.0))
+
+    def place(self, gamma: float, rate: float, tensions: tuple[float, float]) -> None:
+        """The leg at ``(gamma, rate)`` held by ``tensions`` (drums, spine, knee and ankle in equilibrium)."""
+        self._read(self.plant.init_state(np.array((gamma, rate)), np.array(tensions)))
+
+    def period(self, k: int, t: float, tensions: tuple[float, float]) -> None:
+        """One period under the winches' set points ``tensions``."""
+        self._read(self.plant.period(self.state, Tick(k, t, t), np.array(tensions), None)[1])
+
+    def _read(self, state: MujocoCableState) -> None:
+        self.state = state
+        self.gamma, self.rate = float(state.x[0]), float(state.x[1])
+        self.tensions = (float(state.tensions[0]), float(state.tensions[1]))
+
+
+def _mujoco_leg(robot: Robot, alpha: float, parameters: Any, dt: float, disturbance: Disturbance) -> _MujocoLeg:
+    """The MuJoCo plant of ``clinic.session.session_plant``, or a one-line error naming the extra."""
+    from tractionlab.model.mujoco.plant import MujocoPlant, import_mujoco
+
+    if not isinstance(parameters, PlantParameters):
+        raise ValidationError("plant_parameters", parameters, "tractionlab PlantParameters (a [plant] table)")
+    import_mujoco("--plant", "mujoco, but the mujoco package is not installed")
+    return _MujocoLeg(MujocoCablePlant(MujocoPlant(robot, alpha, parameters, dt=dt, disturbance=disturbance)), robot)
+
+
+# ---------------------------------------------------------------------------- the device's own time
+@dataclass(frozen=True)
+class SyncTiming:
+    """The simulated device's own time per SYNC: from the SYNC's callback to its last TPDO sent.
+
+    Attributes
+    ----------
+    count : int
+        SYNCs answered.
+    wall : dict of str to float
+        Wall-clock time per SYNC, s: ``p50``, ``p99``, ``p99.9``, ``max``.
+    cpu : dict of str to float
+        The receive thread's CPU time per SYNC, s (the same keys): on a loaded machine, the
+        device's own cost (the wall time also counts the time it waited for a CPU).
+    """
+
+    count: int
+    wall: dict[str, float]
+    cpu: dict[str, float]
+
+    def line(self) -> str:
+        """One line: the percentiles in microseconds."""
+        if not self.count:
+            return "device time per SYNC: no SYNC answered"
+
+        def us(d: dict[str, float]) -> str:
+            return " / ".join(f"{1e6 * d[q]:.0f}" for q in ("p50", "p99", "p99.9", "max"))
+
+        return (f"device time per SYNC ({self.count} SYNCs), p50 / p99 / p99.9 / max: wall {us(self.wall)} us, "
+                f"cpu {us(self.cpu)} us")  # fmt: skip
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data (seconds), for a JSON or TOML file."""
+        return {"count": self.count, "wall_s": dict(self.wall), "cpu_s": dict(self.cpu)}
+
+
+class _SyncClock:
+    """Per-SYNC wall and CPU times of the rig, in nanoseconds (appended without allocation of objects)."""
+
+    def __init__(self) -> None:
+        self.wall, self.cpu = array("q"), array("q")
+
+    def summary(self) -> SyncTiming:
+        out = []
+        for a in (self.wall, self.cpu):
+            x = np.frombuffer(a, dtype=np.int64).astype(float) * 1e-9 if len(a) else np.zeros(1)
+            p = np.percentile(x, (50.0, 99.0, 99.9))
+            out.append({"p50": float(p[0]), "p99": float(p[1]), "p99.9": float(p[2]), "max": float(x.max())})
+        return SyncTiming(len(self.wall), out[0], out[1])
 
 
 # ---------------------------------------------------------------------------- the rig
@@ -517,10 +747,20 @@ class SimulatedRig:
     mappings : dict, optional
         ``{node_id: mapping}`` for :class:`SimulatedDrive` (a drive mapped differently).
     substeps : int
-        RK4 substeps per period (2, as ``tractionlab run``).
+        RK4 substeps per period of the paper's leg (2, as ``tractionlab run``).
     sync_loss_cycles : int
         Communication cycles (0x1006) without SYNC after which a drive reacts (default
         :data:`SYNC_LOSS_CYCLES`; more for a lock-step run on a loaded machine).
+    plant_parameters : PlantParameters, optional
+        The MuJoCo plant's (a ``[plant]`` table; needs ``tractionlab[mujoco]``) instead of the
+        paper's rigid leg: the drives' tension set points drive its winches, one period per SYNC,
+        and the encoders and the sensor node read its brace's true angle and its cables' true
+        forces (as ``tractionlab run``'s sensors read them). Its time step must divide ``dt``.
+
+    Attributes
+    ----------
+    timing : SyncTiming
+        The device's own time per SYNC so far (:meth:`sync_timing`).
     """
 
     def __init__(
@@ -537,6 +777,7 @@ class SimulatedRig:
         mappings: dict[int, Any] | None = None,
         substeps: int = 2,
         sync_loss_cycles: int = SYNC_LOSS_CYCLES,
+        plant_parameters: Any = None,
     ) -> None:
         self.sync_loss_cycles = v.integer("sync_loss_cycles", sync_loss_cycles, minimum=1)
         self.robot = robot
@@ -552,13 +793,19 @@ class SimulatedRig:
         self.dt = v.positive("dt", dt)
         self.quantise = bool(quantise)
         self.simulation = simulation or SimulationSettings()
-        #: The simulator's own blocks: the leg under the cable tensions, and the session's sensors.
-        leg = LegPlant(robot, alpha, disturbance or Disturbance())
-        self.cables = CablePlant(leg, self.dt, "rk4", v.integer("substeps", substeps, minimum=1))
+        #: The leg under the cable tensions (the simulator's plant, on floats), and the session's sensors' draws.
+        disturbance = disturbance or Disturbance()
+        self.plant_kind = RigPlant.PAPER if plant_parameters is None else RigPlant.MUJOCO
+        self.plant: _RigidLeg | _MujocoLeg = (
+            _RigidLeg(robot, alpha, disturbance, self.dt, v.integer("substeps", substeps, minimum=1))
+            if plant_parameters is None
+            else _mujoco_leg(robot, alpha, plant_parameters, self.dt, disturbance)
+        )
         self.sensors = SessionSensors(robot, self.simulation.noise)
-        self.sensor_state: SessionSensorState = self.sensors.init_state(np.random.default_rng(0), 1)
-        self.zero_length = robot.cable_lengths(0.0)
-        self.state = CableState(np.zeros(2), np.zeros(2))
+        self._noise: list[list[float]] = [[0.0] * 5]
+        self.zero_length = tuple(float(x) for x in robot.cable_lengths(0.0))
+        self._cables = sorted(self.drives.values(), key=lambda d: d.params.cable)
+        self._clock = _SyncClock()
         self.k = 0  # periods since the leg was placed (the trial's sample)
         self.syncs = 0
         self.network: canopen.Network | None = None
@@ -572,7 +819,13 @@ class SimulatedRig:
 
     @classmethod
     def for_prescription(
-        cls, prescription: Any, drives: Sequence[DriveParameters], *, exact: bool = False, **options: Any
+        cls,
+        prescription: Any,
+        drives: Sequence[DriveParameters],
+        *,
+        exact: bool = False,
+        plant: RigPlant | str | None = None,
+        **options: Any,
     ) -> Any:
         """The device of ``tractionlab run``'s simulation of ``prescription``: its leg, extension,
         disturbance, period, initial errors and sensor noise
@@ -580,9 +833,17 @@ class SimulatedRig:
 
         ``options`` go to the constructor. ``exact``: no quantisation, and the drives mapped with
         the REAL64 target and torque actual (:data:`EXACT_MAPPING`), so that the wire carries the
-        tensions exactly.
+        tensions exactly. ``plant``: the plant behind the drives (:class:`RigPlant`); default the
+        prescription's, as ``tractionlab run`` simulates it (the MuJoCo plant of its ``[plant]``
+        table, else the paper's leg); ``"mujoco"`` for a prescription without the table: the
+        table's defaults.
         """
         p = prescription
+        kind = None if plant is None else choice(RigPlant)("plant", plant)
+        if kind is RigPlant.PAPER:
+            options["plant_parameters"] = None
+        elif kind is RigPlant.MUJOCO or p.plant_parameters is not None:
+            options["plant_parameters"] = p.plant_parameters or PlantParameters()
         extra = math.ceil(p.supervisor().limits.stop_ramp / p.session.dt) + 1
         noise = SensorNoise(gamma=p.simulation.gamma_noise)
         settings = SimulationSettings(p.simulation.seed, p.simulation.initial_error, noise, p.session.n_steps + extra)
@@ -657,9 +918,17 @@ class SimulatedRig:
 
     # -- one period
     def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        wall, cpu = time.perf_counter_ns(), time.thread_time_ns()
         with self.lock:
             self._last_sync = time.monotonic()
             self.step(answer=True)
+        self._clock.wall.append(time.perf_counter_ns() - wall)
+        self._clock.cpu.append(time.thread_time_ns() - cpu)
+
+    def sync_timing(self) -> SyncTiming:
+        """The device's own time per SYNC so far: from the SYNC's callback (on the bus's receive
+        thread) to the last TPDO sent, wall and CPU (:class:`SyncTiming`)."""
+        return self._clock.summary()
 
     def _period(self) -> float:
         raw = self.sensor.node.data_store.get(0x1006, {}).get(0)
@@ -668,58 +937,61 @@ class SimulatedRig:
 
     @property
     def x(self) -> np.ndarray:
-        """The leg's true state ``(gamma, gamma_dot)``."""
-        return self.state.x
+        """The leg's true state ``(gamma, gamma_dot)`` (for the MuJoCo plant: the brace's)."""
+        return np.array((self.plant.gamma, self.plant.rate))
 
     def step(self, answer: bool) -> None:
         """One period of the rig (see the module docstring); ``answer``: send the TPDOs."""
         dt = self._period()
-        for drive in self.drives.values():
+        for drive in self._cables:
             if drive.node.nmt.state == NMT_OPERATIONAL and DriveFault.SILENT not in drive.faults:
                 drive.pdos.apply()
             drive.tick(dt)
-        tensions = np.zeros(2)
-        for drive in self.drives.values():
-            tensions[drive.params.cable] = drive.tension
+        tensions = (self._cables[0].tension, self._cables[1].tension)
         placed = self.sensor.placement()
         if placed is not None:
             self._place(*placed, tensions)
         else:
-            tick = Tick(self.k, self.k * dt, self.k * dt)
-            _, self.state = self.cables.period(self.state, tick, tensions, None)
+            self.plant.period(self.k, self.k * dt, tensions)
             self.k += 1
         self.syncs += 1
         self._last_step = time.monotonic()
-        self._sample(tensions)
+        self._sample()
         if self.on_step is not None:
             self.on_step(self)
         if answer:
             self._answer()
 
-    def _place(self, gamma: float, rate: float, trial: int, tensions: np.ndarray) -> None:
+    def _place(self, gamma: float, rate: float, trial: int, tensions: tuple[float, float]) -> None:
         """Trial ``trial`` starts: the leg at ``gamma`` plus the trial's initial error, at rest."""
         sim = self.simulation
         rng = np.random.default_rng([sim.seed, int(trial)])
         e0 = float(rng.uniform(-sim.initial_error, sim.initial_error))
-        self.sensor_state = self.sensors.init_state(rng, sim.samples)
-        self.state, self.k = CableState(np.array([gamma + e0, rate]), tensions.copy()), 0
+        self._noise = self.sensors.init_state(rng, sim.samples).noise.tolist()  # the session's draws, in order
+        self.plant.place(gamma + e0, rate, tensions)
+        self.k = 0
 
-    def _sample(self, tensions: np.ndarray) -> None:
-        """The session's sensors read the leg; the drives' encoders and the sensor node report it."""
-        k = min(self.k, self.sensor_state.noise.shape[0] - 1)
-        m, self.sensor_state = self.sensors.step(self.sensor_state, Tick(k, k * self.dt, k * self.dt), self.state)
-        rates = self.robot.jacobian(float(self.x[0])) * float(self.x[1])
-        for drive in self.drives.values():
+    def _sample(self) -> None:
+        """The session's sensors read the leg (``SessionSensors.step`` on floats: the true side bending
+        and rate, the cable lengths and the load cell's traction of the cables' forces, plus the
+        trial's noise); the drives' encoders and the sensor node report it."""
+        leg, geometry = self.plant, self.plant.geometry
+        g, w = leg.gamma, leg.rate
+        row = self._noise[min(self.k, len(self._noise) - 1)]
+        lengths = geometry.lengths(g)
+        j = geometry.jacobian(g)
+        for drive in self._cables:
             c = drive.params.cable
-            drive.sample(float(m.lengths[c]), float(rates[c]), float(self.zero_length[c]))
-        values = (m.gamma, m.gamma_dot, m.traction)
+            drive.sample(lengths[c] + row[2 + c], j[c] * w, self.zero_length[c])
+        values = (g + row[0], w + row[1], geometry.traction(leg.tensions, g) + row[4])
         if self.quantise:
             q = self.sensor.resolution
             values = (round(values[0] / q[0]) * q[0], round(values[1] / q[1]) * q[1], round(values[2] / q[2]) * q[2])
         self.sensor.values = values
 
     def _answer(self) -> None:
-        for drive in self.drives.values():
+        """Every node's TPDOs due at this SYNC, back to back."""
+        for drive in self._cables:
             if drive.node.nmt.state == NMT_OPERATIONAL and DriveFault.SILENT not in drive.faults:
                 drive.pdos.transmit()
         if self.sensor.node.nmt.state == NMT_OPERATIONAL and not self.sensor.silent:
