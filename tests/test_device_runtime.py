@@ -262,5 +262,5 @@ def test_cli_device_run(tmp_path, capsys):
     before = (tmp_path / "summary.toml").read_bytes()  # the record is not replaced without --force
     assert main(["device", "run", str(SHORT), "--trials", "1", "--out", str(tmp_path)]) == 2
     assert "--out" in capsys.readouterr().err and (tmp_path / "summary.toml").read_bytes() == before
-    assert main(["device", "run", str(SHORT), "--plant", "mujoco", "--out", str(tmp_path / "new")]) == 2
+    assert main(["device", "run", str(SHORT), "--plant", "rigid", "--out", str(tmp_path / "new")]) == 2
     assert "--plant" in capsys.readouterr().err

@@ -35,24 +35,32 @@ def _need_device() -> None:
 
 def _rig(args: argparse.Namespace, *, dt: float = 0.005) -> Any:
     """The simulated device: the one of ``tractionlab run``'s simulation of the prescription (its
-    leg, extension, disturbance, period, initial errors and sensor noise) or the paper's robot at
-    30 deg, with the drive files given (or the shipped ones); ``--exact``: REAL64 torques, no
-    quantisation."""
+    leg, extension, disturbance, period, initial errors and sensor noise, and its plant: the MuJoCo
+    plant of its ``[plant]`` table, else the paper's leg, unless ``--plant`` says) or the paper's
+    robot at 30 deg, with the drive files given (or the shipped ones); ``--exact``: REAL64 torques,
+    no quantisation."""
     from tractionlab.device.config import default_drives, load_drive_parameters
     from tractionlab.device.simdrive import SimulatedRig
     from tractionlab.model.robot import Robot
 
+    plant = _plant(getattr(args, "plant", None))
     drives = tuple(load_drive_parameters(f) for f in args.drives) if args.drives else default_drives()
     if args.prescription:
         from tractionlab.clinic.prescription import load_prescription
 
         p = load_prescription(args.prescription)
-        return SimulatedRig.for_prescription(p, drives, exact=getattr(args, "exact", False), **_sim_options(args))
+        return SimulatedRig.for_prescription(p, drives, exact=getattr(args, "exact", False), plant=plant,
+                                             **_sim_options(args))  # fmt: skip
     with warnings.catch_warnings():  # the paper's 14 kg leg: its AnthropometryWarning is known
         warnings.simplefilter("ignore")
         robot = Robot.paper()
-    return SimulatedRig(robot, deg(30.0), drives, dt=dt, quantise=not getattr(args, "exact", False),
-                        **_sim_options(args))  # fmt: skip
+    if plant == "mujoco":
+        from tractionlab.model.mujoco.params import PlantParameters
+
+        options = {"plant_parameters": PlantParameters(), **_sim_options(args)}
+    else:
+        options = _sim_options(args)
+    return SimulatedRig(robot, deg(30.0), drives, dt=dt, quantise=not getattr(args, "exact", False), **options)
 
 
 def _sim_options(args: argparse.Namespace) -> dict[str, Any]:
@@ -95,6 +103,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     from tractionlab.device.master import BusInterface, BusSpec, DeviceError
 
     bus = BusSpec.parse(args.bus)
+    _plant(args.plant)  # before anything is said or opened: a missing extra is the one line
     if not 1 <= args.priority <= 99:
         raise ValidationError("--priority", args.priority, "a SCHED_FIFO priority in [1, 99]")
     if bus.interface is BusInterface.VIRTUAL:
@@ -112,24 +121,45 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     try:
         with realtime(args.priority, None, args.realtime, rig.threads()) as rt:
             line = f"; {rt.line()}" if args.realtime else ""
-            print(f"simulated drives (nodes {ids}) and sensor node {rig.sensor.node.id} on {bus}{line}; Ctrl-C stops",
-                  flush=True)  # fmt: skip
+            print(f"simulated drives (nodes {ids}) and sensor node {rig.sensor.node.id} on {bus} ({rig.plant_kind} "
+                  f"plant){line}; Ctrl-C stops", flush=True)  # fmt: skip
             stop.wait(args.seconds) if args.seconds else stop.wait()
     except KeyboardInterrupt:
         print("stopped", flush=True)
     finally:
         rig.stop()
         net.disconnect()
+        _report_timing(rig, args.timing)
     return 0
 
 
-#: The simulated plants ``device run --bus virtual`` can drive (the MuJoCo plant: not on this branch).
-PLANTS = ("paper",)
+def _report_timing(rig: Any, path: str | None) -> None:
+    """The device's own time per SYNC: one line on stdout, and the JSON file ``path`` if given."""
+    timing = rig.sync_timing()
+    print(timing.line(), flush=True)
+    if path:
+        import json
+
+        from tractionlab.core.files import write_text_atomic
+
+        data = {"device_sync": {**timing.to_dict(), "plant": str(rig.plant_kind)}}
+        print(f"wrote {write_text_atomic(path, json.dumps(data, indent=2) + chr(10))}", flush=True)
 
 
-def _plant(name: str) -> str:
+#: The plants behind the simulated drives (``tractionlab.device.simdrive.RigPlant``).
+PLANTS = ("paper", "mujoco")
+
+
+def _plant(name: str | None) -> str | None:
+    """``--plant``: None (the prescription's), ``paper`` or ``mujoco`` (its extra checked here: one line)."""
+    if name is None:
+        return None
     if name not in PLANTS:
-        raise ValidationError("--plant", name, f"one of {list(PLANTS)} (the paper's leg model)")
+        raise ValidationError("--plant", name, f"one of {list(PLANTS)} (the paper's leg model, the MuJoCo plant)")
+    if name == "mujoco":
+        from tractionlab.model.mujoco.plant import import_mujoco
+
+        import_mujoco("--plant", "mujoco, but the mujoco package is not installed")
     return name
 
 
@@ -141,7 +171,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from tractionlab.device.runtime import plan_session
 
     bus = BusSpec.parse(args.bus)
-    _plant(args.plant)
+    plant = _plant(args.plant)
     p = load_prescription(args.prescription)
     check_record_folder(args.out, overwrite=args.force, field="--out", also=("device.toml",))
     if args.trials is not None and not 1 <= args.trials <= p.session.trials:
@@ -154,7 +184,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print("tractionlab device run: the plan fails its check; nothing was run", file=sys.stderr)
         return 1
     if bus.interface is BusInterface.VIRTUAL:
-        print(f"bus {bus}: a virtual bus reaches only this process; the simulated device runs here ({args.plant})")
+        chosen = plant or ("mujoco" if p.plant_parameters is not None else "paper")
+        print(f"bus {bus}: a virtual bus reaches only this process; the simulated device runs here ({chosen} plant)")
+        other = "mujoco" if p.plant_parameters is not None else "paper"
+        if chosen != other:
+            print(f"note: tractionlab run simulates this prescription on the {other} plant, this session runs on the "
+                  f"{chosen} plant")  # fmt: skip
     return _run_on_bus(args, plan, bus)
 
 
@@ -175,7 +210,7 @@ def _run_on_bus(args: argparse.Namespace, plan: Any, bus: Any) -> int:
         print(f"tractionlab device run: error: {err}", file=sys.stderr)
         return 2
     if bus.interface is BusInterface.VIRTUAL:
-        rig = SimulatedRig.for_prescription(p, drives, exact=args.exact)
+        rig = SimulatedRig.for_prescription(p, drives, exact=args.exact, plant=args.plant)
         rig_net = bus.network()
         rig.start(rig_net)
     master = DriveMaster(net, p.robot, drives, period=p.session.dt)
@@ -193,6 +228,8 @@ def _run_on_bus(args: argparse.Namespace, plan: Any, bus: Any) -> int:
         _shut_down(master, net, rig, rig_net)
     paths = session.write(Path(args.out), overwrite=args.force)
     print(session.summary())
+    if rig is not None:
+        print(rig.sync_timing().line())
     print("wrote " + ", ".join(str(x) for x in paths))
     return 1 if session.record.stopped or session.events else 0
 
@@ -210,6 +247,11 @@ def _shut_down(master: Any, net: Any, rig: Any, rig_net: Any) -> None:
         rig.stop()
         rig_net.disconnect()
 
+
+#: The ``--plant`` option's help.
+PLANT_HELP = ("the plant behind the simulated drives: paper (the paper's leg, RK4) or mujoco (the MuJoCo plant of "
+              "the prescription's [plant] table, else its defaults; needs tractionlab[mujoco]); default: the "
+              "prescription's, as tractionlab run simulates it")  # fmt: skip
 
 #: The ``--bus`` option's help.
 BUS_HELP = ("virtual[:NAME] (default: this process only), udp_multicast[:PORT] (the processes of this machine) "
@@ -253,6 +295,14 @@ def add_command(subparsers: Any) -> None:
         help="the simulated device's threads at SCHED_FIFO --priority (the garbage collector off)",
     )
     sim.add_argument("--priority", type=int, default=70, help="their SCHED_FIFO priority with --realtime (70)")
+    sim.add_argument("--plant", default=None, help=PLANT_HELP)
+    sim.add_argument(
+        "--timing",
+        default=None,
+        metavar="JSON",
+        help="write the device's own time per SYNC (SYNC received to last TPDO sent: wall and CPU percentiles) "
+        "to this file when it stops (the line is always printed)",
+    )
     sim.set_defaults(run=_cmd_sim)
     run = sub.add_parser(
         "run",
@@ -265,7 +315,7 @@ def add_command(subparsers: Any) -> None:
     )
     run.add_argument("prescription", help="prescription TOML file")
     run.add_argument("--bus", default="virtual", help=BUS_HELP)
-    run.add_argument("--plant", default="paper", help="the simulated plant on a virtual bus (paper)")
+    run.add_argument("--plant", default=None, help=PLANT_HELP + " (on a virtual bus)")
     run.add_argument("--drives", nargs=2, default=None, metavar="TOML", help="drive files of cable 1 and 2")
     run.add_argument("--out", default="results/device", help="record folder (default: results/device)")
     run.add_argument("--force", action="store_true", help="replace a record already in --out")

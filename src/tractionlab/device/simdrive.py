@@ -212,6 +212,14 @@ class _Rpdo:
             store.setdefault(index, {})[sub] = chunk
 
 
+def _stored(node: canopen.LocalNode, od: Any) -> Any:
+    return od.decode_raw(node.get_data(od.index, od.subindex))
+
+
+def _integer(read: Callable[[], Any]) -> int:
+    return int(read())
+
+
 class _Tpdo:
     """A transmit PDO as one ``struct`` layout and a reader per mapped object (read at each (re)mapping)."""
 
@@ -227,9 +235,9 @@ class _Tpdo:
             read = readers.get(od.index)
             integer = od.data_type in canopen.objectdictionary.INTEGER_TYPES
             if read is None:  # a stored object: as the node holds it now
-                self.readers.append(lambda od=od: od.decode_raw(node.get_data(od.index, od.subindex)))
+                self.readers.append(partial(_stored, node, od))
             elif integer:
-                self.readers.append(lambda read=read: int(read()))
+                self.readers.append(partial(_integer, read))
             else:
                 self.readers.append(read)
 
@@ -264,16 +272,16 @@ class _Pdos:
     def read(self) -> None:
         """(Re)read the mapping of every enabled PDO from the node's own object dictionary."""
         self.rpdos, self.tpdos = [], []
-        maps: Any
-        for maps in (self.node.rpdo.map, self.node.tpdo.map):
-            for pdo in maps.values():
-                pdo.read()
-        for pdo in self.node.rpdo.map.values():
+        rx: Any = self.node.rpdo.map
+        tx: Any = self.node.tpdo.map
+        for pdo in [*rx.values(), *tx.values()]:
+            pdo.read()
+        for pdo in rx.values():
             if pdo.enabled:
                 self.rpdos.append(_Rpdo(pdo))
                 if self._on_rpdo not in pdo.callbacks:
                     pdo.add_callback(self._on_rpdo)
-        self.tpdos = [_Tpdo(pdo, self.node, self.readers) for pdo in self.node.tpdo.map.values() if pdo.enabled]
+        self.tpdos = [_Tpdo(pdo, self.node, self.readers) for pdo in tx.values() if pdo.enabled]
 
     def _on_rpdo(self, pdo: Any) -> None:
         if pdo.trans_type is not None and pdo.trans_type >= 254:  # event-driven: applied at once
@@ -431,7 +439,8 @@ class SimulatedDrive:
         self._controlword = int(controlword)
         if cmd is DriveCommand.NONE or self.state is DriveState.FAULT_REACTION_ACTIVE:
             return
-        step = transition(self.state, cmd, int(self._raw(0x605A)))
+        option = int(self._raw(0x605A)) if self.state is DriveState.QUICK_STOP_ACTIVE else 0  # 0x605A: for 16 only
+        step = transition(self.state, cmd, option)
         if not step.numbers:
             return
         if 3 in step.numbers and DriveFault.NO_ENABLE in self.faults:
