@@ -117,7 +117,7 @@ def test_a_drive_fault_on_the_realistic_mujoco_plant_is_a_protective_stop():
 
         return on_cycle
 
-    session, rig, truth = _session(plan, exact=False, on_cycle=inject)
+    session, _, truth = _session(plan, exact=False, on_cycle=inject)
     trial = session.record.trials[0]
     first = next(e for e in session.events if e.kind == DeviceFaultKind.EMCY)
     assert trial.stopped and trial.stop_index == min(e.k for e in session.events) and first.k - at <= 1
