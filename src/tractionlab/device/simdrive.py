@@ -674,7 +674,7 @@ def _mujoco_leg(robot: Robot, alpha: float, parameters: Any, dt: float, disturba
 
     if not isinstance(parameters, PlantParameters):
         raise ValidationError("plant_parameters", parameters, "tractionlab PlantParameters (a [plant] table)")
-    import_mujoco("--plant", "mujoco, but the mujoco package is not installed")
+    import_mujoco("plant", "a MuJoCo plant behind the simulated drives, but the mujoco package is not installed")
     return _MujocoLeg(MujocoCablePlant(MujocoPlant(robot, alpha, parameters, dt=dt, disturbance=disturbance)), robot)
 
 
