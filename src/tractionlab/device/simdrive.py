@@ -4,9 +4,10 @@
 SocketCAN): two :class:`SimulatedDrive` (``canopen`` local nodes with the object dictionary of
 ``data/cia402_winch.eds``, the CiA 402 state machine of :mod:`tractionlab.device.cia402`, cyclic
 synchronous torque) and a :class:`SensorNode` (``data/sensor_node.eds``: the load cell at the
-brace and the side-bending sensor at the hip). They share one plant, the paper's leg
-(:class:`tractionlab.LegPlant`, RK4 in 2 substeps, as ``tractionlab run`` integrates it). On each
-SYNC the rig, in this order:
+brace and the side-bending sensor at the hip). They share one plant (:class:`RigPlant`): the
+paper's leg (:class:`tractionlab.LegPlant`, RK4 in 2 substeps, as ``tractionlab run`` integrates
+it, on floats) or the MuJoCo plant of a ``[plant]`` table (``plant_parameters``). On each SYNC the
+rig, in this order:
 
 1. applies every drive's synchronous RPDOs received since the last SYNC (controlword, target
    torque, mode of operation) and ticks its state machine by one period;
@@ -17,8 +18,12 @@ SYNC the rig, in this order:
 3. samples the drives (encoder position and velocity, torque actual) and the sensors (side bending
    and its rate; the load cell reads the traction of the tensions just applied at the new pose),
    with quantisation (``quantise``) and bounded noise (``noise``) if asked;
-4. sends every node's synchronous TPDOs, mapped as the nodes' own mapping objects say now
-   (read when the node enters OPERATIONAL, so a master may remap in PRE-OPERATIONAL).
+4. sends every node's synchronous TPDOs back to back, mapped as the nodes' own mapping objects
+   say now (read when the node enters OPERATIONAL, so a master may remap in PRE-OPERATIONAL,
+   and turned into ``struct`` layouts then).
+
+The rig times itself: :meth:`SimulatedRig.sync_timing` gives its own time per SYNC, from the
+SYNC's callback to the last TPDO sent (wall and CPU).
 
 Faults (:class:`DriveFault`) can be injected into a drive from a test or a drill:
 :meth:`SimulatedRig.inject`. A drive also detects, by itself, a following error (its torque
