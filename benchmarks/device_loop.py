@@ -11,7 +11,9 @@ machine, as real drives are other devices. ``--quick`` runs 3 trials (1 minute),
 blocks), the bus I/O time (writing the targets, RPDOs and SYNC, waiting for the answers, reading
 the PDOs), the wait for the answers alone (the device's and the bus's time: with a simulated
 device in lock-step, its simulation of the period), compute + I/O, the loop's own time (compute +
-I/O less the wait), and the deadline misses, with the machine (CPUs, model, load average before
+I/O less the wait), the simulated device's own time per SYNC (from the SYNC's arrival to its
+last TPDO sent, wall and CPU: ``device sim --timing``, ``SimulatedRig.sync_timing``), and the
+deadline misses, with the machine (CPUs, model, load average before
 and after: the machine may be shared). Targets (issue 13): no missed 5 ms deadline, compute p99
 under 1 ms including bus I/O. The run is lock-step without deadline faults
 (``RuntimeSettings(deadlines=False)``), so that the whole duration is measured: a late cycle is
@@ -32,6 +34,7 @@ import random
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 import uuid
 import warnings
@@ -68,9 +71,11 @@ class _DeviceProcess:
     """``tractionlab device sim`` in another process, on ``udp_multicast:PORT`` (a context manager)."""
 
     def __init__(self, port: int, realtime: bool) -> None:
+        self.timing_file = Path(tempfile.mkdtemp(prefix="tractionlab-bench-")) / "device_timing.json"
         cmd = [sys.executable, "-c", "import sys; from tractionlab.app.cli import main; sys.exit(main())",
                "device", "sim", "--bus", f"udp_multicast:{port}", "--prescription",
-               str(ROOT / "examples" / "prescription.toml"), "--sync-loss-cycles", "400"]  # fmt: skip
+               str(ROOT / "examples" / "prescription.toml"), "--sync-loss-cycles", "400",
+               "--timing", str(self.timing_file)]  # fmt: skip
         self.proc = subprocess.Popen([*cmd, *(["--realtime"] if realtime else [])], stdout=subprocess.PIPE,
                                      stderr=subprocess.STDOUT, text=True)  # fmt: skip
         assert self.proc.stdout is not None
@@ -88,6 +93,13 @@ class _DeviceProcess:
             self.proc.wait(10)
         except subprocess.TimeoutExpired:
             self.proc.kill()
+
+    def sync_timing(self) -> dict[str, Any] | None:
+        """The device's own time per SYNC, as ``device sim --timing`` wrote it when it stopped."""
+        try:
+            return json.loads(self.timing_file.read_text(encoding="utf-8"))["device_sync"]
+        except (OSError, ValueError, KeyError):
+            return None
 
 
 def run(trials: int, realtime: bool, device_process: bool = False, spin: float | None = None) -> dict[str, Any]:
@@ -136,6 +148,7 @@ def run(trials: int, realtime: bool, device_process: bool = False, spin: float |
         if device is not None:
             device.__exit__()
     wall = time.perf_counter() - t0
+    device_sync = rig.sync_timing().to_dict() if rig is not None else device.sync_timing() if device else None
     times = session.times
     n = min(times.count, times.io.size)
     window = 0.8 * p.session.dt * 1e9  # the answer window of a run with deadlines (RuntimeSettings.answer_wait)
@@ -146,7 +159,7 @@ def run(trials: int, realtime: bool, device_process: bool = False, spin: float |
         "trials": len(session.record.trials), "stopped": session.record.stopped, "wall_s": wall,
         "realtime": session.realtime, "device_events": [f"{e.kind}: {e.message}" for e in session.events],
         "bus": str(bus), "device": device.line if device is not None else "in this process (virtual bus)",
-        "spin_s": settings.spin, "timing": session.timing(),
+        "spin_s": settings.spin, "timing": session.timing(), "device_sync": device_sync,
     }  # fmt: skip
 
 
@@ -168,6 +181,12 @@ def _report(results: list[dict[str, Any]]) -> None:
         for q in ("p50", "p99", "p999", "max"):
             cells = "".join(f"{r['timing'][name][f'{q}_us']:>19.1f} us" for r in results)
             print(f"{label + ' ' + q.replace('p999', 'p99.9'):<36}{cells}")
+    for key, label in (("wall_s", "the device's time per SYNC"), ("cpu_s", "  of it CPU")):
+        for q in ("p50", "p99", "p99.9", "max"):
+            cells = "".join(
+                f"{1e6 * r['device_sync'][key][q]:>19.1f} us" if r.get("device_sync") else f"{'-':>22}" for r in results
+            )
+            print(f"{label + ' ' + q:<36}{cells}")
     print(f"{'deadline misses (target 0)':<36}" + "".join(f"{r['timing']['deadline_misses']:>22}" for r in results))
     print(f"{'answers after 0.8 of the period':<36}" + "".join(f"{r['late_answers']:>22}" for r in results))
     for r in results:
