@@ -11,6 +11,7 @@ device run`` drives it from the command line. Each test has its own UDP port (a 
 
 from __future__ import annotations
 
+import json
 import random
 import signal
 import subprocess
@@ -204,3 +205,21 @@ def test_cycle_times_series():
     assert set(SERIES) <= set(report) and report["deadline_misses"] == 1 and report["busy"]["max_us"] == 800.0
     with pytest.raises(ValidationError, match="timing series"):
         times.series("jitter")
+
+
+def test_device_sim_stops_in_order_on_sigterm_even_with_sigint_ignored(tmp_path):
+    """Started in the background of a script (SIGINT ignored, no handler of the test's own), a
+    SIGTERM stops the simulated device in order: it says so and writes its timing."""
+    timing = tmp_path / "timing.json"
+    cmd = [sys.executable, "-c", "from tractionlab.app.cli import main; import sys; sys.exit(main())", "device", "sim",
+           "--bus", f"udp_multicast:{_port()}", "--timing", str(timing)]  # fmt: skip
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
+    )  # fmt: skip
+    assert proc.stdout is not None
+    assert "SIGTERM stops" in proc.stdout.readline()
+    proc.send_signal(signal.SIGTERM)
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 0 and "stopped" in out, out
+    assert json.loads(timing.read_text())["device_sync"]["count"] == 0  # no master: no SYNC answered

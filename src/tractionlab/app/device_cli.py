@@ -12,6 +12,7 @@ imported only when a device command runs.
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import threading
 import warnings
@@ -118,19 +119,36 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     rig.start(net)
     ids = ", ".join(str(i) for i in rig.drives)
     stop = threading.Event()
+    previous = _stop_on_signals()
     try:
         with realtime(args.priority, None, args.realtime, rig.threads()) as rt:
             line = f"; {rt.line()}" if args.realtime else ""
             print(f"simulated drives (nodes {ids}) and sensor node {rig.sensor.node.id} on {bus} ({rig.plant_kind} "
-                  f"plant){line}; Ctrl-C stops", flush=True)  # fmt: skip
+                  f"plant){line}; Ctrl-C or SIGTERM stops", flush=True)  # fmt: skip
             stop.wait(args.seconds) if args.seconds else stop.wait()
     except KeyboardInterrupt:
         print("stopped", flush=True)
     finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
         rig.stop()
         net.disconnect()
         _report_timing(rig, args.timing)
     return 0
+
+
+def _stop_on_signals() -> dict[int, Any]:
+    """Ctrl-C (SIGINT) and SIGTERM both stop the simulated device in order (its timing written),
+    even when it was started in the background of a script, whose SIGINT is then ignored; returns
+    the handlers to restore."""
+
+    def interrupt(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    previous = {}
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        previous[signum] = signal.signal(signum, interrupt)
+    return previous
 
 
 def _report_timing(rig: Any, path: str | None) -> None:
