@@ -269,6 +269,17 @@ def test_cli_device_run(tmp_path, capsys):
     assert "--out" in capsys.readouterr().err and (tmp_path / "summary.toml").read_bytes() == before
     assert main(["device", "run", str(SHORT), "--plant", "rigid", "--out", str(tmp_path / "new")]) == 2
     assert "--plant" in capsys.readouterr().err
+    for spin in ("-0.001", "0.0025"):  # negative; half the 5 ms period: refused before the bus opens
+        assert main(["device", "run", str(SHORT), "--spin", spin, "--out", str(tmp_path / "spin")]) == 2
+        err = capsys.readouterr().err
+        assert "--spin" in err or "runtime.spin" in err, err
+    assert not (tmp_path / "spin").exists()
+
+
+def test_the_cli_default_spin_is_the_runtimes():
+    from tractionlab.app.device_cli import RUNTIME_SPIN
+
+    assert RUNTIME_SPIN == RuntimeSettings().spin
 
 
 def test_a_spin_of_half_the_period_or_more_is_refused_before_the_drives_are_enabled(plans):

@@ -164,6 +164,9 @@ def _report_timing(rig: Any, path: str | None) -> None:
         print(f"wrote {write_text_atomic(path, json.dumps(data, indent=2) + chr(10))}", flush=True)
 
 
+#: ``RuntimeSettings().spin`` (``tractionlab.device.runtime``, not imported until a device command runs).
+RUNTIME_SPIN = 0.0005
+
 #: The plants behind the simulated drives (``tractionlab.device.simdrive.RigPlant``).
 PLANTS = ("paper", "mujoco")
 
@@ -221,6 +224,11 @@ def _run_on_bus(args: argparse.Namespace, plan: Any, bus: Any) -> int:
 
     p = plan.prescription
     drives = tuple(load_drive_parameters(f) for f in args.drives) if args.drives else default_drives()
+    settings = RuntimeSettings(
+        max_deadline_misses=args.max_deadline_misses, realtime=not args.no_realtime, spin=args.spin
+    )
+    if not args.spin < 0.5 * p.session.dt:  # before the bus opens (run_device_session checks it too)
+        raise ValidationError("--spin", args.spin, f"less than half the period ({0.5 * p.session.dt:g} s)")
     rig = rig_net = None
     try:
         net = bus.network()
@@ -232,7 +240,6 @@ def _run_on_bus(args: argparse.Namespace, plan: Any, bus: Any) -> int:
         rig_net = bus.network()
         rig.start(rig_net)
     master = DriveMaster(net, p.robot, drives, period=p.session.dt)
-    settings = RuntimeSettings(max_deadline_misses=args.max_deadline_misses, realtime=not args.no_realtime)
     try:
         infos = master.connect()
         simulated = any(i.product_code == 0x404 and i.vendor_id == 0x544C4142 for i in infos)
@@ -340,5 +347,12 @@ def add_command(subparsers: Any) -> None:
     run.add_argument("--trials", type=int, default=None, help="run only this many trials (default: all)")
     run.add_argument("--max-deadline-misses", type=int, default=0, help="deadline misses tolerated per trial")
     run.add_argument("--no-realtime", action="store_true", help="do not ask for SCHED_FIFO and one CPU")
+    run.add_argument(
+        "--spin",
+        type=float,
+        default=RUNTIME_SPIN,
+        metavar="S",
+        help=f"the last part of each period's wait spent polling the clock, s (default {RUNTIME_SPIN:g}; 0: sleep)",
+    )
     run.add_argument("--exact", action="store_true", help="simulated drives without quantisation, REAL64 PDOs")
     run.set_defaults(run=_cmd_run)
