@@ -21,7 +21,9 @@ counted, and so are the cycles whose answers came after the 0.8-period window (e
 stale-PDO protective stop with deadlines on). ``--spins 0,0.0005`` runs the session once per
 value of the loop's spin (``RuntimeSettings.spin``: the last part of each wait spent polling the
 clock), one after the other, and shows the runs side by side. Written to
-``benchmarks/_build/device_loop.json``.
+``benchmarks/_build/device_loop.json``. ``--floor`` first measures the machine's floor: a loop that
+only waits for its deadlines (the same clock and real-time set-up, no work) for as many periods;
+the deadlines it alone would miss are the machine's, not the loop's.
 """
 
 from __future__ import annotations
@@ -163,6 +165,36 @@ def run(trials: int, realtime: bool, device_process: bool = False, spin: float |
     }  # fmt: skip
 
 
+def floor(cycles: int, period: float, spin: float, realtime: bool) -> dict[str, Any]:
+    """The machine's floor: a loop that only waits for its deadlines (the runtime's clock and real-time
+    set-up, no work), ``cycles`` periods; its wake-up latency and the cycles it alone would make late."""
+    import numpy as np
+
+    from tractionlab.device.clock import DeadlineClock
+    from tractionlab.device.clock import realtime as realtime_setup
+
+    latency = np.zeros(cycles, dtype=np.int64)
+    with realtime_setup(enable=realtime) as rt:
+        clock = DeadlineClock(period, spin)
+        clock.start()
+        for k in range(cycles):
+            latency[k] = clock.wait()
+            clock.advance()
+    us = latency / 1e3
+    p50, p99, p999 = (float(x) for x in np.percentile(us, [50.0, 99.0, 99.9]))
+    return {"cycles": cycles, "spin_s": spin, "realtime": rt.line(), "p50_us": p50, "p99_us": p99, "p999_us": p999,
+            "max_us": float(us.max()), "over_period": int((us > period * 1e6).sum()),
+            "over_period_less_1_5ms": int((us > period * 1e6 - 1500.0).sum())}  # fmt: skip
+
+
+def _report_floor(f: dict[str, Any]) -> None:
+    print(f"the machine's floor: a loop that only waits (spin {f['spin_s'] * 1e3:g} ms; {f['realtime']}), "
+          f"{f['cycles']} periods: wake-up latency p50 {f['p50_us']:.1f} us, p99 {f['p99_us']:.1f} us, "
+          f"p99.9 {f['p999_us']:.1f} us, max {f['max_us']:.1f} us; {f['over_period']} wake-ups later than a "
+          f"period (a missed deadline with no work at all), {f['over_period_less_1_5ms']} later than a period "
+          "less 1.5 ms (missed with a cycle of 1.5 ms)")  # fmt: skip
+
+
 ROWS = (("latency", "wake-up latency"), ("compute", "compute"), ("io", "bus I/O"), ("wait", "  of it the answers"),
         ("cycle", "compute + bus I/O"), ("busy", "the loop's own"))  # fmt: skip
 
@@ -211,19 +243,37 @@ def main(argv: list[str] | None = None) -> int:
         help="the loop's spin (RuntimeSettings.spin, s) of each run, one after the other, shown side by side "
         "(default: one run with the runtime's default); e.g. 0,0.0005",
     )
+    parser.add_argument(
+        "--floor",
+        action="store_true",
+        help="first the machine's floor: a loop that only waits for its deadlines, as many periods as the session",
+    )
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "_build" / "device_loop.json"))
     args = parser.parse_args(argv)
     spins: list[float | None] = [None] if args.spins is None else [float(x) for x in args.spins.split(",")]
+    trials = 3 if args.quick else 30
+    machine_floor = None
+    if args.floor:
+        from tractionlab.device.runtime import RuntimeSettings
+
+        spin = RuntimeSettings().spin if spins[0] is None else spins[0]
+        machine_floor = floor(trials * 4000, 0.005, spin, not args.no_realtime)  # examples/prescription.toml's
+        _report_floor(machine_floor)
     results = []
     for spin in spins:
-        results.append(run(3 if args.quick else 30, not args.no_realtime, args.device_process, spin))
+        results.append(run(trials, not args.no_realtime, args.device_process, spin))
         r = results[-1]
         print(f"{r['trials']} trials, {r['timing']['cycles']} cycles in {r['wall_s']:.1f} s; {r['realtime']}",
               flush=True)  # fmt: skip
     _report(results)
+    if machine_floor is not None:
+        _report_floor(machine_floor)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(results if len(results) > 1 else results[0], indent=2), encoding="utf-8")
+    data: Any = results if len(results) > 1 else results[0]
+    if machine_floor is not None:
+        data = {"floor": machine_floor, "runs": results}
+    out.write_text(json.dumps(data, indent=2), encoding="utf-8")
     print(f"wrote {out}")
     return 0
 
