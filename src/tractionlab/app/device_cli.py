@@ -140,12 +140,14 @@ def _cmd_sim(args: argparse.Namespace) -> int:
 def _stop_on_signals() -> dict[int, Any]:
     """Ctrl-C (SIGINT) and SIGTERM both stop the simulated device in order (its timing written),
     even when it was started in the background of a script, whose SIGINT is then ignored; returns
-    the handlers to restore."""
+    the handlers to restore (none outside the main thread, where Python gives no signal handler)."""
 
     def interrupt(signum: int, frame: Any) -> None:
         raise KeyboardInterrupt
 
-    previous = {}
+    previous: dict[int, Any] = {}
+    if threading.current_thread() is not threading.main_thread():
+        return previous  # signals reach only the main thread (a test's or an embedding's thread)
     for signum in (signal.SIGINT, signal.SIGTERM):
         previous[signum] = signal.signal(signum, interrupt)
     return previous
