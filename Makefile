@@ -64,6 +64,7 @@ clean:
 # executing the gallery's scripts once (both builds share one environment in docs/_build/doctrees).
 .PHONY: docs
 docs: $(ALL)
+	rm -rf docs/api/generated  # autosummary's pages of names that moved or went would warn
 	MPLBACKEND=Agg OPENBLAS_NUM_THREADS=1 $(BIN)/sphinx-build -b doctest -W --keep-going -q -d docs/_build/doctrees docs docs/_build/doctest
 	MPLBACKEND=Agg OPENBLAS_NUM_THREADS=1 $(BIN)/sphinx-build -b html -W --keep-going -q -d docs/_build/doctrees docs docs/_build/html
 	@echo "docs: open docs/_build/html/index.html"
