@@ -192,7 +192,7 @@ def test_each_bus_fault_is_reported(device, fault, kind, node):
     rig.inject(node, fault)
     deadline = time.monotonic() + 2.0
     found = []
-    while time.monotonic() < deadline and not any(e.kind == kind for e in found):
+    while time.monotonic() < deadline and not any(e.kind == kind and e.node_id == node for e in found):
         _cycle(master, [200.0, 200.0], n=1)
         found += master.faults()
     assert any(e.kind == kind and e.node_id == node for e in found), found
