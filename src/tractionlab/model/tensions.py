@@ -242,13 +242,16 @@ def _traction_range(basis: _Basis, span: _Interval, torque_ok: np.ndarray) -> np
 def _nearest_torque(robot: CableGeometry, jac: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Tensions of the nearest torque the limits allow, and the binding code, at every demand.
 
-    The box of tensions maps onto an interval of torques; above its top, each cable goes to
-    the limit that raises the torque, below its bottom to the one that lowers it. (For cables on
-    opposite sides this is the largest torque of the demanded sign; for cables on one side it
-    is not.) Returns ``(tensions S + (2,), codes S)``.
+    The box of tensions maps onto an interval of torques ``[u_min, u_max]``; nearer its top (above
+    its middle), each cable goes to the limit that raises the torque, nearer its bottom to the one
+    that lowers it. (For cables on opposite sides this is the largest torque of the demanded sign;
+    for cables on one side it is not.) A demand judged out of reach only by rounding (at an end of
+    the interval, within the tolerance of the interval of ``t``) so gets that end, never the other
+    one. Returns ``(tensions S + (2,), codes S)``.
     """
     per = -jac[..., None] * np.array([robot.tension_min, robot.tension_max])
-    direction = np.where(u > per.max(axis=-1).sum(axis=-1), 1.0, -1.0)
+    middle = 0.5 * (per.max(axis=-1).sum(axis=-1) + per.min(axis=-1).sum(axis=-1))
+    direction = np.where(u > middle, 1.0, -1.0)
     pull = np.where((-jac * direction[..., None]) > 0.0, robot.tension_max, robot.tension_min)
     code = np.where(
         pull[..., 0] == robot.tension_max,
