@@ -19,6 +19,7 @@ import pytest
 from tractionlab.core.validation import ValidationError
 from tractionlab.model.dynamics import leg_axial_load
 from tractionlab.model.robot import Leg, Robot
+from tractionlab.model.tensions import TensionDistribution, tension_distribution
 
 with warnings.catch_warnings():
     warnings.simplefilter("ignore")
@@ -87,3 +88,83 @@ def test_a_non_finite_axial_load_input_is_refused_by_name(field):
         with pytest.raises(ValidationError) as err:
             leg_axial_load(PAPER, **args)
         assert err.value.field == field
+
+
+# ---------------------------------------------------------------- one demand's tension distribution
+
+
+def _bits(x: object) -> bytes:
+    """The bytes of a float or an array of them (dtype and shape included)."""
+    a = np.asarray(x)
+    return str(a.dtype).encode() + str(a.shape).encode() + a.tobytes()
+
+
+def _fields(d: TensionDistribution) -> list[bytes]:
+    """Every field's bits and type: two distributions with the same list are the same to the bit."""
+    return [_bits(getattr(d, name)) + repr(type(getattr(d, name))).encode() for name in d.__dataclass_fields__]
+
+
+def _both_paths(robot: Robot, u: float, f: float, g: float) -> TensionDistribution:
+    """The distribution of one demand of floats (the scalar path), checked against the array path's
+    bits and against the limits; an InfeasibleError-free ``motion`` result."""
+    with np.errstate(all="ignore"):  # a singular Jacobian divides by zero on the array path
+        one = tension_distribution(robot, u, f, g)
+        ref = tension_distribution(robot, np.asarray(u), np.asarray(f), np.asarray(g))
+    assert _fields(one) == _fields(ref), (u, f, g)
+    assert np.all(one.tensions >= robot.tension_min) and np.all(one.tensions <= robot.tension_max)
+    return one
+
+
+def _demands(seed: int, n: int) -> list[tuple[float, float, float]]:
+    rng = np.random.default_rng(seed)
+    return [
+        (
+            float(rng.normal() * 10 ** rng.uniform(-2, 2.5)),
+            float(rng.uniform(-100.0, 2500.0)),
+            float(rng.uniform(-0.5, 0.5)),
+        )
+        for _ in range(n)
+    ]
+
+
+def test_a_robot_with_its_anchors_swapped_gives_the_tensions_swapped():
+    """Naming the cables the other way round changes nothing physical: the same tensions in the
+    other order, the same torque and traction (and the null space's orientation is flipped, a
+    branch the paper's robot never takes)."""
+    for robot in ROBOTS:
+        swapped = robot.replace(anchor_1=robot.anchor_2, anchor_2=robot.anchor_1)
+        for u, f, g in _demands(11, 400):
+            d, s = _both_paths(robot, u, f, g), _both_paths(swapped, u, f, g)
+            assert s.tensions[::-1] == pytest.approx(d.tensions, rel=1e-9, abs=1e-9)
+            assert float(s.torque) == pytest.approx(float(d.torque), rel=1e-9, abs=1e-9)
+            assert float(s.traction) == pytest.approx(float(d.traction), rel=1e-9, abs=1e-9)
+            assert bool(s.feasible) == bool(d.feasible) and bool(s.torque_feasible) == bool(d.torque_feasible)
+            if d.feasible:
+                assert float(d.torque) == pytest.approx(u, rel=1e-9, abs=1e-9)
+                assert float(d.traction) == pytest.approx(f, rel=1e-9, abs=1e-9)
+
+
+def test_cables_on_one_line_through_the_brace_cannot_pull_along_the_leg():
+    """Anchors level with the brace, one each side: at gamma = 0 the cables are perpendicular to
+    the leg (traction 0 whatever the tensions, the flat case); the torque is still exact."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        level = Robot(anchor_1=(-0.6, 0.9, 0.0), anchor_2=(0.6, 0.9, 0.0), leg=Leg.slender_rod(14.0, 0.9))
+    assert level.pose(0.0).coefficients == (-0.0, -0.0)
+    for u in (0.0, -0.0, 3.0, -40.0, 1e-7):
+        for f in (0.0, -0.0, 1e-10, 5e-9, 100.0, -100.0):
+            d = _both_paths(level, u, f, 0.0)
+            assert float(d.traction) == 0.0 and float(d.torque) == pytest.approx(u, abs=1e-9)
+            assert bool(d.feasible) == (abs(f) <= 1e-9)
+            assert list(d.traction_range) == [0.0, 0.0]
+
+
+def test_a_singular_jacobian_gives_the_array_paths_answer():
+    """Both anchors on the leg's axis: at gamma = 0 neither cable has a moment arm (J = 0); one
+    demand of floats gives what the array path gives, inside the limits."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        radial = Robot(anchor_1=(0.0, 1.3, 0.0), anchor_2=(0.0, 1.6, 0.0), leg=Leg.slender_rod(14.0, 0.9))
+    assert radial.pose(0.0).jacobian == (-0.0, -0.0)
+    for u, f in ((0.0, 100.0), (1.0, 100.0), (-2.0, 0.0)):
+        _both_paths(radial, u, f, 0.0)
