@@ -19,7 +19,7 @@ import pytest
 from tractionlab.core.validation import ValidationError
 from tractionlab.model.dynamics import leg_axial_load
 from tractionlab.model.robot import Leg, Robot
-from tractionlab.model.tensions import TensionDistribution, tension_distribution
+from tractionlab.model.tensions import TensionDistribution, _one_demand, tension_distribution
 
 with warnings.catch_warnings():
     warnings.simplefilter("ignore")
@@ -168,3 +168,20 @@ def test_a_singular_jacobian_gives_the_array_paths_answer():
     assert radial.pose(0.0).jacobian == (-0.0, -0.0)
     for u, f in ((0.0, 100.0), (1.0, 100.0), (-2.0, 0.0)):
         _both_paths(radial, u, f, 0.0)
+
+
+def test_one_demand_answers_every_demand_but_a_singular_or_torque_infeasible_one():
+    """``_one_demand``'s contract (the fast path of a control period, issue 13): it leaves to the
+    array path only a singular Jacobian and a torque out of reach, and answers everything else."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        radial = Robot(anchor_1=(0.0, 1.3, 0.0), anchor_2=(0.0, 1.6, 0.0), leg=Leg.slender_rod(14.0, 0.9))
+    assert _one_demand(radial, 0.0, 100.0, 0.0) is None
+    answered = 0
+    for robot in ROBOTS:
+        for u, f, g in _demands(13, 600):
+            one = _one_demand(robot, u, f, g)
+            ref = tension_distribution(robot, np.asarray(u), np.asarray(f), np.asarray(g))
+            assert (one is not None) == bool(ref.torque_feasible), (u, f, g)
+            answered += one is not None
+    assert answered > 600  # most of the demands are feasible in torque
