@@ -19,7 +19,7 @@ import pytest
 from tractionlab.core.validation import ValidationError
 from tractionlab.model.dynamics import leg_axial_load
 from tractionlab.model.robot import Leg, Robot
-from tractionlab.model.tensions import TensionDistribution, _one_demand, tension_distribution
+from tractionlab.model.tensions import Binding, TensionDistribution, _one_demand, tension_distribution
 
 with warnings.catch_warnings():
     warnings.simplefilter("ignore")
@@ -185,3 +185,67 @@ def test_one_demand_answers_every_demand_but_a_singular_or_torque_infeasible_one
             assert (one is not None) == bool(ref.torque_feasible), (u, f, g)
             answered += one is not None
     assert answered > 600  # most of the demands are feasible in torque
+
+
+def _robot(anchor_1: tuple[float, float, float], anchor_2: tuple[float, float, float]) -> Robot:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the paper's light leg
+        return Robot(anchor_1=anchor_1, anchor_2=anchor_2, leg=Leg.slender_rod(14.0, 0.9))
+
+
+def _corner_torques(robot: Robot, gamma: float) -> list[tuple[float, tuple[float, float]]]:
+    """The torque of each corner of the box of tensions, with the corner."""
+    pose = robot.pose(gamma)
+    lim = (robot.tension_min, robot.tension_max)
+    return sorted((pose.torque(a, b), (a, b)) for a in lim for b in lim)
+
+
+def test_one_cable_on_the_legs_axis_sets_its_tension_by_the_torque_alone():
+    """Anchor 2 on the leg's axis: at gamma = 0 cable 2 has no moment arm, so cable 1 alone makes
+    the torque (``tau_1 = -u / J_1``) and only cable 2 is free; a torque cable 1 cannot make is
+    out of reach."""
+    half = _robot((-0.6, 1.3, 0.0), (0.0, 1.6, 0.0))
+    j1 = half.pose(0.0).jacobian[0]
+    assert half.pose(0.0).jacobian[1] == 0.0 and j1 < 0.0
+    for u in (8.0, 10.0, 50.0, 300.0, 748.0, -10.0, 0.0, 1000.0):
+        reachable = half.tension_min <= -u / j1 <= half.tension_max
+        for f in (-50.0, 0.0, 300.0, 900.0, 5000.0):
+            d = _both_paths(half, u, f, 0.0)
+            assert bool(d.torque_feasible) == reachable and (_one_demand(half, u, f, 0.0) is not None) == reachable
+            if reachable:
+                assert float(d.tensions[0]) == pytest.approx(-u / j1, rel=1e-12)
+                assert float(d.torque) == pytest.approx(u, rel=1e-12)
+                lo, hi = d.traction_range
+                assert float(d.traction) == pytest.approx(min(max(f, lo), hi), rel=1e-12)
+
+
+def test_an_unmet_traction_is_capped_at_the_nearest_end_and_names_the_limit():
+    """Cables on opposite sides and on one side of the leg (where the internal force raises one
+    tension and lowers the other): a traction beyond the range is capped at its nearer end, the
+    torque kept, and the binding limit is a limit a tension sits on."""
+    for robot in (PAPER, OTHER, _robot((-0.6, 1.3, 0.0), (-0.3, 1.6, 0.0)), _robot((0.3, 1.6, 0.0), (0.6, 1.3, 0.0))):
+        for gamma in (-0.2, 0.0, 0.15):
+            corners = _corner_torques(robot, gamma)
+            u = 0.5 * (corners[0][0] + corners[-1][0])  # inside the reachable torques
+            for f in (-1e4, 1e5):
+                d = _both_paths(robot, u, f, gamma)
+                assert bool(d.torque_feasible) and not bool(d.feasible)
+                assert float(d.torque) == pytest.approx(u, rel=1e-9, abs=1e-9)
+                end = d.traction_range[0] if f < 0 else d.traction_range[1]
+                assert float(d.traction) == pytest.approx(float(end), rel=1e-9, abs=1e-9)
+                b = Binding(str(d.binding))
+                limit = robot.tension_max if b.at_max else robot.tension_min
+                assert b is not Binding.NONE and float(d.tensions[b.cable]) == pytest.approx(limit, abs=1e-9)
+
+
+@pytest.mark.parametrize("robot", ROBOTS, ids=IDS)
+def test_the_extreme_torques_are_reached_at_the_corners(robot):
+    """The largest and the smallest torque the limits allow are made by one corner of the box of
+    tensions each (cables on opposite sides): asked for, they are feasible, and that corner."""
+    for gamma in np.linspace(-0.25, 0.25, 11):
+        corners = _corner_torques(robot, float(gamma))
+        for u, corner in (corners[0], corners[-1]):
+            d = _both_paths(robot, u, 0.0, float(gamma))
+            assert bool(d.torque_feasible) and _one_demand(robot, u, 0.0, float(gamma)) is not None
+            assert d.tensions == pytest.approx(corner, rel=1e-9, abs=1e-9)
+            assert float(d.torque) == pytest.approx(u, rel=1e-12)
