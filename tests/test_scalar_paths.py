@@ -10,6 +10,7 @@ reaches. They were written against the survivors of a mutation run (``make mutat
 
 from __future__ import annotations
 
+import itertools
 import math
 import warnings
 
@@ -226,8 +227,8 @@ def test_an_unmet_traction_is_capped_at_the_nearest_end_and_names_the_limit():
     for robot in (PAPER, OTHER, _robot((-0.6, 1.3, 0.0), (-0.3, 1.6, 0.0)), _robot((0.3, 1.6, 0.0), (0.6, 1.3, 0.0))):
         for gamma in (-0.2, 0.0, 0.15):
             corners = _corner_torques(robot, gamma)
-            u = 0.5 * (corners[0][0] + corners[-1][0])  # inside the reachable torques
-            for f in (-1e4, 1e5):
+            for w, f in itertools.product((0.05, 0.5, 0.95), (-1e4, 1e5)):
+                u = w * corners[0][0] + (1.0 - w) * corners[-1][0]  # inside the reachable torques
                 d = _both_paths(robot, u, f, gamma)
                 assert bool(d.torque_feasible) and not bool(d.feasible)
                 assert float(d.torque) == pytest.approx(u, rel=1e-9, abs=1e-9)
