@@ -153,11 +153,27 @@ def test_cables_on_one_line_through_the_brace_cannot_pull_along_the_leg():
         level = Robot(anchor_1=(-0.6, 0.9, 0.0), anchor_2=(0.6, 0.9, 0.0), leg=Leg.slender_rod(14.0, 0.9))
     assert level.pose(0.0).coefficients == (-0.0, -0.0)
     for u in (0.0, -0.0, 3.0, -40.0, 1e-7):
-        for f in (0.0, -0.0, 1e-10, 5e-9, 100.0, -100.0):
+        for f in (0.0, -0.0, 1e-10, 1e-9, -1e-9, 5e-9, 100.0, -100.0):  # met within 1e-9 N, inclusive
             d = _both_paths(level, u, f, 0.0)
             assert float(d.traction) == 0.0 and float(d.torque) == pytest.approx(u, abs=1e-9)
             assert bool(d.feasible) == (abs(f) <= 1e-9)
             assert list(d.traction_range) == [0.0, 0.0]
+
+
+def test_cables_on_one_slanted_line_make_the_traction_of_their_torque():
+    """Anchors on one line through the brace, slanted to the leg: at gamma = 0 the internal force
+    does not change the traction (flat), so only the traction the torque itself makes is met."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        slanted = Robot(anchor_1=(-0.6, 0.6, 0.0), anchor_2=(0.6, 1.2, 0.0), leg=Leg.slender_rod(14.0, 0.9))
+    for u in (20.0, -35.0, 80.0):
+        made = float(tension_distribution(slanted, u, 0.0, 0.0).traction)
+        assert abs(made) > 1.0  # the torque's own traction
+        for f in (made, made + 5e-10, -made, made + 1.0, 0.0):
+            d = _both_paths(slanted, u, f, 0.0)
+            assert bool(d.feasible) == (abs(f - made) <= 1e-9), (u, f)
+            assert float(d.torque) == pytest.approx(u, rel=1e-12)
+            assert float(d.traction) == pytest.approx(made, rel=1e-9)
 
 
 def test_a_singular_jacobian_gives_the_array_paths_answer():
@@ -227,12 +243,14 @@ def test_an_unmet_traction_is_capped_at_the_nearest_end_and_names_the_limit():
     for robot in (PAPER, OTHER, _robot((-0.6, 1.3, 0.0), (-0.3, 1.6, 0.0)), _robot((0.3, 1.6, 0.0), (0.6, 1.3, 0.0))):
         for gamma in (-0.2, 0.0, 0.15):
             corners = _corner_torques(robot, gamma)
-            for w, f in itertools.product((0.05, 0.5, 0.95), (-1e4, 1e5)):
+            for w, where in itertools.product((0.05, 0.5, 0.95), (-1e4, 1e5, -1e-3, 1e-3)):
                 u = w * corners[0][0] + (1.0 - w) * corners[-1][0]  # inside the reachable torques
+                lo, hi = tension_distribution(robot, u, 0.0, gamma).traction_range
+                f = where if abs(where) > 1.0 else float(lo + where if where < 0 else hi + where)  # just outside
                 d = _both_paths(robot, u, f, gamma)
                 assert bool(d.torque_feasible) and not bool(d.feasible)
                 assert float(d.torque) == pytest.approx(u, rel=1e-9, abs=1e-9)
-                end = d.traction_range[0] if f < 0 else d.traction_range[1]
+                end = d.traction_range[0] if where < 0 else d.traction_range[1]
                 assert float(d.traction) == pytest.approx(float(end), rel=1e-9, abs=1e-9)
                 b = Binding(str(d.binding))
                 limit = robot.tension_max if b.at_max else robot.tension_min
