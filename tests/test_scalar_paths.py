@@ -282,3 +282,20 @@ def test_the_largest_torque_of_cables_on_one_side_is_reached():
         u, corner = _corner_torques(side, float(gamma))[-1]
         d = tension_distribution(side, u, 500.0, float(gamma))
         assert d.tensions == pytest.approx(corner, rel=1e-9) and float(d.torque) == pytest.approx(u, rel=1e-9)
+
+
+def test_a_demand_of_floats_and_arrays_is_each_demands():
+    """An array among floats is a batch: its shape, each element the distribution of that demand
+    alone (the tensions of a batch are those of its demands one by one)."""
+    torques, tractions, gammas = (
+        np.array([-5.0, 3.0, 40.0]),
+        np.array([100.0, 400.0, 900.0]),
+        np.array([-0.2, 0.0, 0.2]),
+    )
+    for args in ((torques, 300.0, 0.1), (3.0, tractions, 0.1), (3.0, 300.0, gammas), (3.0, 300.0, 0.1, np.zeros(3))):
+        d = tension_distribution(PAPER, *args)
+        assert d.tensions.shape == (3, 2)
+        for k in range(3):
+            one = tension_distribution(PAPER, *(float(a[k]) if isinstance(a, np.ndarray) else a for a in args))
+            assert d.tensions[k] == pytest.approx(one.tensions, rel=1e-12)
+            assert bool(d.feasible[k]) == bool(one.feasible) and str(d.binding[k]) == str(one.binding)
