@@ -288,8 +288,8 @@ def test_a_demand_of_floats_and_arrays_is_each_demands():
     """An array among floats is a batch: its shape, each element the distribution of that demand
     alone (the tensions of a batch are those of its demands one by one)."""
     torques, tractions, gammas = (
-        np.array([-5.0, 3.0, 40.0]),
-        np.array([100.0, 400.0, 900.0]),
+        np.array([-5.0, 3e3, 40.0]),  # a torque out of reach among reachable ones
+        np.array([100.0, 400.0, 5e3]),
         np.array([-0.2, 0.0, 0.2]),
     )
     for args in ((torques, 300.0, 0.1), (3.0, tractions, 0.1), (3.0, 300.0, gammas), (3.0, 300.0, 0.1, np.zeros(3))):
@@ -298,4 +298,20 @@ def test_a_demand_of_floats_and_arrays_is_each_demands():
         for k in range(3):
             one = tension_distribution(PAPER, *(float(a[k]) if isinstance(a, np.ndarray) else a for a in args))
             assert d.tensions[k] == pytest.approx(one.tensions, rel=1e-12)
+            assert d.torque[k] == pytest.approx(float(one.torque), rel=1e-12)
+            assert d.traction[k] == pytest.approx(float(one.traction), rel=1e-12)
             assert bool(d.feasible[k]) == bool(one.feasible) and str(d.binding[k]) == str(one.binding)
+
+
+def test_refuse_returns_a_batch_it_can_meet():
+    d = tension_distribution(PAPER, np.array([3.0, -5.0]), np.array([300.0, 200.0]), 0.1, priority="refuse")
+    assert bool(np.all(d.feasible)) and d.tensions.shape == (2, 2)
+
+
+@pytest.mark.parametrize("field", ["torque", "traction", "gamma", "alpha"])
+def test_a_non_finite_demand_is_refused_by_name(field):
+    for bad in (math.nan, np.array([0.1, math.inf])):
+        args = {"torque": 3.0, "traction": 300.0, "gamma": 0.1, "alpha": 0.0, field: bad}
+        with pytest.raises(ValidationError) as err:
+            tension_distribution(PAPER, **args)
+        assert err.value.field == field
