@@ -270,13 +270,9 @@ def test_the_extreme_torques_are_reached_at_the_corners(robot):
             assert float(d.torque) == pytest.approx(u, rel=1e-12)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="model/tensions.py: with cables on one side, the largest torque is judged out of reach at some "
-    "poses (lo <= hi + 1e-12, an absolute tolerance on t ~ 1e3) and _nearest_torque, which raises the "
-    "torque only for u > the largest torque, then gives the smallest one",
-)
 def test_the_largest_torque_of_cables_on_one_side_is_reached():
+    """A demand of exactly the largest torque (a corner of the box) gets it: judged out of reach only by
+    rounding, it went to the nearest torque's wrong end (the smallest) before the fix."""
     side = _robot((-0.6, 1.3, 0.0), (-0.3, 1.6, 0.0))
     for gamma in np.linspace(-0.25, 0.25, 51):
         u, corner = _corner_torques(side, float(gamma))[-1]
