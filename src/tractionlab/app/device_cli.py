@@ -229,8 +229,7 @@ def _run_on_bus(args: argparse.Namespace, plan: Any, bus: Any) -> int:
     settings = RuntimeSettings(
         max_deadline_misses=args.max_deadline_misses, realtime=not args.no_realtime, spin=args.spin
     )
-    if not args.spin < 0.5 * p.session.dt:  # before the bus opens (run_device_session checks it too)
-        raise ValidationError("--spin", args.spin, f"less than half the period ({0.5 * p.session.dt:g} s)")
+    settings.check_period(p.session.dt)  # before the bus opens (run_device_session's own check)
     rig = rig_net = None
     try:
         net = bus.network()

@@ -744,12 +744,16 @@ class DriveMaster:
         sample); returns how many (0 with a receive thread)."""
         if not self._in_loop:
             return 0
-        bus, listeners, n = self._bus(), self.network.listeners, 0
+        bus, n = self._bus(), 0
         while (msg := bus.recv(0.0)) is not None:
-            for listener in listeners:
-                listener(msg)
+            self._dispatch(msg)
             n += 1
         return n
+
+    def _dispatch(self, msg: can.Message) -> None:
+        """One frame to ``canopen``'s listeners, as python-can's notifier passes it."""
+        for listener in self.network.listeners:
+            listener(msg)
 
     def _bus(self) -> can.BusABC:
         """The network's bus (a disconnected network: :class:`DeviceError`)."""
@@ -758,9 +762,9 @@ class DriveMaster:
         return self.network.bus
 
     def _receive(self, timeout: float) -> bool:
-        """Read frames (each to ``canopen``'s listeners, as python-can's notifier does) until every
-        expected TPDO has answered the last SYNC, or ``timeout`` s."""
-        bus, listeners, clock = self._bus(), self.network.listeners, time.perf_counter
+        """Read frames (each to ``canopen``, :meth:`_dispatch`) until every expected TPDO has
+        answered the last SYNC, or ``timeout`` s."""
+        bus, clock = self._bus(), time.perf_counter
         end = clock() + timeout
         while not self._arrived >= self._expected:
             remaining = end - clock()
@@ -769,8 +773,7 @@ class DriveMaster:
             msg = bus.recv(remaining)
             if msg is None:
                 return False
-            for listener in listeners:
-                listener(msg)
+            self._dispatch(msg)
         return True
 
     def read(self) -> Feedback:

@@ -177,6 +177,11 @@ class RuntimeSettings:
             raise ValidationError("runtime.priority", self.priority, "a SCHED_FIFO priority in [1, 99]")
         v.nonnegative("runtime.spin", self.spin)
 
+    def check_period(self, dt: float) -> None:
+        """Refuse settings that cannot run at the period ``dt`` (s): a spin of half of it or more."""
+        if not self.spin < 0.5 * dt:
+            raise ValidationError("runtime.spin", self.spin, f"less than half the period ({0.5 * dt:g} s)")
+
 
 # ---------------------------------------------------------------------------- the device's blocks
 @dataclass(frozen=True, eq=False)
@@ -706,9 +711,7 @@ def _refuse(plan: Any, settings: RuntimeSettings, simulated: bool) -> None:
         failed = ", ".join(it.name for it in plan.check.items if not it.ok)
         where = plan.prescription.source or "(in memory)"
         raise ValidationError("prescription", where, f"a plan that passes its check; failed: {failed}")
-    dt = plan.prescription.session.dt
-    if not settings.spin < 0.5 * dt:
-        raise ValidationError("runtime.spin", settings.spin, f"less than half the period ({0.5 * dt:g} s)")
+    settings.check_period(plan.prescription.session.dt)
     if not settings.deadlines and not simulated:
         raise ValidationError("runtime.deadlines", False, "True on a real device (False only for a simulated one)")
 

@@ -392,13 +392,14 @@ def leg_axial_load(robot: Robot, gamma: Any, alpha: Any, gamma_dot: Any = 0.0) -
         The load, N, of the broadcast shape.
     """
     leg = robot.leg
-    if type(gamma) is float and type(alpha) is float and type(gamma_dot) is float:  # one sample (the loop's)
-        if math.isfinite(gamma) and math.isfinite(alpha) and math.isfinite(gamma_dot):
-            e = robot.pose(gamma).axis_z(alpha)  # Robot.leg_axis's numbers, on floats
-            load = leg.mass * robot.gravity * e - leg.mass * leg.com_distance * gamma_dot * gamma_dot
-            return np.asarray(load)[()]  # a NumPy float, as the array path's
-    g, a, w = np.broadcast_arrays(
-        v.finite_array("gamma", gamma), v.finite_array("alpha", alpha), v.finite_array("gamma_dot", gamma_dot)
-    )
-    e_z = robot.leg_axis(g, a)[..., 2]
-    return leg.mass * robot.gravity * e_z - leg.mass * leg.com_distance * w * w
+    e_z: Any
+    w: Any
+    one = type(gamma) is float and type(alpha) is float and type(gamma_dot) is float  # one sample (the loop's)
+    if one and math.isfinite(gamma) and math.isfinite(alpha) and math.isfinite(gamma_dot):
+        e_z, w = robot.pose(gamma).axis_z(alpha), gamma_dot  # Robot.leg_axis's numbers, on floats
+    else:
+        g, a, w = np.broadcast_arrays(
+            v.finite_array("gamma", gamma), v.finite_array("alpha", alpha), v.finite_array("gamma_dot", gamma_dot)
+        )
+        e_z = robot.leg_axis(g, a)[..., 2]
+    return np.asarray(leg.mass * robot.gravity * e_z - leg.mass * leg.com_distance * w * w)[()]
