@@ -200,3 +200,19 @@ def test_cli_plant_export(tmp_path, capsys) -> None:
     config.write_text("[plant.winch]\ndrum_radius = -1.0\n")
     assert main(["plant", "export", "--config", str(config)]) == 2
     assert "plant.winch.drum_radius" in capsys.readouterr().err
+
+
+def test_scalar_tensions_at_the_largest_torque_of_cables_on_one_side() -> None:
+    """Exactly the largest torque (a corner of the tension box) gives that corner, as the robot's own
+    distribution does: judged out of reach by rounding it used to get the smallest torque instead."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        side = tl.Robot(anchor_1=(-0.6, 1.3, 0.0), anchor_2=(-0.3, 1.6, 0.0), leg=tl.Leg.slender_rod(14.0, 0.9))
+    geo = PlanarGeometry(side)
+    tmin, tmax = side.tension_min, side.tension_max
+    for g in np.linspace(-0.25, 0.25, 51):
+        j1, j2 = (float(j) for j in side.jacobian(g))
+        corner = (tmax if -j1 > 0.0 else tmin, tmax if -j2 > 0.0 else tmin)
+        u = -(corner[0] * j1 + corner[1] * j2)
+        assert geo.tensions(u, 500.0, float(g)) == pytest.approx(corner, rel=1e-9)
+        np.testing.assert_allclose(side.tensions(u, 500.0, float(g)).tensions, corner, rtol=1e-9)

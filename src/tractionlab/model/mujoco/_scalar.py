@@ -110,7 +110,8 @@ class PlanarGeometry:
     def _nearest_torque(self, torque: float, j1: float, j2: float) -> tuple[float, float]:
         tmin, tmax = self.robot.tension_min, self.robot.tension_max
         top = max(-j1 * tmin, -j1 * tmax) + max(-j2 * tmin, -j2 * tmax)
-        direction = 1.0 if torque > top else -1.0
+        bottom = min(-j1 * tmin, -j1 * tmax) + min(-j2 * tmin, -j2 * tmax)
+        direction = 1.0 if torque > 0.5 * (top + bottom) else -1.0  # the nearer end, as tension_distribution
         return (
             tmax if -j1 * direction > 0.0 else tmin,
             tmax if -j2 * direction > 0.0 else tmin,
